@@ -40,6 +40,8 @@ __all__ = [
     "with_overrides",
 ]
 
+#: Body models a profile can name (``model:``).
+BODY_MODELS: tuple[str, ...] = ("builtin", "myoarm")
 #: Folder of the built-in profiles.
 PROFILE_DIR: Path = Path(__file__).with_name("profiles")
 
@@ -129,6 +131,9 @@ class SubjectProfile:
 
     name: str = "default"
     description: str = ""
+    #: The body model: ``builtin`` (hardware/sim/arm.py + muscles.py) or ``myoarm`` (MuJoCo
+    #: MyoArm, hardware/sim/myoarm.py, the ``myoarm`` extra).
+    model: str = "builtin"
     anthropometrics: AnthropometricsProfile = field(default_factory=AnthropometricsProfile)
     strength_scale: float = 1.0
     placement: PlacementProfile = field(default_factory=PlacementProfile)
@@ -279,7 +284,7 @@ def profile_from_mapping(data: Mapping[str, Any], default_name: str = "custom") 
         raise ProfileError(
             f"a subject profile must be a mapping at the top level, got {type(data).__name__}"
         )
-    top = {"name", "description", "strength_scale", *_SECTIONS}
+    top = {"name", "description", "model", "strength_scale", *_SECTIONS}
     unknown = sorted(set(data) - top)
     if unknown:
         raise ProfileError(f"profile has unknown field(s) {unknown}; accepted: {sorted(top)}")
@@ -290,6 +295,10 @@ def profile_from_mapping(data: Mapping[str, Any], default_name: str = "custom") 
     if not isinstance(description, str):
         raise ProfileError(f"description must be a string, got {description!r}")
     kwargs: dict[str, Any] = {"name": name.strip(), "description": description.strip()}
+    model = data.get("model", "builtin")
+    if model not in BODY_MODELS:
+        raise ProfileError(f"model must be one of {list(BODY_MODELS)}, got {model!r}")
+    kwargs["model"] = model
     if "strength_scale" in data:
         kwargs["strength_scale"] = _number(data["strength_scale"], "strength_scale")
     for key, cls in _SECTIONS.items():

@@ -183,6 +183,11 @@ class SimSubject:
         Passed to :class:`~hardware.sim.emg_synth.EmgSynth` (off by default).
     """
 
+    #: Synergists and compartments of each measured muscle's isometric effort (names from
+    #: :attr:`muscle_names`; see :meth:`set_effort_override`).
+    effort_synergists: dict[str, tuple[str, ...]] = _EFFORT_SYNERGISTS
+    effort_compartments: dict[str, tuple[str, ...]] = _EFFORT_COMPARTMENTS
+
     def __init__(
         self,
         profile: SubjectProfile,
@@ -217,6 +222,48 @@ class SimSubject:
         self._cv = [float(x) for x in self.v_w]
         self._c = [float(x) for x in self.center_w]
 
+        self._build_body(profile)
+        em = profile.emg
+        self.emg_fs_hz = float(emg_fs_hz)
+        self._emg_dt = 1.0 / self.emg_fs_hz
+        self._emg = EmgSynth(
+            n_channels=4,
+            fs_hz=self.emg_fs_hz,
+            gains_v=em.gains_v,
+            noise_floor_v=em.noise_floor_v,
+            seed=seed,
+            f_low_hz=em.f_low_hz,
+            f_high_hz=em.f_high_hz,
+            mains=mains,
+            motion_artefacts=motion_artefacts,
+            amplitude_exponent=em.amplitude_exponent,
+        )
+        mo = profile.motor
+        self._delay = mo.delay_s
+        f0, f1, f2 = _fit_matrix(mo.prediction_fraction * mo.delay_s).tolist()
+        self._fit = (tuple(f0), tuple(f1), tuple(f2))
+        self._k = mo.stiffness_n_m
+        self._b = mo.damping_ns_m
+        self._m_int = mo.internal_mass_kg
+        self._noise_frac = mo.noise_fraction
+        self._noise_floor = mo.noise_floor_n
+        self._noise_bw = mo.noise_bandwidth_hz
+        self._seed = int(seed)
+        names = self.muscle_names
+        self._effort_profiles: dict[str, np.ndarray] = {}
+        for m in MUSCLES:
+            prof = np.zeros(len(names))
+            for syn in self.effort_synergists[m]:
+                prof[names.index(syn)] = _EFFORT_COACTIVATION
+            for comp in self.effort_compartments.get(m, (m,)):
+                prof[names.index(comp)] = 1.0
+            self._effort_profiles[m] = prof
+        self.reset(self.center_w, seed)
+
+    def _build_body(self, profile: SubjectProfile) -> None:
+        """The musculoskeletal side: arm kinematics and dynamics (``self.arm``), muscles, static
+        optimisation, activation dynamics and fatigue. A subclass with another body overrides it
+        (``hardware.sim.myoarm.MyoArmSubject``); everything else — tracking, EMG — is shared."""
         an = profile.anthropometrics
         self.left_handed = an.handedness == "left"
         self.geometry = segment_parameters(an.height_cm / 100.0, an.mass_kg)
@@ -255,42 +302,6 @@ class SimSubject:
             fa.develop_gain_per_s,
             fa.relax_gain_per_s,
         )
-        em = profile.emg
-        self.emg_fs_hz = float(emg_fs_hz)
-        self._emg_dt = 1.0 / self.emg_fs_hz
-        self._emg = EmgSynth(
-            n_channels=4,
-            fs_hz=self.emg_fs_hz,
-            gains_v=em.gains_v,
-            noise_floor_v=em.noise_floor_v,
-            seed=seed,
-            f_low_hz=em.f_low_hz,
-            f_high_hz=em.f_high_hz,
-            mains=mains,
-            motion_artefacts=motion_artefacts,
-            amplitude_exponent=em.amplitude_exponent,
-        )
-        mo = profile.motor
-        self._delay = mo.delay_s
-        f0, f1, f2 = _fit_matrix(mo.prediction_fraction * mo.delay_s).tolist()
-        self._fit = (tuple(f0), tuple(f1), tuple(f2))
-        self._k = mo.stiffness_n_m
-        self._b = mo.damping_ns_m
-        self._m_int = mo.internal_mass_kg
-        self._noise_frac = mo.noise_fraction
-        self._noise_floor = mo.noise_floor_n
-        self._noise_bw = mo.noise_bandwidth_hz
-        self._seed = int(seed)
-        names = self.muscle_names
-        self._effort_profiles: dict[str, np.ndarray] = {}
-        for m in MUSCLES:
-            prof = np.zeros(N_MUSCLES)
-            for syn in _EFFORT_SYNERGISTS[m]:
-                prof[names.index(syn)] = _EFFORT_COACTIVATION
-            for comp in _EFFORT_COMPARTMENTS.get(m, (m,)):
-                prof[names.index(comp)] = 1.0
-            self._effort_profiles[m] = prof
-        self.reset(self.center_w, seed)
 
     # --- protocol -------------------------------------------------------------------------
     def reset(self, hand_w: np.ndarray, seed: int, *, clear_fatigue: bool = False) -> None:
@@ -805,9 +816,12 @@ def load_subject(name_or_path: str | Path = "default", seed: int = 0, **kw: Any)
     constructor (``ellipse_center_w``, ``emg_fs_hz``, ``mains``, ``motion_artefacts`` ...).
     Raises :class:`~hardware.sim.profiles.ProfileError` (a ValueError) for an unknown name, listing
     the built-ins, or for a bad profile field."""
-    if isinstance(name_or_path, SubjectProfile):
-        return SimSubject(name_or_path, seed=seed, **kw)
-    return SimSubject(load_profile(name_or_path), seed=seed, **kw)
+    prof = name_or_path if isinstance(name_or_path, SubjectProfile) else load_profile(name_or_path)
+    if prof.model == "myoarm":
+        from hardware.sim.myoarm import MyoArmSubject  # lazy: needs the myoarm extra
+
+        return MyoArmSubject(prof, seed=seed, **kw)
+    return SimSubject(prof, seed=seed, **kw)
 
 
 # --- steady-state landscape on the simulated WAM ------------------------------------------------
