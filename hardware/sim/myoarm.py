@@ -131,6 +131,13 @@ def myoarm_model() -> Any:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # myo-sim's "empty prefix" notice on attach
         model = build_spec("myoarm_r").compile()
+    # MoBL's massless "phantom" bodies (the girdle's intermediate frames) carry a placeholder
+    # inertia of 1 kg·m² in MyoArm (a converter's stand-in for zero); through the coupling that
+    # would add ~1.3 kg·m² to elv_angle and shoulder_elv, ten times the whole arm's. Zero them
+    # (to MuJoCo's smallest positive value); their 1 g masses stay.
+    for b in range(model.nbody):
+        if "phant" in model.body(b).name:
+            model.body_inertia[b] = 1e-9
     dis = mujoco.mjtDisableBit
     model.opt.disableflags |= int(
         dis.mjDSBL_CONTACT | dis.mjDSBL_CONSTRAINT | dis.mjDSBL_DAMPER | dis.mjDSBL_SPRING
