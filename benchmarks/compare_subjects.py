@@ -107,7 +107,12 @@ def summarize(th_deg: np.ndarray, j: np.ndarray) -> dict[str, Any]:
 
 
 def run_one(
-    subject: str, preset: str, weights: list[list[float]], th_deg: np.ndarray, revs: int, settle: int
+    subject: str,
+    preset: str,
+    weights: list[list[float]],
+    th_deg: np.ndarray,
+    revs: int,
+    settle: int,
 ) -> dict[str, Any] | None:
     t0 = time.perf_counter()
     if preset == "paper":
@@ -137,7 +142,9 @@ def run_one(
         from backend.rt.runner import landscape
 
         if "preset" not in inspect.signature(landscape).parameters:
-            print(f"  {subject}/{preset}: runner.landscape takes no preset; skipped", file=sys.stderr)
+            print(
+                f"  {subject}/{preset}: runner.landscape takes no preset; skipped", file=sys.stderr
+            )
             return None
         js = np.array(
             [
@@ -205,7 +212,9 @@ def main(argv: list[str] | None = None) -> int:
             )
         if "rms_tracking_error_cm" in r:
             e = r["rms_tracking_error_cm"]
-            print(f"  tracking RMS {min(e):.2f}-{max(e):.2f} cm; infeasible SO updates {r['infeasible_updates']}")
+            print(
+                f"  tracking RMS {min(e):.2f}-{max(e):.2f} cm; infeasible SO updates {r['infeasible_updates']}"
+            )
     return 0
 
 

@@ -163,9 +163,11 @@ def _coupling(model: Any) -> tuple[np.ndarray, list[int]]:
         coef = model.eq_data[e, :5]
         if b not in ind:
             raise ArmError(f"MyoArm coupling {model.eq(e).name} is driven by a dependent joint")
-        if abs(coef[0]) > 1e-12 or np.any(np.abs(coef[2:]) > 1e-12) or model.qpos0[
-            model.jnt_qposadr[a]
-        ] != 0.0:
+        if (
+            abs(coef[0]) > 1e-12
+            or np.any(np.abs(coef[2:]) > 1e-12)
+            or model.qpos0[model.jnt_qposadr[a]] != 0.0
+        ):
             raise ArmError(f"MyoArm coupling {model.eq(e).name} is not linear: {coef}")
         g[model.jnt_dofadr[a], ind.index(b)] = coef[1]
     return g, dof
@@ -388,11 +390,7 @@ def _muscle_selection(body: MyoArmBody) -> list[int]:
     from their moment arms at the centre posture and at a few others (1 mm threshold)."""
     m, d = body.model, body.data
     distal = [int(m.jnt_dofadr[m.joint(n).id]) for n in _FIXED_DISTAL]
-    finger = [
-        int(m.jnt_dofadr[j])
-        for j in range(m.njnt)
-        if int(m.jnt_dofadr[j]) > max(distal)
-    ]
+    finger = [int(m.jnt_dofadr[j]) for j in range(m.njnt) if int(m.jnt_dofadr[j]) > max(distal)]
     span_ind = np.zeros(m.nu, dtype=bool)
     span_distal = np.zeros(m.nu, dtype=bool)
     postures = [body.q_center, np.array([1.5, 0.3, 0.0, 0.3]), np.array([0.3, 1.2, 0.5, 1.8])]
@@ -431,9 +429,7 @@ class MyoArmSubject(SimSubject):
         sel = _muscle_selection(self.arm)
         names = [m.actuator(i).name for i in sel]
         first = [next(iter(CHANNEL_MUSCLES[c])) for c in MUSCLES]
-        order = [names.index(n) for n in first] + [
-            i for i, n in enumerate(names) if n not in first
-        ]
+        order = [names.index(n) for n in first] + [i for i, n in enumerate(names) if n not in first]
         self._sel = np.array([sel[i] for i in order])
         self.muscle_names = tuple(names[i] for i in order)
         n = len(self.muscle_names)
