@@ -173,20 +173,25 @@ def _coupling(model: Any) -> tuple[np.ndarray, list[int]]:
     return g, dof
 
 
-def _swivel(s: np.ndarray, e: np.ndarray, h: np.ndarray) -> float:
+def _swivel(s: Sequence[float], e: Sequence[float], h: Sequence[float]) -> float:
     """Elbow swivel (rad) about the shoulder-hand line, MuJoCo frame: 0 at the lowest point of the
-    elbow circle, positive lateral (the right arm's lateral is −x_mj)."""
-    n = h - s
-    n = n / math.sqrt(float(n @ n))
-    w = e - s
-    w = w - float(w @ n) * n
-    down = np.array([0.0, 0.0, -1.0])
-    down = down - float(down @ n) * n
-    down = down / math.sqrt(float(down @ down))
-    out = np.cross(n, down)
-    if out[0] > 0.0:
-        out = -out
-    return math.atan2(float(w @ out), float(w @ down))
+    elbow circle, positive lateral (the right arm's lateral is −x_mj). Scalar arithmetic: it runs
+    five times per IK iteration."""
+    nx, ny, nz = h[0] - s[0], h[1] - s[1], h[2] - s[2]
+    inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx * inv, ny * inv, nz * inv
+    wx, wy, wz = e[0] - s[0], e[1] - s[1], e[2] - s[2]
+    k = wx * nx + wy * ny + wz * nz
+    wx, wy, wz = wx - k * nx, wy - k * ny, wz - k * nz
+    # "down" = −z made normal to n
+    dx, dy, dz = nz * nx, nz * ny, nz * nz - 1.0
+    inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+    dx, dy, dz = dx * inv, dy * inv, dz * inv
+    # "out" = n × down, turned to the lateral side (−x_mj)
+    ox, oy, oz = ny * dz - nz * dy, nz * dx - nx * dz, nx * dy - ny * dx
+    if ox > 0.0:
+        ox, oy, oz = -ox, -oy, -oz
+    return math.atan2(wx * ox + wy * oy + wz * oz, wx * dx + wy * dy + wz * dz)
 
 
 class MyoArmBody:
