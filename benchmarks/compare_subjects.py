@@ -164,6 +164,72 @@ def run_one(
     return out
 
 
+def _drive(subj: Any, seconds: float) -> tuple[float, float, float]:
+    """Open-loop drive along the paper's ellipse at 500 Hz (see + step + emg, as the rig calls
+    them): wall time per robot step amortised, per step without a muscle update, per muscle
+    update (µs)."""
+    c = subj.center_w
+    dt = 0.002
+    plain: list[float] = []
+    upd: list[float] = []
+    subj.reset(c, 0)
+    q = subj.joint_angles_rad
+    t_all = time.perf_counter()
+    for k in range(1, int(seconds / dt) + 1):
+        t = k * dt
+        ph = math.pi * t
+        uv = np.array([0.15 * math.cos(ph) - 0.15, 0.06 * math.sin(ph)])
+        hand = c + uv[0] * subj.u_w + uv[1] * subj.v_w
+        vel = math.pi * (-0.15 * math.sin(ph) * subj.u_w + 0.06 * math.cos(ph) * subj.v_w)
+        t0 = time.perf_counter()
+        subj.see(t, uv, 0.0)
+        subj.step(t, dt, hand, vel)
+        subj.emg(4)
+        el = time.perf_counter() - t0
+        q2 = subj.joint_angles_rad
+        (plain if np.array_equal(q2, q) else upd).append(el)
+        q = q2
+    total = time.perf_counter() - t_all
+    n = int(seconds / dt)
+    return 1e6 * total / n, 1e6 * float(np.median(plain)), 1e6 * float(np.median(upd))
+
+
+def speed(subjects: list[str], seconds: float = 4.0, repeats: int = 3) -> dict[str, Any]:
+    """Interleaved timing of the subjects (best of ``repeats``) and a profile of the muscle update
+    of each (cumulative time of the top calls)."""
+    import cProfile
+    import pstats
+
+    subs = {name: load_subject(name) for name in subjects}
+    best: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        for name, s in subs.items():
+            r = _drive(s, seconds)
+            b = best.get(name)
+            best[name] = list(r) if b is None else [min(x, y) for x, y in zip(b, r, strict=True)]
+    out: dict[str, Any] = {}
+    for name, s in subs.items():
+        prof = cProfile.Profile()
+        prof.enable()
+        _drive(s, seconds)
+        prof.disable()
+        st = pstats.Stats(prof)
+        rows = []
+        for (fn, line, func), (_cc, nc, tt, ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+            rows.append((tt, ct, nc, f"{Path(fn).name}:{line}({func})"))
+        rows.sort(reverse=True)
+        out[name] = {
+            "step_us_amortised": best[name][0],
+            "step_us_without_update": best[name][1],
+            "step_us_with_update": best[name][2],
+            "profile_top_self_time": [
+                {"where": w, "calls": nc, "self_s": tt, "cumulative_s": ct}
+                for tt, ct, nc, w in rows[:12]
+            ],
+        }
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", default="default,myoarm")
@@ -172,7 +238,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--revolutions", type=int, default=12)
     ap.add_argument("--settle-revolutions", type=int, default=1)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--speed", action="store_true", help="time and profile the subjects instead")
     args = ap.parse_args(argv)
+    if args.speed:
+        sp = speed([s for s in args.subjects.split(",") if s])
+        if args.json:
+            print(json.dumps(sp))
+            return 0
+        for name, r in sp.items():
+            print(
+                f"{name}: {r['step_us_amortised']:.0f} µs per robot step amortised "
+                f"(see+step+emg), {r['step_us_without_update']:.0f} µs without and "
+                f"{r['step_us_with_update']:.0f} µs with a muscle update"
+            )
+            for row in r["profile_top_self_time"]:
+                print(
+                    f"    {row['self_s']:7.3f} s self {row['cumulative_s']:7.3f} s cum  {row['calls']:6d}  {row['where']}"
+                )
+        return 0
     weights = paper_weights()
     n = int(round(180.0 / args.step_deg))
     th_deg = 90.0 - args.step_deg * np.arange(n)[::-1]

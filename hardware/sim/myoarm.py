@@ -255,6 +255,7 @@ class MyoArmBody:
                 break
         self.shoulder_w = shoulder if not self.left else self._mirror(shoulder)
         self.q_center = self._solve_ik(_R_WM.T @ (c - self._o)).copy()
+        self._q_ik_prev = self.q_center.copy()
 
     # --- the Arm interface used by SimSubject ----------------------------------------------
     def ik(self, p_w: np.ndarray) -> np.ndarray:
@@ -268,7 +269,17 @@ class MyoArmBody:
         o = self._o
         # _R_WM.T applied by hand: p_mj = (−(y − o_y), x − o_x, z − o_z).
         t = np.array([-(y - o[1]), x - o[0], z - o[2]])
-        return tuple(self._solve_ik(t).tolist())
+        # The hand moves smoothly between muscle updates: start from the linear extrapolation of
+        # the last two solutions (one Newton step instead of two, typically).
+        q_last = self._q_ik
+        self._q_ik = np.minimum(np.maximum(2.0 * q_last - self._q_ik_prev, self._qlo), self._qhi)
+        try:
+            q = self._solve_ik(t)
+        except ArmError:
+            self._q_ik = q_last
+            q = self._solve_ik(t)
+        self._q_ik_prev = q_last
+        return tuple(q.tolist())
 
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
         """Torques (4,) N·m that hold the arm still at ``q``."""
