@@ -240,3 +240,14 @@ def test_left_arm_is_the_mirror_image(subj) -> None:
     tr = subj.arm.joint_torques(subj.arm.ik(hand_r), np.zeros(4), np.zeros(4), f_r)
     tl = left.arm.joint_torques(left.arm.ik(hand_l), np.zeros(4), np.zeros(4), f_l)
     np.testing.assert_allclose(tl, tr, atol=1e-9)
+
+
+def test_myoarm_is_a_builtin_subject_and_the_model_field_is_checked() -> None:
+    from hardware.sim.profiles import ProfileError, load_profile, profile_from_mapping
+    from hardware.sim.subject import list_subjects
+
+    assert {"myoarm", "myoarm_left"} <= set(list_subjects())
+    assert load_profile("myoarm").model == "myoarm"
+    assert load_profile("default").model == "builtin"
+    with pytest.raises(ProfileError, match="model must be one of"):
+        profile_from_mapping({"model": "opensim"})
