@@ -251,3 +251,26 @@ def test_myoarm_is_a_builtin_subject_and_the_model_field_is_checked() -> None:
     assert load_profile("default").model == "builtin"
     with pytest.raises(ProfileError, match="model must be one of"):
         profile_from_mapping({"model": "opensim"})
+
+
+def test_a_trial_through_the_tick_on_the_myoarm_rig() -> None:
+    """What `myoseek simulate --subject myoarm` runs: the sim rig, the tick, the EMG chain."""
+    from backend.rt.runner import HeadlessSession
+
+    sess = HeadlessSession(subject="myoarm", seed=0, fatigue=False, settle_s=1.0)
+    try:
+        run = sess.run_trial(
+            {
+                "weights": [1, 5, 3, 5],
+                "max_duration_s": 6.0,
+                "stop_on_convergence": False,
+                "mode": "fixed",
+            },
+            record=False,
+        )
+    finally:
+        sess.close()
+    res = run.result
+    assert 0.015 <= res["rms_tracking_error_m"] <= 0.05
+    # J through the real EMG chain: the envelope of ~0.8 mV·W activations, rectified-mean scale.
+    assert 2e-4 < res["mean_J"] < 2e-3
