@@ -349,6 +349,11 @@ class MyoArmBody:
         xp = self.data.xpos
         return _swivel(xp[self._b_gh], xp[self._b_el], xp[self._b_gr])
 
+    def restart(self) -> None:
+        """Forget the IK warm start (back to the centre posture): a new trial repeats exactly."""
+        self._q_ik = self.q_center.copy()
+        self._q_ik_prev = self.q_center.copy()
+
     # --- internals ---------------------------------------------------------------------------
     def _mirror(self, p: np.ndarray) -> np.ndarray:
         return np.array([p[0], 2.0 * self._mirror_y - p[1], p[2]])
@@ -468,6 +473,12 @@ class MyoArmSubject(SimSubject):
             fa.relax_gain_per_s,
         )
         self.last_residual_nm = np.zeros(4)
+
+    def reset(self, hand_w: np.ndarray, seed: int, *, clear_fatigue: bool = False) -> None:
+        """:meth:`SimSubject.reset`, with the body's IK warm start forgotten too, so that a trial
+        after ``reset`` with the same seed repeats the first one exactly."""
+        self.arm.restart()
+        super().reset(hand_w, seed, clear_fatigue=clear_fatigue)
 
     def _solve(
         self,

@@ -274,3 +274,20 @@ def test_a_trial_through_the_tick_on_the_myoarm_rig() -> None:
     assert 0.015 <= res["rms_tracking_error_m"] <= 0.05
     # J through the real EMG chain: the envelope of ~0.8 mV·W activations, rectified-mean scale.
     assert 2e-4 < res["mean_J"] < 2e-3
+
+
+def test_a_trial_after_reset_repeats_exactly(subj) -> None:
+    runs = []
+    for _ in range(2):
+        subj.reset(subj.center_w, 5, clear_fatigue=True)
+        acts = []
+        for k in range(1, 301):
+            t = k * 0.002
+            ph = math.pi * t
+            uv = np.array([0.1 * math.cos(ph) - 0.1, 0.04 * math.sin(ph)])
+            subj.see(t, uv, 0.0)
+            hand = subj.center_w + uv[0] * subj.u_w + uv[1] * subj.v_w
+            subj.step(t, 0.002, hand, np.zeros(3))
+            acts.append(subj.muscle_activations)
+        runs.append(np.array(acts))
+    assert np.array_equal(runs[0], runs[1])
