@@ -11,7 +11,8 @@ Presets: ``paper`` is the paper's task (0.15 × 0.06 m, 2 s, no robot resistance
 preset names are listed and every other preset is run through ``backend.rt.runner.landscape``
 if that function takes a ``preset`` argument (J only, through the real tick and EMG chain).
 
-    nice python benchmarks/compare_subjects.py [--subjects default,myoarm] [--step-deg 15]
+    nice python benchmarks/compare_subjects.py [--subjects default,myoarm,myoarm:nopassive]
+        [--step-deg 15]
         [--revolutions 12] [--presets paper,...] [--json]
 """
 
@@ -116,7 +117,13 @@ def run_one(
 ) -> dict[str, Any] | None:
     t0 = time.perf_counter()
     if preset == "paper":
-        s = load_subject(subject)
+        # "NAME:nopassive": a MyoArm subject without its passive muscle forces (a diagnostic).
+        base, _, variant = subject.partition(":")
+        s = load_subject(base)
+        if variant == "nopassive":
+            s.passive_forces = False  # type: ignore[attr-defined]
+        elif variant:
+            raise SystemExit(f"unknown subject variant {variant!r} (known: nopassive)")
         r = measure_landscape(
             s, np.array(weights), np.radians(th_deg), revolutions=revs, settle_revolutions=settle
         )

@@ -433,6 +433,10 @@ class MyoArmSubject(SimSubject):
 
     effort_synergists = _EFFORT_SYNERGISTS
     effort_compartments = _EFFORT_COMPARTMENTS
+    #: Include MyoArm's passive muscle forces in the torque balance (the model as shipped). False
+    #: is a diagnostic (docs/myoarm.md: MyoArm's DELT2 is stretched past its length range with the
+    #: arm at the side and pulls 565 N passively), not a subject.
+    passive_forces: bool = True
 
     def _build_body(self, profile: SubjectProfile) -> None:
         an = profile.anthropometrics
@@ -496,7 +500,10 @@ class MyoArmSubject(SimSubject):
         rc = self._fatigue.residual_capacity if residual_capacity is None else residual_capacity
         cap = active * (self._strength * rc)
         rt = r.T
-        res = self._opt.solve(rt * cap, np.asarray(tau, dtype=float) - rt.dot(passive))
+        rhs = np.asarray(tau, dtype=float)
+        if self.passive_forces:
+            rhs = rhs - rt.dot(passive)
+        res = self._opt.solve(rt * cap, rhs)
         self.last_residual_nm = res.residual_nm
         if not res.feasible:
             self.infeasible_count += 1

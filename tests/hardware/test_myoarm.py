@@ -291,3 +291,22 @@ def test_a_trial_after_reset_repeats_exactly(subj) -> None:
             acts.append(subj.muscle_activations)
         runs.append(np.array(acts))
     assert np.array_equal(runs[0], runs[1])
+
+
+def test_the_documented_passive_delt2_of_the_shipped_model(subj) -> None:
+    """docs/myoarm.md rests on this fact of MyoArm as shipped: with the arm hanging, DELT2 is past
+    the top of its length range and pulls passively with > 50 % of F0 (565 N of 909 N); at 90°
+    abduction it is slack. If a myo-sim release changes it, the comparison must be redone."""
+    m = subj.arm.model
+    i = m.actuator("DELT2").id
+    k = subj.muscle_names.index("DELT2")
+    f0 = float(m.actuator_gainprm[i, 2])
+    out = {}
+    for label, q in (("side", [0.0, D(1), 0.0, 0.0]), ("abd90", [0.0, D(90), 0.0, 0.0])):
+        subj.arm.joint_torques(q, np.zeros(4), np.zeros(4), np.zeros(3))
+        _, _, passive = subj.arm.muscle_state(subj._sel, False)
+        out[label] = -float(passive[k])
+        if label == "side":
+            assert subj.arm.data.actuator_length[i] > m.actuator_lengthrange[i, 1]
+    assert out["side"] > 0.5 * f0
+    assert out["abd90"] < 0.02 * f0
