@@ -207,23 +207,24 @@ def test_activations_and_emg_rise_with_effort(subj) -> None:
     ch = [subj._mix @ x for x in a]
     assert ch[0][1] < ch[1][1] < ch[2][1]  # anterior deltoid (DELT1)
     # Isometric efforts: every channel's EMG grows with the level asked for.
-    rms = {}
-    for level in (0.2, 0.5, 1.0):
-        subj.reset(subj.center_w, 2)
-        t = 0.0
-        for ch_name in ("biceps_brachii",):
+    from backend.control.constants import MUSCLES
+
+    for c, ch_name in enumerate(MUSCLES):
+        rms = []
+        for level in (0.2, 0.6, 1.0):
+            subj.reset(subj.center_w, 2)
             subj.set_effort_override(ch_name, level)
-        x = []
-        for k in range(1, 401):
-            t = k * 0.002
-            subj.see(t, np.zeros(2), 0.0)
-            subj.step(t, 0.002, subj.center_w, np.zeros(3))
-            e = subj.emg(4)
-            if k > 200:
-                x.append(e)
-        rms[level] = np.sqrt(np.mean(np.concatenate(x) ** 2, axis=0))
-    assert rms[0.2][2] < rms[0.5][2] < rms[1.0][2]
-    assert rms[1.0][2] == pytest.approx(1e-3, rel=0.15)  # the electrode gain at full activation
+            x = []
+            for k in range(1, 301):
+                t = k * 0.002
+                subj.see(t, np.zeros(2), 0.0)
+                subj.step(t, 0.002, subj.center_w, np.zeros(3))
+                e = subj.emg(4)
+                if k > 150:
+                    x.append(e[:, c])
+            rms.append(float(np.sqrt(np.mean(np.concatenate(x) ** 2))))
+        assert rms[0] < rms[1] < rms[2], (ch_name, rms)
+        assert rms[2] == pytest.approx(1e-3, rel=0.15)  # the electrode gain at full activation
     subj.set_effort_override(None)
 
 
