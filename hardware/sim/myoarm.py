@@ -238,7 +238,7 @@ class MyoArmBody:
         )
         shoulder = Arm.place_shoulder(
             c,
-            SimpleNamespace(full_reach_m=self.full_reach_m),
+            SimpleNamespace(full_reach_m=self.full_reach_m),  # type: ignore[arg-type]  # only field read
             reach_fraction,
             shoulder_above_hand_m,
             shoulder_lateral_m,
@@ -442,7 +442,7 @@ class MyoArmSubject(SimSubject):
         an = profile.anthropometrics
         self.left_handed = an.handedness == "left"
         pl = profile.placement
-        self.arm = MyoArmBody(
+        body = MyoArmBody(
             self.center_w,
             pl.reach_fraction,
             pl.shoulder_above_hand_m,
@@ -450,8 +450,11 @@ class MyoArmSubject(SimSubject):
             left=self.left_handed,
             swivel_rad=math.radians(pl.elbow_swivel_deg),
         )
-        m = self.arm.model
-        sel = _muscle_selection(self.arm)
+        self.body = body
+        # SimSubject calls the built-in Arm's four methods on self.arm; MyoArmBody has them.
+        self.arm = body  # type: ignore[assignment]
+        m = body.model
+        sel = _muscle_selection(body)
         names = [m.actuator(i).name for i in sel]
         first = [next(iter(CHANNEL_MUSCLES[c])) for c in MUSCLES]
         order = [names.index(n) for n in first] + [i for i, n in enumerate(names) if n not in first]
@@ -481,7 +484,7 @@ class MyoArmSubject(SimSubject):
     def reset(self, hand_w: np.ndarray, seed: int, *, clear_fatigue: bool = False) -> None:
         """:meth:`SimSubject.reset`, with the body's IK warm start forgotten too, so that a trial
         after ``reset`` with the same seed repeats the first one exactly."""
-        self.arm.restart()
+        self.body.restart()
         super().reset(hand_w, seed, clear_fatigue=clear_fatigue)
 
     def _solve(
@@ -491,11 +494,16 @@ class MyoArmSubject(SimSubject):
         dq: Sequence[float] | None = None,
         residual_capacity: np.ndarray | None = None,
     ) -> np.ndarray:
-        body = self.arm
+        body = self.body
         if getattr(body, "state_q", None) != tuple(float(v) for v in q):
             # The model data is not at q (a direct call): put it there, at rest.
             z = np.zeros(4)
-            body.joint_torques(q, z if dq is None else dq, z, np.zeros(3))
+            body.joint_torques(
+                np.asarray(q, dtype=float),
+                z if dq is None else np.asarray(dq, dtype=float),
+                z,
+                np.zeros(3),
+            )
         r, active, passive = body.muscle_state(self._sel, dq is not None and self._use_fv)
         rc = self._fatigue.residual_capacity if residual_capacity is None else residual_capacity
         cap = active * (self._strength * rc)
@@ -512,6 +520,6 @@ class MyoArmSubject(SimSubject):
     def moment_arms(self, q: Sequence[float]) -> dict[str, np.ndarray]:
         """Moment arms (4,) m of each selected muscle on the independent coordinates at ``q``, with
         the anatomical sign (positive = the muscle's tension drives the coordinate positive)."""
-        self.arm.joint_torques(q, np.zeros(4), np.zeros(4), np.zeros(3))
-        r, _, _ = self.arm.muscle_state(self._sel, False)
+        self.body.joint_torques(np.asarray(q, dtype=float), np.zeros(4), np.zeros(4), np.zeros(3))
+        r, _, _ = self.body.muscle_state(self._sel, False)
         return {n: -r[i] for i, n in enumerate(self.muscle_names)}
