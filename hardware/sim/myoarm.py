@@ -128,9 +128,26 @@ def myoarm_model() -> Any:
             "the MyoArm subject needs MuJoCo and myo-sim: pip install 'myoseek[myoarm]' "
             f"(the 'myoarm' extra); import failed: {exc}"
         ) from exc
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # myo-sim's "empty prefix" notice on attach
-        model = build_spec("myoarm_r").compile()
+    # myo-sim attaches specs with an empty prefix, and MuJoCo warns about that on every build:
+    # to stderr and into MUJOCO_LOG.TXT in the working directory. Swallow that one notice (and
+    # only while building); any other MuJoCo warning still reaches the previous handler.
+    previous = mujoco.get_mju_user_warning()
+
+    def _warning(msg: str) -> None:
+        if "empty prefix" in msg:
+            return
+        if previous is not None:
+            previous(msg)
+        else:
+            warnings.warn(f"MuJoCo: {msg}", RuntimeWarning, stacklevel=2)
+
+    mujoco.set_mju_user_warning(_warning)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the same notice, raised again as a Python warning
+            model = build_spec("myoarm_r").compile()
+    finally:
+        mujoco.set_mju_user_warning(previous)
     # MoBL's massless "phantom" bodies (the girdle's intermediate frames) carry a placeholder
     # inertia of 1 kg·m² in MyoArm (a converter's stand-in for zero); through the coupling that
     # would add ~1.3 kg·m² to elv_angle and shoulder_elv, ten times the whole arm's. Zero them

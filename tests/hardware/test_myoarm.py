@@ -311,3 +311,11 @@ def test_the_documented_passive_delt2_of_the_shipped_model(subj) -> None:
             assert subj.arm.data.actuator_length[i] > m.actuator_lengthrange[i, 1]
     assert out["side"] > 0.5 * f0
     assert out["abd90"] < 0.02 * f0
+
+
+def test_building_the_model_leaves_no_mujoco_log(tmp_path, monkeypatch, capfd) -> None:
+    monkeypatch.chdir(tmp_path)
+    model = myoarm_model.__wrapped__()
+    assert model.nu == 63
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert "empty prefix" not in capfd.readouterr().err
