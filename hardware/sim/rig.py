@@ -13,7 +13,14 @@
 * ``emg`` (:class:`SimEmg`) releases the buffered samples whose stamps are ``<=`` the clock's
   ``now()``: a tick at 2 kHz on a virtual clock gets one sample per call, a robot-rate tick four.
 * ``display`` (:class:`SimDisplay`) forwards what the screen shows to the subject's eyes
-  (``subject.see``).
+  (``subject.see``), stamped with the **rig's simulated time** (:attr:`SimRobot.view_time_s`:
+  the time of the robot state the shown cursor was computed from), not with the caller's time.
+  The subject steps on simulated time too, so what it sees and what it does share one time base
+  however the loop is paced and whatever clock the caller counts in. (Issue 17: the tick stamps
+  the display with its loop time, 0 at its first pass, while simulated time starts at the
+  clock's ``now()`` when the rig is made; under a wall clock that offset is the rig's build time,
+  0.1-0.7 s, and within ~0.12-0.18 s of it the subject's 80 ms prediction window straddled the
+  newest view it had: tracking 10-28 cm RMS, the arm thrown out of the workspace.)
 
 Lifecycle (see :mod:`hardware.interfaces`): ``write()`` applies the torques only while ACTIVE
 (returns OK). While INACTIVE it returns ERROR (refused) but the period still passes with
@@ -266,16 +273,22 @@ class SimEmg(EmgSource):
 
 
 class SimDisplay(Display):
-    """Forwards what the subject is shown to the simulated subject's eyes."""
+    """Forwards what the subject is shown to the simulated subject's eyes.
 
-    def __init__(self, subject: Any) -> None:
+    With ``robot`` (as :func:`make_sim_rig` builds it) the subject sees each frame at the robot's
+    :attr:`SimRobot.view_time_s` (simulated time), whatever ``t_s`` the caller passes; without, at
+    ``t_s``."""
+
+    def __init__(self, subject: Any, robot: SimRobot | None = None) -> None:
         self.subject = subject
-        #: The last ``(t_s, p_des_m (2,), theta_rad)`` shown, or None.
+        self.robot = robot
+        #: The last ``(t_s, p_des_m (2,), theta_rad)`` shown (the caller's t_s), or None.
         self.last: tuple[float, np.ndarray, float] | None = None
 
     def show(self, t_s: float, p_des_m: np.ndarray, theta_rad: float) -> None:
         self.last = (t_s, p_des_m, theta_rad)
-        self.subject.see(t_s, p_des_m, theta_rad)
+        robot = self.robot
+        self.subject.see(t_s if robot is None else robot.view_time_s, p_des_m, theta_rad)
 
 
 class SimRobot(Robot):
@@ -332,12 +345,20 @@ class SimRobot(Robot):
         self._k = 0
         self._emg_count = 0
         self._last_read = RobotState(q_rad=q.copy(), dq_rad_s=np.zeros(4), t_s=self._t)
+        self._t_view = self._t
         self.subject.reset(self.model.fk(q), self.seed)
 
     @property
     def sim_time_s(self) -> float:
         """Simulated time (s) of the current state."""
         return self._t
+
+    @property
+    def view_time_s(self) -> float:
+        """Simulated time (s) of the state a controller last acted on: the last ``read()``, or the
+        start of the last period run if that came later. A frame shown now was computed from that
+        state; :class:`SimDisplay` stamps what the subject sees with it."""
+        return self._t_view
 
     @property
     def sim_state(self) -> WamSimState:
@@ -395,6 +416,7 @@ class SimRobot(Robot):
             return IoStatus.ERROR, self._last_read
         self._check_injected_fault()
         w = self._wam
+        self._t_view = self._t
         if self.state is DeviceState.FAULT:
             return IoStatus.FAULT, RobotState(w.q.copy(), w.dq.copy(), self._t)
         rre = self.faults.robot_read_error_s
@@ -436,6 +458,7 @@ class SimRobot(Robot):
     def _run_period(self, tau: np.ndarray) -> None:
         model, w = self.model, self._wam
         t, T = self._t, self.period_s
+        self._t_view = t
         hand_w, jac = model.fk_jacobian(w.q)
         force = np.asarray(self.subject.step(t, T, hand_w, jac.dot(w.dq)), dtype=float)
         if force.shape != (3,) or not all(map(math.isfinite, force.tolist())):
@@ -548,7 +571,7 @@ def make_sim_rig(
     robot = SimRobot(
         model, sim, subject_model, emg, clock, robot_rate_hz, faults, self_paced, q0_rad, seed
     )
-    display = SimDisplay(subject_model)
+    display = SimDisplay(subject_model, robot)
     name = f"sim:subject={subject},seed={seed}"
     info: dict[str, object] = {
         "wam_model": model,
