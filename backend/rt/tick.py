@@ -819,6 +819,41 @@ class Tick:
             return f"end-effector still {self.depth_m:+.2f} m off the display plane"
         return None
 
+    def _recovery(self) -> dict[str, Any] | None:
+        """What the person must do to get out of the safe state: ``{"message": str, "distance_m":
+        float | None}`` (distance still to cover before a reset is accepted), None when nothing is
+        latched. Computed from the latest robot read, so it is live; the same causes, in the same
+        order, as :meth:`_causes_present` refuses a reset for."""
+        if not self.safety.latched:
+            return None
+        limits = self.settings.safety
+        sim = " (the simulated subject is bringing it back)" if self.rig.simulated else ""
+        robot = self.rig.robot
+        if robot.state is DeviceState.FAULT:
+            return {"message": f"the robot reports a fault ({robot.fault_reason() or 'unknown'}): "
+                    "release the pendant stop or power-cycle the arm, then reset", "distance_m": None}
+        if self.rig.emg.state is DeviceState.FAULT:
+            return {"message": f"the EMG source reports a fault ({self.rig.emg.fault_reason() or 'unknown'}): "
+                    "reconnect the sensors, then reset", "distance_m": None}
+        dq_lim = np.asarray(limits.dq_fault_rad_s)
+        if np.any(np.abs(self.dq) > dq_lim):
+            return {"message": "the arm is still moving fast: let it come to rest, then reset",
+                    "distance_m": None}
+        r = math.hypot(self.p_uv[0], self.p_uv[1])
+        if r > limits.workspace_radius_m:
+            to_go = r - limits.workspace_radius_m
+            return {"message": f"guide the handle back towards the centre of the ellipse, {to_go:.2f} m "
+                    f"to go ({r:.2f} m from centre, reset allowed within {limits.workspace_radius_m:.2f} m)"
+                    + sim, "distance_m": to_go}
+        depth = abs(self.depth_m)
+        if depth > limits.workspace_depth_m:
+            to_go = depth - limits.workspace_depth_m
+            return {"message": f"guide the arm back to the plane, {to_go:.2f} m to go ({self.depth_m:+.2f} m "
+                    f"off the plane, reset allowed within {limits.workspace_depth_m:.2f} m)" + sim,
+                    "distance_m": to_go}
+        return {"message": f"safe state ({self.safety.reason}): check the subject and the arm, then "
+                "reset", "distance_m": None}
+
     @property
     def status(self) -> dict[str, Any]:
         tr = self.trial
@@ -829,6 +864,7 @@ class Tick:
             "estop_reason": self.safety.reason,
             "engaging": self.controller.engaging,
             "fault": self.fault,
+            "recovery": self._recovery(),
             "flags": int(self.safety.latched_flags | self.flags),
             "trial": None
             if tr is None

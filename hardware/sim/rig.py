@@ -348,6 +348,15 @@ class SimRobot(Robot):
         self._t_view = self._t
         self.subject.reset(self.model.fk(q), self.seed)
 
+    def displace(self, q_rad: np.ndarray, dq_rad_s: np.ndarray | None = None) -> None:
+        """Move the simulated arm to ``q_rad`` (velocity ``dq_rad_s``, default 0) without touching
+        time or the subject, as a person or a collision would: fault drills and tests."""
+        q = np.array(q_rad, dtype=float)
+        dq = np.zeros(4) if dq_rad_s is None else np.array(dq_rad_s, dtype=float)
+        if q.shape != (4,) or dq.shape != (4,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            raise SimRigError(f"q_rad and dq_rad_s must be 4 finite values each, got {q_rad!r}, {dq_rad_s!r}")
+        self._wam = WamSimState(q=q, dq=dq)
+
     @property
     def sim_time_s(self) -> float:
         """Simulated time (s) of the current state."""

@@ -25,8 +25,17 @@ damping ``B`` in the published range (Mussa-Ivaldi et al. 1985 *J. Neurosci.* 5:
 N/m; Tsuji et al. 1995 *Biol. Cybern.* 72:475: 5-25 N·s/m), and signal-dependent motor noise
 ``n`` (SD = floor + ``noise_fraction``·|F|, low-pass ``noise_bandwidth_hz``; Jones, Hamilton &
 Wolpert 2002 *J. Neurophysiol.* 88:1533). ``x``, ``v`` are the hand's actual position and velocity
-(the impedance acts without delay). The force has no component normal to the display plane:
-the robot's held joints carry that direction.
+(the impedance acts without delay). Normal to the display plane the hand exerts nothing while it
+is within ``DEPTH_COMFORT_M`` (8 cm) of the plane: the robot's held joints carry that direction
+and the subject, who sees only the plane, does not steer it. Beyond that (the robot gone limp
+after a fault, gravity support only, and the arm sagging or folding towards the robot) he brings
+the handle back towards the band, ``F_n = c·(v* − v_n)``, ``v* = −sign(d)·min(0.15 m/s,
+(|d| − 0.08 m)/0.7 s)``, ``c = 60 N·s/m``: a person
+holding a handle that drifts 10-50 cm towards the robot notices and returns it (issue 17: without
+this the simulated arm sat 0.48 m off the plane and every reset was refused). He does it at a
+guided pace (normal speed ≤ 0.15 m/s, see ``_DEPTH_RETURN_*``), not with his tracking stiffness,
+which would throw the limp arm's light outer links (7.5 rad/s at J4 from 0.36 m off). In a trial
+the hand stays within ~2 cm of the plane, so this term is zero there.
 
 Musculoskeletal side (what the muscles do)
 ------------------------------------------
@@ -87,6 +96,7 @@ from hardware.sim.muscles import (
 from hardware.sim.profiles import SubjectProfile, list_profiles, load_profile
 
 __all__ = [
+    "DEPTH_COMFORT_M",
     "DEFAULT_CENTER_W",
     "SimSubject",
     "SubjectError",
@@ -109,6 +119,15 @@ _HISTORY_CAP = 4096
 _MAX_TARGET_OFFSET_M = 0.35
 _MAX_TARGET_ACC_M_S2 = 15.0
 _MAX_TARGET_VEL_M_S = 2.0
+#: Distance (m) from the display plane within which the hand exerts no normal force (see above).
+DEPTH_COMFORT_M = 0.08
+# Beyond it he guides the handle back at a deliberate pace: at most 0.15 m/s (slow, guided arm
+# movements run at 0.1-0.3 m/s), slowing over the last ~0.1 m (time constant 0.7 s), servoing the
+# hand's normal velocity with a 60 N·s/m gain (a few N at these speeds, enough to drag the limp,
+# gravity-compensated arm against its ~1 N of friction without throwing its light outer links).
+_DEPTH_RETURN_SPEED_M_S = 0.15
+_DEPTH_RETURN_TAU_S = 0.7
+_DEPTH_RETURN_GAIN_NS_M = 60.0
 #: Excitation of a synergist during an isometric maximal effort, as a fraction of the effort level:
 #: a modest, representative co-activation (cross-talk and synergist activity between neighbouring
 #: upper-limb muscles stay within 10-15 % of a muscle's own signal with standard electrode
@@ -215,6 +234,7 @@ class SimSubject:
         self.v_w = ev / np.linalg.norm(ev)
         self._cu = [float(x) for x in self.u_w]
         self._cv = [float(x) for x in self.v_w]
+        self._cn = [float(x) for x in np.cross(self.u_w, self.v_w)]
         self._c = [float(x) for x in self.center_w]
 
         an = profile.anthropometrics
@@ -431,6 +451,16 @@ class SimSubject:
         fv += (self._noise_floor + self._noise_frac * abs(fv)) * nv
         self._fu, self._fv = fu, fv
         f = np.array([fu * eu[0] + fv * ev[0], fu * eu[1] + fv * ev[1], fu * eu[2] + fv * ev[2]])
+        en = self._cn
+        pn = px * en[0] + py * en[1] + pz * en[2]
+        if pn > DEPTH_COMFORT_M or pn < -DEPTH_COMFORT_M:
+            # The handle drifted off the plane (the robot is limp): bring it back (module doc).
+            vn = vx * en[0] + vy * en[1] + vz * en[2]
+            excess = pn - math.copysign(DEPTH_COMFORT_M, pn)
+            v_ret = -excess / _DEPTH_RETURN_TAU_S
+            if v_ret > _DEPTH_RETURN_SPEED_M_S or v_ret < -_DEPTH_RETURN_SPEED_M_S:
+                v_ret = math.copysign(_DEPTH_RETURN_SPEED_M_S, v_ret)
+            f += (_DEPTH_RETURN_GAIN_NS_M * (v_ret - vn)) * np.array(en)
         self._force_w = f
         if self._stepped and dt > 0.0:
             pvx, pvy, pvz = self._hand_prev_v
