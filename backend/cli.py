@@ -243,10 +243,36 @@ def cmd_protocol(args: argparse.Namespace) -> int:
     return status
 
 
+def cmd_subjects_sample(args: argparse.Namespace) -> int:
+    """``myoseek subjects sample --n N --seed S [--out DIR]``: a virtual cohort as YAML."""
+    import yaml
+
+    from hardware.sim.population import PopulationError, sample_profiles, write_profiles
+
+    if args.n is None:
+        _fail("subjects sample --n: required, an integer in [1, 100000]")
+    if not (1 <= args.n <= 100_000):
+        _fail(f"subjects sample --n: must be an integer in [1, 100000], got {args.n}")
+    if not (0 <= args.seed < 2**63):
+        _fail(f"subjects sample --seed: must be an integer in [0, 2**63), got {args.seed}")
+    try:
+        profiles = sample_profiles(args.n, args.seed)
+        if args.out:
+            paths = write_profiles(profiles, args.out, args.seed)
+            print(f"{len(paths)} subject profiles (seed {args.seed}) -> {args.out}")
+        else:
+            print(yaml.safe_dump_all(profiles, sort_keys=False), end="")
+    except PopulationError as exc:
+        _fail(f"subjects sample: {exc}")
+    return 0
+
+
 def cmd_subjects(args: argparse.Namespace) -> int:
     from hardware.sim.profiles import list_profiles as list_subjects
     from hardware.sim.profiles import load_profile
 
+    if getattr(args, "action", None) == "sample":
+        return cmd_subjects_sample(args)
     names = list_subjects()
     if args.json:
         print(json.dumps(names))
@@ -335,8 +361,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", action="store_true")
 
-    s = sub.add_parser("subjects", help="list the built-in simulated subjects")
+    s = sub.add_parser("subjects", help="list the built-in simulated subjects, or sample a cohort")
+    s.add_argument("action", nargs="?", choices=["list", "sample"], default="list",
+                   help="list (default) or sample a virtual cohort (docs/cohort.md)")
     s.add_argument("--json", action="store_true")
+    s.add_argument("--n", type=int, default=None, help="sample: number of subjects (1..100000)")
+    s.add_argument("--seed", type=int, default=0, help="sample: seed (the same seed, the same cohort)")
+    s.add_argument("--out", default=None, help="sample: folder for the YAML files (default: stdout)")
 
     s = sub.add_parser("serve", help="run the control server and console")
     s.add_argument("--rig", default="sim", help="sim | wam-sim | wam:... | RIG.yaml")
