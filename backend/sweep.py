@@ -3,6 +3,12 @@
 Runs the Cartesian grid subjects × seeds × θ0 × ESC parameters × weights on the simulated rig in
 parallel worker processes, writes one row per trial as it finishes (so a sweep interrupted with
 Ctrl-C keeps every finished row), then prints a summary per parameter setting and draws a plot.
+
+``--population N --population-seed S`` replaces ``--subjects`` by N subjects sampled from the
+virtual cohort (:mod:`hardware.sim.population`, docs/cohort.md), written as YAML beside the
+results (``<out stem>-subjects/``); every grid point runs on each of them, every row carries the
+subject's key parameters (:data:`POPULATION_COLUMNS`) and the summary adds success by subgroup
+(sex × age band, height and strength terciles).
 """
 
 from __future__ import annotations
@@ -26,6 +32,11 @@ RESULT_COLUMNS = (
     "subject", "seed", "theta0_deg", "weights", "esc_a", "esc_omega", "esc_omega_l", "esc_omega_h",
     "esc_k", "esc_phase", "status", "converged", "solution_deg", "convergence_time_s",
     "final_theta_deg", "rms_tracking_error_cm", "mean_J", "duration_s", "wall_s", "error",
+)
+#: Extra columns of a population sweep (``--population N``): the subject's key parameters.
+POPULATION_COLUMNS = (
+    "sex", "age_y", "age_band", "height_cm", "mass_kg", "bmi", "strength_scale", "handedness",
+    "shoulder_above_hand_m", "stiffness_n_m", "delay_s",
 )
 
 
@@ -92,6 +103,9 @@ def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
     from hardware.sim.profiles import list_profiles as list_subjects
 
     subjects = [s.strip() for s in args.subjects.split(",") if s.strip()]
+    population: dict[str, dict[str, Any]] = {}
+    if getattr(args, "population", None) is not None:
+        subjects, population = _population_subjects(args)
     for s in subjects:
         if Path(s).suffix in (".yaml", ".yml"):
             try:
@@ -125,9 +139,43 @@ def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
                                    "max_duration_s": args.max_duration_s})
         except TrialConfigError as exc:
             _fail(f"--esc-*: the combination {esc} is invalid: {exc}")
-        grid.append({"subject": subj, "seed": seed, "theta0_deg": th, "weights": w, "esc": esc,
-                     "max_duration_s": args.max_duration_s})
+        job = {"subject": subj, "seed": seed, "theta0_deg": th, "weights": w, "esc": esc,
+               "max_duration_s": args.max_duration_s}
+        if population:
+            job["subject_params"] = population[subj]
+        grid.append(job)
     return grid
+
+
+def _population_subjects(args: argparse.Namespace) -> tuple[list[str], dict[str, dict[str, Any]]]:
+    """``--population N --population-seed S``: sample the cohort, write it next to ``--out``
+    (``<out stem>-subjects/``), and return the YAML paths and each one's key parameters."""
+    from hardware.sim.population import (
+        PopulationError,
+        age_band,
+        key_parameters,
+        sample_profiles,
+        write_profiles,
+    )
+
+    n, seed = args.population, args.population_seed
+    if not (1 <= n <= 10_000):
+        _fail(f"--population: must be an integer in [1, 10000], got {n}")
+    if not (0 <= seed < 2**63):
+        _fail(f"--population-seed: must be an integer in [0, 2**63), got {seed}")
+    out = Path(args.out)
+    folder = out.with_name(f"{out.stem}-subjects")
+    try:
+        profiles = sample_profiles(n, seed)
+        paths = write_profiles(profiles, folder, seed)
+    except PopulationError as exc:
+        _fail(f"--population: {exc}")
+    params = {}
+    for p, data in zip(paths, profiles, strict=True):
+        kp = key_parameters(data)
+        kp["age_band"] = age_band(kp["age_y"])
+        params[str(p)] = kp
+    return [str(p) for p in paths], params
 
 
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
@@ -142,6 +190,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
                    converged=False, error=f"{type(exc).__name__}: {exc}")
         for k in ESC_KEYS:
             row[f"esc_{k}"] = job["esc"][k]
+        row.update(job.get("subject_params", {}))
         return row
 
 
@@ -169,6 +218,7 @@ def _run_one(job: dict[str, Any]) -> dict[str, Any]:
         row[k] = s[k]
     row["wall_s"] = round(run.wall_s, 3)
     row["error"] = None
+    row.update(job.get("subject_params", {}))
     return row
 
 
@@ -213,6 +263,44 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def summarize_subgroups(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Population sweeps: success by subgroup (sex × age band, and height and strength terciles
+    of the cohort); "success" = the trial ran to its end without a safety abort and converged."""
+    pop = [r for r in rows if r.get("sex") is not None]
+    if not pop:
+        return []
+
+    def tercile_labels(key: str) -> dict[int, str]:
+        vals = sorted(float(r[key]) for r in pop)
+        lo, hi = vals[len(vals) // 3], vals[(2 * len(vals)) // 3]
+        return {id(r): ("low" if float(r[key]) < lo else "high" if float(r[key]) >= hi else "mid")
+                for r in pop}
+
+    h_t = tercile_labels("height_cm")
+    s_t = tercile_labels("strength_scale")
+    groupings: dict[str, Any] = {
+        "sex × age": lambda r: f"{r['sex']} {r['age_band']}",
+        "height tercile": lambda r: h_t[id(r)],
+        "strength tercile": lambda r: s_t[id(r)],
+    }
+    out = []
+    for gname, keyf in groupings.items():
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for r in pop:
+            groups.setdefault(keyf(r), []).append(r)
+        for label, rs in sorted(groups.items()):
+            track = [r["rms_tracking_error_cm"] for r in rs if r["rms_tracking_error_cm"] is not None]
+            out.append({
+                "grouping": gname, "group": label, "trials": len(rs),
+                "subjects": len({r["subject"] for r in rs}),
+                "aborted": sum(1 for r in rs if r["status"] == "aborted"),
+                "errors": sum(1 for r in rs if r["status"] == "error"),
+                "convergence_rate": sum(1 for r in rs if r["converged"]) / len(rs),
+                "median_rms_tracking_error_cm": statistics.median(track) if track else None,
+            })
+    return out
+
+
 def plot_sweep(rows: Sequence[dict[str, Any]], path: Path) -> None:
     """Convergence scatter: solution vs convergence time, coloured by ESC gain (like the paper's
     last figure), plus solution vs θ0."""
@@ -253,15 +341,16 @@ def plot_sweep(rows: Sequence[dict[str, Any]], path: Path) -> None:
 class _RowWriter:
     """Writes finished rows immediately (CSV) or keeps them for a Parquet file at the end."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, population: bool = False) -> None:
         self.path = path
+        self.columns = RESULT_COLUMNS + (POPULATION_COLUMNS if population else ())
         self.rows: list[dict[str, Any]] = []
         self._fh = None
         self._csv: Any = None
         if path.suffix == ".csv":
             path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = path.open("w", newline="")
-            self._csv = csv.DictWriter(self._fh, fieldnames=RESULT_COLUMNS)
+            self._csv = csv.DictWriter(self._fh, fieldnames=self.columns)
             self._csv.writeheader()
             self._fh.flush()
 
@@ -278,7 +367,7 @@ class _RowWriter:
             import pyarrow as pa  # checked at start
             import pyarrow.parquet as pq
 
-            cols = {c: [r.get(c) for r in self.rows] for c in RESULT_COLUMNS}
+            cols = {c: [r.get(c) for r in self.rows] for c in self.columns}
             pq.write_table(pa.table(cols), self.path)
 
 
@@ -291,6 +380,11 @@ def build_parser() -> argparse.ArgumentParser:
     for k in ESC_KEYS:
         p.add_argument(f"--esc-{k.replace('_', '-')}", dest=f"esc_{k}", default=None,
                        help=f"comma-separated values of ESC {k}")
+    p.add_argument("--population", type=int, default=None, metavar="N",
+                   help="run every grid point on each of N sampled subjects (docs/cohort.md) "
+                   "instead of --subjects; results carry each subject's key parameters")
+    p.add_argument("--population-seed", type=int, default=0, metavar="S",
+                   help="seed of the sampled cohort (the same seed, the same subjects)")
     p.add_argument("--max-duration-s", type=float, default=90.0)
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", default="sweep-results.csv", help="results.csv or results.parquet")
@@ -338,7 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"myoseek sweep: error: {exc}", file=sys.stderr)
         return 2
     plot_path = Path(args.plot) if args.plot else out.with_suffix(".png")
-    writer = _RowWriter(out)
+    writer = _RowWriter(out, population=args.population is not None)
     interrupted = False
     t0 = time.perf_counter()
     bar: Any = None
@@ -361,12 +455,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     rows = writer.rows
     summary = summarize(rows)
+    subgroups = summarize_subgroups(rows)
     if rows:
         plot_sweep(rows, plot_path)
     if args.json:
-        print(json.dumps({"trials": len(rows), "planned": len(grid), "interrupted": interrupted,
-                          "wall_s": round(wall, 2), "summary": summary, "out": str(out),
-                          "plot": str(plot_path) if rows else None}))
+        doc = {"trials": len(rows), "planned": len(grid), "interrupted": interrupted,
+               "wall_s": round(wall, 2), "summary": summary, "out": str(out),
+               "plot": str(plot_path) if rows else None}
+        if args.population is not None:
+            doc["population"] = {"n": args.population, "seed": args.population_seed}
+            doc["subgroups"] = subgroups
+        print(json.dumps(doc))
     else:
         print(f"{len(rows)}/{len(grid)} trials in {wall:.1f} s"
               f"{' (interrupted; finished rows kept)' if interrupted else ''} -> {out}")
@@ -377,9 +476,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             spr = "-" if s["solution_spread_deg"] is None else f"{s['solution_spread_deg']:.1f}"
             trk = "-" if s["median_rms_tracking_error_cm"] is None else f"{s['median_rms_tracking_error_cm']:.2f}"
             sols = ", ".join(f"{x:g}" for x in s["solutions_deg"][:8])
-            print(f"{str(s['subject'])[:9]:<10}{s['weights']:<12}{s['esc_k']:>8g}{s['esc_a']:>6g}"
+            print(f"{Path(str(s['subject'])).stem[:9]:<10}{s['weights']:<12}{s['esc_k']:>8g}{s['esc_a']:>6g}"
                   f"{s['esc_omega']:>7g}{s['trials']:>5}{100 * s['convergence_rate']:>6.0f}%"
                   f"{tmed:>10}{spr:>11}{trk:>11}  {sols}")
+        if subgroups:
+            print(f"\nby subgroup (population of {args.population}, seed {args.population_seed}):")
+            print(f"{'grouping':<18}{'group':<16}{'subj':>5}{'n':>6}{'abort':>7}{'conv':>7}{'track(cm)':>11}")
+            for g in subgroups:
+                trk = "-" if g["median_rms_tracking_error_cm"] is None else f"{g['median_rms_tracking_error_cm']:.2f}"
+                print(f"{g['grouping']:<18}{g['group']:<16}{g['subjects']:>5}{g['trials']:>6}"
+                      f"{g['aborted']:>7}{100 * g['convergence_rate']:>6.0f}%{trk:>11}")
         if rows:
             print(f"plot: {plot_path}")
     return 130 if interrupted else 0
