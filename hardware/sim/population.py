@@ -146,8 +146,10 @@ def _one(rng: np.random.Generator, index: int) -> dict[str, Any]:
     tab = HEIGHT_TABLE[sex]
     age = float(rng.uniform(*AGE_RANGE_Y))
     # height: z-score kept, it also drives strength
-    z_h = _bounded(lambda: rng.standard_normal(), -3.5, 3.5)
-    height = min(max(mean_height_cm(sex, age) + tab.height_sd_cm * z_h, 140.0), 210.0)
+    mu_h = mean_height_cm(sex, age)
+    z_h = _bounded(lambda: rng.standard_normal(), (140.0 - mu_h) / tab.height_sd_cm,
+                   (210.0 - mu_h) / tab.height_sd_cm)
+    height = mu_h + tab.height_sd_cm * z_h
     h_m = height / 100.0
     bmi = _bounded(lambda: _lognormal(rng, tab.bmi_mean, tab.bmi_sd), 40.0 / h_m**2, 160.0 / h_m**2)
     mass = bmi * h_m * h_m
