@@ -74,6 +74,25 @@ def test_issue16_vertical_orientation_no_longer_aborts() -> None:
     dq = rows[:, FIELDS["dq_rad_s"]]
     assert np.abs(dq).max() < 2.0  # far from the 4 rad/s fault
     assert run.result["rms_tracking_error_m"] < 0.035
+    # the hand stayed well inside the depth band, so the subject's return-to-plane force was
+    # never engaged in the trial (rows of normal trials are those of the model without it)
+    model = sess.rig.info["wam_model"]
+    plane = sess.rig.info["display_plane"]
+    q = rows[::50, FIELDS["q_rad"]]
+    depth = [float((model.fk(qi) - plane.center_w) @ plane.normal_w) for qi in q]
+    assert max(abs(d) for d in depth) < 0.5 * DEPTH_COMFORT_M
+
+
+@pytest.mark.parametrize("theta0_deg", [90.0, -89.0])
+def test_issue17_orientations_at_the_vertical_run(theta0_deg: float) -> None:
+    """85°, 89°, 90° and −89° tripped a J4 velocity fault within ~3 s (issue 17)."""
+    sess = HeadlessSession(subject="default", seed=1, settle_s=1.0)
+    try:
+        run = sess.run_trial({"weights": [3, 5, 1, 1], "theta0_rad": math.radians(theta0_deg),
+                              "max_duration_s": 6.0, "stop_on_convergence": False}, record=False)
+    finally:
+        sess.close()
+    assert run.status == "completed", sess.tick.safety.reason
 
 
 # --- one time base for what the subject sees and does ---------------------------------------
