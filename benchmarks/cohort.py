@@ -78,6 +78,25 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+_FLOATS = ("theta0_deg", "rms_tracking_error_cm", "mean_J", "final_theta_deg", "duration_s", "wall_s",
+           "age_y", "height_cm", "mass_kg", "bmi", "strength_scale", "shoulder_above_hand_m",
+           "stiffness_n_m", "delay_s")
+
+
+def read_rows(path: Path) -> list[dict[str, Any]]:
+    """Rows of a ``--out`` CSV with their types back (empty cells are None)."""
+    out = []
+    with path.open(newline="") as fh:
+        for r in csv.DictReader(fh):
+            row: dict[str, Any] = {k: (None if v == "" else v) for k, v in r.items()}
+            for k in _FLOATS:
+                if row.get(k) is not None:
+                    row[k] = float(row[k])
+            row["seed"] = int(row["seed"])
+            out.append(row)
+    return out
+
+
 def _quantiles(xs: list[float]) -> dict[str, float] | None:
     if not xs:
         return None
@@ -94,7 +113,13 @@ def _quantiles(xs: list[float]) -> dict[str, float] | None:
             "max": xs[-1]}
 
 
+def _label(preset: Any) -> str:
+    return "default" if preset in (None, "None", "") else str(preset)
+
+
 def summarize(rows: list[dict[str, Any]], thetas: list[float]) -> dict[str, Any]:
+    """Aborts, tracking distribution and landscape depth per preset ("default": no registry, the
+    tick's default task, the paper's)."""
     aborts = [r for r in rows if r["status"] == "aborted"]
     errors = [r for r in rows if r["status"] == "error"]
     track = [r["rms_tracking_error_cm"] for r in rows if r["rms_tracking_error_cm"] is not None
@@ -104,7 +129,7 @@ def summarize(rows: list[dict[str, Any]], thetas: list[float]) -> dict[str, Any]
     groups: dict[tuple[Any, ...], dict[float, float]] = {}
     for r in rows:
         if r["status"] == "completed" and r["mean_J"] is not None:
-            groups.setdefault((str(r["preset"]), r["subject"], r["seed"]), {})[r["theta0_deg"]] = r["mean_J"]
+            groups.setdefault((_label(r["preset"]), r["subject"], r["seed"]), {})[r["theta0_deg"]] = r["mean_J"]
     for (preset, _subj, _seed), js in groups.items():
         if len(js) == len(thetas):
             vals = list(js.values())
@@ -112,7 +137,7 @@ def summarize(rows: list[dict[str, Any]], thetas: list[float]) -> dict[str, Any]
     by_preset_track: dict[str, list[float]] = {}
     for r in rows:
         if r["rms_tracking_error_cm"] is not None and r["status"] != "aborted":
-            by_preset_track.setdefault(str(r["preset"]), []).append(r["rms_tracking_error_cm"])
+            by_preset_track.setdefault(_label(r["preset"]), []).append(r["rms_tracking_error_cm"])
     return {
         "trials": len(rows),
         "aborted": len(aborts),
@@ -149,9 +174,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--out", default=None, help="CSV of every trial")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--summarize", default=None, metavar="CSV",
+                    help="only summarize the rows of an earlier run's --out CSV (also a partial one)")
     from backend.sweep import join_negative_values
 
     args = ap.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
+    if args.summarize:
+        rows = read_rows(Path(args.summarize))
+        thetas = sorted({r["theta0_deg"] for r in rows})
+        summary = summarize(rows, thetas)
+        summary.update(theta0_deg=thetas, presets=sorted({_label(r["preset"]) for r in rows}),
+                       subjects=len({r["subject"] for r in rows}), seeds=sorted({r["seed"] for r in rows}))
+        print(json.dumps(summary) if args.json else json.dumps(summary, indent=1))
+        return 0
 
     from hardware.sim.population import age_band, key_parameters, sample_profiles, write_profiles
 
@@ -210,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     summary = summarize(rows, thetas)
     summary.update(subjects=args.subjects, population_seed=args.population_seed, seeds=seeds,
-                   theta0_deg=thetas, presets=[str(p) for p in presets], weights=weights,
+                   theta0_deg=thetas, presets=[_label(p) for p in presets], weights=weights,
                    trial_duration_s=args.duration_s, wall_s=round(wall, 1))
     if args.json:
         print(json.dumps(summary))
