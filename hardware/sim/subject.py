@@ -124,7 +124,8 @@ DEPTH_COMFORT_M = 0.08
 # Beyond it he guides the handle back at a deliberate pace: at most 0.15 m/s (a design choice: a
 # slow guided movement, a third of the cursor's peak speed of 0.47 m/s), slowing over the last
 # ~0.1 m (time constant 0.7 s), servoing the hand's normal velocity with a 60 N·s/m gain (a few
-# N at these speeds, enough to drag the limp, gravity-compensated arm against its ~1 N of friction without throwing its light outer links).
+# N at these speeds, enough to drag the limp, gravity-compensated arm against its ~1 N of
+# friction without throwing its light outer links).
 _DEPTH_RETURN_SPEED_M_S = 0.15
 _DEPTH_RETURN_TAU_S = 0.7
 _DEPTH_RETURN_GAIN_NS_M = 60.0
