@@ -198,3 +198,23 @@ def test_hand_exerts_no_normal_force_near_the_plane() -> None:
     assert abs(float(f_fast @ n)) < 1e-9  # already returning at the guided speed
     f_near = s.step(0.006, 0.002, c + (DEPTH_COMFORT_M + 0.07) * n, np.zeros(3))
     assert float(f_near @ n) == pytest.approx(-60.0 * 0.07 / 0.7, rel=1e-9)
+
+
+def test_recovery_outside_the_workspace_names_the_way_back() -> None:
+    sess = HeadlessSession(subject="default", seed=2, settle_s=1.0)
+    try:
+        tick = sess.tick
+        radius = tick.settings.safety.workspace_radius_m
+        assert tick.command({"type": "estop", "reason": "test fault"})["ok"]
+        q = np.array(NOMINAL_Q, dtype=float)
+        q[0] = 0.65  # J1 swung: the handle ~0.44 m to the side of the ellipse centre
+        sess.rig.robot.displace(q)
+        _advance(sess, 0.002)
+        r = math.hypot(*tick.p_uv)
+        assert r > radius
+        rec = tick.status["recovery"]
+        assert "centre of the ellipse" in rec["message"]
+        assert rec["distance_m"] == pytest.approx(r - radius, abs=1e-9)
+        assert not tick.command({"type": "reset"})["ok"]
+    finally:
+        sess.close()
