@@ -30,6 +30,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 __all__ = [
+    "DEADLINE_KEY",
     "ChannelClosed",
     "ChannelError",
     "CommandTimeout",
@@ -37,6 +38,12 @@ __all__ = [
     "ServerChannel",
     "make_channel",
 ]
+
+
+#: Key of the absolute deadline (``time.monotonic()`` s, a system-wide clock on Linux) that
+#: :meth:`ServerChannel.request` adds to every command: the RT side drops a command that reaches
+#: it after its deadline, so a command whose answer timed out never runs later.
+DEADLINE_KEY = "_deadline_monotonic_s"
 
 
 class ChannelError(RuntimeError):
@@ -184,6 +191,9 @@ class ServerChannel:
     def request(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
         """Send ``cmd`` and return the RT side's answer.
 
+        The command carries its deadline (:data:`DEADLINE_KEY`): the RT side drops it, answering
+        ``{"ok": False, "late": True, ...}``, when it arrives too late to be answered in time.
+
         Raises :class:`CommandTimeout` after ``timeout_s`` without the matching answer and
         :class:`ChannelClosed` when the RT side is gone.
         """
@@ -199,7 +209,7 @@ class ServerChannel:
             self._next_id += 1
             deadline = time.monotonic() + timeout_s
             try:
-                self._conn.send(("cmd", req_id, cmd))
+                self._conn.send(("cmd", req_id, {**cmd, DEADLINE_KEY: deadline}))
                 while True:
                     remaining = deadline - time.monotonic()
                     if remaining <= 0 or not self._conn.poll(remaining):

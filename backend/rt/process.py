@@ -42,6 +42,7 @@ import numpy as np
 
 from backend.control.constants import EMG_RATE_HZ
 from backend.rt.channel import (
+    DEADLINE_KEY,
     ChannelClosed,
     ChannelError,
     CommandTimeout,
@@ -50,6 +51,7 @@ from backend.rt.channel import (
     make_channel,
 )
 from backend.rt.clock import MonotonicClock
+from backend.rt.estop_word import EstopWord
 from backend.rt.pacing import Pacer, try_realtime
 from backend.rt.ring import RingReader, RingWriter, SharedRecord
 from backend.rt.telemetry import ROW_WIDTH
@@ -75,6 +77,10 @@ DEFAULT_TICK_FACTORY = "backend.rt.tick:build_tick"
 #: Default overrun fault: the loop stayed more than one period behind for this long (s of loop
 #: time), i.e. 200 consecutive misses at 2 kHz, 50 at one step per 2 ms robot period.
 OVERRUN_LIMIT_S = 0.1
+
+#: A command must reach the RT process this long (s) before its deadline, so its answer can
+#: still reach the waiting server in time.
+DEADLINE_MARGIN_S = 0.05
 
 #: Names in the shared timing record the RT process publishes (µs, s, counts).
 TIMING_FIELDS: tuple[str, ...] = (
@@ -169,6 +175,8 @@ class RtOptions:
     #: ticks run after an e-stop on the way out, so the safe state reaches the devices
     safe_ticks: int = 20
     max_commands_per_poll: int = 4
+    #: shared-memory e-stop word (:mod:`backend.rt.estop_word`), checked every loop pass
+    estop_name: str | None = None
 
 
 class _Stop(Exception):
@@ -193,6 +201,7 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
     try:
         ring = RingWriter(options.ring_name)
         status = SharedRecord(TIMING_FIELDS, name=options.status_name)
+        estop_word = EstopWord(options.estop_name) if options.estop_name else None
         factory = load_factory(options.tick_factory)
         clock = MonotonicClock(options.time_scale)
         tick = factory(options.rig, clock=clock, time_scale=options.time_scale,
@@ -219,7 +228,7 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
     # lag; at time scale 1 every deadline counts.
     pacer = Pacer(period_s, busy_wait_s=options.busy_wait_s, time_scale=options.time_scale,
                   max_lag_s=None if options.time_scale == 1.0 else 0.05)
-    loop = _Loop(options, channel, tick, ring, status, pacer, block, terminated)
+    loop = _Loop(options, channel, tick, ring, status, pacer, block, terminated, estop_word)
     exit_code = 0
     gc.collect()
     gc.freeze()
@@ -248,8 +257,11 @@ class _Loop:
     """The RT loop and its housekeeping (one instance per RT process)."""
 
     def __init__(self, options: RtOptions, channel: RtChannel, tick: Any, ring: RingWriter,
-                 status: SharedRecord, pacer: Pacer, block: int, terminated: list[bool]) -> None:
+                 status: SharedRecord, pacer: Pacer, block: int, terminated: list[bool],
+                 estop_word: EstopWord | None = None) -> None:
         self.o = options
+        self.estop_word = estop_word
+        self.commands_late = 0
         self.channel = channel
         self.tick = tick
         self.ring = ring
@@ -282,6 +294,10 @@ class _Loop:
             publish_row = lambda: push_block(tick.rows)  # noqa: E731
         poll_every = max(1, int(self.o.poll_every_ticks))
         service = self.service
+        word = self.estop_word
+        # one shared-memory load per pass; a loop without a word never sees a request
+        estop_pending: Callable[[], bool] = word.pending if word is not None else (lambda: False)
+        take_estop = self.take_estop
 
         self.pacer.start()
         wait()
@@ -292,6 +308,8 @@ class _Loop:
         k = poll_every
         while True:
             wait()
+            if estop_pending():
+                take_estop()  # before this pass's robot I/O: the pass already goes safe
             step()
             publish_row()
             k -= 1
@@ -313,7 +331,7 @@ class _Loop:
             if msg is None:
                 break
             req_id, cmd = msg
-            resp = self._command(cmd)
+            resp = self._deadline_command(cmd)
             if isinstance(cmd, dict) and cmd.get("type") == "shutdown":
                 self.shutdown = True
             try:
@@ -347,6 +365,45 @@ class _Loop:
             raise _Stop("terminated")
         if self.shutdown or getattr(tick, "shutdown_requested", False):
             raise _Stop("shutdown")
+
+    def take_estop(self) -> None:
+        """Latch the e-stop posted on the e-stop word and acknowledge it (see
+        :mod:`backend.rt.estop_word`)."""
+        word = self.estop_word
+        if word is None:
+            return
+        seq, reason = word.take()
+        self._command({"type": "estop", "reason": reason})
+        word.ack(seq)
+        self.forward_events()
+
+    def _deadline_command(self, cmd: Any) -> dict[str, Any]:
+        """Apply a command from the channel unless it is past its deadline (a server that gave
+        up waiting must never see it run later: a ghost trial start, a late reset)."""
+        if isinstance(cmd, dict) and DEADLINE_KEY in cmd:
+            cmd = dict(cmd)
+            deadline = cmd.pop(DEADLINE_KEY)
+            if isinstance(deadline, int | float) and time.monotonic() > deadline - DEADLINE_MARGIN_S:
+                self.commands_late += 1
+                return {"ok": False, "late": True,
+                        "error": f"command {cmd.get('type')!r} reached the RT process after its "
+                        "deadline and was dropped"}
+        if isinstance(cmd, dict) and cmd.get("type") == "reset":
+            return self._reset(cmd)
+        return self._command(cmd)
+
+    def _reset(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        """A reset is refused while the loop still overruns; once accepted the overrun watchdog
+        is re-armed at once (it would otherwise wait for a met deadline)."""
+        limit = self.overrun_limit_ticks
+        misses = self.pacer.consecutive_misses
+        if limit > 0 and misses >= limit:
+            return {"ok": False, "error": f"the RT loop is still overrunning ({misses} consecutive "
+                    "deadline misses); reduce the load, then reset"}
+        resp = self._command(cmd)
+        if resp.get("ok"):
+            self.overrun_latched = False
+        return resp
 
     def _command(self, cmd: Any) -> dict[str, Any]:
         try:
@@ -411,6 +468,8 @@ class _Loop:
         self.publish()
         self.ring.close()
         self.status.close()
+        if self.estop_word is not None:
+            self.estop_word.close()
         # Queued events (the e-stop) must reach a live server; once it is gone nobody reads
         # the queue, so do not wait on it.
         self.channel.close(flush=not self._parent_gone())
@@ -435,6 +494,8 @@ class _Loop:
                 close()
         self.ring.close()
         self.status.close()
+        if self.estop_word is not None:
+            self.estop_word.close()
         self.channel.close(flush=not self._parent_gone())
 
     def _parent_gone(self) -> bool:
@@ -522,6 +583,7 @@ class RtClient:
         self._channel: ServerChannel | None = None
         self._ring: RingReader | None = None
         self._status: SharedRecord | None = None
+        self._estop_word: EstopWord | None = None
         self._info: dict[str, Any] = {}
         self._stopping = False
         self._death_reported = False
@@ -540,8 +602,9 @@ class RtClient:
         self._ring = RingReader.create(self._capacity, ROW_WIDTH)
         self._status = SharedRecord(TIMING_FIELDS)
         self._channel = make_channel(ctx, self._events_maxsize)
+        self._estop_word = EstopWord()
         options = RtOptions(ring_name=self._ring.name, status_name=self._status.name,
-                            parent_pid=os.getpid(), **self._opts)
+                            parent_pid=os.getpid(), estop_name=self._estop_word.name, **self._opts)
         self._proc = ctx.Process(target=rt_main, args=(options, self._channel.rt_end),
                                  name="myoseek-rt", daemon=True)
         try:
@@ -599,9 +662,10 @@ class RtClient:
             proc.join(2.0)
 
     def _release(self) -> None:
-        for res in (self._channel, self._ring, self._status):
+        for res in (self._channel, self._ring, self._status, self._estop_word):
             if res is not None:
                 res.close()
+        self._estop_word = None
         self._channel = None
         self._ring = None
         self._status = None
@@ -657,6 +721,17 @@ class RtClient:
             return self._channel.request(cmd, timeout_s=timeout_s)
         except ChannelClosed:
             raise RtNotRunning(self._not_running_text()) from None
+
+    def estop(self, reason: str, timeout_s: float = 0.5) -> bool:
+        """Latch the e-stop through the e-stop word, bypassing the command channel (a command in
+        flight never delays it). True once the RT process acknowledged it (within ``timeout_s``
+        s, normally one loop pass); False if it did not in time. Raises :class:`RtNotRunning`
+        when the process is not running. Thread-safe."""
+        word = self._estop_word
+        if word is None or not self.alive:
+            raise RtNotRunning(self._not_running_text())
+        seq = word.request(reason)
+        return word.wait_ack(seq, _check_number(timeout_s, "timeout_s"))
 
     def read_new(self, cursor: int, max_rows: int | None = None) -> tuple[np.ndarray, int, int]:
         """Ring rows since ``cursor``: ``(rows (n, ROW_WIDTH), new_cursor, lost)``."""

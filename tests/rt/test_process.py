@@ -6,6 +6,7 @@ import math
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -47,7 +48,12 @@ class FakeTick:
         self.estop_file = estop_file
         self.slow_step_s = slow_step_s
 
+    stall_s = 0.0
+
     def step(self) -> None:
+        if self.stall_s:
+            time.sleep(self.stall_s)
+            self.stall_s = 0.0
         self.n += 1
         if self.crash_after_steps is not None and self.n > self.crash_after_steps:
             raise ZeroDivisionError("fake tick blew up")
@@ -82,6 +88,13 @@ class FakeTick:
             self.events.append({"type": "estop", "reason": reason, "t_wall": time.time()})
             self._log(f"estop {reason}")
             return {"ok": True, "estop": True}
+        if kind == "stall":  # the next step takes this long (a starved RT process)
+            self.stall_s = float(cmd["s"])
+            return {"ok": True}
+        if kind == "reset":
+            self.estop = False
+            self.events.append({"type": "reset", "t_wall": time.time()})
+            return {"ok": True, "estop": False}
         if kind == "shutdown":
             self.estop = True
             self.shutdown_requested = True
@@ -392,3 +405,105 @@ def test_bad_arguments_name_the_parameter() -> None:
     with pytest.raises(RtNotRunning, match="start"):
         client.send({"type": "status"})
     client.shutdown()  # harmless before start
+
+
+# ---------------------------------------------------------------- e-stop word, deadlines, watchdog
+def test_estop_word_is_delivered_while_a_command_holds_the_channel() -> None:
+    # A command in flight holds the channel's lock (up to its 2 s timeout); the e-stop must not
+    # queue behind it.
+    client = _client()
+    client.start()
+    try:
+        channel = client._channel
+        assert channel is not None
+        with channel._lock:  # what a request waiting for its answer holds
+            t0 = time.monotonic()
+            assert client.estop("pedal", timeout_s=1.0)
+            latency_s = time.monotonic() - t0
+        assert latency_s < 0.25, latency_s
+        got: list[dict[str, Any]] = []
+        _until(lambda: any(e["type"] == "estop" for e in _collect(client, got)))
+        assert [e["reason"] for e in got if e["type"] == "estop"] == ["pedal"]
+        assert client.send({"type": "status"})["status"]["estop"] is True
+        # a reason longer than the word carries is truncated, not refused
+        assert client.estop("x" * 10_000, timeout_s=1.0)
+    finally:
+        client.shutdown()
+    with pytest.raises(RtNotRunning):
+        client.estop("after shutdown")
+
+
+def test_a_command_whose_answer_timed_out_never_runs_later() -> None:
+    client = _client()
+    client.start()
+    try:
+        assert client.send({"type": "stall", "s": 0.6})["ok"]  # the next step hangs 0.6 s
+        time.sleep(0.05)
+        with pytest.raises(CommandTimeout):
+            client.send({"type": "emit", "count": 3}, timeout_s=0.2)
+        time.sleep(0.6)  # the loop has served the late command by now
+        got = client.poll_events()
+        assert [e for e in got if e["type"] == "test"] == []
+        ack = client.send({"type": "emit", "count": 1}, timeout_s=2.0)  # in time: it runs
+        assert ack["ok"]
+        got = _until(lambda: [e for e in _collect(client, []) if e["type"] == "test"])
+        assert len(got) == 1
+    finally:
+        client.shutdown()
+
+
+class _StubPacer:
+    period_s = DT_S
+    consecutive_misses = 0
+
+
+class _StubChannel:
+    events_sent = events_dropped = 0
+
+    def __init__(self) -> None:
+        self.events: list[dict[str, Any]] = []
+
+    def poll(self) -> None:
+        return None
+
+    def emit(self, event: dict[str, Any]) -> bool:
+        self.events.append(event)
+        return True
+
+
+def _stub_loop(limit: int) -> Any:
+    from backend.rt.process import RtOptions, _Loop
+
+    opts = RtOptions(ring_name="-", status_name="-", parent_pid=os.getppid(),
+                     overrun_limit_ticks=limit, parent_check_s=1e9, publish_every_s=1e9)
+    return _Loop(opts, _StubChannel(), FakeTick(None, 0.0), None, None, _StubPacer(), 1,  # type: ignore[arg-type]
+                 [False])
+
+
+def test_reset_is_refused_while_the_overrun_persists_and_the_watchdog_rearms_at_once() -> None:
+    loop = _stub_loop(limit=20)
+    loop.pacer.consecutive_misses = 25
+    loop.service()
+    assert loop.overrun_estops == 1 and loop.tick.estop
+    refused = loop._deadline_command({"type": "reset"})
+    assert not refused["ok"] and "still overrunning" in refused["error"]
+    assert loop.tick.estop
+    # behind, but below the limit: the reset is accepted ...
+    loop.pacer.consecutive_misses = 5
+    assert loop._deadline_command({"type": "reset"})["ok"]
+    assert not loop.tick.estop
+    # ... and an overrun that builds up again without one met deadline trips again
+    loop.pacer.consecutive_misses = 21
+    loop.service()
+    assert loop.overrun_estops == 2 and loop.tick.estop
+
+
+def test_commands_past_their_deadline_are_dropped_by_the_rt_side() -> None:
+    from backend.rt.channel import DEADLINE_KEY
+
+    loop = _stub_loop(limit=0)
+    late = loop._deadline_command({"type": "emit", "count": 2, DEADLINE_KEY: time.monotonic() - 1})
+    assert late["late"] and not late["ok"] and "deadline" in late["error"]
+    assert loop.tick.events == []
+    ok = loop._deadline_command({"type": "emit", "count": 2, DEADLINE_KEY: time.monotonic() + 5})
+    assert ok["ok"] and len(loop.tick.events) == 2
