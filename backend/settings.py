@@ -36,16 +36,23 @@ class Settings(BaseSettings):
     # authentication
     secret_key: SecretStr | None = Field(
         default=None,
-        description="HMAC key for login tokens; when unset a random key is generated once and "
-        "kept in the database, so tokens survive restarts",
+        description="HMAC key for login tokens (>= 16 characters); when unset a random key is "
+        "generated once and kept in data_dir/secret_key (mode 0600), so tokens survive restarts",
+    )
+    data_dir: Path = Field(
+        default=Path("."),
+        description="directory of the server's own files (the token signing key file secret_key)",
     )
     admin_password: SecretStr | None = Field(
         default=None,
         description="password of the 'admin' user created on first start; random (printed once) when unset",
     )
     token_ttl_s: int = Field(default=8 * 3600, ge=60, le=30 * 24 * 3600, description="login token lifetime, s")
-    login_max_failures: int = Field(default=5, ge=1, le=1000, description="failed logins allowed per username + client address within login_window_s")
-    login_window_s: float = Field(default=300.0, gt=0, le=86400, description="login failure window, s; beyond the limit login answers 429 with Retry-After")
+    login_max_failures: int = Field(default=5, ge=1, le=1000, description="failed logins per client address within login_window_s before exponential back-off (1 s, 2 s, 4 s ... at most 300 s; 429 with Retry-After)")
+    login_account_max_failures: int = Field(default=10, ge=1, le=10000, description="failed logins on one account (from anywhere) before addresses that never signed in to it back off; known addresses and loopback never do")
+    login_window_s: float = Field(default=300.0, gt=0, le=86400, description="login failure memory, s")
+    login_attempts_per_min: int = Field(default=30, ge=1, le=10000, description="login attempts allowed per client address per minute")
+    argon2_max_concurrent: int = Field(default=2, ge=1, le=64, description="password hashes computed at once (each ~argon2_memory_kib and one core); beyond, login waits up to 5 s, then 503")
     argon2_time_cost: int = Field(default=3, ge=1, le=20, description="argon2id passes")
     argon2_memory_kib: int = Field(default=65536, ge=1024, le=4 * 1024 * 1024, description="argon2id memory, KiB")
 

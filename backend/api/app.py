@@ -15,10 +15,12 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import re
 import secrets
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -153,21 +155,53 @@ class BodyLimitMiddleware:
 
 
 # ------------------------------------------------------------------------------ bootstrap
+SECRET_FILE = "secret_key"
+
+
+def _write_key_file(path: Path, key_hex: str) -> None:
+    """Create ``path`` with mode 0600 holding ``key_hex`` (atomically: a temp file, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.write(fd, (key_hex + "\n").encode("ascii"))
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+
+
 def ensure_secret_key(db: Database, settings: Settings) -> bytes:
-    """The token signing key: ``MYOSEEK_SECRET_KEY`` if set, else the one kept in the
-    database (created on first start), so login tokens survive restarts."""
+    """The token signing key, never kept in the database: ``MYOSEEK_SECRET_KEY`` if set, else
+    the file ``data_dir/secret_key`` (mode 0600, created on first start). An install that kept
+    its key in the database (``server_secrets``) has it moved to the file and the row deleted,
+    so its tokens stay valid. A key file readable by others is refused."""
     if settings.secret_key is not None:
         key = settings.secret_key.get_secret_value().encode("utf-8")
         if len(key) < 16:
             raise ValueError("MYOSEEK_SECRET_KEY must be at least 16 characters")
         return key
+    path = Path(settings.data_dir) / SECRET_FILE
     with db.session() as s:
-        row = s.get(ServerSecret, SECRET_NAME)
-        if row is None:
-            row = ServerSecret(name=SECRET_NAME, value=secrets.token_hex(32))
-            s.add(row)
-        value = row.value
-    return bytes.fromhex(value)
+        legacy = s.get(ServerSecret, SECRET_NAME)
+        if legacy is not None:
+            if not path.exists():
+                _write_key_file(path, legacy.value)
+            s.delete(legacy)
+            log.warning("token signing key moved from the database to %s", path)
+    if not path.exists():
+        _write_key_file(path, secrets.token_hex(32))
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ValueError(f"{path} is readable by other users (mode {mode:o}); chmod 600 {path}")
+    text = path.read_text().strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = text.encode("utf-8")
+    if len(key) < 16:
+        raise ValueError(f"{path} must hold a key of at least 16 bytes (64 hex digits are written)")
+    return key
 
 
 def ensure_admin(db: Database, settings: Settings, passwords: Passwords) -> str | None:
@@ -223,12 +257,14 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.to_thread(upgrade, settings.database_url)
         db = Database(settings.database_url)
-        passwords = Passwords(settings.argon2_time_cost, settings.argon2_memory_kib)
+        passwords = Passwords(settings.argon2_time_cost, settings.argon2_memory_kib,
+                              settings.argon2_max_concurrent)
         key = await asyncio.to_thread(ensure_secret_key, db, settings)
         await asyncio.to_thread(ensure_admin, db, settings, passwords)
         owned = rt_client is None
         client = make_rt_client(settings) if owned else rt_client
         live = LiveService(settings, db, client, TokenSigner(key, settings.token_ttl_s), passwords)
+        await asyncio.to_thread(live.load_users)
         interrupted = await asyncio.to_thread(live.mark_interrupted)
         if interrupted:
             log.warning("trials %s were running when the server stopped: marked interrupted", interrupted)

@@ -18,15 +18,17 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from sqlalchemy import delete, select, update
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from backend.api.auth import LoginThrottle, Passwords, Principal, TokenSigner
+from backend.api.auth import LoginGuard, Passwords, Principal, TokenSigner, UserCache
 from backend.api.schemas import (
     LiveTrial,
     TrialCreate,
@@ -41,6 +43,7 @@ from backend.db.models import (
     Subject,
     TrainingSession,
     Trial,
+    User,
     utcnow,
 )
 from backend.db.recorder import TrialRecorder
@@ -53,6 +56,16 @@ log = logging.getLogger(__name__)
 _TID = FIELDS["trial_id"].start
 _T = FIELDS["t_s"].start
 _THETA_HAT = FIELDS["theta_hat_rad"].start
+
+#: Longest e-stop reason passed on to the RT process and the live state (characters); the audit
+#: entry keeps up to ESTOP_REASON_STORED_CHARS. Longer reasons are truncated, never refused.
+ESTOP_REASON_CHARS = 200
+ESTOP_REASON_STORED_CHARS = 2000
+#: How long (s) the server's "running" trial may be missing from the RT status before the
+#: reconciliation closes it (the RT answers a status before it forwards the trial_ended event).
+RECONCILE_GRACE_S = 1.0
+#: Audit entries and RT events kept for retry while the database is unreachable.
+MAX_PENDING = 10_000
 
 
 # ------------------------------------------------------------------------------------ errors
@@ -148,6 +161,25 @@ class RtGateway:
         pid = getattr(self.client, "pid", None)
         return pid if isinstance(pid, int) else None
 
+    def estop(self, reason: str, timeout_s: float = 1.0) -> tuple[bool, str | None]:
+        """Latch the e-stop on the RT process without waiting for any command in flight (the
+        client's e-stop word when it has one; else its command channel, bypassing this
+        gateway's lock). Returns ``(delivered, error)``; never raises."""
+        if not self.alive:
+            return False, "the real-time process is not running"
+        fn = getattr(self.client, "estop", None)
+        try:
+            if callable(fn):
+                if fn(reason, timeout_s=timeout_s):
+                    return True, None
+                return False, f"the real-time process did not acknowledge the e-stop within {timeout_s:g} s"
+            ack = self.client.send({"type": "estop", "reason": reason}, timeout_s=timeout_s)
+        except Exception as exc:
+            return False, f"real-time process did not answer: {exc}"
+        if isinstance(ack, dict) and ack.get("ok"):
+            return True, None
+        return False, str(ack.get("error") if isinstance(ack, dict) else ack)
+
     def send(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
         if not self.alive:
             return {"ok": False, "error": "the real-time process is not running", "unavailable": True}
@@ -224,8 +256,20 @@ class LiveService:
         self.rt = RtGateway(rt_client)
         self.signer = signer
         self.passwords = passwords
-        self.throttle = LoginThrottle(settings.login_max_failures, settings.login_window_s)
+        self.throttle = LoginGuard(address_free=settings.login_max_failures,
+                                   account_free=settings.login_account_max_failures,
+                                   window_s=settings.login_window_s,
+                                   attempts_per_min=settings.login_attempts_per_min)
         self.recorder = TrialRecorder(db.sessionmaker)
+        #: users (and API tokens) as last seen in the database: the e-stop's authentication
+        self.users = UserCache()
+        #: audit entries not yet stored (the database was unreachable), oldest first
+        self._outbox: deque[dict[str, Any]] = deque(maxlen=MAX_PENDING)
+        #: RT events whose database write failed, re-applied by every pump until stored
+        self._retry_events: list[dict[str, Any]] = []
+        #: trial id -> monotonic s since which the RT status no longer shows it running
+        self._missing_since: dict[int, float] = {}
+        self.reconcile_grace_s = RECONCILE_GRACE_S
         self.ellipse_a_m, self.ellipse_b_m = _ellipse_axes_m()
         self.viser_port: int | None = None
         self._lock = threading.RLock()  # live state
@@ -255,6 +299,45 @@ class LiveService:
                 log.warning("LSL telemetry outlet not available: %s", exc)
 
     # ------------------------------------------------------------------ startup
+    def load_users(self) -> None:
+        """Fill the user cache from the database (start-up)."""
+        with self.db.sessionmaker() as s:
+            for user in s.scalars(select(User)):
+                self.users.remember(user)
+
+    # ------------------------------------------------------------------ deferred audit
+    def audit_later(self, actor: Principal | str | None, action: str, target: str | None = None,
+                    details: dict[str, Any] | None = None, ip: str | None = None) -> None:
+        """Queue an audit entry; the pump stores it (and retries while the database is down).
+        For paths that must not touch the database (the e-stop)."""
+        if isinstance(actor, Principal):
+            user_id: int | None = actor.user_id
+            username: str | None = actor.username
+        else:
+            user_id, username = None, actor
+        self._outbox.append({"user_id": user_id, "username": username, "action": action,
+                             "target": target, "details": details or {}, "ip": ip,
+                             "at": utcnow()})
+
+    def _flush_outbox(self) -> None:
+        if not self._outbox:
+            return
+        batch = list(self._outbox)
+        try:
+            with self.db.session() as s:
+                for entry in batch:
+                    s.add(AuditEvent(**entry))
+        except Exception as exc:
+            log.warning("audit: %d entries wait for the database (%s)", len(batch), type(exc).__name__)
+            return
+        for _ in batch:
+            self._outbox.popleft()
+
+    @property
+    def pending_writes(self) -> dict[str, int]:
+        """What waits for the database: audit entries, RT events."""
+        return {"audit": len(self._outbox), "events": len(self._retry_events)}
+
     def mark_interrupted(self) -> list[int]:
         """Trials left ``running`` by a previous server become ``interrupted`` (chunks kept)."""
         with self.db.session() as s:
@@ -316,16 +399,33 @@ class LiveService:
             if ending or not alive or now - self._last_flush >= self.settings.commit_interval_s:
                 self._flush()
                 self._last_flush = now
-            for ev in events:
+            retry, self._retry_events = self._retry_events, []
+            for ev in [*retry, *events]:
                 try:
                     self._apply_event(ev)
+                except (SQLAlchemyError, OSError) as exc:
+                    # kept, in order, until the database takes it: a lost trial_ended would
+                    # leave the trial "running" forever
+                    if len(self._retry_events) < MAX_PENDING:
+                        self._retry_events.append(ev)
+                    if ev in events:
+                        log.warning("pump: storing RT event %r failed (%s); retried every pump",
+                                    ev.get("type"), type(exc).__name__)
                 except Exception:
                     log.exception("pump: could not apply RT event %r", ev.get("type"))
             if not alive and not self.stopping:
-                self._on_rt_dead()
+                try:
+                    self._on_rt_dead()
+                except Exception as exc:
+                    log.warning("pump: recording the RT death failed (%s); retried", type(exc).__name__)
             elif now - self._last_status >= self.settings.status_interval_s:
-                self._refresh_status()
+                if self._refresh_status():
+                    try:
+                        self._reconcile()
+                    except Exception as exc:
+                        log.warning("pump: reconciliation failed (%s)", type(exc).__name__)
                 self._last_status = now
+            self._flush_outbox()
             if events and self.on_change is not None:
                 self.on_change()
 
@@ -356,7 +456,8 @@ class LiveService:
         except Exception:
             log.exception("recorder: writing chunks failed; rows kept for the next attempt")
 
-    def _refresh_status(self) -> None:
+    def _refresh_status(self) -> bool:
+        """Ask the RT process for its status; True when it answered."""
         ack = self.rt.send({"type": "status"}, timeout_s=1.0)
         if ack.get("ok") and isinstance(ack.get("status"), dict):
             st = ack["status"]
@@ -365,14 +466,57 @@ class LiveService:
                 self._estop = bool(st.get("estop", self._estop))
                 self._estop_reason = st.get("estop_reason") if self._estop else None
                 self._display_message = st.get("display_message")
+            return True
+        return False
+
+    def _reconcile(self) -> None:
+        """Close trials the database calls running but the RT process no longer runs (for
+        longer than ``reconcile_grace_s``, with no trial_ended waiting for retry): ``aborted``,
+        with the reason in ``fault``. Skipped while a control action is in progress (a trial
+        being started is running in the database before the RT process has it)."""
+        if not self._control_lock.acquire(blocking=False):
+            return
+        try:
+            st = self._rt_status
+            rt_trial = st.get("trial") if isinstance(st.get("trial"), dict) else None
+            rt_tid = int(rt_trial["id"]) if rt_trial and rt_trial.get("id") is not None else None
+            waiting = {int(e["trial_id"]) for e in self._retry_events
+                       if e.get("type") == "trial_ended" and e.get("trial_id") is not None}
+            with self.db.sessionmaker() as s:
+                running = list(s.scalars(select(Trial.id).where(Trial.status == "running")))
+            now = time.monotonic()
+            for tid in list(self._missing_since):
+                if tid not in running:
+                    del self._missing_since[tid]
+            for tid in running:
+                if tid == rt_tid or tid in waiting:
+                    self._missing_since.pop(tid, None)
+                    continue
+                since = self._missing_since.setdefault(tid, now)
+                if now - since < self.reconcile_grace_s:
+                    continue
+                reason = self._last_fault_reason or "the real-time process no longer runs this trial"
+                with self.db.session() as s:
+                    s.execute(update(Trial).where(Trial.id == tid, Trial.status == "running").values(
+                        status="aborted", ended_at=utcnow(), fault=reason))
+                    add_audit(s, "server", "trial.reconciled", f"trial:{tid}",
+                              {"status": "aborted", "rt_trial_id": rt_tid, "fault": reason})
+                del self._missing_since[tid]
+                log.warning("trial %s was running in the database only: closed as aborted", tid)
+                with self._lock:
+                    if self._trial is not None and self._trial.id == tid and self._trial.status == "running":
+                        self._trial.status = "aborted"
+        finally:
+            self._control_lock.release()
 
     def _on_rt_dead(self) -> None:
         with self._lock:
             if self._rt_dead_handled:
                 return
-            self._rt_dead_handled = True
             code = self.rt.exitcode
             self._fault = f"real-time process died (exit code {code})"
+            if self._trial is not None and self._trial.status == "running":
+                self._trial.status = "aborted"
         log.error("the real-time process died (exit code %s)", code)
         with self.db.session() as s:
             ids = list(s.scalars(select(Trial.id).where(Trial.status == "running")))
@@ -381,8 +525,7 @@ class LiveService:
                     status="aborted", ended_at=utcnow(), fault=self._fault))
             add_audit(s, "server", "rt.died", None, {"exitcode": code, "aborted_trials": ids})
         with self._lock:
-            if self._trial is not None and self._trial.status == "running":
-                self._trial.status = "aborted"
+            self._rt_dead_handled = True  # only once stored: a failed write is retried
 
     def _apply_event(self, ev: dict[str, Any]) -> None:
         kind = ev.get("type")
@@ -409,9 +552,8 @@ class LiveService:
                     self._estop_reason = reason
                 if kind == "fault":
                     self._fault = reason
-            with self.db.session() as s:
-                add_audit(s, "rt", f"rt.{kind}", None,
-                          {"reason": reason, "flags": flag_names(int(ev.get("flags", 0) or 0))})
+            self.audit_later("rt", f"rt.{kind}", None,
+                             {"reason": reason, "flags": flag_names(int(ev.get("flags", 0) or 0))})
         elif kind == "reset":
             with self._lock:
                 self._estop = False
@@ -449,6 +591,9 @@ class LiveService:
             values["convergence_time_s"] = _finite(r.get("convergence_time_s"))
         if status == "aborted":
             values["fault"] = self._last_fault_reason or "aborted by the real-time process"
+        with self._lock:  # the live view ends now, even while the database write waits
+            if self._trial is not None and self._trial.id == tid:
+                self._trial.status = status
         with self.db.session() as s:
             trial = s.get(Trial, tid)
             if trial is None or trial.status != "running":
@@ -549,6 +694,10 @@ class LiveService:
                 rt_config = self._mvc_config(rt_config, body.session_id, trial_id)
             cmd = {"type": "start_trial", "config": rt_config}
             ack = self.rt.send(cmd)
+            if not ack.get("ok") and ack.get("unavailable") and self.rt.alive:
+                # The answer timed out: the RT side drops the command when it arrives late, and
+                # a start it took just in time is cancelled here; never a ghost trial.
+                self.rt.send({"type": "stop", "trial_id": trial_id}, timeout_s=2.0)
             with self.db.session() as s:
                 if not ack.get("ok"):
                     s.execute(delete(Trial).where(Trial.id == trial_id))
@@ -635,20 +784,28 @@ class LiveService:
         return self.get_trial(tid)
 
     def estop(self, who: Principal, reason: str | None, ip: str | None = None) -> dict[str, Any]:
-        """Latch the e-stop (the running trial ends ``aborted``). Never waits for the control
-        lock: an e-stop must not queue behind another command."""
-        why = f"{reason} (by {who.username})" if reason else f"e-stop by {who.username}"
-        ack = self.rt.send({"type": "estop", "reason": why}, timeout_s=1.0)
+        """Latch the e-stop (the running trial ends ``aborted``): delivered to the RT process
+        first, through a path no command in flight can hold up, with no database access; the
+        audit entry is queued and stored by the pump (retried while the database is down).
+        Raises :class:`Unavailable` (503) only when the RT process did not take it."""
+        text = " ".join(str(reason).split()) if reason else ""
+        short = text[:ESTOP_REASON_CHARS] + ("…" if len(text) > ESTOP_REASON_CHARS else "")
+        why = f"{short} (by {who.username})" if short else f"e-stop by {who.username}"
+        delivered, error = self.rt.estop(why)
         with self._lock:
             self._estop = True
             self._estop_reason = why
-        self.pump_once()
-        with self.db.session() as s:
-            add_audit(s, who, "estop", None, {"reason": reason, "ok": bool(ack.get("ok"))}, ip)
-        if not ack.get("ok"):
-            raise Unavailable(f"e-stop could not be delivered: {ack.get('error')}")
+        details: dict[str, Any] = {"reason": text[:ESTOP_REASON_STORED_CHARS] or None,
+                                   "ok": delivered}
+        if len(text) > ESTOP_REASON_STORED_CHARS:
+            details["reason_truncated_from_chars"] = len(text)
+        if error:
+            details["error"] = error
+        self.audit_later(who, "estop", None, details, ip)
         if self.on_change is not None:
             self.on_change()
+        if not delivered:
+            raise Unavailable(f"e-stop could not be delivered: {error}; use the rig's hardware stop")
         return self.estop_state()
 
     def reset(self, who: Principal, ip: str | None = None) -> dict[str, Any]:

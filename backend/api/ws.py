@@ -24,14 +24,14 @@ import time
 from collections import deque
 from typing import Any
 
-from fastapi import APIRouter, WebSocket
+from fastapi import APIRouter, HTTPException, WebSocket
 from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect
 
 from backend.api.auth import Principal
-from backend.api.deps import resolve_token
+from backend.api.deps import principal_for_estop, resolve_token, run_estop_thread
 from backend.api.live import ApiError, LiveService, flag_names
-from backend.api.schemas import EstopRequest, WeightsUpdate, validation_errors_to_field
+from backend.api.schemas import WeightsUpdate, validation_errors_to_field
 from backend.rt.telemetry import FIELDS
 
 log = logging.getLogger(__name__)
@@ -39,6 +39,9 @@ log = logging.getLogger(__name__)
 WS_CLOSE_UNAUTHORIZED = 4401
 SEND_TIMEOUT_S = 10.0
 MAX_MESSAGE_CHARS = 16_384
+#: How often (s) an open connection's token is checked again: revoked, expired or disabled ->
+#: closed with 4401. A database failure keeps the connection (the telemetry comes from memory).
+TOKEN_RECHECK_S = 5.0
 
 _F = {k: (s.start, s.stop) for k, s in FIELDS.items()}
 
@@ -210,6 +213,19 @@ async def handle_message(live: LiveService, principal: Principal, text: str, ip:
         return _error(None if not isinstance(kind, str) else kind,
                       f"unknown message type {kind!r}; accepted: ping, {', '.join(CONTROL_TYPES)}",
                       "type", msg_id=msg_id)
+    if kind == "estop":
+        # the same path as POST /api/estop: token + memory, delivered before any database
+        # access, any other field ignored, a long reason truncated
+        try:
+            who = await principal_for_estop(live, token)
+        except HTTPException as exc:
+            return _error(kind, str(exc.detail), None, exc.status_code, msg_id)
+        reason = msg.get("reason")
+        try:
+            state = await run_estop_thread(live.estop, who, reason if isinstance(reason, str) else None, ip)
+        except ApiError as exc:
+            return _error(kind, exc.message, exc.field, exc.status, msg_id)
+        return {"type": "ack", "request": kind, "id": msg_id, **state}
     # Re-check the token on every control message: it may have been revoked since connect.
     current = await asyncio.to_thread(resolve_token, live, token)
     if current is None:
@@ -231,9 +247,7 @@ async def handle_message(live: LiveService, principal: Principal, text: str, ip:
             trial = await asyncio.to_thread(live.stop_trial, current, trial_id, ip)
             return {"type": "ack", "request": kind, "id": msg_id, "trial_id": trial.id,
                     "status": trial.status}
-        req = EstopRequest.model_validate(msg)
-        state = await asyncio.to_thread(live.estop, current, req.reason, ip)
-        return {"type": "ack", "request": kind, "id": msg_id, **state}
+        return _error(kind, f"unhandled message type {kind!r}", "type", 422, msg_id)
     except ValidationError as exc:
         field, message = validation_errors_to_field(exc.errors())
         return _error(kind, message, field or None, 422, msg_id)
@@ -281,11 +295,30 @@ async def live_socket(websocket: WebSocket) -> None:
             async with asyncio.timeout(SEND_TIMEOUT_S):
                 await websocket.send_text(text)
 
+    async def token_watch() -> None:
+        while True:
+            await asyncio.sleep(TOKEN_RECHECK_S)
+            try:
+                still = await asyncio.to_thread(resolve_token, live, token)
+            except Exception as exc:  # database unreachable: keep streaming, check again later
+                log.warning("websocket: token re-check failed (%s)", type(exc).__name__)
+                continue
+            if still is None:
+                return
+
     send_task = asyncio.create_task(sender())
+    watch_task = asyncio.create_task(token_watch())
     try:
         while True:
             recv = asyncio.ensure_future(websocket.receive())
-            done, _ = await asyncio.wait({recv, send_task}, return_when=asyncio.FIRST_COMPLETED)
+            done, _ = await asyncio.wait({recv, send_task, watch_task},
+                                         return_when=asyncio.FIRST_COMPLETED)
+            if watch_task in done:  # revoked, expired or disabled since connect
+                recv.cancel()
+                broadcaster.remove(mb)
+                with contextlib.suppress(Exception):
+                    await websocket.close(code=WS_CLOSE_UNAUTHORIZED, reason="token no longer valid")
+                break
             if send_task in done:  # the client stopped reading (or went away)
                 recv.cancel()
                 break
@@ -305,8 +338,10 @@ async def live_socket(websocket: WebSocket) -> None:
     finally:
         broadcaster.remove(mb)
         send_task.cancel()
-        with contextlib.suppress(asyncio.CancelledError, Exception):
-            await send_task
+        watch_task.cancel()
+        for task in (send_task, watch_task):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
         if websocket.client_state.name == "CONNECTED":
             with contextlib.suppress(Exception):
                 await websocket.close()

@@ -64,6 +64,12 @@ def utcnow() -> datetime:
     return datetime.now(UTC)
 
 
+def _new_salt() -> str:
+    import secrets
+
+    return secrets.token_hex(8)
+
+
 def _in(values: tuple[str, ...]) -> str:
     return "(" + ", ".join(f"'{v}'" for v in values) + ")"
 
@@ -117,6 +123,9 @@ class User(Base):
     disabled: Mapped[bool] = mapped_column(Boolean, default=False)
     #: bumped on password change / disable: login tokens carry it and die with it
     token_epoch: Mapped[int] = mapped_column(Integer, default=0)
+    #: random per user, carried by login tokens: a later user under a reused id (SQLite reuses
+    #: the highest id after a delete) has another salt, so old tokens never log in as them
+    token_salt: Mapped[str | None] = mapped_column(String(32), default=_new_salt)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     last_login_at: Mapped[datetime | None] = mapped_column(default=None)
 

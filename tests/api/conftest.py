@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
 import threading
 import time
 import uuid
@@ -65,6 +66,7 @@ class FakeRtClient:
         self._alive = False
         self.exitcode: int | None = None
         self.commands: list[dict[str, Any]] = []
+        self.estops: list[str] = []  # reasons received through the e-stop word
         self.trial: dict[str, Any] | None = None
         self.estop = False
         self.estop_reason: str | None = None
@@ -237,6 +239,24 @@ class FakeRtClient:
             "display_message": self.display_message, "t_loop_s": self._sample / FS_HZ,
         }
 
+    def estop(self, reason: str, timeout_s: float = 0.5) -> bool:
+        """The e-stop word of the real client: latched at once, whatever command is in flight."""
+        if not self._alive:
+            raise RuntimeError("the RT process is not running")
+        with self._lock:
+            self._generate()
+            self.estops.append(reason)
+            self._latch(reason)
+        return True
+
+    def _latch(self, reason: str) -> None:
+        if not self.estop:
+            self.estop = True
+            self.estop_reason = reason or "e-stop"
+            self._event("estop", reason=self.estop_reason, flags=int(SafetyFlag.ESTOP))
+            if self.trial is not None:
+                self._end("aborted")
+
     def send(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
         with self._lock:
             if not self._alive:
@@ -278,12 +298,7 @@ class FakeRtClient:
                 self._event("weights", trial_id=self.trial["id"], weights=list(cmd["weights"]))
                 return {"ok": True, "weights": list(cmd["weights"])}
             if kind == "estop":
-                if not self.estop:
-                    self.estop = True
-                    self.estop_reason = str(cmd.get("reason") or "e-stop")
-                    self._event("estop", reason=self.estop_reason, flags=int(SafetyFlag.ESTOP))
-                    if self.trial is not None:
-                        self._end("aborted")
+                self._latch(str(cmd.get("reason") or "e-stop"))
                 return {"ok": True, "estop": True}
             if kind == "reset":
                 if self.reset_blocked:
@@ -337,6 +352,16 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Any) -> Iterator[str]:
         admin.dispose()
 
 
+_DATA_DIRS: dict[str, str] = {}
+
+
+def _data_dir_for(db_url: str) -> str:
+    """One data directory (signing key file) per database: a restart keeps its key."""
+    if db_url not in _DATA_DIRS:
+        _DATA_DIRS[db_url] = tempfile.mkdtemp(prefix="myoseek-test-")
+    return _DATA_DIRS[db_url]
+
+
 def settings_for(db_url: str, **overrides: Any) -> Any:
     from backend.settings import Settings
 
@@ -345,6 +370,7 @@ def settings_for(db_url: str, **overrides: Any) -> Any:
         argon2_memory_kib=1024, ws_rate_hz=30.0, rig="sim", frontend_dir=None,
         # every pump flushes: tests step a virtual clock and must see chunks without waiting
         commit_interval_s=1e-9,
+        data_dir=_data_dir_for(db_url),
     )
     values.update(overrides)
     return Settings(**values)

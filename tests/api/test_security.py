@@ -108,7 +108,10 @@ def test_every_state_changing_route_is_audited(server: Server) -> None:
     for method, _tpl, path, body, form, action in AUDITED:
         r = server.client.request(method, path, json=body, data=form, headers=h)
         assert 200 <= r.status_code < 300, f"{method} {path}: {r.status_code} {r.text}"
-        last = server.client.get("/api/audit?limit=1", headers=h).json()["items"][0]
+        server.live.pump_once()  # the e-stop's audit entry is stored by the pump, after delivery
+        items = server.client.get("/api/audit?limit=5", headers=h).json()["items"]
+        # the newest entry by a person (the RT's own consequences, e.g. rt.estop, may follow)
+        last = next(e for e in items if e["username"] not in ("rt", "server"))
         assert last["action"] == action, f"{method} {path} audited as {last['action']}"
         assert last["username"] == "admin"
         assert "password" not in str(last["details"]).replace("'password': 'changed'", "")
