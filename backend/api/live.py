@@ -167,7 +167,7 @@ class RtGateway:
         gateway's lock). Returns ``(delivered, error)``; never raises."""
         if not self.alive:
             return False, "the real-time process is not running"
-        fn = getattr(self.client, "estop", None)
+        fn = getattr(self.client, "latch_estop", None)
         try:
             if callable(fn):
                 if fn(reason, timeout_s=timeout_s):

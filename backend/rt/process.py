@@ -722,7 +722,7 @@ class RtClient:
         except ChannelClosed:
             raise RtNotRunning(self._not_running_text()) from None
 
-    def estop(self, reason: str, timeout_s: float = 0.5) -> bool:
+    def latch_estop(self, reason: str, timeout_s: float = 0.5) -> bool:
         """Latch the e-stop through the e-stop word, bypassing the command channel (a command in
         flight never delays it). True once the RT process acknowledged it (within ``timeout_s``
         s, normally one loop pass); False if it did not in time. Raises :class:`RtNotRunning`

@@ -239,7 +239,7 @@ class FakeRtClient:
             "display_message": self.display_message, "t_loop_s": self._sample / FS_HZ,
         }
 
-    def estop(self, reason: str, timeout_s: float = 0.5) -> bool:
+    def latch_estop(self, reason: str, timeout_s: float = 0.5) -> bool:
         """The e-stop word of the real client: latched at once, whatever command is in flight."""
         if not self._alive:
             raise RuntimeError("the RT process is not running")

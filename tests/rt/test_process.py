@@ -418,7 +418,7 @@ def test_estop_word_is_delivered_while_a_command_holds_the_channel() -> None:
         assert channel is not None
         with channel._lock:  # what a request waiting for its answer holds
             t0 = time.monotonic()
-            assert client.estop("pedal", timeout_s=1.0)
+            assert client.latch_estop("pedal", timeout_s=1.0)
             latency_s = time.monotonic() - t0
         assert latency_s < 0.25, latency_s
         got: list[dict[str, Any]] = []
@@ -426,11 +426,11 @@ def test_estop_word_is_delivered_while_a_command_holds_the_channel() -> None:
         assert [e["reason"] for e in got if e["type"] == "estop"] == ["pedal"]
         assert client.send({"type": "status"})["status"]["estop"] is True
         # a reason longer than the word carries is truncated, not refused
-        assert client.estop("x" * 10_000, timeout_s=1.0)
+        assert client.latch_estop("x" * 10_000, timeout_s=1.0)
     finally:
         client.shutdown()
     with pytest.raises(RtNotRunning):
-        client.estop("after shutdown")
+        client.latch_estop("after shutdown")
 
 
 def test_a_command_whose_answer_timed_out_never_runs_later() -> None:
