@@ -23,11 +23,13 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
+from sqlalchemy.exc import DataError, DBAPIError, OperationalError
+from starlette.requests import HTTPConnection
 
 from backend.api import users_cli as users_cli  # re-exported for backend.cli
 from backend.api.auth import Passwords, TokenSigner
@@ -152,6 +154,62 @@ class BodyLimitMiddleware:
             return await receive()
 
         await self.app(scope, replay, send)
+
+
+# ------------------------------------------------------------------------------ integer range
+#: Integers the database stores (ids and counts are 32-bit INTEGER columns on PostgreSQL).
+DB_INT_MIN, DB_INT_MAX = -(2**31), 2**31 - 1
+
+
+def _int_or_none(text: str) -> int | None:
+    t = text.strip()
+    if not t or len(t) > 400 or not (t.lstrip("+-").isdigit()):
+        return None
+    return int(t)
+
+
+def check_integer_params(conn: HTTPConnection) -> None:
+    """Every path and query parameter that is an integer must fit the database's integer range
+    (an id beyond 64 bits once gave a 500): 422 naming the parameter otherwise. Installed as an
+    app-wide dependency, so it covers every route, present and future."""
+    bad: list[dict[str, Any]] = []
+    for where, params in (("path", conn.path_params), ("query", conn.query_params)):
+        for name, value in params.items():
+            if not isinstance(value, str | int) or isinstance(value, bool):
+                continue
+            n = value if isinstance(value, int) else _int_or_none(value)
+            if n is not None and not (DB_INT_MIN <= n <= DB_INT_MAX):
+                bad.append({"loc": [where, name], "type": "less_than_equal" if n > 0 else "greater_than_equal",
+                            "msg": f"{name} must be an integer between {DB_INT_MIN} and {DB_INT_MAX} "
+                            f"(the database's integer range), got {str(n)[:30]}{'…' if len(str(n)) > 30 else ''}"})
+    if bad:
+        raise HTTPException(422, bad)
+
+
+def _bound_integer_params(schema: dict[str, Any]) -> dict[str, Any]:
+    """Document :func:`check_integer_params` in the OpenAPI document (min/max on integer
+    path and query parameters)."""
+    for item in (schema.get("paths") or {}).values():
+        for op in item.values():
+            if not isinstance(op, dict):
+                continue
+            for prm in op.get("parameters") or []:
+                sch = prm.get("schema") or {}
+                variants = sch.get("anyOf") or [sch]
+                for v in variants:
+                    if v.get("type") == "integer" and prm.get("in") in ("path", "query"):
+                        v.setdefault("maximum", DB_INT_MAX)
+                        v.setdefault("minimum", DB_INT_MIN)
+    return schema
+
+
+def _is_db_range_error(exc: BaseException) -> bool:
+    """An integer the database cannot hold (SQLite: OverflowError on bind; PostgreSQL:
+    NumericValueOutOfRange)."""
+    if isinstance(exc, OverflowError):
+        return True
+    orig = getattr(exc, "orig", None)
+    return isinstance(exc, DataError) and ("out of range" in str(orig) or isinstance(orig, OverflowError))
 
 
 # ------------------------------------------------------------------------------ bootstrap
@@ -319,6 +377,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         description="Trials, subjects and live telemetry of the MyoSeek rig. Bearer tokens from "
         "POST /api/auth/token (or API tokens); observers are read-only.",
         lifespan=lifespan,
+        dependencies=[Depends(check_integer_params)],
     )
     app.state.settings = settings
 
@@ -329,6 +388,21 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
             return JSONResponse({"detail": [{"loc": loc, "msg": exc.message, "type": "value_error"}]},
                                 status_code=exc.status)
         return JSONResponse({"detail": exc.message}, status_code=exc.status)
+
+    @app.exception_handler(OverflowError)
+    @app.exception_handler(DataError)
+    async def _out_of_range(_: Request, exc: Exception) -> JSONResponse:
+        if not _is_db_range_error(exc):
+            log.error("database refused a value: %s", exc)
+            return JSONResponse({"detail": "the database refused a value of this request"}, status_code=422)
+        return JSONResponse({"detail": f"a number in this request is beyond the database's integer "
+                             f"range ({DB_INT_MIN} to {DB_INT_MAX})"}, status_code=422)
+
+    @app.exception_handler(OperationalError)
+    async def _db_down(_: Request, exc: DBAPIError) -> JSONResponse:
+        log.warning("database unavailable: %s", str(exc).splitlines()[0][:200])
+        return JSONResponse({"detail": "the database is unavailable; the e-stop still works, "
+                             "retry the rest shortly"}, status_code=503, headers={"Retry-After": "2"})
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -349,6 +423,14 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
     if frontend is not None:
         app.mount("/", StaticFiles(directory=frontend, html=True), name="frontend")
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = _bound_integer_params(default_openapi())
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
 
 

@@ -36,6 +36,61 @@ from backend.control.objective import validate_weights, weights_from_priorities
 
 PROTOCOL_DIR = Path(__file__).resolve().parents[2] / "protocols"
 
+#: Limits on a protocol document: nesting depth and YAML nodes (scalars, lists, mappings), steps;
+#: YAML aliases are refused outright (expanding them is how a few hundred bytes become gigabytes).
+MAX_YAML_DEPTH = 16
+MAX_YAML_NODES = 20_000
+MAX_STEPS = 500
+#: Characters of the offending input quoted in an error message.
+MAX_QUOTED_CHARS = 120
+
+
+def _quote(value: Any) -> str:
+    """``repr(value)`` cut to :data:`MAX_QUOTED_CHARS` (error messages never echo a big input)."""
+    text = repr(value)
+    if len(text) > MAX_QUOTED_CHARS:
+        text = text[:MAX_QUOTED_CHARS] + f"… ({len(text)} characters)"
+    return text
+
+
+class _LimitedLoader(yaml.SafeLoader):
+    """The safe loader, without aliases and with depth and node-count limits."""
+
+    def __init__(self, stream: Any) -> None:
+        super().__init__(stream)
+        self._depth = 0
+        self._nodes = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            mark = self.peek_event().start_mark
+            raise ProtocolError(f"YAML aliases (*name) are not accepted (line {mark.line + 1}); "
+                                "write the value out where it is needed")
+        self._nodes += 1
+        if self._nodes > MAX_YAML_NODES:
+            raise ProtocolError(f"the document has more than {MAX_YAML_NODES} YAML nodes")
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                mark = self.peek_event().start_mark
+                raise ProtocolError(f"nesting deeper than {MAX_YAML_DEPTH} levels (line {mark.line + 1}); "
+                                    "a protocol needs 5 at most")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def load_yaml(text: str) -> Any:
+    """Parse a protocol document with :class:`_LimitedLoader`. Raises :class:`ProtocolError`
+    for aliases, too deep or too large documents, and invalid YAML (message cut short)."""
+    try:
+        return yaml.load(text, Loader=_LimitedLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        msg = " ".join(str(exc).split())
+        if len(msg) > 300:
+            msg = msg[:300] + "…"
+        raise ProtocolError(f"not valid YAML ({msg})") from None
+
 
 class ProtocolError(ValueError):
     """A protocol file is invalid; the message names the field path and what is accepted."""
@@ -162,7 +217,7 @@ class Protocol(_Strict):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
     description: str = ""
     defaults: TrialDefaults = Field(default_factory=TrialDefaults)
-    steps: Annotated[list[Step], Field(min_length=1)]
+    steps: Annotated[list[Step], Field(min_length=1, max_length=MAX_STEPS)]
 
     def trial_plan(self) -> list[dict[str, Any]]:
         """Every trial of the protocol in order, with its resolved configuration."""
@@ -216,7 +271,7 @@ def parse_protocol(data: Any, source: str = "<protocol>") -> Protocol:
             msg = msg[len("Value error, ") :]
         if err["type"] == "extra_forbidden":
             msg = "unknown field"
-        raise ProtocolError(f"{msg} (got {err.get('input')!r})", _path(tuple(err["loc"]))) from None
+        raise ProtocolError(f"{msg} (got {_quote(err.get('input'))})", _path(tuple(err["loc"]))) from None
 
 
 def load_protocol(name_or_path: str | Path) -> Protocol:
@@ -229,9 +284,9 @@ def load_protocol(name_or_path: str | Path) -> Protocol:
             f"no protocol file {str(name_or_path)!r}; built-in protocols: {', '.join(list_protocols()) or 'none'}"
         )
     try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ProtocolError(f"{p}: not valid YAML ({exc})") from None
+        data = load_yaml(p.read_text())
+    except ProtocolError as exc:
+        raise ProtocolError(f"{p}: {exc}") from None
     return parse_protocol(data, str(p))
 
 

@@ -105,6 +105,7 @@ from backend.protocols.schema import (
     ProtocolError,
     list_protocols,
     load_protocol,
+    load_yaml,
     parse_protocol,
 )
 from backend.rt.telemetry import FIELDS, ROW_WIDTH
@@ -336,9 +337,9 @@ def parse_uploaded_protocol(text: str) -> Protocol:
     """Validate an uploaded YAML document exactly like the CLI (``parse_protocol``);
     :class:`InvalidInput` at ``("protocol_yaml", <field path>)``."""
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise InvalidInput(f"not valid YAML: {exc}", ("protocol_yaml",)) from None
+        data = load_yaml(text)
+    except ProtocolError as exc:
+        raise InvalidInput(str(exc), ("protocol_yaml",)) from None
     try:
         return parse_protocol(data, "protocol_yaml")
     except ProtocolError as exc:

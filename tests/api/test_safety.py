@@ -240,7 +240,8 @@ def test_a_key_kept_in_the_database_by_an_older_install_moves_to_the_file(make_s
             s.add(ServerSecret(name=SECRET_NAME, value=legacy_hex))
         os.remove(path)
     with make_server() as srv2:
-        assert open(path).read().strip() == legacy_hex
+        with open(path) as f:
+            assert f.read().strip() == legacy_hex
         with srv2.live.db.sessionmaker() as s:
             assert s.get(ServerSecret, SECRET_NAME) is None
         from backend.db.models import User

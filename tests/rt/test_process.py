@@ -6,7 +6,6 @@ import math
 import multiprocessing as mp
 import os
 import signal
-import threading
 import time
 from pathlib import Path
 from typing import Any
