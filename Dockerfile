@@ -23,9 +23,11 @@ COPY protocols ./protocols
 
 USER myoseek
 ENV MYOSEEK_DATABASE_URL=sqlite:////data/myoseek.db \
+    MYOSEEK_DATA_DIR=/data \
     MYOSEEK_FRONTEND_DIR=/app/frontend
 VOLUME ["/data"]
-# 8000: console + REST + websocket; 8080: viser subject display
+# 8000: console + REST + websocket; 8080: viser subject display (no authentication: bound to
+# loopback unless MYOSEEK_VISER_HOST says otherwise; publish it with -p 127.0.0.1:8080:8080)
 EXPOSE 8000 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s \
     CMD python -c "import urllib.request, sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4).status != 200)"

@@ -80,7 +80,11 @@ class Settings(BaseSettings):
 
     # subject display (viser)
     viser_port: int = Field(default=8080, ge=0, le=65535, description="viser port; 0 disables the subject display")
-    viser_host: str | None = Field(default=None, description="viser bind address (default: host)")
+    viser_host: str | None = Field(
+        default="127.0.0.1",
+        description="viser bind address; loopback by default whatever `host` is, because the "
+        "subject display has no authentication (see docs/SAFETY.md on exposing it safely)",
+    )
     viser_rate_hz: float = Field(default=30.0, ge=30, le=60, description="subject display update rate, Hz")
 
     # recorder

@@ -333,7 +333,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         app.state.broadcaster = broadcaster
         scene: SubjectScene | None = None
         if settings.viser_port:
-            scene = SubjectScene(settings.viser_host or settings.host, settings.viser_port,
+            scene = SubjectScene(settings.viser_host or "127.0.0.1", settings.viser_port,
                                  _scene_source(live), live.ellipse_a_m, live.ellipse_b_m,
                                  settings.viser_rate_hz)
             live.viser_port = await asyncio.to_thread(scene.start)

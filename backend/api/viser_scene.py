@@ -13,6 +13,7 @@ Nothing else is in view: no grid, no axes, GUI panel minimised, no logo or share
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -56,6 +57,32 @@ def theta_wxyz(theta_rad: float) -> tuple[float, float, float, float]:
     return (math.cos(theta_rad / 2.0), math.sin(theta_rad / 2.0), 0.0, 0.0)
 
 
+def refuse_share_tunnels(server: Any) -> None:
+    """Make ``server`` (a ``viser.ViserServer``) refuse public share-tunnel requests.
+
+    viser 1.1 opens a public tunnel through an outside relay when any connected client sends a
+    ``ShareUrlRequest``; the subject display has no authentication, so that would publish it
+    to the internet. The handler is replaced by one that logs and ignores the request, and the
+    server-side method is disabled too."""
+    from viser import _messages
+
+    ws = server._websock_server
+    with contextlib.suppress(AssertionError, KeyError):
+        ws.unregister_handler(_messages.ShareUrlRequest)
+
+    def _refuse(client_id: Any, _msg: Any) -> None:
+        log.warning("viser: share-tunnel request from client %s refused (the subject display is "
+                    "not published; see docs on exposing it)", client_id)
+
+    ws.register_handler(_messages.ShareUrlRequest, _refuse)
+
+    def _no_share_url(*_args: Any, **_kwargs: Any) -> None:
+        log.warning("viser: share URLs are disabled for the subject display")
+        return None
+
+    server.request_share_url = _no_share_url
+
+
 class SubjectScene:
     """Owns the viser server and its feeder thread.
 
@@ -92,6 +119,7 @@ class SubjectScene:
         # only its small connection icon in the corner.
         server = viser.ViserServer(host=self.host, port=self.requested_port, label=" ", verbose=False)
         self.server = server
+        refuse_share_tunnels(server)
         server.gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=False,
                                    control_layout="floating")
         main_panel = getattr(server.gui, "main_panel", None)
