@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -89,3 +90,25 @@ def test_server_starts_the_scene_and_status_reports_its_real_port(make_sqlite_se
 
 def test_status_viser_disabled_with_port_zero(server: Server) -> None:
     assert server.client.get("/api/status", headers=server.headers()).json()["viser"]["enabled"] is False
+
+
+def test_share_tunnel_requests_are_refused() -> None:
+    from viser import _messages
+
+    scene = SubjectScene("127.0.0.1", free_port(), lambda: None)
+    scene.start()
+    try:
+        server = scene.server
+        handlers = server._websock_server._incoming_handlers[_messages.ShareUrlRequest]
+        for handler in handlers:  # what a connected client's ShareUrlRequest triggers
+            handler(0, _messages.ShareUrlRequest())
+        time.sleep(0.3)
+        assert server._share_tunnel is None
+        assert server.request_share_url() is None
+    finally:
+        scene.stop()
+
+
+def test_viser_binds_to_loopback_even_when_the_console_listens_everywhere(make_sqlite_server) -> None:
+    with make_sqlite_server(viser_port=free_port(), host="0.0.0.0") as srv:
+        assert srv.app.state.scene.server.get_host() == "127.0.0.1"
