@@ -76,6 +76,7 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=1, le=65535, description="HTTP port")
     ws_rate_hz: float = Field(default=30.0, gt=0, le=60, description="websocket telemetry frame rate, Hz (<= 60)")
     max_body_bytes: int = Field(default=1_048_576, ge=1024, le=64 * 1_048_576, description="largest request body, bytes")
+    max_concurrent_exports: int = Field(default=2, ge=1, le=64, description="trial exports and session reports served at once; beyond, 429 with Retry-After")
     frontend_dir: Path | None = Field(default=None, description="static console served at / (default: ./frontend)")
 
     # subject display (viser)

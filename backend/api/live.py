@@ -29,6 +29,7 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from backend.api.auth import LoginGuard, Passwords, Principal, TokenSigner, UserCache
+from backend.api.exports import ExportSlots
 from backend.api.schemas import (
     LiveTrial,
     TrialCreate,
@@ -261,6 +262,8 @@ class LiveService:
                                    window_s=settings.login_window_s,
                                    attempts_per_min=settings.login_attempts_per_min)
         self.recorder = TrialRecorder(db.sessionmaker)
+        #: concurrent exports (trial samples, session reports)
+        self.exports = ExportSlots(settings.max_concurrent_exports)
         #: users (and API tokens) as last seen in the database: the e-stop's authentication
         self.users = UserCache()
         #: audit entries not yet stored (the database was unreachable), oldest first

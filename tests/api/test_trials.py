@@ -122,6 +122,7 @@ def test_estop_blocks_start_until_reset_and_reset_resumes_nothing(server: Server
     server.advance(1.0)
     r = server.client.post("/api/estop", json={"reason": "test"}, headers=h)
     assert r.status_code == 200 and r.json()["estop"] is True
+    server.live.pump_once()  # the trial's end is stored by the pump, after the e-stop's answer
     t = server.client.get(f"/api/trials/{tid}", headers=h).json()
     assert t["status"] == "aborted" and "test" in t["fault"]
     r = server.client.post("/api/trials", json={"weights": [1, 5, 3, 5]}, headers=h)

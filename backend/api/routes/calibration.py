@@ -7,7 +7,7 @@ from typing import Literal
 from fastapi import APIRouter, status
 from fastapi.responses import Response
 
-from backend.api.deps import ClientIp, Controller, CurrentUser, DbSession
+from backend.api.deps import ClientIp, Controller, CurrentUser, DbSession, Live
 from backend.api.live import NotFound
 from backend.api.routes.protocol_runs import Manager, as_validation_error
 from backend.db.models import TrainingSession
@@ -44,7 +44,7 @@ def get_calibration(session_id: int, mgr: Manager, _: CurrentUser) -> SessionCal
 
 @router.get("/sessions/{session_id}/report", response_model=None,
             responses={200: {"content": {"text/html": {}, "application/pdf": {}}}})
-def session_report(session_id: int, db: DbSession, _: CurrentUser,
+def session_report(session_id: int, db: DbSession, live: Live, _: CurrentUser,
                    format: Literal["html", "pdf"] = "html") -> Response:
     """The session report: protocol, calibration, every trial's θ/J/activation plots, the
     results table and the convergence scatter; one self-contained HTML file or a PDF."""
@@ -55,7 +55,7 @@ def session_report(session_id: int, db: DbSession, _: CurrentUser,
 
     if db.get(TrainingSession, session_id) is None:
         raise NotFound(f"no session with id {session_id}")
-    with tempfile.TemporaryDirectory(prefix="myoseek-report-") as tmp:
+    with live.exports.hold(), tempfile.TemporaryDirectory(prefix="myoseek-report-") as tmp:
         out = render_session_report(db, session_id, Path(tmp) / f"report.{format}", fmt=format)
         data = out.read_bytes()
     media = "text/html; charset=utf-8" if format == "html" else "application/pdf"

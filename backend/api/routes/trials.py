@@ -154,6 +154,16 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
     _check_trial(live, trial_id)
     cols = export_columns()
     header = [c[0] for c in cols]
+    live.exports.acquire()  # 429 beyond the concurrent-export limit; released by the stream
+    try:
+        return _samples_response(live, trial_id, step, format, cols, header)
+    except BaseException:
+        live.exports.release()
+        raise
+
+
+def _samples_response(live: LiveService, trial_id: int, step: int, format: str,
+                      cols: list[tuple[str, str]], header: list[str]) -> Response:
     if format == "mat":
         return _mat_response(live, trial_id, step, header)
     if format == "csv":
@@ -164,7 +174,7 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
             for lines in _rows(live, trial_id, step, fmt):
                 yield "\n".join(lines) + "\n"
 
-        return StreamingResponse(gen_csv(), media_type="text/csv", headers={
+        return StreamingResponse(live.exports.stream(gen_csv()), media_type="text/csv", headers={
             "Content-Disposition": f'attachment; filename="trial-{trial_id}.csv"'})
 
     fmt = "[" + ",".join(c[1] for c in cols) + "]"
@@ -182,24 +192,22 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
             first = False
         yield "]}"
 
-    return StreamingResponse(gen_json(), media_type="application/json", headers={
+    return StreamingResponse(live.exports.stream(gen_json()), media_type="application/json", headers={
         "Content-Disposition": f'attachment; filename="trial-{trial_id}.json"'})
 
 
 def _mat_response(live: LiveService, trial_id: int, step: int, header: list[str]) -> Response:
-    import io
+    """The .mat export, streamed with bounded memory (see :mod:`backend.api.exports`)."""
+    from backend.api.exports import mat5_stream
+    from backend.db.models import TrialChunk
 
-    from scipy.io import savemat
-
-    parts = list(_export_chunks(live, trial_id, step))
-    data = np.vstack(parts) if parts else np.zeros((0, len(header)))
-    mdict: dict[str, object] = {h: data[:, i] for i, h in enumerate(header)}
-    mdict["fs_hz"] = EMG_RATE_HZ / step
-    mdict["trial_id"] = trial_id
-    mdict["columns"] = np.array(header, dtype=object)
-    buf = io.BytesIO()
-    savemat(buf, mdict, do_compression=True, oned_as="column")
-    return Response(buf.getvalue(), media_type="application/x-matlab-data", headers={
+    with live.db.sessionmaker() as s:
+        total = int(s.scalar(select(func.coalesce(func.sum(TrialChunk.n_rows), 0))
+                             .where(TrialChunk.trial_id == trial_id)) or 0)
+    n_rows = -(-total // step)
+    body = mat5_stream(header, n_rows, _export_chunks(live, trial_id, step),
+                       {"fs_hz": EMG_RATE_HZ / step, "trial_id": trial_id})
+    return StreamingResponse(live.exports.stream(body), media_type="application/x-matlab-data", headers={
         "Content-Disposition": f'attachment; filename="trial-{trial_id}.mat"'})
 
 
