@@ -263,7 +263,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         _fail(f"--time-scale: only 1.0 is allowed on a real rig ({args.rig!r}); >1 only on simulated rigs")
     for name in ("port", "viser_port"):
         v = getattr(args, name)
-        if not (0 <= v <= 65535):
+        if v is not None and not (0 <= v <= 65535):
             _fail(f"--{name.replace('_', '-')}: must be a TCP port in 0..65535, got {v}")
     if not (0 < args.time_scale <= 50):
         _fail(f"--time-scale: must be in (0, 50], got {args.time_scale}")
@@ -340,9 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("serve", help="run the control server and console")
     s.add_argument("--rig", default="sim", help="sim | wam-sim | wam:... | RIG.yaml")
-    s.add_argument("--host", default="127.0.0.1")
-    s.add_argument("--port", type=int, default=8000)
-    s.add_argument("--viser-port", type=int, default=8080)
+    # unset options leave MYOSEEK_HOST / _PORT / _VISER_PORT (or the defaults) in charge
+    s.add_argument("--host", default=None, help="default: MYOSEEK_HOST or 127.0.0.1")
+    s.add_argument("--port", type=int, default=None, help="default: MYOSEEK_PORT or 8000")
+    s.add_argument("--viser-port", type=int, default=None, help="default: MYOSEEK_VISER_PORT or 8080")
     s.add_argument("--time-scale", type=float, default=1.0, help="simulated rigs only")
 
     sub.add_parser("users", help="manage users (add, list, passwd, disable)", add_help=False)

@@ -434,14 +434,18 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
     return app
 
 
-def serve(rig: str = "sim", host: str = "127.0.0.1", port: int = 8000, viser_port: int = 8080,
-          time_scale: float = 1.0) -> None:
-    """Run the server (one uvicorn worker) until interrupted. Other settings from ``MYOSEEK_*``."""
+def serve(rig: str = "sim", host: str | None = None, port: int | None = None,
+          viser_port: int | None = None, time_scale: float = 1.0) -> None:
+    """Run the server (one uvicorn worker) until interrupted. ``host``, ``port`` and
+    ``viser_port`` left None come from ``MYOSEEK_HOST`` / ``MYOSEEK_PORT`` /
+    ``MYOSEEK_VISER_PORT`` (or their defaults); other settings from ``MYOSEEK_*``."""
     import uvicorn
 
-    settings = Settings(rig=rig, host=host, port=port, viser_port=viser_port, time_scale=time_scale)
+    given = {k: v for k, v in (("host", host), ("port", port), ("viser_port", viser_port)) if v is not None}
+    settings = Settings(rig=rig, time_scale=time_scale, **given)
     app = create_app(settings)
     install_log_redaction()
-    uvicorn.run(app, host=host, port=port, workers=1, log_level="info", ws_max_size=1 << 20,
+    uvicorn.run(app, host=settings.host, port=settings.port, workers=1, log_level="info",
+                ws_max_size=1 << 20,
                 # frames are small and go to many clients: no per-connection compression
                 ws_per_message_deflate=False)

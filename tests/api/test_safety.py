@@ -394,3 +394,23 @@ def test_websocket_of_a_disabled_user_is_closed_4401(server: Server, monkeypatch
             for _ in range(1000):
                 ws.receive_json()
         assert exc.value.code == 4401
+
+
+# ----------------------------------------------------------------------------- CLI
+def test_myoseek_host_and_ports_are_not_overridden_by_cli_defaults(monkeypatch) -> None:
+    import uvicorn
+
+    import backend.api.app as app_mod
+    from backend.cli import main
+
+    seen: dict[str, Any] = {}
+    monkeypatch.setattr(app_mod, "create_app", lambda settings: seen.setdefault("settings", settings))
+    monkeypatch.setattr(uvicorn, "run", lambda app, **kw: seen.update(kw))
+    monkeypatch.setenv("MYOSEEK_HOST", "0.0.0.0")
+    monkeypatch.setenv("MYOSEEK_PORT", "8123")
+    monkeypatch.setenv("MYOSEEK_VISER_PORT", "0")
+    assert main(["serve"]) in (0, None)
+    assert seen["host"] == "0.0.0.0" and seen["port"] == 8123
+    assert seen["settings"].viser_port == 0
+    main(["serve", "--host", "127.0.0.2", "--port", "9000"])
+    assert seen["host"] == "127.0.0.2" and seen["port"] == 9000
