@@ -399,8 +399,10 @@ class UserCache:
             self._users[entry.user_id] = entry
 
     def forget(self, user_id: int) -> None:
+        """The user is gone: kept as a disabled tombstone, so a token of theirs cannot fall
+        back on its role claim."""
         with self._lock:
-            self._users.pop(user_id, None)
+            self._users[user_id] = CachedUser(user_id, f"user {user_id}", "observer", True, -1, "")
 
     def remember_api_token(self, token_hash: str, principal: Principal, expires_at_s: float | None) -> None:
         with self._lock:

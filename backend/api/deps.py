@@ -139,7 +139,8 @@ async def principal_for_estop(live: LiveService, token: str | None) -> Principal
     if principal is None:
         raise _unauthorized("invalid, expired or revoked token")
     if not principal.can_control:
-        raise HTTPException(status.HTTP_403_FORBIDDEN, "needs the therapist or admin role")
+        raise HTTPException(status.HTTP_403_FORBIDDEN,
+                            "observers are read-only: the e-stop needs the therapist or admin role")
     return principal
 
 

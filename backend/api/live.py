@@ -247,6 +247,46 @@ def _ellipse_axes_m() -> tuple[float, float]:
     return float(e.semi_major_m), float(e.semi_minor_m)
 
 
+def _keep_cache_current(maker: Any, users: UserCache) -> None:
+    """Update ``users`` whenever a transaction of this process that changed a user or an API
+    token commits (any route: user edits, deletions, token revocations), so the e-stop's
+    database-free authentication never trusts what the database no longer does."""
+    from sqlalchemy import event
+
+    from backend.db.models import ApiToken
+
+    key = "myoseek_user_cache"
+
+    @event.listens_for(maker, "after_flush")
+    def _collect(session: Session, _ctx: Any) -> None:
+        pending = session.info.setdefault(key, [])
+        for obj in (*session.new, *session.dirty):
+            if isinstance(obj, User | ApiToken):
+                pending.append(("changed", obj))
+        for obj in session.deleted:
+            if isinstance(obj, User | ApiToken):
+                pending.append(("deleted", obj))
+
+    @event.listens_for(maker, "after_commit")
+    def _apply(session: Session) -> None:
+        for kind, obj in session.info.pop(key, []):
+            try:
+                if isinstance(obj, User):
+                    if kind == "deleted":
+                        users.forget(obj.id)
+                    else:
+                        users.remember(obj)
+                elif kind == "deleted" or obj.revoked_at is not None:
+                    users.forget_api_token(obj.token_hash)
+            except Exception:  # an expired attribute: the next database check refreshes it
+                if isinstance(obj, User) and obj.__dict__.get("id") is not None:
+                    users.forget(obj.__dict__["id"])
+
+    @event.listens_for(maker, "after_rollback")
+    def _discard(session: Session) -> None:
+        session.info.pop(key, None)
+
+
 class LiveService:
     """See the module docstring. ``rt_client`` follows the ``RtClient`` contract."""
 
@@ -266,6 +306,7 @@ class LiveService:
         self.exports = ExportSlots(settings.max_concurrent_exports)
         #: users (and API tokens) as last seen in the database: the e-stop's authentication
         self.users = UserCache()
+        _keep_cache_current(db.sessionmaker, self.users)
         #: audit entries not yet stored (the database was unreachable), oldest first
         self._outbox: deque[dict[str, Any]] = deque(maxlen=MAX_PENDING)
         #: RT events whose database write failed, re-applied by every pump until stored

@@ -92,6 +92,7 @@ def test_control_messages_ack_like_their_rest_twins(server: Server) -> None:
         ack = receive_until(ws, "ack")
         assert ack["request"] == "estop" and ack["estop"] is True
     assert server.client.get(f"/api/trials/{tid}", headers=h).json()["weight_changes"][0]["weights"] == [5, 1, 1, 3]
+    server.live.pump_once()  # the e-stop's audit entry is stored by the pump, after delivery
     actions = [a["action"] for a in server.client.get("/api/audit", headers=h).json()["items"]]
     assert {"trial.weights", "trial.stop", "estop"} <= set(actions)
     assert server.client.post("/api/trials", json={"weights": [1, 5, 3, 5]}, headers=h).status_code == 409
