@@ -227,7 +227,11 @@ async def handle_message(live: LiveService, principal: Principal, text: str, ip:
             return _error(kind, exc.message, exc.field, exc.status, msg_id)
         return {"type": "ack", "request": kind, "id": msg_id, **state}
     # Re-check the token on every control message: it may have been revoked since connect.
-    current = await asyncio.to_thread(resolve_token, live, token)
+    try:
+        current = await asyncio.to_thread(resolve_token, live, token)
+    except Exception as exc:
+        return _error(kind, f"the database is unavailable ({type(exc).__name__}); only the e-stop "
+                      "works now", None, 503, msg_id)
     if current is None:
         return _error(kind, "token no longer valid", None, 401, msg_id)
     if not current.can_control:
@@ -261,6 +265,18 @@ async def handle_message(live: LiveService, principal: Principal, text: str, ip:
 router = APIRouter()
 
 
+async def _connect_principal(live: LiveService, token: str) -> Principal | None:
+    """The caller of a new connection: the database's answer, or — while the database is
+    unreachable — the signed token and the in-memory user cache (telemetry and the e-stop
+    come from memory; control messages then get 503)."""
+    try:
+        return await asyncio.to_thread(resolve_token, live, token)
+    except Exception as exc:
+        log.warning("websocket: database unavailable at connect (%s); token checked from memory",
+                    type(exc).__name__)
+        return live.users.principal(token, live.signer)
+
+
 def _token_from(websocket: WebSocket) -> str | None:
     token = websocket.query_params.get("token")
     if token:
@@ -278,7 +294,7 @@ async def live_socket(websocket: WebSocket) -> None:
     broadcaster: Broadcaster = websocket.app.state.broadcaster
     await websocket.accept()
     token = _token_from(websocket)
-    principal = await asyncio.to_thread(resolve_token, live, token) if token else None
+    principal = await _connect_principal(live, token) if token else None
     if principal is None or token is None:
         await websocket.close(code=WS_CLOSE_UNAUTHORIZED, reason="authentication required")
         return

@@ -414,3 +414,17 @@ def test_myoseek_host_and_ports_are_not_overridden_by_cli_defaults(monkeypatch) 
     assert seen["settings"].viser_port == 0
     main(["serve", "--host", "127.0.0.2", "--port", "9000"])
     assert seen["host"] == "127.0.0.2" and seen["port"] == 9000
+
+
+def test_websocket_connects_and_streams_while_the_database_is_unreachable(server: Server, tmp_path) -> None:
+    tok = server.token()
+    with database_unreachable(server, tmp_path):
+        with server.client.websocket_connect(f"/ws/live?token={tok}") as ws:
+            assert ws.receive_json()["type"] == "hello"
+            ws.send_json({"type": "stop", "id": 1})
+            for _ in range(200):
+                m = ws.receive_json()
+                if m["type"] == "error":
+                    break
+            assert m["status"] == 503 and "e-stop" in m["error"]
+            assert ws.receive_json()["type"] in ("telemetry", "pong")  # still streaming
