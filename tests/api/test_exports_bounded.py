@@ -8,12 +8,13 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from backend.api.exports import mat5_stream
 from tests.api.conftest import Server
 
 
 def test_streamed_mat_file_reads_back_like_savemat() -> None:
     from scipy.io import loadmat
+
+    from backend.api.exports import mat5_stream
 
     cols = ["t_s", "theta_deg", "emg_v0"]
     data = np.arange(30.0).reshape(10, 3)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from backend.protocols.schema import MAX_STEPS, ProtocolError, load_yaml, parse_protocol
+from backend.protocols.schema import ProtocolError, parse_protocol
 from tests.api.conftest import Server
 
 BOMB = "\n".join([
@@ -19,11 +19,15 @@ BOMB = "\n".join([
 
 
 def test_yaml_aliases_are_refused_naming_the_line() -> None:
+    from backend.protocols.schema import load_yaml
+
     with pytest.raises(ProtocolError, match=r"aliases .*line 2"):
         load_yaml(BOMB)
 
 
 def test_yaml_nesting_is_bounded() -> None:
+    from backend.protocols.schema import load_yaml
+
     deep = "x: " + "[" * 5000 + "]" * 5000
     with pytest.raises(ProtocolError, match="nesting deeper than"):
         load_yaml(deep)
@@ -32,8 +36,8 @@ def test_yaml_nesting_is_bounded() -> None:
 
 
 def test_protocol_step_count_is_bounded_and_errors_quote_little() -> None:
-    doc = {"name": "long", "steps": [{"rest": {"duration_s": 1}}] * (MAX_STEPS + 1)}
-    with pytest.raises(ProtocolError, match=f"at most {MAX_STEPS}") as exc:
+    doc = {"name": "long", "steps": [{"rest": {"duration_s": 1}}] * 501}
+    with pytest.raises(ProtocolError, match="at most 500") as exc:
         parse_protocol(doc)
     assert len(str(exc.value)) < 400
     with pytest.raises(ProtocolError) as exc:

@@ -15,7 +15,6 @@ import pytest
 from sqlalchemy import create_engine, select
 from starlette.websockets import WebSocketDisconnect
 
-from backend.api.auth import HashBusy, LoginGuard, Passwords
 from backend.db.models import AuditEvent, ServerSecret, Trial
 from tests.api.conftest import ADMIN_PASSWORD, PASSWORD, FakeRtClient, Server
 
@@ -265,6 +264,8 @@ def test_a_key_file_readable_by_others_is_refused(make_sqlite_server, tmp_path) 
 
 # ----------------------------------------------------------------------------- login guard
 def test_guard_backs_off_exponentially_per_address() -> None:
+    from backend.api.auth import LoginGuard
+
     now = [0.0]
     g = LoginGuard(address_free=3, account_free=100, base_delay_s=1.0, max_delay_s=60.0,
                    clock=lambda: now[0])
@@ -284,6 +285,8 @@ def test_guard_backs_off_exponentially_per_address() -> None:
 
 
 def test_guard_never_lets_strangers_lock_out_a_known_address_or_loopback() -> None:
+    from backend.api.auth import LoginGuard
+
     now = [0.0]
     g = LoginGuard(address_free=5, account_free=10, clock=lambda: now[0])
     g.success("thera", "192.168.1.20")  # the therapist's workstation signed in before
@@ -298,6 +301,8 @@ def test_guard_never_lets_strangers_lock_out_a_known_address_or_loopback() -> No
 
 
 def test_guard_counts_loopback_per_username_with_a_short_cap() -> None:
+    from backend.api.auth import LoginGuard
+
     now = [0.0]
     g = LoginGuard(address_free=2, loopback_max_delay_s=5.0, clock=lambda: now[0])
     for _ in range(30):
@@ -309,6 +314,8 @@ def test_guard_counts_loopback_per_username_with_a_short_cap() -> None:
 
 
 def test_guard_limits_attempts_per_address() -> None:
+    from backend.api.auth import LoginGuard
+
     now = [0.0]
     g = LoginGuard(attempts_per_min=3, clock=lambda: now[0])
     assert [g.retry_after_s(f"u{i}", "10.0.0.1") for i in range(3)] == [None] * 3
@@ -354,6 +361,8 @@ def test_a_huge_username_is_refused_before_hashing_and_not_stored(server: Server
 
 
 def test_concurrent_hashes_are_capped() -> None:
+    from backend.api.auth import HashBusy, Passwords
+
     pw = Passwords(time_cost=1, memory_kib=1024, max_concurrent=1, busy_timeout_s=0.05)
     h = pw.hash("secret-secret")
     pw._slots.acquire()  # another login is hashing
@@ -418,13 +427,12 @@ def test_myoseek_host_and_ports_are_not_overridden_by_cli_defaults(monkeypatch) 
 
 def test_websocket_connects_and_streams_while_the_database_is_unreachable(server: Server, tmp_path) -> None:
     tok = server.token()
-    with database_unreachable(server, tmp_path):
-        with server.client.websocket_connect(f"/ws/live?token={tok}") as ws:
-            assert ws.receive_json()["type"] == "hello"
-            ws.send_json({"type": "stop", "id": 1})
-            for _ in range(200):
-                m = ws.receive_json()
-                if m["type"] == "error":
-                    break
-            assert m["status"] == 503 and "e-stop" in m["error"]
-            assert ws.receive_json()["type"] in ("telemetry", "pong")  # still streaming
+    with database_unreachable(server, tmp_path), server.client.websocket_connect(f"/ws/live?token={tok}") as ws:
+        assert ws.receive_json()["type"] == "hello"
+        ws.send_json({"type": "stop", "id": 1})
+        for _ in range(200):
+            m = ws.receive_json()
+            if m["type"] == "error":
+                break
+        assert m["status"] == 503 and "e-stop" in m["error"]
+        assert ws.receive_json()["type"] in ("telemetry", "pong")  # still streaming
