@@ -60,3 +60,38 @@ def test_estop_reaches_the_safe_state_within_one_robot_cycle() -> None:
         assert client.send({"type": "status"})["status"]["trial"] is None
     finally:
         client.shutdown()
+
+
+def test_estop_word_is_latched_within_a_few_robot_cycles_even_behind_a_busy_channel() -> None:
+    """The e-stop word bypasses the command channel: acknowledged within a few 2 ms passes while
+    a command holds the channel, and the first e-stop row commands gravity support only."""
+    from backend.rt.process import RtClient
+    from hardware.wam.model import WamModel
+
+    model = WamModel()
+    client = RtClient(rig="sim", time_scale=1.0, block=4)
+    client.start()
+    try:
+        ack = client.send({"type": "start_trial", "config": {
+            "trial_id": 8, "weights": [1, 5, 3, 5], "max_duration_s": 60, "stop_on_convergence": False}})
+        assert ack["ok"], ack
+        time.sleep(1.0)
+        _, cursor, _ = client.read_new(0)
+        assert client._channel is not None
+        with client._channel._lock:  # a command in flight
+            t0 = time.perf_counter()
+            assert client.latch_estop("word latency test", timeout_s=1.0)
+            latency_s = time.perf_counter() - t0
+        assert latency_s < 0.05, latency_s
+        time.sleep(0.2)
+        rows, cursor, lost = client.read_new(cursor)
+        flags = rows[:, FIELDS["flags"].start].astype(int)
+        hit = np.flatnonzero(flags & int(SafetyFlag.ESTOP))
+        assert hit.size and lost == 0
+        first = int(hit[0])
+        np.testing.assert_allclose(rows[first, FIELDS["tau_nm"]], model.gravity(rows[first, FIELDS["q_rad"]]),
+                                   atol=1e-6)
+        status = client.send({"type": "status"})["status"]
+        assert status["estop"] and status["trial"] is None and "word latency test" in status["estop_reason"]
+    finally:
+        client.shutdown()
