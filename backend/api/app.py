@@ -441,7 +441,7 @@ def serve(rig: str = "sim", host: str | None = None, port: int | None = None,
     ``MYOSEEK_VISER_PORT`` (or their defaults); other settings from ``MYOSEEK_*``."""
     import uvicorn
 
-    given = {k: v for k, v in (("host", host), ("port", port), ("viser_port", viser_port)) if v is not None}
+    given: dict[str, Any] = {k: v for k, v in (("host", host), ("port", port), ("viser_port", viser_port)) if v is not None}
     settings = Settings(rig=rig, time_scale=time_scale, **given)
     app = create_app(settings)
     install_log_redaction()

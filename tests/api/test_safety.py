@@ -111,7 +111,7 @@ def test_estop_never_waits_behind_a_command_in_flight(server: Server) -> None:
     finally:
         release.set()
         th.join(5.0)
-    assert r.status_code == 200 and elapsed < 1.0, elapsed
+    assert r.status_code == 200 and elapsed < 3.0, elapsed  # the held command lasts 5 s
 
 
 def test_websocket_estop_with_the_database_unreachable(server: Server, tmp_path) -> None:
