@@ -92,9 +92,13 @@ def test_status_viser_disabled_with_port_zero(server: Server) -> None:
     assert server.client.get("/api/status", headers=server.headers()).json()["viser"]["enabled"] is False
 
 
-def test_share_tunnel_requests_are_refused() -> None:
+def test_share_tunnel_requests_are_refused(monkeypatch) -> None:
+    import viser
     from viser import _messages
 
+    asked: list[int] = []
+    # no network here: viser's own request would fail anyway, so spy on whether it is made
+    monkeypatch.setattr(viser.ViserServer, "request_share_url", lambda self, *a, **k: asked.append(1))
     scene = SubjectScene("127.0.0.1", free_port(), lambda: None)
     scene.start()
     try:
@@ -102,9 +106,10 @@ def test_share_tunnel_requests_are_refused() -> None:
         handlers = server._websock_server._incoming_handlers[_messages.ShareUrlRequest]
         for handler in handlers:  # what a connected client's ShareUrlRequest triggers
             handler(0, _messages.ShareUrlRequest())
-        time.sleep(0.3)
+        time.sleep(0.3)  # viser runs its handler on a pool thread
+        assert asked == []
         assert server._share_tunnel is None
-        assert server.request_share_url() is None
+        assert server.request_share_url() is None and asked == []
     finally:
         scene.stop()
 
