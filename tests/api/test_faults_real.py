@@ -45,7 +45,8 @@ class Srv:
 
     def start(self) -> None:
         env = dict(os.environ, MYOSEEK_DATABASE_URL=f"sqlite:///{self.db}",
-                   MYOSEEK_ADMIN_PASSWORD=PASSWORD, PYTHONUNBUFFERED="1")
+                   MYOSEEK_ADMIN_PASSWORD=PASSWORD, PYTHONUNBUFFERED="1",
+                   MYOSEEK_DATA_DIR=str(self.db.parent))  # the signing key file, not in the repo
         with open(self.log_path, "ab") as log:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "backend.cli", "serve", "--rig", "sim", "--port", str(self.port),
