@@ -32,7 +32,7 @@ from sqlalchemy.exc import DataError, DBAPIError, OperationalError
 from starlette.requests import HTTPConnection
 
 from backend.api import users_cli as users_cli  # re-exported for backend.cli
-from backend.api.auth import Passwords, TokenSigner
+from backend.api.auth import HashBusy, Passwords, TokenSigner
 from backend.api.live import ApiError, FieldError, LiveService
 from backend.api.routes import (
     audit,
@@ -397,6 +397,12 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
             return JSONResponse({"detail": "the database refused a value of this request"}, status_code=422)
         return JSONResponse({"detail": f"a number in this request is beyond the database's integer "
                              f"range ({DB_INT_MIN} to {DB_INT_MAX})"}, status_code=422)
+
+    @app.exception_handler(HashBusy)
+    async def _hash_busy(_: Request, exc: HashBusy) -> JSONResponse:
+        # every route that hashes a password (user create/update, login) shares the cap
+        return JSONResponse({"detail": str(exc)}, status_code=503,
+                            headers={"Retry-After": str(HashBusy.retry_after_s)})
 
     @app.exception_handler(OperationalError)
     async def _db_down(_: Request, exc: DBAPIError) -> JSONResponse:

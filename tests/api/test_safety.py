@@ -436,3 +436,19 @@ def test_websocket_connects_and_streams_while_the_database_is_unreachable(server
                 break
         assert m["status"] == 503 and "e-stop" in m["error"]
         assert ws.receive_json()["type"] in ("telemetry", "pong")  # still streaming
+
+
+def test_creating_a_user_while_every_hash_slot_is_busy_is_503_not_500(server: Server) -> None:
+    h = server.headers()
+    slots = server.live.passwords._slots
+    server.live.passwords.busy_timeout_s = 0.05
+    taken = 0
+    while slots.acquire(blocking=False):
+        taken += 1
+    try:
+        r = server.client.post("/api/users", json={"username": "new1", "password": PASSWORD, "role": "observer"},
+                               headers=h)
+    finally:
+        for _ in range(taken):
+            slots.release()
+    assert r.status_code == 503 and r.headers["retry-after"] == "1", r.text
