@@ -15,20 +15,24 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import re
 import secrets
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
+from sqlalchemy.exc import DataError, DBAPIError, OperationalError
+from starlette.requests import HTTPConnection
 
 from backend.api import users_cli as users_cli  # re-exported for backend.cli
-from backend.api.auth import Passwords, TokenSigner
+from backend.api.auth import HashBusy, Passwords, TokenSigner
 from backend.api.live import ApiError, FieldError, LiveService
 from backend.api.routes import (
     audit,
@@ -152,22 +156,110 @@ class BodyLimitMiddleware:
         await self.app(scope, replay, send)
 
 
+# ------------------------------------------------------------------------------ integer range
+#: Integers the database stores (ids and counts are 32-bit INTEGER columns on PostgreSQL).
+DB_INT_MIN, DB_INT_MAX = -(2**31), 2**31 - 1
+
+
+def _int_or_none(text: str) -> int | None:
+    t = text.strip()
+    if not t or len(t) > 400 or not (t.lstrip("+-").isdigit()):
+        return None
+    return int(t)
+
+
+def check_integer_params(conn: HTTPConnection) -> None:
+    """Every path and query parameter that is an integer must fit the database's integer range
+    (an id beyond 64 bits once gave a 500): 422 naming the parameter otherwise. Installed as an
+    app-wide dependency, so it covers every route, present and future."""
+    bad: list[dict[str, Any]] = []
+    for where, params in (("path", conn.path_params), ("query", conn.query_params)):
+        for name, value in params.items():
+            if not isinstance(value, str | int) or isinstance(value, bool):
+                continue
+            n = value if isinstance(value, int) else _int_or_none(value)
+            if n is not None and not (DB_INT_MIN <= n <= DB_INT_MAX):
+                bad.append({"loc": [where, name], "type": "less_than_equal" if n > 0 else "greater_than_equal",
+                            "msg": f"{name} must be an integer between {DB_INT_MIN} and {DB_INT_MAX} "
+                            f"(the database's integer range), got {str(n)[:30]}{'…' if len(str(n)) > 30 else ''}"})
+    if bad:
+        raise HTTPException(422, bad)
+
+
+def _bound_integer_params(schema: dict[str, Any]) -> dict[str, Any]:
+    """Document :func:`check_integer_params` in the OpenAPI document (min/max on integer
+    path and query parameters)."""
+    for item in (schema.get("paths") or {}).values():
+        for op in item.values():
+            if not isinstance(op, dict):
+                continue
+            for prm in op.get("parameters") or []:
+                sch = prm.get("schema") or {}
+                variants = sch.get("anyOf") or [sch]
+                for v in variants:
+                    if v.get("type") == "integer" and prm.get("in") in ("path", "query"):
+                        v.setdefault("maximum", DB_INT_MAX)
+                        v.setdefault("minimum", DB_INT_MIN)
+    return schema
+
+
+def _is_db_range_error(exc: BaseException) -> bool:
+    """An integer the database cannot hold (SQLite: OverflowError on bind; PostgreSQL:
+    NumericValueOutOfRange)."""
+    if isinstance(exc, OverflowError):
+        return True
+    orig = getattr(exc, "orig", None)
+    return isinstance(exc, DataError) and ("out of range" in str(orig) or isinstance(orig, OverflowError))
+
+
 # ------------------------------------------------------------------------------ bootstrap
+SECRET_FILE = "secret_key"
+
+
+def _write_key_file(path: Path, key_hex: str) -> None:
+    """Create ``path`` with mode 0600 holding ``key_hex`` (atomically: a temp file, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.write(fd, (key_hex + "\n").encode("ascii"))
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+
+
 def ensure_secret_key(db: Database, settings: Settings) -> bytes:
-    """The token signing key: ``MYOSEEK_SECRET_KEY`` if set, else the one kept in the
-    database (created on first start), so login tokens survive restarts."""
+    """The token signing key, never kept in the database: ``MYOSEEK_SECRET_KEY`` if set, else
+    the file ``data_dir/secret_key`` (mode 0600, created on first start). An install that kept
+    its key in the database (``server_secrets``) has it moved to the file and the row deleted,
+    so its tokens stay valid. A key file readable by others is refused."""
     if settings.secret_key is not None:
         key = settings.secret_key.get_secret_value().encode("utf-8")
         if len(key) < 16:
             raise ValueError("MYOSEEK_SECRET_KEY must be at least 16 characters")
         return key
+    path = Path(settings.data_dir) / SECRET_FILE
     with db.session() as s:
-        row = s.get(ServerSecret, SECRET_NAME)
-        if row is None:
-            row = ServerSecret(name=SECRET_NAME, value=secrets.token_hex(32))
-            s.add(row)
-        value = row.value
-    return bytes.fromhex(value)
+        legacy = s.get(ServerSecret, SECRET_NAME)
+        if legacy is not None:
+            if not path.exists():
+                _write_key_file(path, legacy.value)
+            s.delete(legacy)
+            log.warning("token signing key moved from the database to %s", path)
+    if not path.exists():
+        _write_key_file(path, secrets.token_hex(32))
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ValueError(f"{path} is readable by other users (mode {mode:o}); chmod 600 {path}")
+    text = path.read_text().strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = text.encode("utf-8")
+    if len(key) < 16:
+        raise ValueError(f"{path} must hold a key of at least 16 bytes (64 hex digits are written)")
+    return key
 
 
 def ensure_admin(db: Database, settings: Settings, passwords: Passwords) -> str | None:
@@ -223,12 +315,14 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.to_thread(upgrade, settings.database_url)
         db = Database(settings.database_url)
-        passwords = Passwords(settings.argon2_time_cost, settings.argon2_memory_kib)
+        passwords = Passwords(settings.argon2_time_cost, settings.argon2_memory_kib,
+                              settings.argon2_max_concurrent)
         key = await asyncio.to_thread(ensure_secret_key, db, settings)
         await asyncio.to_thread(ensure_admin, db, settings, passwords)
         owned = rt_client is None
         client = make_rt_client(settings) if owned else rt_client
         live = LiveService(settings, db, client, TokenSigner(key, settings.token_ttl_s), passwords)
+        await asyncio.to_thread(live.load_users)
         interrupted = await asyncio.to_thread(live.mark_interrupted)
         if interrupted:
             log.warning("trials %s were running when the server stopped: marked interrupted", interrupted)
@@ -239,7 +333,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         app.state.broadcaster = broadcaster
         scene: SubjectScene | None = None
         if settings.viser_port:
-            scene = SubjectScene(settings.viser_host or settings.host, settings.viser_port,
+            scene = SubjectScene(settings.viser_host or "127.0.0.1", settings.viser_port,
                                  _scene_source(live), live.ellipse_a_m, live.ellipse_b_m,
                                  settings.viser_rate_hz)
             live.viser_port = await asyncio.to_thread(scene.start)
@@ -283,6 +377,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         description="Trials, subjects and live telemetry of the MyoSeek rig. Bearer tokens from "
         "POST /api/auth/token (or API tokens); observers are read-only.",
         lifespan=lifespan,
+        dependencies=[Depends(check_integer_params)],
     )
     app.state.settings = settings
 
@@ -293,6 +388,27 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
             return JSONResponse({"detail": [{"loc": loc, "msg": exc.message, "type": "value_error"}]},
                                 status_code=exc.status)
         return JSONResponse({"detail": exc.message}, status_code=exc.status)
+
+    @app.exception_handler(OverflowError)
+    @app.exception_handler(DataError)
+    async def _out_of_range(_: Request, exc: Exception) -> JSONResponse:
+        if not _is_db_range_error(exc):
+            log.error("database refused a value: %s", exc)
+            return JSONResponse({"detail": "the database refused a value of this request"}, status_code=422)
+        return JSONResponse({"detail": f"a number in this request is beyond the database's integer "
+                             f"range ({DB_INT_MIN} to {DB_INT_MAX})"}, status_code=422)
+
+    @app.exception_handler(HashBusy)
+    async def _hash_busy(_: Request, exc: HashBusy) -> JSONResponse:
+        # every route that hashes a password (user create/update, login) shares the cap
+        return JSONResponse({"detail": str(exc)}, status_code=503,
+                            headers={"Retry-After": str(HashBusy.retry_after_s)})
+
+    @app.exception_handler(OperationalError)
+    async def _db_down(_: Request, exc: DBAPIError) -> JSONResponse:
+        log.warning("database unavailable: %s", str(exc).splitlines()[0][:200])
+        return JSONResponse({"detail": "the database is unavailable; the e-stop still works, "
+                             "retry the rest shortly"}, status_code=503, headers={"Retry-After": "2"})
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -313,17 +429,29 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
     if frontend is not None:
         app.mount("/", StaticFiles(directory=frontend, html=True), name="frontend")
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = _bound_integer_params(default_openapi())
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
 
 
-def serve(rig: str = "sim", host: str = "127.0.0.1", port: int = 8000, viser_port: int = 8080,
-          time_scale: float = 1.0) -> None:
-    """Run the server (one uvicorn worker) until interrupted. Other settings from ``MYOSEEK_*``."""
+def serve(rig: str = "sim", host: str | None = None, port: int | None = None,
+          viser_port: int | None = None, time_scale: float = 1.0) -> None:
+    """Run the server (one uvicorn worker) until interrupted. ``host``, ``port`` and
+    ``viser_port`` left None come from ``MYOSEEK_HOST`` / ``MYOSEEK_PORT`` /
+    ``MYOSEEK_VISER_PORT`` (or their defaults); other settings from ``MYOSEEK_*``."""
     import uvicorn
 
-    settings = Settings(rig=rig, host=host, port=port, viser_port=viser_port, time_scale=time_scale)
+    given: dict[str, Any] = {k: v for k, v in (("host", host), ("port", port), ("viser_port", viser_port)) if v is not None}
+    settings = Settings(rig=rig, time_scale=time_scale, **given)
     app = create_app(settings)
     install_log_redaction()
-    uvicorn.run(app, host=host, port=port, workers=1, log_level="info", ws_max_size=1 << 20,
+    uvicorn.run(app, host=settings.host, port=settings.port, workers=1, log_level="info",
+                ws_max_size=1 << 20,
                 # frames are small and go to many clients: no per-connection compression
                 ws_per_message_deflate=False)
