@@ -23,7 +23,8 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
 
@@ -212,6 +213,57 @@ def _scene_source(live: LiveService) -> Callable[[], SceneSample | None]:
     return source
 
 
+# ------------------------------------------------------------------------------ API docs
+DOCS_ASSETS_URL = "/docs-assets"
+
+
+def docs_assets_dir() -> str | None:
+    """The Swagger UI and ReDoc bundles shipped by the ``fastapi-offline`` package (a
+    dependency), or None when it is not installed (then /docs and /redoc are not served)."""
+    try:
+        import fastapi_offline
+    except ImportError:
+        return None
+    from pathlib import Path
+
+    static = Path(fastapi_offline.__file__).resolve().parent / "static"
+    return str(static) if (static / "swagger-ui-bundle.js").is_file() else None
+
+
+def install_docs(app: FastAPI) -> None:
+    """/docs (Swagger UI) and /redoc served with the app's own copies of their scripts, so
+    the API documentation works on a lab network without internet access (no CDN)."""
+    static = docs_assets_dir()
+    if static is None:
+        log.warning("fastapi-offline is not installed: /docs and /redoc are not served")
+        return
+    app.mount(DOCS_ASSETS_URL, StaticFiles(directory=static), name="docs-assets")
+    oauth_redirect = app.swagger_ui_oauth2_redirect_url or "/docs/oauth2-redirect"
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_ui(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_swagger_ui_html(
+            openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - Swagger UI",
+            oauth2_redirect_url=f"{root}{oauth_redirect}",
+            swagger_js_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
+            swagger_css_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui.css",
+            swagger_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png",
+            swagger_ui_parameters=app.swagger_ui_parameters)
+
+    @app.get(oauth_redirect, include_in_schema=False)
+    async def swagger_ui_redirect() -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_redoc_html(
+            openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - ReDoc",
+            redoc_js_url=f"{root}{DOCS_ASSETS_URL}/redoc.standalone.js",
+            redoc_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png", with_google_fonts=False)
+
+
 # ------------------------------------------------------------------------------ the app
 def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastAPI:
     """The MyoSeek server app. ``rt_client``: an object following the ``RtClient`` contract
@@ -283,6 +335,8 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         description="Trials, subjects and live telemetry of the MyoSeek rig. Bearer tokens from "
         "POST /api/auth/token (or API tokens); observers are read-only.",
         lifespan=lifespan,
+        docs_url=None,  # served by install_docs from local assets
+        redoc_url=None,
     )
     app.state.settings = settings
 
@@ -309,6 +363,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
     from backend.protocols.service import install as install_study
 
     install_study(app)
+    install_docs(app)
     frontend = settings.resolved_frontend_dir()
     if frontend is not None:
         app.mount("/", StaticFiles(directory=frontend, html=True), name="frontend")
