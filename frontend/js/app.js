@@ -193,7 +193,8 @@ class App {
       "aria-keyshortcuts": "Escape", title: "Emergency stop (Esc)",
       onclick: () => this.pressEstop("button"),
     }, h("span", { class: "estop-label" }, "E-STOP"), h("small", {}, "press Esc"));
-    const header = h("header", { class: "app-header" },
+    // the e-stop has its own column at the right of the header; everything else wraps beside it
+    const header = h("header", { class: "app-header" }, h("div", { class: "hdr-main" },
       h("div", { class: "brand" }, h("b", {}, "MyoSeek"), h("span", {}, "Therapist console")),
       nav,
       h("div", { class: "hdr-status", "aria-live": "off" },
@@ -209,7 +210,7 @@ class App {
       ),
       h("div", { class: "hdr-user" },
         h("span", { class: "who", id: "hdr-who" }, getUsername()),
-        h("button", { type: "button", class: "btn-sm", onclick: () => this.logout() }, "Sign out")),
+        h("button", { type: "button", class: "btn-sm", onclick: () => this.logout() }, "Sign out"))),
       h("div", { class: "estop-wrap" }, this.estopBtn),
     );
     this.banners = h("div", { class: "banners" });
@@ -234,7 +235,8 @@ class App {
     this.livePage = h("section", { id: "page-live", "aria-label": "Live trial" });
     this.otherPage = h("section", { id: "page-other" });
     this.main.append(this.livePage, this.otherPage);
-    root.append(header, this.banners, this.main, this.resetDialog());
+    // header and banners stick together: whatever the header's height, the e-stop stays in view
+    root.append(h("div", { class: "app-top" }, header, this.banners), this.main, this.resetDialog());
     this.live = new LiveView(this, this.livePage);
     window.addEventListener("hashchange", () => this.route());
     this.route();
