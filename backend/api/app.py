@@ -35,6 +35,7 @@ from backend.api.routes import (
     audit,
     auth,
     control,
+    display_link,
     health,
     sessions,
     subjects,
@@ -309,7 +310,8 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
                  asyncio.create_task(broadcaster.run(), name="myoseek-broadcaster")]
         host = "localhost" if settings.host in ("0.0.0.0", "::") else settings.host
         print(f"MyoSeek server on rig {settings.rig!r}: console http://{host}:{settings.port}/ - "
-              f"subject display http://{host}:{settings.port}/display.html?token=OBSERVER_TOKEN"
+              "subject display: in the console, Live page, 'Subject display' (a link and a QR "
+              "code with a display token)"
               + (f" (viser scene http://{host}:{live.viser_port}/)" if live.viser_port else ""),
               flush=True)
         try:
@@ -356,7 +358,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         return JSONResponse({"detail": detail}, status_code=422)
 
     for r in (health.router, auth.router, users.router, tokens.router, subjects.router,
-              sessions.router, trials.router, control.router, audit.router):
+              sessions.router, trials.router, control.router, display_link.router, audit.router):
         app.include_router(r, prefix="/api")
     app.include_router(ws_router)
     # study automation: /api/protocol-runs, session calibration and report, the run manager

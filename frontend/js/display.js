@@ -1,7 +1,8 @@
 // Subject display (second screen): the blue ellipse, the blue target P_des and the red hand P,
 // full screen, from /ws/live; a calm message overlay between trials ("Rest", "Get ready").
 //
-// URL: display.html?token=OBSERVER_TOKEN            2-D canvas (default; needs no WebGL)
+// URL: display.html?token=<display token>          2-D canvas (default; needs no WebGL)
+//      (the console's "Subject display…" button makes the link, a QR code of it, and the token)
 //      display.html?token=...&view=viser            the viser 3-D scene in a full-screen iframe
 // The token is kept in this tab's sessionStorage and removed from the address bar. Without a
 // token in the URL, the console's token of this tab (window opened from the console) is used.
@@ -86,7 +87,8 @@ function toggleFullscreen() {
 }
 
 if (!token()) {
-  setNotice("No token: open this page as display.html?token=<observer token>.");
+  setNotice("This display needs a display token. In the therapist console, on the Live page, press "
+    + "“Subject display…”: it opens this page with a token, or shows a QR code and a link for this screen.");
 } else {
   const socket = new LiveSocket({
     getToken: token,

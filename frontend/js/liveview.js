@@ -18,6 +18,7 @@ import {
   toast,
   weightsText,
 } from "./dom.js";
+import { openDisplayDialog } from "./displaylink.js";
 import { Chart } from "./plot.js";
 import { SubjectView } from "./subjectview.js";
 
@@ -279,7 +280,11 @@ export class LiveView {
     const msgBtn = (label, value) => h("button", { type: "button", class: "btn-sm", onclick: () => this.setDisplayMessage(value) }, label);
     const subjectCard = h("section", { class: "card plot-card", "aria-labelledby": "h-sv" },
       h("div", { class: "card-h" }, h("h3", { id: "h-sv" }, "Subject's view"), h("span", { class: "spacer" }),
-        h("a", { href: "display.html", target: "myoseek-display", class: "hint nowrap", title: "Open the full-screen subject display (for the second screen)" }, "Open subject display ↗")),
+        h("button", {
+          type: "button", class: "btn-sm", "data-testid": "subject-display",
+          title: "Open the full-screen subject display here, or on a tablet with a QR code",
+          onclick: () => openDisplayDialog(),
+        }, "Subject display…")),
       h("div", { class: "card-b" }, svCanvas, this.viserFrame,
         h("div", { class: "legend", style: "margin-top:8px; justify-content:center" },
           h("span", {}, h("i", { style: "background:#2f7bff; height:10px; width:10px; border-radius:50%" }), "P_des (target)"),

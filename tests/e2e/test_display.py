@@ -18,7 +18,7 @@ pytest.importorskip("playwright.sync_api", reason="browser tests need the playwr
 from PIL import Image  # noqa: E402
 from playwright.sync_api import expect  # noqa: E402
 
-from tests.e2e.conftest import Server  # noqa: E402
+from tests.e2e.conftest import Server, login  # noqa: E402
 
 OBSERVER = ("display-e2e", "observer-Passw0rd")
 VIEW = {"width": 1280, "height": 800}
@@ -100,6 +100,36 @@ def test_subject_display_without_token_explains_what_it_needs(browser: Any, serv
     page = context.new_page()
     try:
         page.goto(f"{server.base_url}/display.html")
-        expect(page.get_by_test_id("display-notice")).to_contain_text("token")
+        notice = page.get_by_test_id("display-notice")
+        expect(notice).to_contain_text("token")
+        expect(notice).to_contain_text("Subject display")  # where to get one: the console's button
     finally:
         context.close()
+
+
+def test_console_subject_display_button_opens_the_display_with_a_display_token(
+        page: Any, server: Server) -> None:
+    login(page, server)
+    page.get_by_test_id("subject-display").click()
+    dialog = page.get_by_test_id("display-dialog")
+    expect(dialog).to_be_visible()
+    url = page.get_by_test_id("display-link-url").input_value()
+    assert "/display.html?token=" in url and "OBSERVER_TOKEN" not in url
+    qr = page.get_by_test_id("display-qr")
+    expect(qr).to_be_visible()
+    page.wait_for_function("() => { const i = document.querySelector('[data-testid=display-qr]');"
+                           " return i && i.complete && i.naturalWidth > 100; }")
+    with page.context.expect_page() as popup_info:
+        page.get_by_test_id("display-open").click()
+    display = popup_info.value
+    display.wait_for_function(
+        "() => { const v = window.myoseekDisplay && window.myoseekDisplay.view;"
+        " return !!(v && v.p && v.pDes); }", timeout=20_000)
+    assert "token=" not in display.url
+    expect(display.get_by_test_id("display-notice")).to_be_hidden()
+    # the display's token is the observer one of the link, not the therapist's
+    role = display.evaluate(
+        "async () => (await (await fetch('/api/auth/me', {headers: {Authorization: 'Bearer '"
+        " + sessionStorage.getItem('myoseek.display.token')}})).json()).role")
+    assert role == "observer"
+    display.close()
