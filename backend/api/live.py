@@ -27,6 +27,7 @@ from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session
 
 from backend.api.auth import LoginThrottle, Passwords, Principal, TokenSigner
+from backend.api.rt_health import MissWindow
 from backend.api.schemas import (
     LiveTrial,
     TrialCreate,
@@ -130,6 +131,7 @@ class RtGateway:
         self._lock = threading.Lock()
         self._timing: dict[str, Any] = {}
         self._timing_t = -math.inf
+        self._misses = MissWindow()  # the console's RT health: recent misses, not since start-up
 
     @property
     def alive(self) -> bool:
@@ -171,7 +173,7 @@ class RtGateway:
         if now - self._timing_t >= max_age_s:
             try:
                 t = self.client.timing()
-                self._timing = dict(t) if isinstance(t, dict) else {}
+                self._timing = self._misses.update(now, t) if isinstance(t, dict) else {}
             except Exception:
                 self._timing = {}
             self._timing_t = now

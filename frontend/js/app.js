@@ -2,8 +2,9 @@
 // routing between the live view, subjects, studies (protocol runs), trial history and trial
 // reports.
 //
-// Keyboard: Esc presses the e-stop from anywhere on the page (the reset confirmation dialog
-// is the only place where Esc cancels instead, and the e-stop is already latched there).
+// Keyboard: Esc presses the e-stop from anywhere on the page except inside a text field (where
+// Esc belongs to the field) and the reset confirmation dialog (where Esc cancels, and the
+// e-stop is already latched).
 
 import {
   api,
@@ -22,6 +23,7 @@ import { mountSubjects } from "./subjects.js";
 import { mountTrials } from "./trials.js";
 import { mountReport } from "./report.js";
 import { mountRuns } from "./runs.js";
+import { RunWatch } from "./runwatch.js";
 
 const STATUS_POLL_MS = 2000;
 
@@ -44,6 +46,15 @@ function fmtRate(r) {
   return r >= 0.01 ? `${(r * 100).toFixed(0)} %` : `${(r * 100).toFixed(2)} %`;
 }
 
+const NON_TEXT_INPUTS = new Set(["button", "checkbox", "radio", "range", "color", "file", "submit", "reset", "image"]);
+
+/** A field one types into: Esc there must not latch the e-stop. */
+function isTextField(el) {
+  if (!(el instanceof Element)) return false;
+  if (el.isContentEditable || el.tagName === "TEXTAREA") return true;
+  return el.tagName === "INPUT" && !NON_TEXT_INPUTS.has((el.getAttribute("type") || "text").toLowerCase());
+}
+
 class App {
   constructor() {
     this.params = new URLSearchParams(window.location.search);
@@ -52,12 +63,14 @@ class App {
     this.status = null;
     this.me = null;
     this.estop = { latched: false, reason: null, fault: null, pending: false };
-    this.rtInfo = { p99: null, misses: null, missRate: null };
+    this.rtInfo = { p99: null, windowMisses: null, windowRate: null, trialMisses: null };
+    this.rtTrialBase = null; // {id, misses}: cumulative misses when the running trial was first seen
     this.socket = null;
     this.listeners = new Set();
     this.live = null;
     this.page = null;
     this.pageCleanup = null;
+    this.activeRun = null; // the protocol run active on the server (RunWatch), or null
   }
 
   // ------------------------------------------------------------------ boot and login
@@ -74,6 +87,8 @@ class App {
     this.fetchMe();
     this.pollStatus();
     this.connectSocket();
+    this.runWatch = new RunWatch(this);
+    this.runWatch.start();
   }
 
   loginForm(onDone, { overlay = false } = {}) {
@@ -349,7 +364,7 @@ class App {
     const timing = (st.rt && st.rt.timing) || {};
     this.timeScale = st.time_scale || 1;
     if (this.timeScale !== 1) this.setSpeed(timing.speed_factor, this.timeScale);
-    else this.setRt(timing.lateness_p99_us, timing.misses, timing.miss_rate);
+    else this.setRt(timing, st.trial);
     this.applyEstop({ estop: st.estop, estop_reason: st.estop_reason, fault: st.fault });
     this.emit("status", st);
   }
@@ -385,25 +400,46 @@ class App {
     dot.className = `dot ${speed >= 0.8 * target ? "ok" : "warn"}`;
   }
 
-  setRt(p99us, misses, missRate) {
+  /**
+   * RT health from /api/status timing: green when the loop meets its deadlines now. Misses and
+   * the lateness p99 are those of the last window (60 s, server-side), not since start-up, so
+   * the few misses of the first seconds do not read as a fault for hours; the running trial's
+   * misses are counted from its start.
+   */
+  setRt(timing, trial) {
     if (this.timeScale && this.timeScale !== 1) return;
-    if (p99us !== undefined && p99us !== null) this.rtInfo.p99 = p99us;
-    if (misses !== undefined && misses !== null) this.rtInfo.misses = misses;
-    if (missRate !== undefined && missRate !== null) this.rtInfo.missRate = missRate;
     const el = document.getElementById("hdr-rt");
     const dot = document.getElementById("hdr-rt-dot");
     if (!el) return;
-    const { p99, misses: m, missRate: r } = this.rtInfo;
-    el.title = `lateness p99 ${p99} µs, ${m} deadline misses${r !== null ? `, miss rate ${r}` : ""}`;
+    const num = (v) => (typeof v === "number" && Number.isFinite(v) ? v : null);
+    const p99 = num(timing.window_lateness_p99_us) ?? num(timing.recent_lateness_p99_us) ?? num(timing.lateness_p99_us);
+    const wMiss = num(timing.window_misses);
+    const wRate = num(timing.window_miss_rate);
+    const wS = num(timing.window_s);
+    const total = num(timing.misses);
+    let trialMiss = null;
+    if (trial && trial.status === "running" && total !== null) {
+      if (!this.rtTrialBase || this.rtTrialBase.id !== trial.id) this.rtTrialBase = { id: trial.id, misses: total };
+      trialMiss = total - this.rtTrialBase.misses;
+    }
+    this.rtInfo = { p99, windowMisses: wMiss, windowRate: wRate, trialMisses: trialMiss };
     if (p99 === null) {
       el.textContent = "—";
+      el.title = "no timing from the real-time process yet";
       dot.className = "dot";
       return;
     }
-    el.textContent = `p99 ${fmtUs(p99)} · ${m === null ? "—" : fmtCount(m)} miss${r ? ` (${fmtRate(r)})` : ""}`;
-    const bad = (r !== null && r > 0.001) || p99 > 1000;
-    const warn = p99 > 250;
+    const span = wS ? `${Math.round(wS)} s` : "window";
+    el.textContent = trialMiss !== null
+      ? `p99 ${fmtUs(p99)} · ${fmtCount(trialMiss)} miss this trial`
+      : `p99 ${fmtUs(p99)} · ${wMiss === null ? "—" : fmtCount(wMiss)} miss/${wS ? Math.round(wS) : "—"} s`;
+    el.title = `last ${span}: lateness p99 ${Math.round(p99)} µs, ${wMiss ?? "—"} deadline misses`
+      + `${wRate !== null ? ` (${fmtRate(wRate)})` : ""}`
+      + `${trialMiss !== null ? `; this trial: ${trialMiss}` : ""}; since start-up: ${total ?? "—"}`;
+    const bad = (wRate !== null && wRate > 0.001) || p99 > 1000;
+    const warn = (wMiss !== null && wMiss > 0) || p99 > 250;
     dot.className = `dot ${bad ? "bad" : warn ? "warn" : "ok"}`;
+    dot.dataset.health = bad ? "bad" : warn ? "warn" : "ok";
   }
 
   setLink(state, info = {}) {
@@ -455,7 +491,6 @@ class App {
         estop: frame.safety.estop, fault: frame.safety.fault,
       });
     }
-    if (frame.rt) this.setRt(frame.rt.lateness_p99_us, frame.rt.misses, frame.rt.miss_rate);
     this.live.onFrame(frame);
   }
 
@@ -516,6 +551,7 @@ class App {
   onKey(ev) {
     if (ev.key !== "Escape" || ev.repeat) return;
     if (this.resetDlg && this.resetDlg.open) return; // Esc cancels the reset dialog
+    if (isTextField(ev.target)) return; // Esc in a text field is for the field (undo, close pickers)
     if (document.querySelector(".login-overlay, .login-page")) return;
     ev.preventDefault();
     this.pressEstop("keyboard (Esc)");

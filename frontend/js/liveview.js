@@ -19,6 +19,7 @@ import {
   weightsText,
 } from "./dom.js";
 import { openDisplayDialog } from "./displaylink.js";
+import { runStepText } from "./runwatch.js";
 import { Chart } from "./plot.js";
 import { SubjectView } from "./subjectview.js";
 
@@ -231,6 +232,8 @@ export class LiveView {
       onclick: () => this.stopTrial(),
     }, "■ Stop trial");
     this.reportLink = h("a", { class: "btn", hidden: true, "data-testid": "trial-report-link" }, "Open report");
+    // the protocol run in progress, if any: its trials are started by the run, not from here
+    this.runNote = h("div", { class: "run-note live-run", hidden: true, "data-testid": "live-run", role: "status" });
     const strip = h("section", { class: "card", "aria-labelledby": "h-current" },
       h("div", { class: "card-h" }, h("h2", { id: "h-current" }, "Current trial"), this.elTrialId, h("span", { class: "spacer" }), this.reportLink, this.stopBtn),
       h("div", { class: "trial-strip" },
@@ -319,7 +322,7 @@ export class LiveView {
     this.root.append(
       h("div", { class: "grid live-grid" },
         h("div", { class: "stack" }, setupCard, prioCard, this.trialForm),
-        h("div", { class: "stack" }, strip, plots, plots2)));
+        h("div", { class: "stack" }, this.runNote, strip, plots, plots2)));
     this.prioChanged(false);
     this.renderControls();
   }
@@ -675,6 +678,7 @@ export class LiveView {
 
   onAppEvent(kind, data) {
     if (kind === "estop" || kind === "me") this.renderControls();
+    if (kind === "run") this.renderRun(data);
     if (kind === "status") {
       const st = data;
       const tr = st.trial;
@@ -812,15 +816,35 @@ export class LiveView {
     this.jChart.setOverlays({ vlines });
   }
 
+  /** The active protocol run: which run, its step, and a link to it (hidden when none). */
+  renderRun(run) {
+    this.runNote.hidden = !run;
+    if (run) {
+      const paused = run.status === "paused";
+      this.runNote.className = `run-note live-run${paused ? " warn" : ""}`;
+      this.runNote.replaceChildren(
+        h("b", {}, `Study run #${run.id} (${run.protocol}) ${paused ? "paused" : "in progress"}`),
+        ` · ${runStepText(run)}`,
+        paused && run.pause_reason ? ` · ${run.pause_reason}` : "",
+        " · ", h("a", { href: `#/runs/${run.id}` }, "open the run"));
+    }
+    this.renderControls();
+  }
+
   renderControls() {
     const running = !!this.trial && (this.trial.status === "running" || this.trial.status === "ending");
     const latched = this.app.estop.latched;
     const can = this.app.canControl;
-    this.startBtn.disabled = running || latched || !can;
+    const run = this.app.activeRun;
+    this.startBtn.disabled = running || latched || !can || !!run;
     this.stopBtn.disabled = !running || !can;
     this.startHint.textContent = !can ? "Observers cannot start trials."
       : latched ? "E-stop latched: reset it before starting a trial."
-        : running ? "A trial is running. Stop it before starting another." : "Esc at any time triggers the e-stop.";
+        : run ? `Study run #${run.id} is ${run.status}: it starts its own trials. Pause or abort it on the Studies page to run one here.`
+          : running ? "A trial is running. Stop it before starting another."
+            : !this.form.subject_id ? "No subject selected: this is a test run, stored without a subject. Esc triggers the e-stop."
+              : "Esc at any time triggers the e-stop.";
+    this.startHint.dataset.reason = run ? "run" : running ? "trial" : latched ? "estop" : "";
     const w = this.weights();
     const differs = running && this.trial.weights && w.every(Number.isFinite)
       && w.some((x, i) => Math.abs(x - this.trial.weights[i]) > 1e-9);

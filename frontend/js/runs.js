@@ -359,11 +359,12 @@ export function mountRuns(app, root, runId) {
     for (const el of [pauseBtn, resumeBtn, abortBtn]) el.hidden = !run || !ACTIVE.has(run.status);
     const can = app.canControl;
     const latched = app.estop.latched;
-    const active = run && ACTIVE.has(run.status);
-    startBtn.disabled = !can || latched;
+    // the run active on the server (any run, not only the one shown) blocks a second one
+    const active = app.activeRun || (run && ACTIVE.has(run.status) ? run : null);
+    startBtn.disabled = !can || latched || !!active;
     startHint.textContent = !can ? "Observers cannot start runs."
       : latched ? "E-stop latched: reset it before starting a run."
-        : active ? `Run #${run.id} is ${run.status}: a new run starts once it has ended.`
+        : active ? `Run #${active.id} is ${active.status}: a new run can start once it has ended.`
           : "The run goes on in the server if this page is closed.";
     if (!run) return;
     pauseBtn.disabled = !can || run.status !== "running";
@@ -420,6 +421,7 @@ export function mountRuns(app, root, runId) {
     try {
       const out = await api("POST", "/api/protocol-runs", { body });
       toast(`Run ${out.id} started (${out.protocol}).`);
+      if (app.runWatch) app.runWatch.poll();
       window.location.hash = `#/runs/${out.id}`;
     } catch (e) {
       showProtocolErrors(e);
@@ -506,6 +508,7 @@ export function mountRuns(app, root, runId) {
       const out = await api("POST", `/api/protocol-runs/${run.id}/abort`);
       abortDlg.close();
       applyRun(out);
+      if (app.runWatch) app.runWatch.poll();
       toast(`Run ${out.id} aborted.`);
       runTitle.focus();
     } catch (e) {
@@ -532,6 +535,7 @@ export function mountRuns(app, root, runId) {
     btn.disabled = true;
     try {
       applyRun(await api("POST", `/api/protocol-runs/${run.id}/${action}`));
+      if (app.runWatch) app.runWatch.poll();
       toast(action === "pause"
         ? `Run ${run.id} paused: the running step goes on to its end, then the run holds.`
         : `Run ${run.id} resumed.`);
@@ -883,7 +887,7 @@ export function mountRuns(app, root, runId) {
   abortBtn.disabled = true;
   renderControls();
   const offApp = app.on((kind) => {
-    if (kind === "estop" || kind === "me") renderControls();
+    if (kind === "estop" || kind === "me" || kind === "run") renderControls();
   });
   const ticker = setInterval(tick, TICK_MS);
   loadProtocols();
