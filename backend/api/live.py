@@ -727,6 +727,7 @@ class LiveService:
             n_samples=trial.n_samples,
             lost_samples=trial.lost_samples,
             flags_seen=flag_names(trial.flags_seen),
+            objective_units=cfg.get("objective_units", "volts"),
         )
 
     def get_trial(self, trial_id: int) -> TrialPublic:

@@ -401,6 +401,8 @@ class TrialPublic(BaseModel):
     n_samples: int
     lost_samples: int
     flags_seen: list[str]
+    objective_units: Literal["volts", "mvc"] = Field(
+        default="volts", description="units of J and mean_J: volts, or fractions of MVC (mvc)")
 
 
 class EstopState(BaseModel):

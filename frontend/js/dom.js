@@ -68,6 +68,19 @@ export function fmtDate(iso) {
   });
 }
 
+/** "n trial" / "n trials". */
+export function plural(n, word) {
+  return `${n} ${word}${n === 1 ? "" : "s"}`;
+}
+
+/** A session as an option of a narrow select: "Session 12 · 18 Dec · 3 trials". */
+export function sessionLabel(s) {
+  const d = new Date(s.created_at);
+  const day = Number.isNaN(d.getTime()) ? "" : ` · ${d.toLocaleDateString(undefined, { day: "numeric", month: "short" })}`;
+  const n = Array.isArray(s.trial_ids) ? ` · ${plural(s.trial_ids.length, "trial")}` : "";
+  return `Session ${s.id}${day}${n}`;
+}
+
 export function weightsText(w) {
   if (!Array.isArray(w)) return "—";
   return `[${w.map((x) => (Number.isInteger(x) ? String(x) : Number(x).toFixed(2))).join(", ")}]`;
@@ -157,10 +170,24 @@ function labelFor(path, labels, target) {
   return path || "request";
 }
 
-/** Persist small form state per tab so a re-login or reload keeps what was typed. */
+/**
+ * Persist small form state (subject, session, priorities, page filters) per user name in
+ * localStorage, so signing in again, a reload or a new tab keeps the therapist's choices and
+ * another user starts from their own. Nothing secret is stored here.
+ */
+function stateKey(key) {
+  let user = "";
+  try {
+    user = sessionStorage.getItem("myoseek.user") || "";
+  } catch {
+    /* storage disabled */
+  }
+  return `myoseek.state.${encodeURIComponent(user || "-")}.${key}`;
+}
+
 export function saveState(key, obj) {
   try {
-    sessionStorage.setItem(`myoseek.state.${key}`, JSON.stringify(obj));
+    localStorage.setItem(stateKey(key), JSON.stringify(obj));
   } catch {
     /* storage full or disabled: state is simply not kept */
   }
@@ -168,7 +195,7 @@ export function saveState(key, obj) {
 
 export function loadState(key) {
   try {
-    const s = sessionStorage.getItem(`myoseek.state.${key}`);
+    const s = localStorage.getItem(stateKey(key));
     return s ? JSON.parse(s) : null;
   } catch {
     return null;

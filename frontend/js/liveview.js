@@ -17,10 +17,11 @@ import {
   showFieldErrors,
   toast,
   weightsText,
+  sessionLabel,
 } from "./dom.js";
 import { openDisplayDialog } from "./displaylink.js";
 import { runStepText } from "./runwatch.js";
-import { Chart } from "./plot.js";
+import { Chart, siTick } from "./plot.js";
 import { SubjectView } from "./subjectview.js";
 
 const WINDOW_S = 60;
@@ -256,11 +257,12 @@ export class LiveView {
     });
     this.jChart = new Chart(jCanvas, {
       series: [{ label: "J_f", color: "#0b5cad", width: 2 }, { label: "J", color: "#9aa6b4", width: 1 }],
-      capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, minSpan: 1e-6 },
+      capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, minSpan: 1e-6, emptySpan: 1e-3 }, yFormat: siTick("V"),
     });
     this.actChart = new Chart(actCanvas, {
       series: MUSCLES.map((m) => ({ label: m.label, color: m.color, width: 1.6 })),
-      decimate: "mean", capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, includeZero: true, minSpan: 1e-6 },
+      decimate: "mean", capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, includeZero: true, minSpan: 1e-6, emptySpan: 1e-3 },
+      yFormat: siTick("V"),
     });
     this.trkChart = new Chart(trkCanvas, {
       series: [{ label: "|P − P_des|", color: "#b4232a", width: 1.6 }],
@@ -420,6 +422,8 @@ export class LiveView {
   renderActivationUnits() {
     const mvc = !!this.actMvcCal;
     this.actToggle.checked = mvc;
+    this.actChart.yFormat = mvc ? (v) => `${Math.round(v)} %` : siTick("V");
+    this.actChart.dirty = true;
     this.actCanvas.dataset.units = mvc ? "mvc" : "v";
     this.actCanvas.setAttribute("aria-label", `Muscle activations over time, ${mvc ? "%MVC" : "volts"}`);
     this.renderActivationValues();
@@ -476,7 +480,7 @@ export class LiveView {
     sessions.sort((a, b) => b.id - a.id);
     sel.replaceChildren(h("option", { value: "new" }, "New session (created at start)"),
       ...sessions.map((s) => h("option", { value: String(s.id) },
-        `Session ${s.id} · ${new Date(s.created_at).toLocaleDateString()}${s.trial_ids ? ` · ${s.trial_ids.length} trial(s)` : ""}`)));
+        sessionLabel(s))));
     const keep = this.form.session_id;
     sel.value = sessions.some((s) => String(s.id) === String(keep)) ? String(keep) : "new";
     this.form.session_id = sel.value;
@@ -651,11 +655,21 @@ export class LiveView {
     const t = this.trial;
     t.status = d.status || t.status;
     if (Array.isArray(d.weights)) t.weights = d.weights;
-    if (d.converged) t.converged = true;
+    if (FINAL.has(t.status)) {
+      // the stored result decides once the trial has ended (frames may have said otherwise)
+      t.converged = !!d.converged;
+      t.solution_deg = Number.isFinite(d.solution_deg) ? d.solution_deg : null;
+      t.declared_at_s = Number.isFinite(d.convergence_time_s) ? d.convergence_time_s : null;
+    } else if (d.converged) t.converged = true;
     if (Number.isFinite(d.solution_deg)) t.solution_deg = d.solution_deg;
     if (Number.isFinite(d.convergence_time_s)) t.declared_at_s = d.convergence_time_s;
     if (Number.isFinite(d.rms_tracking_error_cm)) t.rms_cm = d.rms_tracking_error_cm;
     if (Number.isFinite(d.duration_s)) t.duration_s = d.duration_s;
+    if (d.objective_units && d.objective_units !== t.objective_units) {
+      t.objective_units = d.objective_units; // J in volts (paper) or in fractions of MVC
+      this.jChart.yFormat = d.objective_units === "mvc" ? null : siTick("V");
+      this.jChart.dirty = true;
+    }
     if (Number.isInteger(d.session_id) && d.session_id !== t.session_id) {
       t.session_id = d.session_id;
       this.loadCalibration();
@@ -688,8 +702,10 @@ export class LiveView {
           this.trial.status = tr.status;
           if (FINAL.has(tr.status)) this.refreshDetail();
         }
-        if (tr.converged) this.trial.converged = true;
-        if (Number.isFinite(tr.solution_deg)) this.trial.solution_deg = tr.solution_deg;
+        if (!FINAL.has(this.trial.status)) { // once ended, the stored result (applyDetail) decides
+          if (tr.converged) this.trial.converged = true;
+          if (Number.isFinite(tr.solution_deg)) this.trial.solution_deg = tr.solution_deg;
+        }
         this.stripDirty = true;
       } else if (this.trial && this.trial.status === "running" && !tr) {
         this.refreshDetail();
@@ -715,9 +731,11 @@ export class LiveView {
         this.renderControls();
       }
       const c = f.convergence || {};
-      if (c.converged || f.converged) t.converged = true;
-      if (Number.isFinite(c.solution_deg)) t.solution_deg = c.solution_deg;
-      if (Number.isFinite(c.declared_at_s)) t.declared_at_s = c.declared_at_s;
+      if (!FINAL.has(t.status)) {
+        if (c.converged || f.converged) t.converged = true;
+        if (Number.isFinite(c.solution_deg)) t.solution_deg = c.solution_deg;
+        if (Number.isFinite(c.declared_at_s)) t.declared_at_s = c.declared_at_s;
+      }
       // between trials t_s is the loop clock: a row far past the trial's own time is not ours
       const idleRow = Number.isFinite(tr.t_s) && f.t_s > tr.t_s + 5;
       if (t.status === "running" && Number.isFinite(f.t_s) && !idleRow) this.pushSample(f);
@@ -778,13 +796,15 @@ export class LiveView {
     this.elTrialId.textContent = `#${t.id}${t.weights ? ` · W_m ${weightsText(t.weights)}` : ""}`;
     this.elTime.replaceChildren(fmt(t.t_s ?? t.duration_s, 1), h("small", {}, " s"));
     this.elTheta.replaceChildren(fmt(t.theta_hat, 1), h("small", {}, "°"));
+    const byHand = status === "stopped" ? ", then stopped" : "";
     if (t.converged) {
       this.elConv.replaceChildren(h("b", {}, "Converged"),
-        Number.isFinite(t.declared_at_s) ? h("span", {}, `at ${t.declared_at_s.toFixed(1)} s`) : null);
+        Number.isFinite(t.declared_at_s) ? h("span", {}, `at ${t.declared_at_s.toFixed(1)} s${byHand}`) : null);
       this.elConv.className = "conv ok";
     } else {
-      this.elConv.replaceChildren(h("b", {}, status === "running" ? "Searching…" : "Not converged"),
-        h("span", {}, status === "running" ? "±10° for 10 s" : ""));
+      const why = { running: "±10° for 10 s", stopped: "stopped by hand", aborted: "aborted", interrupted: "interrupted" }[status] || "";
+      this.elConv.replaceChildren(h("b", {}, status === "running" || status === "ending" ? "Searching…" : "Not converged"),
+        h("span", {}, why));
       this.elConv.className = "conv";
     }
     this.elSolution.replaceChildren(...(Number.isFinite(t.solution_deg)

@@ -101,13 +101,31 @@ function formatTick(v, step) {
   return s === "-0" ? "0" : s;
 }
 
+/**
+ * Tick labels for a quantity in SI base units (volts): the prefix follows the tick step, so
+ * an axis of envelopes reads "120 µV", "0.5 mV", never a cut "0.000001".
+ */
+export function siTick(unit) {
+  return (v, step) => {
+    const s = Math.abs(step) || Math.abs(v) || 1;
+    const [k, p] = s < 1e-3 ? [1e6, "µ"] : s < 1 ? [1e3, "m"] : [1, ""];
+    const x = v * k;
+    const st = s * k;
+    const digits = st >= 1 ? 0 : Math.min(3, Math.ceil(-Math.log10(st) - 1e-9));
+    let txt = x.toFixed(digits);
+    if (/^-0(\.0*)?$/.test(txt)) txt = txt.slice(1);
+    return `${txt} ${p}${unit}`;
+  };
+}
+
 const PAD = { left: 54, right: 12, top: 10, bottom: 24 };
 
 /**
  * Time-series chart on a <canvas>.
  * opts: series [{label, color, width, dash}], capacity, windowS (null: fit the data),
  * y: {min, max} fixed or {auto: true, minSpan, includeZero}, yTicks (fixed tick step),
- * yFormat(v) for tick labels, xLabel.
+ * yFormat(v, step) for tick labels (siTick(unit) for SI quantities), xLabel.
+ * y.emptySpan: the range shown while there is no data (default 0..1).
  */
 export class Chart {
   constructor(canvas, opts) {
@@ -211,7 +229,7 @@ export class Chart {
       lo = Math.min(lo, 0);
       hi = Math.max(hi, 0);
     }
-    if (!Number.isFinite(lo) || !Number.isFinite(hi)) return [0, y.minSpan || 1];
+    if (!Number.isFinite(lo) || !Number.isFinite(hi)) return [0, y.emptySpan || 1];
     const minSpan = y.minSpan || 1e-9;
     if (hi - lo < minSpan) {
       const c = (hi + lo) / 2;
@@ -262,7 +280,7 @@ export class Chart {
       const yy = Math.round(Y(v)) + 0.5;
       ctx.moveTo(pl, yy);
       ctx.lineTo(pl + pw, yy);
-      ctx.fillText(this.yFormat ? this.yFormat(v) : formatTick(v, ys), pl - 6, yy);
+      ctx.fillText(this.yFormat ? this.yFormat(v, ys) : formatTick(v, ys), pl - 6, yy);
     }
     const xs = niceStep(x1 - x0, Math.max(2, Math.floor(pw / 90)));
     ctx.textAlign = "center";

@@ -5,7 +5,7 @@
 //
 // What the run view shows comes from the server (GET /api/protocol-runs/{id}, polled while the
 // run is active), so a reload, a closed tab or a second console shows the same run; only the
-// start form is kept per tab (sessionStorage).
+// start form is kept per user (localStorage, dom.js saveState).
 
 import { api, download, items } from "./api.js";
 import {
@@ -20,6 +20,7 @@ import {
   statusPill,
   toast,
   weightsText,
+  sessionLabel,
 } from "./dom.js";
 
 const UPLOAD = "__upload__";
@@ -331,7 +332,7 @@ export function mountRuns(app, root, runId) {
     sessions.sort((a, b) => b.id - a.id);
     sessionSel.replaceChildren(h("option", { value: "new" }, "New session (created at start)"),
       ...sessions.map((s) => h("option", { value: String(s.id) },
-        `Session ${s.id} · ${new Date(s.created_at).toLocaleDateString()}${s.trial_ids ? ` · ${s.trial_ids.length} trial(s)` : ""}`)));
+        sessionLabel(s))));
     sessionSel.value = sessions.some((s) => String(s.id) === String(form.session_id)) ? String(form.session_id) : "new";
     form.session_id = sessionSel.value;
     loadUnits();
