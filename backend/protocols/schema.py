@@ -38,11 +38,19 @@ PROTOCOL_DIR = Path(__file__).resolve().parents[2] / "protocols"
 
 
 class ProtocolError(ValueError):
-    """A protocol file is invalid; the message names the field path and what is accepted."""
+    """A protocol file is invalid; the message names the field path and what is accepted.
 
-    def __init__(self, message: str, path: str = "") -> None:
-        super().__init__(f"{path}: {message}" if path else message)
+    ``errors`` lists every problem found as ``(path, message)`` (the first is ``path`` and
+    the start of the text), so a file with several mistakes is reported in one go."""
+
+    def __init__(self, message: str, path: str = "",
+                 errors: list[tuple[str, str]] | None = None) -> None:
+        self.errors = list(errors) if errors else [(path, message)]
+        first = f"{path}: {message}" if path else message
+        rest = [f"{p}: {m}" if p else m for p, m in self.errors[1:]]
+        super().__init__("; ".join([first, *rest]))
         self.path = path
+        self.message = message
 
 
 class _Strict(BaseModel):
@@ -210,13 +218,15 @@ def parse_protocol(data: Any, source: str = "<protocol>") -> Protocol:
     try:
         return Protocol.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        msg = err["msg"]
-        if msg.startswith("Value error, "):
-            msg = msg[len("Value error, ") :]
-        if err["type"] == "extra_forbidden":
-            msg = "unknown field"
-        raise ProtocolError(f"{msg} (got {err.get('input')!r})", _path(tuple(err["loc"]))) from None
+        found: list[tuple[str, str]] = []
+        for err in exc.errors():
+            msg = err["msg"]
+            if msg.startswith("Value error, "):
+                msg = msg[len("Value error, ") :]
+            if err["type"] == "extra_forbidden":
+                msg = "unknown field"
+            found.append((_path(tuple(err["loc"])), f"{msg} (got {err.get('input')!r})"))
+        raise ProtocolError(found[0][1], found[0][0], found) from None
 
 
 def load_protocol(name_or_path: str | Path) -> Protocol:

@@ -139,9 +139,13 @@ class InvalidInput(FieldError):
     """422 for a request field, with its full location under the body (``loc``), e.g.
     ``("protocol_yaml", "steps[2].set.weights")``."""
 
-    def __init__(self, message: str, loc: Sequence[str]) -> None:
+    def __init__(self, message: str, loc: Sequence[str],
+                 more: Sequence[tuple[Sequence[str], str]] = ()) -> None:
         super().__init__(message, ".".join(loc))
         self.loc = tuple(loc)
+        #: every problem found, the first being (loc, message): all are reported at once
+        self.problems: list[tuple[tuple[str, ...], str]] = [(self.loc, message)] + [
+            (tuple(lc), m) for lc, m in more]
 
 
 # ------------------------------------------------------------------------------------ schemas
@@ -318,18 +322,22 @@ def trial_create(spec: dict[str, Any], subject_id: int | None, session_id: int |
 def _check_trials_fit_the_api(steps: list[PlannedStep], root: str) -> None:
     """Every trial must pass ``POST /api/trials`` validation (its ESC limits are tighter than the
     protocol schema's); the error names the protocol field."""
+    found: dict[tuple[str, ...], str] = {}  # a set's trials share their settings: once per field
     for st in steps:
         if st.kind != "trial":
             continue
         try:
             trial_create(st.spec, None, None)
         except ValidationError as exc:
-            err = exc.errors()[0]
-            loc = [str(p) for p in err.get("loc", ())]
-            fld = ".".join(loc) if loc else "esc"
-            raise InvalidInput(
-                f"{err.get('msg')} (trial {st.spec['trial']} of {st.spec['set']}; accepted by "
-                f"POST /api/trials)", (root, f"steps[{st.spec['protocol_step']}].set.{fld}")) from None
+            for err in exc.errors():
+                loc = [str(p) for p in err.get("loc", ())]
+                fld = ".".join(loc) if loc else "esc"
+                key = (root, f"steps[{st.spec['protocol_step']}].set.{fld}")
+                found.setdefault(key, f"{err.get('msg')} (trial {st.spec['trial']} of "
+                                      f"{st.spec['set']}; accepted by POST /api/trials)")
+    if found:
+        (loc0, msg0), *more = found.items()
+        raise InvalidInput(msg0, loc0, more)
 
 
 def parse_uploaded_protocol(text: str) -> Protocol:
@@ -342,11 +350,9 @@ def parse_uploaded_protocol(text: str) -> Protocol:
     try:
         return parse_protocol(data, "protocol_yaml")
     except ProtocolError as exc:
-        loc = ("protocol_yaml", exc.path) if exc.path else ("protocol_yaml",)
-        msg = str(exc)
-        if exc.path and msg.startswith(exc.path + ": "):
-            msg = msg[len(exc.path) + 2:]
-        raise InvalidInput(msg, loc) from None
+        problems = [(("protocol_yaml", p) if p else ("protocol_yaml",), m) for p, m in exc.errors]
+        (loc, msg), *more = problems
+        raise InvalidInput(msg, loc, more) from None
 
 
 def resolve_protocol(body: ProtocolRunCreate) -> tuple[Protocol, str, str]:

@@ -132,10 +132,13 @@ export function showFieldErrors(root, err, labels = {}) {
     if (target) {
       const input = target.matches("input,select,textarea") ? target : target.querySelector("input,select,textarea");
       if (input) input.setAttribute("aria-invalid", "true");
-      const slot = target.closest(".field, .prio-row, .err-host")?.querySelector(".err");
-      if (slot) slot.textContent = `${name}: ${msg}`;
     }
-    lines.push(name !== path && path ? `${name} (${path}): ${msg}` : `${name}: ${msg}`);
+    const text = humanMessage(msg);
+    if (target) {
+      const slot = target.closest(".field, .prio-row, .err-host")?.querySelector(".err");
+      if (slot) slot.textContent = `${slot.textContent ? `${slot.textContent} · ` : ""}${name}: ${text}`;
+    }
+    lines.push(`${name}: ${text}`);
   }
   if (!paths.length && err) lines.push(err.message || String(err));
   if (summary) summary.textContent = lines.join(" · ");
@@ -164,10 +167,28 @@ function findField(root, path) {
   return null;
 }
 
+/** The name a person reads for a field path: the form's label, else the path in words
+ *  ("esc.omega_l" -> "Esc omega l", "steps.2.set.weights" -> "Steps, item 3, set, weights"). */
 function labelFor(path, labels, target) {
   if (labels[path]) return labels[path];
-  if (target && target.dataset.label) return target.dataset.label;
-  return path || "request";
+  if (target && target.dataset.label && target.dataset.field === path) return target.dataset.label;
+  for (let parts = path.split("."), n = parts.length - 1; n > 0; n--) {
+    const p = parts.slice(0, n).join(".");
+    if (labels[p]) return `${labels[p]}, ${humanPath(parts.slice(n))}`;
+  }
+  if (target && target.dataset.label) return `${target.dataset.label}, ${humanPath(path.split(".").slice(-1))}`;
+  return path ? humanPath(path.split(".")) : "Request";
+}
+
+function humanPath(parts) {
+  const words = parts.map((p) => (/^\d+$/.test(p) ? `item ${Number(p) + 1}` : p.replace(/_/g, " ")));
+  const s = words.join(", ");
+  return s.charAt(0).toUpperCase() + s.slice(1);
+}
+
+/** pydantic's "Input should be …" reads as "must be …" next to a field name. */
+function humanMessage(msg) {
+  return String(msg).replace(/^Input should be /, "must be ").replace(/^Value error, /, "");
 }
 
 /**

@@ -81,24 +81,21 @@ export function mountSubjects(app, root) {
   createForm.addEventListener("submit", async (ev) => {
     ev.preventDefault();
     clearFieldErrors(createForm);
+    // Everything goes to the server, which checks every field at once: a bad entry is sent as
+    // typed so its error comes back in the same answer as the others (one round, not two).
     const body = { code: form.code.trim() };
-    const errors = {};
-    if (!body.code) errors.code = "required";
     for (const [k, type] of [["sex", "s"], ["handedness", "s"], ["birth_year", "i"], ["height_cm", "f"], ["mass_kg", "f"]]) {
+      const el = createForm.querySelector(`#subj-${k}`);
       const v = String(form[k] ?? "").trim();
-      if (v === "") continue;
-      if (type === "s") body[k] = v;
+      if (el && el.validity && el.validity.badInput) body[k] = "not a number"; // typed text, value ""
+      else if (v === "") continue;
+      else if (type === "s") body[k] = v;
       else {
         const n = Number(v);
-        if (!Number.isFinite(n)) errors[k] = "must be a number";
-        else body[k] = type === "i" ? Math.round(n) : n;
+        body[k] = !Number.isFinite(n) ? v : type === "i" && Number.isInteger(n) ? n : n;
       }
     }
     if (form.notes.trim()) body.notes = form.notes.trim();
-    if (Object.keys(errors).length) {
-      showFieldErrors(createForm, { fields: errors, message: "invalid input" }, SUBJECT_LABELS);
-      return;
-    }
     try {
       const s = await api("POST", "/api/subjects", { body });
       toast(`Subject ${s.code} created.`);

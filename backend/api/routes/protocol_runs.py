@@ -43,8 +43,10 @@ Manager = Annotated[ProtocolRunManager, Depends(get_manager)]
 
 
 def as_validation_error(exc: InvalidInput) -> RequestValidationError:
-    """422 whose ``loc`` is ``["body", *exc.loc]`` (e.g. ``["body", "protocol_yaml", "steps[2].set.weights"]``)."""
-    return RequestValidationError([{"loc": ("body", *exc.loc), "msg": exc.message, "type": "value_error"}])
+    """422 whose ``loc`` is ``["body", *exc.loc]`` (e.g. ``["body", "protocol_yaml", "steps[2].set.weights"]``),
+    one entry per problem found (every one, not only the first)."""
+    return RequestValidationError([{"loc": ("body", *loc), "msg": msg, "type": "value_error"}
+                                   for loc, msg in exc.problems])
 
 
 @router.post("/protocol-runs", response_model=ProtocolRunPublic, status_code=status.HTTP_201_CREATED)
