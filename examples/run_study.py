@@ -6,11 +6,12 @@
 
 Uses only the documented REST API (httpx):
 
-1. ``GET /api/subjects?q=CODE`` — the subject with that pseudonymous code, else
-   ``POST /api/subjects {"code": CODE}``;
-2. ``POST /api/protocol-runs {"protocol": NAME, "subject_id": ID}`` (a built-in protocol) or
-   ``{"protocol_yaml": TEXT, ...}`` when ``--protocol`` is a YAML file (the server validates it;
-   a 422 names the bad field);
+1. the protocol is checked first, so a refused one leaves nothing behind: ``POST
+   /api/protocols/validate {"protocol_yaml": TEXT}`` when ``--protocol`` is a YAML file (a 422
+   names every bad field), else the name must be one of ``GET /api/protocols``;
+2. ``GET /api/subjects?q=CODE`` — the subject with that pseudonymous code, else
+   ``POST /api/subjects {"code": CODE}``; then ``POST /api/protocol-runs {"protocol": NAME,
+   "subject_id": ID}`` (or ``{"protocol_yaml": TEXT, ...}``);
 3. ``GET /api/protocol-runs/{id}`` every ``--poll-s`` until the run ends, printing one line per
    finished step (unless ``--json``);
 4. the results table (weight factor, trial, solution, convergence time), or with ``--json`` a
@@ -82,17 +83,27 @@ def find_or_create_subject(client: httpx.Client, code: str) -> int:
     return int(_call(client, "POST", "/api/subjects", json={"code": wanted})["id"])
 
 
-def start_run(client: httpx.Client, protocol: str, subject_id: int) -> dict[str, Any]:
+def protocol_body(client: httpx.Client, protocol: str) -> dict[str, Any]:
+    """The protocol part of the run request, checked by the server before anything is created:
+    a YAML file goes through ``POST /api/protocols/validate`` (422 names every bad field), a
+    built-in name must be one of ``GET /api/protocols``."""
     path = Path(protocol)
-    body: dict[str, Any] = {"subject_id": subject_id}
     if path.suffix.lower() in (".yaml", ".yml") or path.is_file():
         try:
-            body["protocol_yaml"] = path.read_text()
+            body = {"protocol_yaml": path.read_text()}
         except OSError as exc:
             raise StudyError(f"--protocol: cannot read {protocol}: {exc}", 2) from None
-    else:
-        body["protocol"] = protocol
-    return dict(_call(client, "POST", "/api/protocol-runs", json=body))
+        _call(client, "POST", "/api/protocols/validate", json=body)
+        return body
+    names = [str(p.get("name")) for p in _call(client, "GET", "/api/protocols")]
+    if protocol not in names:
+        raise StudyError(f"--protocol: no built-in protocol {protocol!r}; accepted: "
+                         f"{', '.join(names) or 'none'}, or a .yaml file", 2)
+    return {"protocol": protocol}
+
+
+def start_run(client: httpx.Client, protocol: dict[str, Any], subject_id: int) -> dict[str, Any]:
+    return dict(_call(client, "POST", "/api/protocol-runs", json={**protocol, "subject_id": subject_id}))
 
 
 def _step_line(step: dict[str, Any]) -> str:
@@ -137,8 +148,9 @@ def run_study(client: httpx.Client, protocol: str = "paper-2021", subject_code: 
     err = sys.stderr if err is None else err
     run_id: int | None = None
     try:
+        body = protocol_body(client, protocol)  # first: a refused protocol creates no subject
         subject_id = find_or_create_subject(client, subject_code)
-        run = start_run(client, protocol, subject_id)
+        run = start_run(client, body, subject_id)
         run_id = int(run["id"])
         if not as_json:
             print(f"protocol run {run_id}: {run['protocol']}, {run['n_steps']} steps, subject "

@@ -136,7 +136,7 @@ def test_command_line_errors(capsys: pytest.CaptureFixture[str]) -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # closed again: nothing listens there
     assert mod.main(["--url", f"http://127.0.0.1:{port}", "--token", "x"]) == 1
-    assert "GET /api/subjects" in capsys.readouterr().err
+    assert "GET /api/protocols" in capsys.readouterr().err  # the first call: the protocol check
 
 
 # ---------------------------------------------------------------------------------- the real thing
