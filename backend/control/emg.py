@@ -11,9 +11,12 @@ electrodes passes without a start-up transient); the low-pass starts at the stea
 own first input. Block (:meth:`EmgChain.process`) and per-sample (:meth:`EmgChain.step`)
 processing share the state and may be mixed.
 
-Note: the paper's 950 Hz edge is above 0.45·fs at 2 kHz, so building the default chain emits a
-:class:`~backend.control.filters.FilterWarning`; at 1 kHz it is an error
-(:class:`~backend.control.filters.FilterDesignError`, use :meth:`EmgChainConfig.adapted_to`).
+Note: the paper's 950 Hz edge is above 0.45·fs at 2 kHz. That band at that rate is the documented
+default (README, docs/units-and-columns.md), so building it is silent: a warning there would be
+printed by every command and help nobody. Any other band with an edge above 0.45·fs gives a
+:class:`~backend.control.filters.FilterWarning` where it is configured (building its chain); at
+1 kHz the paper's band is an error (:class:`~backend.control.filters.FilterDesignError`, use
+:meth:`EmgChainConfig.adapted_to`).
 """
 
 from __future__ import annotations
@@ -39,6 +42,12 @@ __all__ = [
     "mvc_from_envelope",
     "rest_from_envelope",
 ]
+
+
+#: The paper's band-pass at its sample rate (its 950 Hz edge is above 0.45·fs by the paper's
+#: choice): built without a FilterWarning, see the module docstring.
+PAPER_BAND_HZ = (30.0, 950.0)
+PAPER_FS_HZ = 2000.0
 
 
 class EmgConfigError(ValueError):
@@ -235,9 +244,12 @@ class EmgChain:
         self._bp: SosFilter | None = None
         if cfg.band_hz is not None:
             low_hz, high_hz = cfg.band_hz
-            self._bp = SosFilter(
-                butter_sos(cfg.band_order, (low_hz, high_hz), "bandpass", cfg.fs_hz), n
-            )
+            with warnings.catch_warnings():
+                if (float(low_hz), float(high_hz)) == PAPER_BAND_HZ and float(cfg.fs_hz) == PAPER_FS_HZ:
+                    warnings.simplefilter("ignore", FilterWarning)  # documented default
+                self._bp = SosFilter(
+                    butter_sos(cfg.band_order, (low_hz, high_hz), "bandpass", cfg.fs_hz), n
+                )
         self._lp: SosFilter | None = None
         if cfg.lowpass_hz is not None:
             self._lp = SosFilter(

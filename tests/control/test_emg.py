@@ -33,7 +33,7 @@ def paper_chain(**kw) -> EmgChain:
         return EmgChain(EmgChainConfig(**kw))
 
 
-def test_default_chain_is_the_papers_and_warns_about_950_hz() -> None:
+def test_default_chain_is_the_papers_and_silent_but_other_warped_bands_warn() -> None:
     cfg = EmgChainConfig()
     assert (cfg.fs_hz, cfg.band_hz, cfg.band_order, cfg.lowpass_hz, cfg.lowpass_order) == (
         2000.0,
@@ -42,8 +42,11 @@ def test_default_chain_is_the_papers_and_warns_about_950_hz() -> None:
         50.0,
         2,
     )
-    with pytest.warns(FilterWarning, match="950"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FilterWarning)  # the documented default says nothing
         EmgChain()
+    with pytest.warns(FilterWarning, match="920"):  # a band someone configured: warned
+        EmgChain(EmgChainConfig(band_hz=(30.0, 920.0)))
 
 
 def bandpass_power_fraction(chain: EmgChain, lo_hz: float, hi_hz: float) -> float:
@@ -179,8 +182,7 @@ def test_normalisation_is_fraction_of_mvc_clipped() -> None:
     rng = np.random.default_rng(1)
     x = 1e-4 * rng.standard_normal((1000, 4))
     raw = paper_chain().process(x)
-    with pytest.warns(FilterWarning):
-        chain = EmgChain(EmgChainConfig(), normalization=norm)
+    chain = EmgChain(EmgChainConfig(), normalization=norm)
     want = np.clip((raw - rest) / (mvc - rest), 0.0, 1.2)
     np.testing.assert_allclose(chain.process(x), want, rtol=1e-12)
     chain.reset()
