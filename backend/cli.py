@@ -163,7 +163,7 @@ def _print_summary(s: dict[str, Any]) -> None:
 
 
 def _write_rows(path: Path, rows: np.ndarray | None) -> None:
-    from backend.rt.telemetry import COLUMN_NAMES
+    from backend.columns import ROW_COLUMNS as COLUMN_NAMES  # the export's names (SI units)
 
     assert rows is not None
     path.parent.mkdir(parents=True, exist_ok=True)

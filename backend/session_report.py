@@ -152,6 +152,16 @@ def _step_duration(step: ProtocolStep) -> str:
     return wall if wall == "—" else f"{wall} (wall)"
 
 
+def _mean_j(t: Trial) -> str:
+    """Mean J for people, with its unit: mV for a trial whose objective is in volts (the
+    paper), a fraction of MVC for an ``objective_units = "mvc"`` trial."""
+    if t.mean_J is None:
+        return "—"
+    if (t.config or {}).get("objective_units") == "mvc":
+        return f"{t.mean_J:.3g} × MVC"
+    return f"{1e3 * t.mean_J:.3f} mV"
+
+
 def results_table(data: ReportData) -> list[dict[str, str]]:
     """Rows of the paper-like table, one per trial of the session (strings, for both formats)."""
     out: list[dict[str, str]] = []
@@ -165,7 +175,7 @@ def results_table(data: ReportData) -> list[dict[str, str]]:
             "solution": _f(t.solution_deg),
             "convergence": _f(t.convergence_time_s, "{:.1f}"),
             "rms": _f(t.rms_tracking_error_cm),
-            "mean_j": _f(None if t.mean_J is None else 1e3 * t.mean_J, "{:.3f}"),
+            "mean_j": _mean_j(t),
             "status": t.status,
             "duration": _f(t.duration_s, "{:.1f}"),
         })
@@ -391,7 +401,7 @@ def render_html(data: ReportData) -> str:
     if rows:
         parts.append('<table><tr><th>#</th><th>Set</th><th>Weight factor (W<sub>m</sub>)</th><th class="num">Trial (N°)</th>'
                      '<th class="num">Solution (°)</th><th class="num">Convergence time (s)</th>'
-                     '<th class="num">RMS tracking (cm)</th><th class="num">Mean J (mV)</th>'
+                     '<th class="num">RMS tracking (cm)</th><th class="num">Mean J</th>'
                      '<th class="num">Duration (s)</th><th>Status</th></tr>')
         for r in rows:
             parts.append(f"<tr><td>{r['n']}</td><td>{_esc(r['set'])}</td><td>{_esc(r['weights'])}</td>"
@@ -534,7 +544,7 @@ def render_pdf(data: ReportData, out_path: Path) -> None:
     blocks.append(("h", "Results"))
     rows = results_table(data)
     blocks.append(("table", (["#", "W_m", "Trial", "Solution (°)", "Conv. time (s)", "RMS (cm)",
-                              "Mean J (mV)", "Status"],
+                              "Mean J", "Status"],
                              [[r["n"], r["weights"], r["trial"], r["solution"], r["convergence"], r["rms"],
                                r["mean_j"], r["status"]] for r in rows])))
     with PdfPages(out_path) as pdf:

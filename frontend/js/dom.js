@@ -68,6 +68,19 @@ export function fmtDate(iso) {
   });
 }
 
+/** A voltage for people: µV below 1 mV, else mV, three significant digits ("—" if missing). */
+export function fmtVolts(v) {
+  if (v === null || v === undefined || !Number.isFinite(Number(v))) return "—";
+  const x = Number(v);
+  return Math.abs(x) < 1e-3 ? `${(x * 1e6).toPrecision(3)} µV` : `${(x * 1e3).toPrecision(3)} mV`;
+}
+
+/** J (or mean J) for people: volts as µV/mV, or a fraction of MVC for "mvc" objectives. */
+export function fmtJ(j, objectiveUnits = "volts") {
+  if (j === null || j === undefined || !Number.isFinite(Number(j))) return "—";
+  return objectiveUnits === "mvc" ? `${Number(j).toPrecision(3)} × MVC` : fmtVolts(j);
+}
+
 /** "n trial" / "n trials". */
 export function plural(n, word) {
   return `${n} ${word}${n === 1 ? "" : "s"}`;

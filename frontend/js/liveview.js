@@ -18,6 +18,7 @@ import {
   toast,
   weightsText,
   sessionLabel,
+  fmtVolts,
 } from "./dom.js";
 import { openDisplayDialog } from "./displaylink.js";
 import { runStepText } from "./runwatch.js";
@@ -32,12 +33,6 @@ const FINAL = new Set(["converged", "completed", "stopped", "aborted", "interrup
 const STRIP_PERIOD_MS = 100;
 const RMS_FRAMES = 60; // ≈ 2 s of frames at 30 Hz: one cursor revolution
 const NO_ACTIVATIONS = [NaN, NaN, NaN, NaN];
-
-/** An envelope in volts for the legend: µV below 1 mV, else mV, three significant digits. */
-function fmtVolts(v) {
-  if (!Number.isFinite(v)) return "—";
-  return Math.abs(v) < 1e-3 ? `${(v * 1e6).toPrecision(3)} µV` : `${(v * 1e3).toPrecision(3)} mV`;
-}
 
 const DEFAULT_FORM = {
   subject_id: "",

@@ -3,8 +3,8 @@
 // configuration, exports (CSV, JSON, MATLAB .mat) and a print layout.
 
 import { api, download } from "./api.js";
-import { ESC_FIELDS, fmt, fmtDate, h, levelOf, MUSCLES, statusPill, toast, weightsText } from "./dom.js";
-import { Chart } from "./plot.js";
+import { ESC_FIELDS, fmt, fmtDate, fmtJ, h, levelOf, MUSCLES, statusPill, toast, weightsText } from "./dom.js";
+import { Chart, siTick } from "./plot.js";
 
 const BAND_DEG = 10;
 const MAX_REPORT_POINTS = 40000;
@@ -145,7 +145,7 @@ export function mountReport(app, root, trialId) {
         tile("Solution", fmt(t.solution_deg, 1), Number.isFinite(t.solution_deg) ? "°" : "", "report-solution"),
         tile("Convergence time", fmt(t.convergence_time_s, 1), Number.isFinite(t.convergence_time_s) ? "s" : "", "report-convergence-time"),
         tile("RMS tracking error", fmt(t.rms_tracking_error_cm, 2), Number.isFinite(t.rms_tracking_error_cm) ? "cm" : "", "report-rms"),
-        tile("Mean J", Number.isFinite(t.mean_J) ? Number(t.mean_J).toPrecision(3) : "—", "", "report-mean-j"),
+        tile("Mean J", fmtJ(t.mean_J, t.objective_units), "", "report-mean-j"),
         tile("Duration", fmt(t.duration_s, 1), Number.isFinite(t.duration_s) ? "s" : "", "report-duration"),
         tile("Final θ̂", fmt(t.theta_deg, 1), Number.isFinite(t.theta_deg) ? "°" : "", "report-final-theta")),
       plotCard("Orientation θ (deg)", thetaCanvas, legend([["#16365f", "θ̂ estimate"], ["#8fb3e3", "θ applied"], ["rgba(27,127,59,.3)", "solution ±10°", true]])),
@@ -181,11 +181,12 @@ export function mountReport(app, root, trialId) {
     });
     const jChart = new Chart(jCanvas, {
       series: [{ label: "J_f", color: "#0b5cad", width: 2 }, { label: "J", color: "#9aa6b4", width: 1 }],
-      windowS: null, y: { auto: true, minSpan: 1e-6 },
+      windowS: null, y: { auto: true, minSpan: 1e-6 }, yFormat: t.objective_units === "mvc" ? null : siTick("V"),
     });
     const actChart = new Chart(actCanvas, {
       series: MUSCLES.map((m) => ({ label: m.label, color: m.color, width: 1.4 })),
       decimate: "mean", windowS: null, y: { auto: true, includeZero: true, minSpan: 1e-6 },
+      yFormat: t.objective_units === "mvc" ? null : siTick("V"),
     });
     charts.push(thetaChart, jChart, actChart);
     for (const c of charts) app.loop.add(c);
@@ -230,7 +231,9 @@ export function mountReport(app, root, trialId) {
       return name ? Float32Array.from(s.col(name)) : new Float32Array(t.length).fill(NaN);
     };
     const [thetaChart, jChart, actChart] = charts;
-    thetaChart.setData(t, [col(["theta_hat_deg"]), col(["theta_deg"])]);
+    // the export is in SI units (theta_*_rad); the page shows degrees
+    const deg = (cands) => col(cands).map((x) => (x * 180) / Math.PI);
+    thetaChart.setData(t, [deg(["theta_hat_rad"]), deg(["theta_rad"])]);
     jChart.setData(t, [col(["J_f", "j_f"]), col(["J", "j"])]);
     actChart.setData(t, MUSCLES.map((m, i) => {
       const name = activationColumn(s.names, m.key, i);

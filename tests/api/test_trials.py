@@ -68,16 +68,16 @@ def test_trial_converges_is_stored_and_exported(server: Server) -> None:
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
     rows = list(csv.reader(io.StringIO(r.text)))
     header, data = rows[0], rows[1:]
-    for col in ("t_s", "theta_deg", "theta_hat_deg", "J", "J_f", "p_u_m", "p_v_m", "p_des_u_m", "p_des_v_m"):
+    for col in ("t_s", "theta_rad", "theta_hat_rad", "J", "J_f", "p_u_m", "p_v_m", "p_des_u_m", "p_des_v_m"):
         assert col in header
     assert [c for c in header if c.startswith("act_")] == [f"act_{m}" for m in MUSCLES]
     assert [c for c in header if c.startswith("emg_")] == [f"emg_{m}_v" for m in MUSCLES]
     assert len(data) == 12.0 * 2000  # duration x EMG rate
     t_col = [float(x[0]) for x in data[:5]]
     assert t_col == pytest.approx([0.0, 0.0005, 0.001, 0.0015, 0.002])
-    # θ̂ of the fake relaxes from θ0 = 0 towards 35°: check the exported degrees
-    th = header.index("theta_hat_deg")
-    assert float(data[-1][th]) == pytest.approx(35 * (1 - math.exp(-11.9995 / 3.0)), abs=1e-3)
+    # θ̂ of the fake relaxes from θ0 = 0 towards 35°: the export is in radians (SI)
+    th = header.index("theta_hat_rad")
+    assert float(data[-1][th]) == pytest.approx(math.radians(35 * (1 - math.exp(-11.9995 / 3.0))), abs=1e-6)
 
 
 def test_json_export_and_decimation(server: Server) -> None:

@@ -146,7 +146,7 @@ def test_trial_runs_converges_and_is_reported(page: Any, server: Server, screens
         reader = csv.reader(fh)
         header = next(reader)
         n_rows = sum(1 for _ in reader)
-    for col in ("t_s", "theta_deg", "J"):
+    for col in ("t_s", "theta_rad", "theta_hat_rad", "J"):  # SI in machine formats
         assert col in header, f"CSV header {header} lacks {col}"
     for muscle in MUSCLES:
         assert any(muscle in h and not h.startswith(("emg", "w_")) for h in header), \

@@ -16,7 +16,8 @@ from sqlalchemy import func, select
 from backend.api.deps import ClientIp, Controller, CurrentUser, DbSession, Live
 from backend.api.live import LiveService, NotFound
 from backend.api.schemas import Page, TrialCreate, TrialPublic, TrialStatus, WeightsUpdate
-from backend.control.constants import EMG_RATE_HZ, MUSCLES
+from backend.columns import EXPORT_FIELDS, field_columns
+from backend.control.constants import EMG_RATE_HZ
 from backend.db.models import Trial
 from backend.db.recorder import CHUNK_SLICES, iter_trial_samples
 
@@ -82,35 +83,24 @@ def stop_trial(trial_id: int, live: Live, who: Controller, ip: ClientIp) -> Tria
 
 
 # ------------------------------------------------------------------------------- export
+#: printf format of each exported field's columns (SI units: backend.columns)
+_EXPORT_FORMAT = {"t_s": "%.4f", "theta_rad": "%.7f", "theta_hat_rad": "%.7f", "J": "%.6g",
+                  "J_f": "%.6g", "act_v": "%.6g", "p_m": "%.5f", "p_des_m": "%.5f", "emg_v": "%.6g",
+                  "flags": "%d", "converged": "%d", "weights": "%g"}
+
+
 def export_columns() -> list[tuple[str, str]]:
-    """(header, printf format) of every exported column, in order."""
-    cols = [("t_s", "%.4f"), ("theta_deg", "%.4f"), ("theta_hat_deg", "%.4f"), ("J", "%.6g"),
-            ("J_f", "%.6g")]
-    cols += [(f"act_{m}", "%.6g") for m in MUSCLES]
-    cols += [("p_u_m", "%.5f"), ("p_v_m", "%.5f"), ("p_des_u_m", "%.5f"), ("p_des_v_m", "%.5f")]
-    cols += [(f"emg_{m}_v", "%.6g") for m in MUSCLES]
-    cols += [("flags", "%d"), ("converged", "%d")]
-    cols += [(f"w_{m}", "%g") for m in MUSCLES]
-    return cols
+    """(header, printf format) of every exported column, in order: the shared vocabulary of
+    :mod:`backend.columns` (the same names as ``myoseek simulate --out``), SI units."""
+    return [(c, _EXPORT_FORMAT[f]) for f in EXPORT_FIELDS for c in field_columns(f)]
 
 
 def export_matrix(chunk: np.ndarray) -> np.ndarray:
     """Decoded chunk -> exported columns (same order as :func:`export_columns`)."""
     c = CHUNK_SLICES
     return np.column_stack([
-        chunk[:, c["t_s"]],
-        np.degrees(chunk[:, c["theta_rad"]]),
-        np.degrees(chunk[:, c["theta_hat_rad"]]),
-        chunk[:, c["J"]],
-        chunk[:, c["J_f"]],
-        chunk[:, c["act_v"]],
-        chunk[:, c["p_m"]],
-        chunk[:, c["p_des_m"]],
-        chunk[:, c["emg_v"]],
-        np.nan_to_num(chunk[:, c["flags"]]),
-        np.nan_to_num(chunk[:, c["converged"]]),
-        chunk[:, c["weights"]],
-    ])
+        np.nan_to_num(chunk[:, c[f]]) if f in ("flags", "converged") else chunk[:, c[f]]
+        for f in EXPORT_FIELDS])
 
 
 _NONFINITE = re.compile(r"(?<![\w.])-?(?:nan|inf)(?![\w.])")
@@ -148,9 +138,12 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
             step: Annotated[int, Query(ge=1, le=10_000, description="keep every step-th sample")] = 1,
             ) -> Response:
     """The trial's signals, one row per sample at the EMG rate (2 kHz; every ``step``-th with
-    ``step`` > 1): t_s, θ and θ̂ (deg), J, J_f, the four activations, P and P_des (m, display
-    plane), raw EMG (V), safety flags, converged, W_m. CSV and JSON are streamed; ``mat`` is a
-    MATLAB 5 file with one column vector per signal, plus ``fs_hz`` and ``columns``."""
+    ``step`` > 1), in SI units with the unit in the column name (docs/units-and-columns.md):
+    ``t_s``, ``theta_rad``, ``theta_hat_rad``, ``J``, ``J_f``, ``act_<muscle>`` (V, or fraction
+    of MVC when the trial's ``objective_units`` is ``mvc``), ``p_u_m`` … ``p_des_v_m`` (display
+    plane), ``emg_<muscle>_v``, ``flags``, ``converged``, ``w_<muscle>``. CSV and JSON are
+    streamed; ``mat`` is a MATLAB 5 file with one column vector per signal, plus ``fs_hz`` and
+    ``columns``."""
     _check_trial(live, trial_id)
     cols = export_columns()
     header = [c[0] for c in cols]
