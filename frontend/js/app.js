@@ -46,6 +46,29 @@ function fmtRate(r) {
   return r >= 0.01 ? `${(r * 100).toFixed(0)} %` : `${(r * 100).toFixed(2)} %`;
 }
 
+/**
+ * The recovery hint of a status or frame while a fault blocks the reset, e.g. {message: "guide
+ * the arm back to the plane, 0.48 m to go", distance_m: 0.48}; null when it says there is none,
+ * undefined when it does not say (older servers, frames without the field).
+ */
+function recoveryOf(st) {
+  if (!st || typeof st !== "object") return undefined;
+  for (const src of [st, st.safety, st.rt]) {
+    if (src && typeof src === "object" && "recovery" in src) {
+      const r = src.recovery;
+      return r && typeof r === "object" && typeof r.message === "string" && r.message ? r : null;
+    }
+  }
+  return undefined;
+}
+
+function recoveryText(r) {
+  if (!r) return "";
+  const d = Number(r.distance_m);
+  const said = /\d/.test(r.message); // the message already gives the distance
+  return Number.isFinite(d) && !said ? `${r.message} (${d.toFixed(2)} m to go)` : r.message;
+}
+
 const NON_TEXT_INPUTS = new Set(["button", "checkbox", "radio", "range", "color", "file", "submit", "reset", "image"]);
 
 /** A field one types into: Esc there must not latch the e-stop. */
@@ -62,7 +85,7 @@ class App {
     this.loop = new FrameLoop();
     this.status = null;
     this.me = null;
-    this.estop = { latched: false, reason: null, fault: null, pending: false };
+    this.estop = { latched: false, reason: null, fault: null, pending: false, recovery: null };
     this.rtInfo = { p99: null, windowMisses: null, windowRate: null, trialMisses: null };
     this.rtTrialBase = null; // {id, misses}: cumulative misses when the running trial was first seen
     this.socket = null;
@@ -232,6 +255,7 @@ class App {
     this.estopBanner = h("div", { class: "banner estop", role: "alert", hidden: true, "data-testid": "estop-banner" },
       h("span", {}, "⚠ E-STOP LATCHED"),
       h("span", { class: "reason", id: "estop-reason" }),
+      this.recoveryEl = h("span", { class: "recovery", "data-testid": "estop-recovery", hidden: true, "aria-live": "polite" }),
       h("span", { style: "flex:1" }),
       h("button", {
         type: "button", class: "btn-reset", "data-testid": "estop-reset",
@@ -267,7 +291,8 @@ class App {
         err,
         h("p", {}, "Check that the subject is safe and the cause of the stop is gone."),
         h("p", { class: "muted" }, "After the reset the robot waits: nothing resumes by itself, a new trial must be started."),
-        h("p", { class: "muted", id: "reset-reason" })),
+        h("p", { class: "muted", id: "reset-reason" }),
+        this.resetRecoveryEl = h("p", { class: "run-note warn", "data-testid": "reset-recovery", hidden: true, "aria-live": "polite" })),
       h("div", { class: "card-f row end" }, cancel, confirm));
     cancel.addEventListener("click", () => dlg.close());
     confirm.addEventListener("click", async () => {
@@ -365,7 +390,7 @@ class App {
     this.timeScale = st.time_scale || 1;
     if (this.timeScale !== 1) this.setSpeed(timing.speed_factor, this.timeScale);
     else this.setRt(timing, st.trial);
-    this.applyEstop({ estop: st.estop, estop_reason: st.estop_reason, fault: st.fault });
+    this.applyEstop({ estop: st.estop, estop_reason: st.estop_reason, fault: st.fault, recovery: recoveryOf(st) });
     this.emit("status", st);
   }
 
@@ -488,7 +513,7 @@ class App {
   onFrame(frame) {
     if (frame.safety) {
       this.applyEstop({
-        estop: frame.safety.estop, fault: frame.safety.fault,
+        estop: frame.safety.estop, fault: frame.safety.fault, recovery: recoveryOf(frame),
       });
     }
     this.live.onFrame(frame);
@@ -530,6 +555,10 @@ class App {
     if (!latched) this.estop.reason = null;
     else if (st.estop_reason) this.estop.reason = st.estop_reason;
     this.estop.fault = st.fault || null;
+    // what the person must do before a reset can succeed; absent (undefined) in a frame or
+    // status that does not carry it: keep the last one while the fault lasts
+    if (st.recovery !== undefined) this.estop.recovery = st.recovery;
+    if (!latched && !st.fault) this.estop.recovery = null;
     this.renderEstop();
     if (changed) this.emit("estop", this.estop);
   }
@@ -544,8 +573,14 @@ class App {
     document.getElementById("estop-reason").textContent = latched
       ? `${reason ? `${reason}. ` : ""}The robot is in its safe state; new trials are refused until reset.`
       : "";
+    const rec = latched || fault ? recoveryText(this.estop.recovery) : "";
     this.faultBanner.hidden = !fault || latched;
-    this.faultBanner.textContent = fault ? `Fault: ${fault}` : "";
+    this.faultBanner.textContent = fault ? `Fault: ${fault}${rec ? ` — to reset: ${rec}` : ""}` : "";
+    for (const el of [this.recoveryEl, this.resetRecoveryEl]) {
+      if (!el) continue;
+      el.textContent = rec ? `To reset: ${rec}` : "";
+      el.hidden = !rec;
+    }
   }
 
   onKey(ev) {
