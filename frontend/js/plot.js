@@ -108,7 +108,8 @@ function formatTick(v, step) {
 export function siTick(unit) {
   return (v, step) => {
     const s = Math.abs(step) || Math.abs(v) || 1;
-    const [k, p] = s < 1e-3 ? [1e6, "µ"] : s < 1 ? [1e3, "m"] : [1, ""];
+    // the largest unit in which one tick step is at least 0.1 (0.5 mV, not 500 µV)
+    const [k, p] = s >= 0.1 ? [1, ""] : s >= 1e-4 ? [1e3, "m"] : [1e6, "µ"];
     const x = v * k;
     const st = s * k;
     const digits = st >= 1 ? 0 : Math.min(3, Math.ceil(-Math.log10(st) - 1e-9));
@@ -225,11 +226,11 @@ export class Chart {
       lo = Math.min(lo, l.y);
       hi = Math.max(hi, l.y);
     }
+    if (!Number.isFinite(lo) || !Number.isFinite(hi)) return [0, y.emptySpan || 1]; // no data yet
     if (y.includeZero) {
       lo = Math.min(lo, 0);
       hi = Math.max(hi, 0);
     }
-    if (!Number.isFinite(lo) || !Number.isFinite(hi)) return [0, y.emptySpan || 1];
     const minSpan = y.minSpan || 1e-9;
     if (hi - lo < minSpan) {
       const c = (hi + lo) / 2;

@@ -225,3 +225,19 @@ def test_a_stopped_trial_shows_the_stored_convergence_verdict(page: Any, server:
     else:
         expect(conv).to_contain_text("Not converged")
         expect(conv).to_contain_text("stopped by hand")
+
+
+def test_plot_ticks_read_in_volts_with_a_prefix_and_idle_axes_are_sane(page: Any, server: Server) -> None:
+    login(page, server)
+    got = page.evaluate("""async () => {
+        const { siTick } = await import('/js/plot.js');
+        const v = siTick('V');
+        return [v(0.000001, 0.0000002), v(0.00012, 0.00002), v(0.0015, 0.0005), v(0, 0.0002), v(2, 0.5)];
+    }""")
+    assert got == ["1.0 µV", "120 µV", "1.5 mV", "0.0 mV", "2.0 V"], got
+    # an empty chart (idle) spans its emptySpan, not the 1e-6 V minimum span of live data
+    spans = page.evaluate("() => { const l = window.myoseek.live;"
+                          " return [l.jChart, l.actChart].map((c) => c.ring.len ? null : c.yRange(0, 0)); }")
+    for span in spans:
+        if span is not None:
+            assert span[0] == 0 and span[1] >= 1e-3, span
