@@ -133,3 +133,12 @@ def test_console_subject_display_button_opens_the_display_with_a_display_token(
         " + sessionStorage.getItem('myoseek.display.token')}})).json()).role")
     assert role == "observer"
     display.close()
+
+
+def test_start_up_line_says_where_the_display_link_is(server: Server) -> None:
+    if server.log_path is None:
+        pytest.skip("the server was started elsewhere (MYOSEEK_E2E_BASE_URL): its start-up line is not ours to read")
+    line = next((ln for ln in server.log_path.read_text(errors="replace").splitlines()
+                 if ln.startswith("MyoSeek server on rig")), None)
+    assert line is not None, server.log_tail()
+    assert "OBSERVER_TOKEN" not in line and "Subject display" in line, line
