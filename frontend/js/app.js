@@ -461,8 +461,9 @@ class App {
     el.title = `last ${span}: lateness p99 ${Math.round(p99)} µs, ${wMiss ?? "—"} deadline misses`
       + `${wRate !== null ? ` (${fmtRate(wRate)})` : ""}`
       + `${trialMiss !== null ? `; this trial: ${trialMiss}` : ""}; since start-up: ${total ?? "—"}`;
+    // red above 0.1 % of deadlines missed in the window, yellow above 0.01 % (12 a minute at 2 kHz)
     const bad = (wRate !== null && wRate > 0.001) || p99 > 1000;
-    const warn = (wMiss !== null && wMiss > 0) || p99 > 250;
+    const warn = (wRate !== null && wRate > 0.0001) || p99 > 250;
     dot.className = `dot ${bad ? "bad" : warn ? "warn" : "ok"}`;
     dot.dataset.health = bad ? "bad" : warn ? "warn" : "ok";
   }
