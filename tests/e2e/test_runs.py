@@ -109,7 +109,9 @@ def test_invalid_upload_names_the_field_and_starts_nothing(page: Any, server: Se
     expect(err).to_contain_text("steps[1].set.weights")
     expect(err).to_contain_text("4 numbers")
     expect(page.get_by_test_id("run-protocol-file")).to_have_attribute("aria-invalid", "true")
-    expect(page.get_by_test_id("run-form-error")).to_contain_text("protocol_yaml.steps[1].set.weights")
+    # the summary names the file and the field of it, not the request's internal path
+    expect(page.get_by_test_id("run-form-error")).to_contain_text("Protocol file, field steps[1].set.weights")
+    expect(page.get_by_test_id("run-form-error")).not_to_contain_text("protocol_yaml")
     assert _run_total(server) == runs_before, "a refused protocol must not create a run"
 
 
