@@ -78,6 +78,7 @@ AUDITED: list[tuple[str, str, str, Any, Any, str]] = [
     ("PATCH", "/api/users/{user_id}", "/api/users/2", {"role": "observer"}, None, "user.update"),
     ("POST", "/api/tokens", "/api/tokens", {"name": "t"}, None, "token.create"),
     ("DELETE", "/api/tokens/{token_id}", "/api/tokens/1", None, None, "token.revoke"),
+    ("POST", "/api/display/link", "/api/display/link", {}, None, "token.create"),
     ("POST", "/api/subjects", "/api/subjects", {"code": "S001"}, None, "subject.create"),
     ("PATCH", "/api/subjects/{subject_id}", "/api/subjects/1", {"notes": "n"}, None, "subject.update"),
     ("POST", "/api/sessions", "/api/sessions", {"subject_id": 1}, None, "session.create"),

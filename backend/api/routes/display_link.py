@@ -76,13 +76,15 @@ def display_base_url(request: Request, bind_host: str) -> tuple[str, bool]:
     return str(url), _is_loopback(host)
 
 
-def _display_user(db: DbSession, live: Live) -> User:
+def _display_user(db: DbSession, live: Live, who: Controller, ip: str | None) -> User:
     user = db.scalar(select(User).where(User.username == DISPLAY_USERNAME))
     if user is None:
         user = User(username=DISPLAY_USERNAME, role="observer",
                     password_hash=live.passwords.hash(secrets.token_urlsafe(32)))
         db.add(user)
         db.flush()
+        add_audit(db, who, "user.create", f"user:{user.id}",
+                  {"username": DISPLAY_USERNAME, "role": "observer", "for": "subject display"}, ip)
     return user
 
 
@@ -94,7 +96,7 @@ def create_display_link(request: Request, db: DbSession, live: Live, who: Contro
     import segno
 
     body = body or DisplayLinkCreate()
-    user = _display_user(db, live)
+    user = _display_user(db, live, who, ip)
     plain, digest, prefix = new_api_token()
     expires = utcnow() + timedelta(seconds=body.expires_in_s)
     row = ApiToken(user_id=user.id, name=TOKEN_NAME, token_hash=digest, prefix=prefix,
