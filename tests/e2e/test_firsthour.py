@@ -241,3 +241,22 @@ def test_plot_ticks_read_in_volts_with_a_prefix_and_idle_axes_are_sane(page: Any
     for span in spans:
         if span is not None:
             assert span[0] == 0 and span[1] >= 1e-3, span
+
+
+def test_api_docs_render_with_no_network_but_the_server(page: Any, server: Server) -> None:
+    """/docs (Swagger UI) draws the API from the server's own assets with everything else
+    blocked, as on a lab network without internet."""
+    outside: list[str] = []
+
+    def only_the_server(route: Any) -> None:
+        if route.request.url.startswith(server.base_url):
+            route.continue_()
+        else:
+            outside.append(route.request.url)
+            route.abort()
+
+    page.route("**/*", only_the_server)
+    page.goto(server.base_url + "/docs")
+    expect(page.locator(".swagger-ui .opblock").first).to_be_visible(timeout=20_000)
+    assert page.locator(".swagger-ui .opblock").count() >= 30
+    assert outside == [], f"/docs asked the network for {outside}"
