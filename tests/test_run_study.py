@@ -122,8 +122,12 @@ def test_input_the_server_refuses_exits_2_naming_the_field(study: StudyServer, t
     status, out, err = run_script(study, str(proto))
     assert status == 2 and out == ""
     assert "422" in err and "protocol_yaml.steps[2].set.weights" in err
-    status, _, err = run_script(study, "paper-1999")
+    status, _, err = run_script(study, "paper-1999", code="S078")
     assert status == 2 and "paper-2021" in err
+    # the protocol is checked before the subject is made: a refused one leaves no subject behind
+    for code in ("S077", "S078"):
+        found = study.client.get("/api/subjects", params={"q": code}).json()["items"]
+        assert found == [], f"subject {code} was created for a refused protocol: {found}"
     status, _, err = run_script(study, "paper-2021", code="Smith")
     assert status == 2 and "code" in err
 
