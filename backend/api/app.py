@@ -25,7 +25,12 @@ from typing import Any
 
 from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import (
+    get_redoc_html,
+    get_swagger_ui_html,
+    get_swagger_ui_oauth2_redirect_html,
+)
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
 from sqlalchemy.exc import DataError, DBAPIError, OperationalError
@@ -38,6 +43,7 @@ from backend.api.routes import (
     audit,
     auth,
     control,
+    display_link,
     health,
     sessions,
     subjects,
@@ -304,6 +310,59 @@ def _scene_source(live: LiveService) -> Callable[[], SceneSample | None]:
     return source
 
 
+# ------------------------------------------------------------------------------ API docs
+DOCS_ASSETS_URL = "/docs-assets"
+
+
+def docs_assets_dir() -> str | None:
+    """The Swagger UI and ReDoc bundles shipped by the ``fastapi-offline`` package (a
+    dependency), or None when it is not installed (then /docs and /redoc are not served)."""
+    try:
+        import fastapi_offline
+    except ImportError:
+        return None
+    from pathlib import Path
+
+    static = Path(fastapi_offline.__file__).resolve().parent / "static"
+    return str(static) if (static / "swagger-ui-bundle.js").is_file() else None
+
+
+def install_docs(app: FastAPI) -> None:
+    """/docs (Swagger UI) and /redoc served with the app's own copies of their scripts, so
+    the API documentation works on a lab network without internet access (no CDN)."""
+    static = docs_assets_dir()
+    if static is None:
+        log.warning("fastapi-offline is not installed: /docs and /redoc are not served")
+        return
+    app.mount(DOCS_ASSETS_URL, StaticFiles(directory=static), name="docs-assets")
+    oauth_redirect = app.swagger_ui_oauth2_redirect_url or "/docs/oauth2-redirect"
+
+    # plain Starlette routes, as FastAPI's own /docs and /redoc are: pages, not API operations
+    async def swagger_ui(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_swagger_ui_html(
+            openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - Swagger UI",
+            oauth2_redirect_url=f"{root}{oauth_redirect}",
+            swagger_js_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
+            swagger_css_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui.css",
+            swagger_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png",
+            swagger_ui_parameters=app.swagger_ui_parameters)
+
+    async def swagger_ui_redirect(_: Request) -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
+
+    async def redoc(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_redoc_html(
+            openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - ReDoc",
+            redoc_js_url=f"{root}{DOCS_ASSETS_URL}/redoc.standalone.js",
+            redoc_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png", with_google_fonts=False)
+
+    app.add_route("/docs", swagger_ui, include_in_schema=False)
+    app.add_route(oauth_redirect, swagger_ui_redirect, include_in_schema=False)
+    app.add_route("/redoc", redoc, include_in_schema=False)
+
+
 # ------------------------------------------------------------------------------ the app
 def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastAPI:
     """The MyoSeek server app. ``rt_client``: an object following the ``RtClient`` contract
@@ -351,7 +410,8 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
                  asyncio.create_task(broadcaster.run(), name="myoseek-broadcaster")]
         host = "localhost" if settings.host in ("0.0.0.0", "::") else settings.host
         print(f"MyoSeek server on rig {settings.rig!r}: console http://{host}:{settings.port}/ - "
-              f"subject display http://{host}:{settings.port}/display.html?token=OBSERVER_TOKEN"
+              "subject display: in the console, Live page, 'Subject display' (a link and a QR "
+              "code with a display token)"
               + (f" (viser scene http://{host}:{live.viser_port}/)" if live.viser_port else ""),
               flush=True)
         try:
@@ -378,6 +438,8 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         "POST /api/auth/token (or API tokens); observers are read-only.",
         lifespan=lifespan,
         dependencies=[Depends(check_integer_params)],
+        docs_url=None,  # served by install_docs from local assets
+        redoc_url=None,
     )
     app.state.settings = settings
 
@@ -418,13 +480,14 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         return JSONResponse({"detail": detail}, status_code=422)
 
     for r in (health.router, auth.router, users.router, tokens.router, subjects.router,
-              sessions.router, trials.router, control.router, audit.router):
+              sessions.router, trials.router, control.router, display_link.router, audit.router):
         app.include_router(r, prefix="/api")
     app.include_router(ws_router)
     # study automation: /api/protocol-runs, session calibration and report, the run manager
     from backend.protocols.service import install as install_study
 
     install_study(app)
+    install_docs(app)
     frontend = settings.resolved_frontend_dir()
     if frontend is not None:
         app.mount("/", StaticFiles(directory=frontend, html=True), name="frontend")

@@ -30,6 +30,7 @@ from sqlalchemy.orm import Session
 
 from backend.api.auth import LoginGuard, Passwords, Principal, TokenSigner, UserCache
 from backend.api.exports import ExportSlots
+from backend.api.rt_health import MissWindow
 from backend.api.schemas import (
     LiveTrial,
     TrialCreate,
@@ -144,6 +145,7 @@ class RtGateway:
         self._lock = threading.Lock()
         self._timing: dict[str, Any] = {}
         self._timing_t = -math.inf
+        self._misses = MissWindow()  # the console's RT health: recent misses, not since start-up
 
     @property
     def alive(self) -> bool:
@@ -204,7 +206,7 @@ class RtGateway:
         if now - self._timing_t >= max_age_s:
             try:
                 t = self.client.timing()
-                self._timing = dict(t) if isinstance(t, dict) else {}
+                self._timing = self._misses.update(now, t) if isinstance(t, dict) else {}
             except Exception:
                 self._timing = {}
             self._timing_t = now
@@ -926,6 +928,7 @@ class LiveService:
             n_samples=trial.n_samples,
             lost_samples=trial.lost_samples,
             flags_seen=flag_names(trial.flags_seen),
+            objective_units=cfg.get("objective_units", "volts"),
         )
 
     def get_trial(self, trial_id: int) -> TrialPublic:

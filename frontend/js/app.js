@@ -2,8 +2,9 @@
 // routing between the live view, subjects, studies (protocol runs), trial history and trial
 // reports.
 //
-// Keyboard: Esc presses the e-stop from anywhere on the page (the reset confirmation dialog
-// is the only place where Esc cancels instead, and the e-stop is already latched there).
+// Keyboard: Esc presses the e-stop from anywhere on the page except inside a text field (where
+// Esc belongs to the field) and the reset confirmation dialog (where Esc cancels, and the
+// e-stop is already latched).
 
 import {
   api,
@@ -22,6 +23,7 @@ import { mountSubjects } from "./subjects.js";
 import { mountTrials } from "./trials.js";
 import { mountReport } from "./report.js";
 import { mountRuns } from "./runs.js";
+import { RunWatch } from "./runwatch.js";
 
 const STATUS_POLL_MS = 2000;
 
@@ -44,6 +46,38 @@ function fmtRate(r) {
   return r >= 0.01 ? `${(r * 100).toFixed(0)} %` : `${(r * 100).toFixed(2)} %`;
 }
 
+/**
+ * The recovery hint of a status or frame while a fault blocks the reset, e.g. {message: "guide
+ * the arm back to the plane, 0.48 m to go", distance_m: 0.48}; null when it says there is none,
+ * undefined when it does not say (older servers, frames without the field).
+ */
+function recoveryOf(st) {
+  if (!st || typeof st !== "object") return undefined;
+  for (const src of [st, st.safety, st.rt]) {
+    if (src && typeof src === "object" && "recovery" in src) {
+      const r = src.recovery;
+      return r && typeof r === "object" && typeof r.message === "string" && r.message ? r : null;
+    }
+  }
+  return undefined;
+}
+
+function recoveryText(r) {
+  if (!r) return "";
+  const d = Number(r.distance_m);
+  const said = /\d/.test(r.message); // the message already gives the distance
+  return Number.isFinite(d) && !said ? `${r.message} (${d.toFixed(2)} m to go)` : r.message;
+}
+
+const NON_TEXT_INPUTS = new Set(["button", "checkbox", "radio", "range", "color", "file", "submit", "reset", "image"]);
+
+/** A field one types into: Esc there must not latch the e-stop. */
+function isTextField(el) {
+  if (!(el instanceof Element)) return false;
+  if (el.isContentEditable || el.tagName === "TEXTAREA") return true;
+  return el.tagName === "INPUT" && !NON_TEXT_INPUTS.has((el.getAttribute("type") || "text").toLowerCase());
+}
+
 class App {
   constructor() {
     this.params = new URLSearchParams(window.location.search);
@@ -51,13 +85,15 @@ class App {
     this.loop = new FrameLoop();
     this.status = null;
     this.me = null;
-    this.estop = { latched: false, reason: null, fault: null, pending: false };
-    this.rtInfo = { p99: null, misses: null, missRate: null };
+    this.estop = { latched: false, reason: null, fault: null, pending: false, recovery: null };
+    this.rtInfo = { p99: null, windowMisses: null, windowRate: null, trialMisses: null };
+    this.rtTrialBase = null; // {id, misses}: cumulative misses when the running trial was first seen
     this.socket = null;
     this.listeners = new Set();
     this.live = null;
     this.page = null;
     this.pageCleanup = null;
+    this.activeRun = null; // the protocol run active on the server (RunWatch), or null
   }
 
   // ------------------------------------------------------------------ boot and login
@@ -74,6 +110,8 @@ class App {
     this.fetchMe();
     this.pollStatus();
     this.connectSocket();
+    this.runWatch = new RunWatch(this);
+    this.runWatch.start();
   }
 
   loginForm(onDone, { overlay = false } = {}) {
@@ -193,7 +231,8 @@ class App {
       "aria-keyshortcuts": "Escape", title: "Emergency stop (Esc)",
       onclick: () => this.pressEstop("button"),
     }, h("span", { class: "estop-label" }, "E-STOP"), h("small", {}, "press Esc"));
-    const header = h("header", { class: "app-header" },
+    // the e-stop has its own column at the right of the header; everything else wraps beside it
+    const header = h("header", { class: "app-header" }, h("div", { class: "hdr-main" },
       h("div", { class: "brand" }, h("b", {}, "MyoSeek"), h("span", {}, "Therapist console")),
       nav,
       h("div", { class: "hdr-status", "aria-live": "off" },
@@ -209,13 +248,14 @@ class App {
       ),
       h("div", { class: "hdr-user" },
         h("span", { class: "who", id: "hdr-who" }, getUsername()),
-        h("button", { type: "button", class: "btn-sm", onclick: () => this.logout() }, "Sign out")),
+        h("button", { type: "button", class: "btn-sm", onclick: () => this.logout() }, "Sign out"))),
       h("div", { class: "estop-wrap" }, this.estopBtn),
     );
     this.banners = h("div", { class: "banners" });
     this.estopBanner = h("div", { class: "banner estop", role: "alert", hidden: true, "data-testid": "estop-banner" },
       h("span", {}, "⚠ E-STOP LATCHED"),
       h("span", { class: "reason", id: "estop-reason" }),
+      this.recoveryEl = h("span", { class: "recovery", "data-testid": "estop-recovery", hidden: true, "aria-live": "polite" }),
       h("span", { style: "flex:1" }),
       h("button", {
         type: "button", class: "btn-reset", "data-testid": "estop-reset",
@@ -234,7 +274,8 @@ class App {
     this.livePage = h("section", { id: "page-live", "aria-label": "Live trial" });
     this.otherPage = h("section", { id: "page-other" });
     this.main.append(this.livePage, this.otherPage);
-    root.append(header, this.banners, this.main, this.resetDialog());
+    // header and banners stick together: whatever the header's height, the e-stop stays in view
+    root.append(h("div", { class: "app-top" }, header, this.banners), this.main, this.resetDialog());
     this.live = new LiveView(this, this.livePage);
     window.addEventListener("hashchange", () => this.route());
     this.route();
@@ -250,7 +291,8 @@ class App {
         err,
         h("p", {}, "Check that the subject is safe and the cause of the stop is gone."),
         h("p", { class: "muted" }, "After the reset the robot waits: nothing resumes by itself, a new trial must be started."),
-        h("p", { class: "muted", id: "reset-reason" })),
+        h("p", { class: "muted", id: "reset-reason" }),
+        this.resetRecoveryEl = h("p", { class: "run-note warn", "data-testid": "reset-recovery", hidden: true, "aria-live": "polite" })),
       h("div", { class: "card-f row end" }, cancel, confirm));
     cancel.addEventListener("click", () => dlg.close());
     confirm.addEventListener("click", async () => {
@@ -347,8 +389,8 @@ class App {
     const timing = (st.rt && st.rt.timing) || {};
     this.timeScale = st.time_scale || 1;
     if (this.timeScale !== 1) this.setSpeed(timing.speed_factor, this.timeScale);
-    else this.setRt(timing.lateness_p99_us, timing.misses, timing.miss_rate);
-    this.applyEstop({ estop: st.estop, estop_reason: st.estop_reason, fault: st.fault });
+    else this.setRt(timing, st.trial);
+    this.applyEstop({ estop: st.estop, estop_reason: st.estop_reason, fault: st.fault, recovery: recoveryOf(st) });
     this.emit("status", st);
   }
 
@@ -383,25 +425,47 @@ class App {
     dot.className = `dot ${speed >= 0.8 * target ? "ok" : "warn"}`;
   }
 
-  setRt(p99us, misses, missRate) {
+  /**
+   * RT health from /api/status timing: green when the loop meets its deadlines now. Misses and
+   * the lateness p99 are those of the last window (60 s, server-side), not since start-up, so
+   * the few misses of the first seconds do not read as a fault for hours; the running trial's
+   * misses are counted from its start.
+   */
+  setRt(timing, trial) {
     if (this.timeScale && this.timeScale !== 1) return;
-    if (p99us !== undefined && p99us !== null) this.rtInfo.p99 = p99us;
-    if (misses !== undefined && misses !== null) this.rtInfo.misses = misses;
-    if (missRate !== undefined && missRate !== null) this.rtInfo.missRate = missRate;
     const el = document.getElementById("hdr-rt");
     const dot = document.getElementById("hdr-rt-dot");
     if (!el) return;
-    const { p99, misses: m, missRate: r } = this.rtInfo;
-    el.title = `lateness p99 ${p99} µs, ${m} deadline misses${r !== null ? `, miss rate ${r}` : ""}`;
+    const num = (v) => (typeof v === "number" && Number.isFinite(v) ? v : null);
+    const p99 = num(timing.window_lateness_p99_us) ?? num(timing.recent_lateness_p99_us) ?? num(timing.lateness_p99_us);
+    const wMiss = num(timing.window_misses);
+    const wRate = num(timing.window_miss_rate);
+    const wS = num(timing.window_s);
+    const total = num(timing.misses);
+    let trialMiss = null;
+    if (trial && trial.status === "running" && total !== null) {
+      if (!this.rtTrialBase || this.rtTrialBase.id !== trial.id) this.rtTrialBase = { id: trial.id, misses: total };
+      trialMiss = total - this.rtTrialBase.misses;
+    }
+    this.rtInfo = { p99, windowMisses: wMiss, windowRate: wRate, trialMisses: trialMiss };
     if (p99 === null) {
       el.textContent = "—";
+      el.title = "no timing from the real-time process yet";
       dot.className = "dot";
       return;
     }
-    el.textContent = `p99 ${fmtUs(p99)} · ${m === null ? "—" : fmtCount(m)} miss${r ? ` (${fmtRate(r)})` : ""}`;
-    const bad = (r !== null && r > 0.001) || p99 > 1000;
-    const warn = p99 > 250;
+    const span = wS ? `${Math.round(wS)} s` : "window";
+    el.textContent = trialMiss !== null
+      ? `p99 ${fmtUs(p99)} · ${fmtCount(trialMiss)} miss this trial`
+      : `p99 ${fmtUs(p99)} · ${wMiss === null ? "—" : fmtCount(wMiss)} miss/${wS ? Math.round(wS) : "—"} s`;
+    el.title = `last ${span}: lateness p99 ${Math.round(p99)} µs, ${wMiss ?? "—"} deadline misses`
+      + `${wRate !== null ? ` (${fmtRate(wRate)})` : ""}`
+      + `${trialMiss !== null ? `; this trial: ${trialMiss}` : ""}; since start-up: ${total ?? "—"}`;
+    // red above 0.1 % of deadlines missed in the window, yellow above 0.01 % (12 a minute at 2 kHz)
+    const bad = (wRate !== null && wRate > 0.001) || p99 > 1000;
+    const warn = (wRate !== null && wRate > 0.0001) || p99 > 250;
     dot.className = `dot ${bad ? "bad" : warn ? "warn" : "ok"}`;
+    dot.dataset.health = bad ? "bad" : warn ? "warn" : "ok";
   }
 
   setLink(state, info = {}) {
@@ -450,10 +514,9 @@ class App {
   onFrame(frame) {
     if (frame.safety) {
       this.applyEstop({
-        estop: frame.safety.estop, fault: frame.safety.fault,
+        estop: frame.safety.estop, fault: frame.safety.fault, recovery: recoveryOf(frame),
       });
     }
-    if (frame.rt) this.setRt(frame.rt.lateness_p99_us, frame.rt.misses, frame.rt.miss_rate);
     this.live.onFrame(frame);
   }
 
@@ -493,6 +556,10 @@ class App {
     if (!latched) this.estop.reason = null;
     else if (st.estop_reason) this.estop.reason = st.estop_reason;
     this.estop.fault = st.fault || null;
+    // what the person must do before a reset can succeed; absent (undefined) in a frame or
+    // status that does not carry it: keep the last one while the fault lasts
+    if (st.recovery !== undefined) this.estop.recovery = st.recovery;
+    if (!latched && !st.fault) this.estop.recovery = null;
     this.renderEstop();
     if (changed) this.emit("estop", this.estop);
   }
@@ -507,13 +574,20 @@ class App {
     document.getElementById("estop-reason").textContent = latched
       ? `${reason ? `${reason}. ` : ""}The robot is in its safe state; new trials are refused until reset.`
       : "";
+    const rec = latched || fault ? recoveryText(this.estop.recovery) : "";
     this.faultBanner.hidden = !fault || latched;
-    this.faultBanner.textContent = fault ? `Fault: ${fault}` : "";
+    this.faultBanner.textContent = fault ? `Fault: ${fault}${rec ? ` — to reset: ${rec}` : ""}` : "";
+    for (const el of [this.recoveryEl, this.resetRecoveryEl]) {
+      if (!el) continue;
+      el.textContent = rec ? `To reset: ${rec}` : "";
+      el.hidden = !rec;
+    }
   }
 
   onKey(ev) {
     if (ev.key !== "Escape" || ev.repeat) return;
     if (this.resetDlg && this.resetDlg.open) return; // Esc cancels the reset dialog
+    if (isTextField(ev.target)) return; // Esc in a text field is for the field (undo, close pickers)
     if (document.querySelector(".login-overlay, .login-page")) return;
     ev.preventDefault();
     this.pressEstop("keyboard (Esc)");

@@ -68,6 +68,32 @@ export function fmtDate(iso) {
   });
 }
 
+/** A voltage for people: µV below 1 mV, else mV, three significant digits ("—" if missing). */
+export function fmtVolts(v) {
+  if (v === null || v === undefined || !Number.isFinite(Number(v))) return "—";
+  const x = Number(v);
+  return Math.abs(x) < 1e-3 ? `${(x * 1e6).toPrecision(3)} µV` : `${(x * 1e3).toPrecision(3)} mV`;
+}
+
+/** J (or mean J) for people: volts as µV/mV, or a fraction of MVC for "mvc" objectives. */
+export function fmtJ(j, objectiveUnits = "volts") {
+  if (j === null || j === undefined || !Number.isFinite(Number(j))) return "—";
+  return objectiveUnits === "mvc" ? `${Number(j).toPrecision(3)} × MVC` : fmtVolts(j);
+}
+
+/** "n trial" / "n trials". */
+export function plural(n, word) {
+  return `${n} ${word}${n === 1 ? "" : "s"}`;
+}
+
+/** A session as an option of a narrow select: "Session 12 · 18 Dec · 3 trials". */
+export function sessionLabel(s) {
+  const d = new Date(s.created_at);
+  const day = Number.isNaN(d.getTime()) ? "" : ` · ${d.toLocaleDateString(undefined, { day: "numeric", month: "short" })}`;
+  const n = Array.isArray(s.trial_ids) ? ` · ${plural(s.trial_ids.length, "trial")}` : "";
+  return `Session ${s.id}${day}${n}`;
+}
+
 export function weightsText(w) {
   if (!Array.isArray(w)) return "—";
   return `[${w.map((x) => (Number.isInteger(x) ? String(x) : Number(x).toFixed(2))).join(", ")}]`;
@@ -119,10 +145,13 @@ export function showFieldErrors(root, err, labels = {}) {
     if (target) {
       const input = target.matches("input,select,textarea") ? target : target.querySelector("input,select,textarea");
       if (input) input.setAttribute("aria-invalid", "true");
-      const slot = target.closest(".field, .prio-row, .err-host")?.querySelector(".err");
-      if (slot) slot.textContent = `${name}: ${msg}`;
     }
-    lines.push(name !== path && path ? `${name} (${path}): ${msg}` : `${name}: ${msg}`);
+    const text = humanMessage(msg);
+    if (target) {
+      const slot = target.closest(".field, .prio-row, .err-host")?.querySelector(".err");
+      if (slot) slot.textContent = `${slot.textContent ? `${slot.textContent} · ` : ""}${name}: ${text}`;
+    }
+    lines.push(`${name}: ${text}`);
   }
   if (!paths.length && err) lines.push(err.message || String(err));
   if (summary) summary.textContent = lines.join(" · ");
@@ -151,16 +180,48 @@ function findField(root, path) {
   return null;
 }
 
+/** The name a person reads for a field path: the form's label, else the path in words
+ *  ("esc.omega_l" -> "Esc omega l", "steps.2.set.weights" -> "Steps, item 3, set, weights"). */
 function labelFor(path, labels, target) {
   if (labels[path]) return labels[path];
-  if (target && target.dataset.label) return target.dataset.label;
-  return path || "request";
+  if (target && target.dataset.label && target.dataset.field === path) return target.dataset.label;
+  for (let parts = path.split("."), n = parts.length - 1; n > 0; n--) {
+    const p = parts.slice(0, n).join(".");
+    if (labels[p]) return `${labels[p]}, ${humanPath(parts.slice(n))}`;
+  }
+  if (target && target.dataset.label) return `${target.dataset.label}, ${humanPath(path.split(".").slice(-1))}`;
+  return path ? humanPath(path.split(".")) : "Request";
 }
 
-/** Persist small form state per tab so a re-login or reload keeps what was typed. */
+function humanPath(parts) {
+  const words = parts.map((p) => (/^\d+$/.test(p) ? `item ${Number(p) + 1}` : p.replace(/_/g, " ")));
+  const s = words.join(", ");
+  return s.charAt(0).toUpperCase() + s.slice(1);
+}
+
+/** pydantic's "Input should be …" reads as "must be …" next to a field name. */
+function humanMessage(msg) {
+  return String(msg).replace(/^Input should be /, "must be ").replace(/^Value error, /, "");
+}
+
+/**
+ * Persist small form state (subject, session, priorities, page filters) per user name in
+ * localStorage, so signing in again, a reload or a new tab keeps the therapist's choices and
+ * another user starts from their own. Nothing secret is stored here.
+ */
+function stateKey(key) {
+  let user = "";
+  try {
+    user = sessionStorage.getItem("myoseek.user") || "";
+  } catch {
+    /* storage disabled */
+  }
+  return `myoseek.state.${encodeURIComponent(user || "-")}.${key}`;
+}
+
 export function saveState(key, obj) {
   try {
-    sessionStorage.setItem(`myoseek.state.${key}`, JSON.stringify(obj));
+    localStorage.setItem(stateKey(key), JSON.stringify(obj));
   } catch {
     /* storage full or disabled: state is simply not kept */
   }
@@ -168,7 +229,7 @@ export function saveState(key, obj) {
 
 export function loadState(key) {
   try {
-    const s = sessionStorage.getItem(`myoseek.state.${key}`);
+    const s = localStorage.getItem(stateKey(key));
     return s ? JSON.parse(s) : null;
   } catch {
     return null;

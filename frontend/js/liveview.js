@@ -17,8 +17,12 @@ import {
   showFieldErrors,
   toast,
   weightsText,
+  sessionLabel,
+  fmtVolts,
 } from "./dom.js";
-import { Chart } from "./plot.js";
+import { openDisplayDialog } from "./displaylink.js";
+import { runStepText } from "./runwatch.js";
+import { Chart, siTick } from "./plot.js";
 import { SubjectView } from "./subjectview.js";
 
 const WINDOW_S = 60;
@@ -29,12 +33,6 @@ const FINAL = new Set(["converged", "completed", "stopped", "aborted", "interrup
 const STRIP_PERIOD_MS = 100;
 const RMS_FRAMES = 60; // ≈ 2 s of frames at 30 Hz: one cursor revolution
 const NO_ACTIVATIONS = [NaN, NaN, NaN, NaN];
-
-/** An envelope in volts for the legend: µV below 1 mV, else mV, three significant digits. */
-function fmtVolts(v) {
-  if (!Number.isFinite(v)) return "—";
-  return Math.abs(v) < 1e-3 ? `${(v * 1e6).toPrecision(3)} µV` : `${(v * 1e3).toPrecision(3)} mV`;
-}
 
 const DEFAULT_FORM = {
   subject_id: "",
@@ -230,6 +228,8 @@ export class LiveView {
       onclick: () => this.stopTrial(),
     }, "■ Stop trial");
     this.reportLink = h("a", { class: "btn", hidden: true, "data-testid": "trial-report-link" }, "Open report");
+    // the protocol run in progress, if any: its trials are started by the run, not from here
+    this.runNote = h("div", { class: "run-note live-run", hidden: true, "data-testid": "live-run", role: "status" });
     const strip = h("section", { class: "card", "aria-labelledby": "h-current" },
       h("div", { class: "card-h" }, h("h2", { id: "h-current" }, "Current trial"), this.elTrialId, h("span", { class: "spacer" }), this.reportLink, this.stopBtn),
       h("div", { class: "trial-strip" },
@@ -252,11 +252,12 @@ export class LiveView {
     });
     this.jChart = new Chart(jCanvas, {
       series: [{ label: "J_f", color: "#0b5cad", width: 2 }, { label: "J", color: "#9aa6b4", width: 1 }],
-      capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, minSpan: 1e-6 },
+      capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, minSpan: 1e-6, emptySpan: 1e-3 }, yFormat: siTick("V"),
     });
     this.actChart = new Chart(actCanvas, {
       series: MUSCLES.map((m) => ({ label: m.label, color: m.color, width: 1.6 })),
-      decimate: "mean", capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, includeZero: true, minSpan: 1e-6 },
+      decimate: "mean", capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, includeZero: true, minSpan: 1e-6, emptySpan: 1e-3 },
+      yFormat: siTick("V"),
     });
     this.trkChart = new Chart(trkCanvas, {
       series: [{ label: "|P − P_des|", color: "#b4232a", width: 1.6 }],
@@ -279,7 +280,11 @@ export class LiveView {
     const msgBtn = (label, value) => h("button", { type: "button", class: "btn-sm", onclick: () => this.setDisplayMessage(value) }, label);
     const subjectCard = h("section", { class: "card plot-card", "aria-labelledby": "h-sv" },
       h("div", { class: "card-h" }, h("h3", { id: "h-sv" }, "Subject's view"), h("span", { class: "spacer" }),
-        h("a", { href: "display.html", target: "myoseek-display", class: "hint nowrap", title: "Open the full-screen subject display (for the second screen)" }, "Open subject display ↗")),
+        h("button", {
+          type: "button", class: "btn-sm", "data-testid": "subject-display",
+          title: "Open the full-screen subject display here, or on a tablet with a QR code",
+          onclick: () => openDisplayDialog(),
+        }, "Subject display…")),
       h("div", { class: "card-b" }, svCanvas, this.viserFrame,
         h("div", { class: "legend", style: "margin-top:8px; justify-content:center" },
           h("span", {}, h("i", { style: "background:#2f7bff; height:10px; width:10px; border-radius:50%" }), "P_des (target)"),
@@ -314,7 +319,7 @@ export class LiveView {
     this.root.append(
       h("div", { class: "grid live-grid" },
         h("div", { class: "stack" }, setupCard, prioCard, this.trialForm),
-        h("div", { class: "stack" }, strip, plots, plots2)));
+        h("div", { class: "stack" }, this.runNote, strip, plots, plots2)));
     this.prioChanged(false);
     this.renderControls();
   }
@@ -412,6 +417,8 @@ export class LiveView {
   renderActivationUnits() {
     const mvc = !!this.actMvcCal;
     this.actToggle.checked = mvc;
+    this.actChart.yFormat = mvc ? (v) => `${Math.round(v)} %` : siTick("V");
+    this.actChart.dirty = true;
     this.actCanvas.dataset.units = mvc ? "mvc" : "v";
     this.actCanvas.setAttribute("aria-label", `Muscle activations over time, ${mvc ? "%MVC" : "volts"}`);
     this.renderActivationValues();
@@ -468,7 +475,7 @@ export class LiveView {
     sessions.sort((a, b) => b.id - a.id);
     sel.replaceChildren(h("option", { value: "new" }, "New session (created at start)"),
       ...sessions.map((s) => h("option", { value: String(s.id) },
-        `Session ${s.id} · ${new Date(s.created_at).toLocaleDateString()}${s.trial_ids ? ` · ${s.trial_ids.length} trial(s)` : ""}`)));
+        sessionLabel(s))));
     const keep = this.form.session_id;
     sel.value = sessions.some((s) => String(s.id) === String(keep)) ? String(keep) : "new";
     this.form.session_id = sel.value;
@@ -643,11 +650,21 @@ export class LiveView {
     const t = this.trial;
     t.status = d.status || t.status;
     if (Array.isArray(d.weights)) t.weights = d.weights;
-    if (d.converged) t.converged = true;
+    if (FINAL.has(t.status)) {
+      // the stored result decides once the trial has ended (frames may have said otherwise)
+      t.converged = !!d.converged;
+      t.solution_deg = Number.isFinite(d.solution_deg) ? d.solution_deg : null;
+      t.declared_at_s = Number.isFinite(d.convergence_time_s) ? d.convergence_time_s : null;
+    } else if (d.converged) t.converged = true;
     if (Number.isFinite(d.solution_deg)) t.solution_deg = d.solution_deg;
     if (Number.isFinite(d.convergence_time_s)) t.declared_at_s = d.convergence_time_s;
     if (Number.isFinite(d.rms_tracking_error_cm)) t.rms_cm = d.rms_tracking_error_cm;
     if (Number.isFinite(d.duration_s)) t.duration_s = d.duration_s;
+    if (d.objective_units && d.objective_units !== t.objective_units) {
+      t.objective_units = d.objective_units; // J in volts (paper) or in fractions of MVC
+      this.jChart.yFormat = d.objective_units === "mvc" ? null : siTick("V");
+      this.jChart.dirty = true;
+    }
     if (Number.isInteger(d.session_id) && d.session_id !== t.session_id) {
       t.session_id = d.session_id;
       this.loadCalibration();
@@ -670,6 +687,7 @@ export class LiveView {
 
   onAppEvent(kind, data) {
     if (kind === "estop" || kind === "me") this.renderControls();
+    if (kind === "run") this.renderRun(data);
     if (kind === "status") {
       const st = data;
       const tr = st.trial;
@@ -679,8 +697,10 @@ export class LiveView {
           this.trial.status = tr.status;
           if (FINAL.has(tr.status)) this.refreshDetail();
         }
-        if (tr.converged) this.trial.converged = true;
-        if (Number.isFinite(tr.solution_deg)) this.trial.solution_deg = tr.solution_deg;
+        if (!FINAL.has(this.trial.status)) { // once ended, the stored result (applyDetail) decides
+          if (tr.converged) this.trial.converged = true;
+          if (Number.isFinite(tr.solution_deg)) this.trial.solution_deg = tr.solution_deg;
+        }
         this.stripDirty = true;
       } else if (this.trial && this.trial.status === "running" && !tr) {
         this.refreshDetail();
@@ -706,9 +726,11 @@ export class LiveView {
         this.renderControls();
       }
       const c = f.convergence || {};
-      if (c.converged || f.converged) t.converged = true;
-      if (Number.isFinite(c.solution_deg)) t.solution_deg = c.solution_deg;
-      if (Number.isFinite(c.declared_at_s)) t.declared_at_s = c.declared_at_s;
+      if (!FINAL.has(t.status)) {
+        if (c.converged || f.converged) t.converged = true;
+        if (Number.isFinite(c.solution_deg)) t.solution_deg = c.solution_deg;
+        if (Number.isFinite(c.declared_at_s)) t.declared_at_s = c.declared_at_s;
+      }
       // between trials t_s is the loop clock: a row far past the trial's own time is not ours
       const idleRow = Number.isFinite(tr.t_s) && f.t_s > tr.t_s + 5;
       if (t.status === "running" && Number.isFinite(f.t_s) && !idleRow) this.pushSample(f);
@@ -769,13 +791,15 @@ export class LiveView {
     this.elTrialId.textContent = `#${t.id}${t.weights ? ` · W_m ${weightsText(t.weights)}` : ""}`;
     this.elTime.replaceChildren(fmt(t.t_s ?? t.duration_s, 1), h("small", {}, " s"));
     this.elTheta.replaceChildren(fmt(t.theta_hat, 1), h("small", {}, "°"));
+    const byHand = status === "stopped" ? ", then stopped" : "";
     if (t.converged) {
       this.elConv.replaceChildren(h("b", {}, "Converged"),
-        Number.isFinite(t.declared_at_s) ? h("span", {}, `at ${t.declared_at_s.toFixed(1)} s`) : null);
+        Number.isFinite(t.declared_at_s) ? h("span", {}, `at ${t.declared_at_s.toFixed(1)} s${byHand}`) : null);
       this.elConv.className = "conv ok";
     } else {
-      this.elConv.replaceChildren(h("b", {}, status === "running" ? "Searching…" : "Not converged"),
-        h("span", {}, status === "running" ? "±10° for 10 s" : ""));
+      const why = { running: "±10° for 10 s", stopped: "stopped by hand", aborted: "aborted", interrupted: "interrupted" }[status] || "";
+      this.elConv.replaceChildren(h("b", {}, status === "running" || status === "ending" ? "Searching…" : "Not converged"),
+        h("span", {}, why));
       this.elConv.className = "conv";
     }
     this.elSolution.replaceChildren(...(Number.isFinite(t.solution_deg)
@@ -807,15 +831,35 @@ export class LiveView {
     this.jChart.setOverlays({ vlines });
   }
 
+  /** The active protocol run: which run, its step, and a link to it (hidden when none). */
+  renderRun(run) {
+    this.runNote.hidden = !run;
+    if (run) {
+      const paused = run.status === "paused";
+      this.runNote.className = `run-note live-run${paused ? " warn" : ""}`;
+      this.runNote.replaceChildren(
+        h("b", {}, `Study run #${run.id} (${run.protocol}) ${paused ? "paused" : "in progress"}`),
+        ` · ${runStepText(run)}`,
+        paused && run.pause_reason ? ` · ${run.pause_reason}` : "",
+        " · ", h("a", { href: `#/runs/${run.id}` }, "open the run"));
+    }
+    this.renderControls();
+  }
+
   renderControls() {
     const running = !!this.trial && (this.trial.status === "running" || this.trial.status === "ending");
     const latched = this.app.estop.latched;
     const can = this.app.canControl;
-    this.startBtn.disabled = running || latched || !can;
+    const run = this.app.activeRun;
+    this.startBtn.disabled = running || latched || !can || !!run;
     this.stopBtn.disabled = !running || !can;
     this.startHint.textContent = !can ? "Observers cannot start trials."
       : latched ? "E-stop latched: reset it before starting a trial."
-        : running ? "A trial is running. Stop it before starting another." : "Esc at any time triggers the e-stop.";
+        : run ? `Study run #${run.id} is ${run.status}: it starts its own trials. Pause or abort it on the Studies page to run one here.`
+          : running ? "A trial is running. Stop it before starting another."
+            : !this.form.subject_id ? "No subject selected: this is a test run, stored without a subject. Esc triggers the e-stop."
+              : "Esc at any time triggers the e-stop.";
+    this.startHint.dataset.reason = run ? "run" : running ? "trial" : latched ? "estop" : "";
     const w = this.weights();
     const differs = running && this.trial.weights && w.every(Number.isFinite)
       && w.some((x, i) => Math.abs(x - this.trial.weights[i]) > 1e-9);

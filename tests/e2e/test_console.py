@@ -103,8 +103,12 @@ def test_trial_runs_converges_and_is_reported(page: Any, server: Server, screens
     expect(page.locator("[data-field=theta0_deg] .err")).to_contain_text("Initial orientation θ0")
     expect(page.locator("[data-field='esc.a'] .err")).to_contain_text("Dither amplitude a")
     expect(page.get_by_test_id("trial-esc-a")).to_be_visible()
-    expect(page.get_by_test_id("trial-form-error")).to_contain_text("theta0_deg")
-    expect(page.get_by_test_id("trial-form-error")).to_contain_text("esc.a")
+    # the summary names both fields as the form does, not by their internal paths
+    summary = page.get_by_test_id("trial-form-error")
+    expect(summary).to_contain_text("Initial orientation θ0")
+    expect(summary).to_contain_text("Dither amplitude a")
+    expect(summary).not_to_contain_text("theta0_deg")
+    expect(summary).not_to_contain_text("esc.a")
     expect(page.get_by_test_id("trial-status")).to_have_text("idle")
     page.get_by_test_id("trial-theta0_deg").fill("0")
     page.get_by_test_id("trial-esc-a").fill("0.1")
@@ -146,7 +150,7 @@ def test_trial_runs_converges_and_is_reported(page: Any, server: Server, screens
         reader = csv.reader(fh)
         header = next(reader)
         n_rows = sum(1 for _ in reader)
-    for col in ("t_s", "theta_deg", "J"):
+    for col in ("t_s", "theta_rad", "theta_hat_rad", "J"):  # SI in machine formats
         assert col in header, f"CSV header {header} lacks {col}"
     for muscle in MUSCLES:
         assert any(muscle in h and not h.startswith(("emg", "w_")) for h in header), \
