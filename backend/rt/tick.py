@@ -26,9 +26,18 @@ import numpy as np
 from backend.control.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
 from backend.control.convergence import ConvergenceDetector
 from backend.control.emg import EmgChain, EmgChainConfig, Normalization
-from backend.control.esc import EscParams, ExtremumSeeker
+from backend.control.esc import EscParams
+from backend.control.evidence import RevolutionLog, trial_evidence
 from backend.control.objective import Objective, validate_weights
 from backend.control.robot import PdGravityController
+from backend.control.seekers import (
+    DEFAULT_SEEKER,
+    SeekerContext,
+    SeekerParamError,
+    build_seeker,
+    get_spec,
+    validate_params,
+)
 from backend.control.trajectory import DisplayPlane, Ellipse, EllipseTrajectory
 from backend.rt.safety import SafetyLimits, SafetySupervisor
 from backend.rt.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
@@ -89,6 +98,11 @@ class TrialConfig:
     #: already rescaled by the caller (k_mvc = k_volts · Σw(mvc − rest)/Σw).
     objective_units: str = "volts"
     normalization: dict[str, Any] | None = None
+    #: The seeker that optimises θ (registry backend.control.seekers) and its settings; ``esc``
+    #: holds the classic seeker's parameters. ``seeker_seed``: a landscape probe's result.
+    seeker: str = DEFAULT_SEEKER
+    seeker_params: dict[str, Any] = field(default_factory=dict)
+    seeker_seed: dict[str, Any] | None = None
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrialConfig:
@@ -131,6 +145,10 @@ class TrialConfig:
         if not (math.isfinite(self.t_rev_s) and 0.5 <= self.t_rev_s <= 10.0):
             raise TrialConfigError("t_rev_s", f"must be in [0.5, 10] s, got {self.t_rev_s!r}")
         self.esc_params(1.0 / EMG_RATE_HZ)  # raises on invalid ESC parameters
+        try:
+            self.seeker_params = validate_params(self.seeker, self.seeker_params)
+        except SeekerParamError as exc:
+            raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
 
     def emg_normalization(self) -> Normalization | None:
         """The EMG chain's normalisation for ``objective_units == "mvc"`` (None for volts)."""
@@ -174,6 +192,9 @@ class TrialConfig:
             "mode": self.mode,
             "objective_units": self.objective_units,
             "normalization": self.normalization,
+            "seeker": self.seeker,
+            "seeker_params": dict(self.seeker_params),
+            "seeker_seed": self.seeker_seed,
         }
 
 
@@ -320,7 +341,9 @@ class Tick:
         # trial state
         self.trial: TrialConfig | None = None
         self.objective: Objective | None = None
-        self.esc: ExtremumSeeker | None = None
+        self.esc: Any = None  # the running seeker (backend.control.seekers.Seeker)
+        self._seek_raw = False  # the seeker takes the unfiltered revolution mean J
+        self._revlog: RevolutionLog | None = None
         self.detector: ConvergenceDetector | None = None
         self.theta_hat = 0.0
         self._reset_trial_stats()
@@ -562,17 +585,24 @@ class Tick:
             if obj.window_full:
                 self._j_sum += j
                 self._j_n += 1
+                if self._revlog is not None:
+                    self._revlog.add(t_trial, self.theta, j, self.theta_hat)
+        elif self._revlog is not None:
+            self._revlog.drop_partial()
         if esc is None and self._esc_pending and t_trial >= self._esc_start_s and obj.window_full:
             # The seeker starts once the window holds a whole revolution of motion: its
             # filters then start at the steady state of a meaningful J (no start-up kick).
             assert self.trial is not None
-            self.esc = esc = ExtremumSeeker(self.trial.esc_params(self.dt))
+            tr = self.trial
+            self.esc = esc = build_seeker(tr.seeker, SeekerContext(self.dt, tr.theta0_rad, tr.t_rev_s, tr.esc,
+                                                                   tr.seeker_seed), tr.seeker_params)
+            self._seek_raw = not esc.uses_filtered_j
             self._esc_pending = False
         if esc is None:  # fixed orientation, or the seeker has not started yet
             theta_cmd = self.theta_hat
         else:
             # a missing or invalid sample holds the seeker: adaptation frozen, dither continues
-            theta_cmd = esc.step(self.J_f if sample_ok else math.nan)
+            theta_cmd = esc.step((self.J if self._seek_raw else self.J_f) if sample_ok else math.nan, self.theta)
             self.theta_hat = esc.theta_hat
         # θ shown to the subject: rate-limited, on the π-periodic circle
         diff = theta_cmd - self.theta
@@ -629,8 +659,10 @@ class Tick:
         self._esc_pending = cfg.mode == "esc"
         self._esc_start_s = cfg.t_rev_s * self.settings.esc_start_revolutions
         self._conv_arm_s = self._esc_start_s + (
-            1.0 / cfg.esc["omega_l"] if self.settings.convergence_arm_after_lpf else 0.0
+            get_spec(cfg.seeker).arm_delay_s(cfg.esc) if self.settings.convergence_arm_after_lpf else 0.0
         )
+        self._revlog = RevolutionLog(int(round(cfg.t_rev_s * s.emg_rate_hz)), cfg.theta0_rad) \
+            if cfg.mode == "esc" else None
         self.detector = ConvergenceDetector(band_rad=s.convergence_band_rad, hold_s=s.convergence_hold_s)
         self.trajectory = EllipseTrajectory(replace(s.ellipse, period_s=cfg.t_rev_s), self.trajectory.phase_rad)
         # self.theta (what the subject sees) is not set: the rate limiter turns the ellipse to θ0,
@@ -669,6 +701,14 @@ class Tick:
             "samples": self._samples,
             "esc_hold_samples": self._emg_flagged,
         }
+        if self._revlog is not None:
+            result["seeker"] = cfg.seeker
+            result["evidence"] = trial_evidence(self._revlog, cfg.theta0_rad, result["solution_rad"],
+                                                self.theta_hat, converged)
+            est = self.esc.estimate() if self.esc is not None else None
+            if est is not None:
+                result["seeker_estimate"] = est
+            self._revlog = None
         self._event("trial_ended", trial_id=cfg.trial_id, status=status, result=result)
         if cfg.objective_units != "volts":
             self.chain.set_normalization(None)  # idle rows and calibrations stay in volts

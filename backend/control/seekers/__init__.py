@@ -107,6 +107,9 @@ class SeekerSpec:
     #: ``validate(params) -> params`` with defaults filled in; raises :class:`SeekerParamError`.
     validate: Callable[[Mapping[str, Any]], dict[str, Any]] = _no_params
     description: str = ""
+    #: Time (s) after the seeker starts before the paper's criterion may watch θ̂, from the
+    #: trial's ``esc`` block (the classic: one low-pass time constant 1/ω_l).
+    arm_delay_s: Callable[[Mapping[str, float]], float] = lambda esc: 0.0
 
 
 _REGISTRY: dict[str, SeekerSpec] = {}

@@ -49,4 +49,5 @@ def build(ctx: SeekerContext, params: dict[str, Any]) -> ClassicSeeker:
     return ClassicSeeker(ExtremumSeeker(p))
 
 
-register(SeekerSpec("classic", build, description="the paper's sinusoidal-perturbation ESC (esc block)"))
+register(SeekerSpec("classic", build, description="the paper's sinusoidal-perturbation ESC (esc block)",
+                    arm_delay_s=lambda esc: 1.0 / esc["omega_l"]))
