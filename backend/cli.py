@@ -68,6 +68,36 @@ def _esc(args: argparse.Namespace) -> dict[str, float]:
     return esc
 
 
+def _add_seeker_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seeker", default=None,
+                   help="seeker that turns the ellipse: model (default) | classic (the paper's ESC, "
+                   "--esc-* settings) | any registered name")
+    p.add_argument("--seeker-param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the seeker, e.g. probe_max_deg=20 (repeatable)")
+
+
+def _seeker(args: argparse.Namespace) -> dict[str, Any]:
+    """``seeker`` and ``seeker_params`` for a trial config (validated by TrialConfig)."""
+    from backend.control.seekers import DEFAULT_SEEKER, SeekerParamError, validate_params
+
+    name = args.seeker or DEFAULT_SEEKER
+    params: dict[str, Any] = {}
+    for item in args.seeker_param:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            _fail(f"--seeker-param: expected KEY=VALUE, got {item!r}")
+        try:
+            params[key.strip()] = float(value)
+        except ValueError:
+            _fail(f"--seeker-param {key.strip()}: expected a number, got {value!r}")
+    try:
+        validate_params(name, params)
+    except SeekerParamError as exc:
+        flag = "--seeker" if exc.field == "seeker" else f"--seeker-param {exc.field.split('.', 1)[-1]}"
+        _fail(f"{flag}: {exc}")
+    return {"seeker": name, "seeker_params": params}
+
+
 def _check_subject(name: str) -> str:
     from hardware.sim.profiles import ProfileError, load_profile
     from hardware.sim.profiles import list_profiles as list_subjects
@@ -118,6 +148,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "stop_on_convergence": not args.no_stop_on_convergence,
             "t_rev_s": args.t_rev_s,
             "esc": _esc(args),
+            **_seeker(args),
         })
     except TrialConfigError as exc:
         _fail(f"--{exc.field.replace('_', '-').replace('.', '-')}: {exc}")
@@ -155,6 +186,16 @@ def _print_summary(s: dict[str, Any]) -> None:
         print(f"solution          {s['solution_deg']:.2f} deg")
         print(f"convergence time  {s['convergence_time_s']:.1f} s")
     print(f"final theta       {s['final_theta_deg']:.2f} deg")
+    ev = s.get("evidence")
+    if ev:
+        print(f"seeker            {s.get('seeker')}")
+        print(f"verdict           {ev['label']}")
+        gain = "-" if ev["gain_pct"] is None else (
+            f"{ev['gain_pct']:+.1f} % [{ev['gain_ci_pct'][0]:+.1f}, {ev['gain_ci_pct'][1]:+.1f}]")
+        ci = "-" if ev["ci_deg"] is None else f"[{ev['ci_deg'][0]:.1f}, {ev['ci_deg'][1]:.1f}] deg"
+        p = "-" if ev["p_value"] is None else f"{ev['p_value']:.2g}"
+        print(f"evidence          travel {ev['travel_deg']:.1f} deg, J gain over theta0 {gain}, "
+              f"optimum interval {ci}, p = {p}")
     if s["rms_tracking_error_cm"] is not None:
         print(f"RMS tracking      {s['rms_tracking_error_cm']:.2f} cm")
     if s["mean_J"] is not None:
@@ -226,20 +267,21 @@ def cmd_protocol(args: argparse.Namespace) -> int:
     if out.get("aborted"):
         print(f"myoseek: protocol stopped by a safety fault: {out['aborted']}", file=sys.stderr)
     keys = ("weights", "trial", "solution_deg", "convergence_time_s", "converged",
-            "rms_tracking_error_cm", "mean_J")
+            "rms_tracking_error_cm", "mean_J", "seeker", "evidence")
     status = 1 if out.get("aborted") else 0
     if args.json:
-        print(json.dumps([{k: r[k] for k in keys} for r in rows]))
+        print(json.dumps([{k: r.get(k) for k in keys} for r in rows]))
         return status
     print(f"{'Weight factor':<16}{'Trial':>6}{'Solution (deg)':>16}{'Conv. time (s)':>16}"
-          f"{'RMS track (cm)':>16}{'mean J (V)':>12}")
+          f"{'RMS track (cm)':>16}{'mean J (V)':>12}  Verdict")
     for r in rows:
         w = "[" + ",".join(f"{x:g}" for x in r["weights"]) + "]"
         sol = "-" if r["solution_deg"] is None else f"{r['solution_deg']:.2f}"
         ct = "-" if r["convergence_time_s"] is None else f"{r['convergence_time_s']:.1f}"
         rms = "-" if r["rms_tracking_error_cm"] is None else f"{r['rms_tracking_error_cm']:.2f}"
         mj = "-" if r["mean_J"] is None else f"{r['mean_J']:.4g}"
-        print(f"{w:<16}{r['trial']:>6}{sol:>16}{ct:>16}{rms:>16}{mj:>12}")
+        verdict = (r.get("evidence") or {}).get("label", "-")
+        print(f"{w:<16}{r['trial']:>6}{sol:>16}{ct:>16}{rms:>16}{mj:>12}  {verdict}")
     return status
 
 
@@ -315,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-stop-on-convergence", action="store_true")
     s.add_argument("--t-rev-s", type=float, default=2.0)
     _add_esc_args(s)
+    _add_seeker_args(s)
     s.add_argument("--json", action="store_true")
     s.add_argument("--out", help="write every sample to FILE.csv or FILE.npz")
     s.add_argument("--plot", help="draw θ(t), J(t) and the activations to FILE.png")

@@ -167,6 +167,7 @@ def results_table(data: ReportData) -> list[dict[str, str]]:
             "rms": _f(t.rms_tracking_error_cm),
             "mean_j": _f(None if t.mean_J is None else 1e3 * t.mean_J, "{:.3f}"),
             "status": t.status,
+            "verdict": str(((t.config or {}).get("evidence") or {}).get("label", "")),
             "duration": _f(t.duration_s, "{:.1f}"),
         })
     return out
@@ -398,7 +399,7 @@ def render_html(data: ReportData) -> str:
                          f"<td class='num'>{r['trial']}</td><td class='num'>{r['solution']}</td>"
                          f"<td class='num'>{r['convergence']}</td><td class='num'>{r['rms']}</td>"
                          f"<td class='num'>{r['mean_j']}</td><td class='num'>{r['duration']}</td>"
-                         f"<td>{_badge(r['status'])}</td></tr>")
+                         f"<td>{_badge(r['status'])} {_esc(r['verdict'])}</td></tr>")
         parts.append("</table>")
         rms = [td.trial.rms_tracking_error_cm for td in data.trials if td.trial.rms_tracking_error_cm is not None]
         conv = [td for td in data.trials if td.trial.converged]
@@ -536,7 +537,7 @@ def render_pdf(data: ReportData, out_path: Path) -> None:
     blocks.append(("table", (["#", "W_m", "Trial", "Solution (°)", "Conv. time (s)", "RMS (cm)",
                               "Mean J (mV)", "Status"],
                              [[r["n"], r["weights"], r["trial"], r["solution"], r["convergence"], r["rms"],
-                               r["mean_j"], r["status"]] for r in rows])))
+                               r["mean_j"], f"{r['status']} {r['verdict']}".strip()] for r in rows])))
     with PdfPages(out_path) as pdf:
         _pdf_text_page(pdf, f"MyoSeek session {sess.id} — subject {code}", blocks)
         png = convergence_figure_png(data)

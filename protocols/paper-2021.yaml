@@ -13,6 +13,7 @@ defaults:
   stop_on_convergence: true
   theta0_deg: 0
   esc: {a: 0.1, omega: 1.0, omega_l: 0.1, omega_h: 0.5, k: 1000, phase: 0.0}
+  seeker: classic  # the paper's ESC, numbers unchanged
 steps:
   - warmup: {duration_s: 60, theta_deg: 0, message: "Warm-up: follow the blue dot"}
   - calibration: {rest_s: 5, repetitions: 3, contraction_s: 4, rest_between_s: 30}

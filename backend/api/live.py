@@ -449,12 +449,15 @@ class LiveService:
             values["convergence_time_s"] = _finite(r.get("convergence_time_s"))
         if status == "aborted":
             values["fault"] = self._last_fault_reason or "aborted by the real-time process"
+        extra = {k: r[k] for k in ("seeker", "evidence") if r.get(k) is not None}
         with self.db.session() as s:
             trial = s.get(Trial, tid)
             if trial is None or trial.status != "running":
                 return
             for k, v in values.items():
                 setattr(trial, k, v)
+            if extra:  # the verdict with its evidence is kept in the trial's config JSON
+                trial.config = {**(trial.config or {}), **extra}
             add_audit(s, "rt", "trial.ended", f"trial:{tid}", {"status": status})
         with self._lock:
             if self._trial is not None and self._trial.id == tid:
@@ -544,6 +547,8 @@ class LiveService:
                 "stop_on_convergence": body.stop_on_convergence,
                 "t_rev_s": body.t_rev_s,
                 "esc": esc,
+                "seeker": body.seeker,
+                "seeker_params": dict(body.seeker_params),
             }
             if body.objective_units == "mvc":
                 rt_config = self._mvc_config(rt_config, body.session_id, trial_id)
@@ -719,6 +724,8 @@ class LiveService:
             max_duration_s=trial.max_duration_s,
             stop_on_convergence=trial.stop_on_convergence,
             esc={k: float(v) for k, v in (trial.esc or {}).items()},
+            seeker=cfg.get("seeker"),
+            evidence=cfg.get("evidence"),
             started_at=trial.started_at,
             ended_at=trial.ended_at,
             fault=trial.fault,

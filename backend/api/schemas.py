@@ -344,6 +344,9 @@ class TrialCreate(_WeightsChoice):
     stop_on_convergence: bool = True
     t_rev_s: FiniteFloat = Field(default=T_REV_S, ge=0.5, le=10, description="revolution period, s")
     esc: EscIn = Field(default_factory=EscIn)
+    seeker: str = Field(default="model", description="seeker that turns the ellipse: 'model' (default: "
+                        "model-based, scale-free) or 'classic' (the paper's ESC with the esc settings)")
+    seeker_params: dict[str, float] = Field(default_factory=dict, description="the seeker's own settings")
     subject_id: int | None = None
     session_id: int | None = None
     objective_units: Literal["volts", "mvc"] = Field(
@@ -351,6 +354,28 @@ class TrialCreate(_WeightsChoice):
         description="J from envelopes in volts (the paper) or from activations normalised by the "
         "session's latest calibration (%MVC; the ESC gain k is rescaled to adapt at the same speed)",
     )
+
+
+    @field_validator("seeker")
+    @classmethod
+    def _seeker_known(cls, v: str) -> str:
+        from backend.control.seekers import SeekerParamError, get_spec
+
+        try:
+            get_spec(v)
+        except SeekerParamError as exc:
+            raise ValueError(str(exc)) from None
+        return v
+
+    @model_validator(mode="after")
+    def _seeker_params_ok(self) -> TrialCreate:
+        from backend.control.seekers import SeekerParamError, validate_params
+
+        try:
+            validate_params(self.seeker, self.seeker_params)
+        except SeekerParamError as exc:
+            raise ValueError(str(exc)) from None
+        return self
 
 
 class WeightsUpdate(_WeightsChoice):
@@ -395,6 +420,10 @@ class TrialPublic(BaseModel):
     max_duration_s: float
     stop_on_convergence: bool
     esc: dict[str, float]
+    seeker: str | None = Field(default=None, description="the seeker that ran the trial")
+    evidence: dict[str, Any] | None = Field(
+        default=None, description="verdict with evidence once ended: significant, p_value, gain_pct "
+        "(+ gain_ci_pct), ci_deg, travel_deg, verdict, label (see backend.control.evidence)")
     started_at: datetime
     ended_at: datetime | None
     fault: str | None

@@ -89,6 +89,8 @@ def run_protocol_headless(
                             "stop_on_convergence": item["stop_on_convergence"],
                             "t_rev_s": item["t_rev_s"],
                             "esc": item["esc"],
+                            "seeker": item.get("seeker", "model"),
+                            "seeker_params": item.get("seeker_params") or {},
                         },
                         record=False,
                     )

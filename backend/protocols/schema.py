@@ -10,6 +10,8 @@ A protocol is a YAML document::
       stop_on_convergence: true
       theta0_deg: 0                  # initial orientation, (-90, 90]
       esc: {a: 0.1, omega: 1.0, omega_l: 0.1, omega_h: 0.5, k: 1000, phase: 0}
+      seeker: model                  # or classic (the paper's ESC with the esc settings)
+      seeker_params: {}              # the seeker's own settings (see backend.control.seekers)
     steps:                           # run in order; each item has exactly one key
       - warmup: {duration_s: 120, theta_deg: 0, message: "Warm-up"}
       - calibration: {rest_s: 5, repetitions: 3, contraction_s: 4, rest_between_s: 30}
@@ -64,12 +66,31 @@ class EscSettings(_Strict):
         return self
 
 
+def _check_seeker(name: str | None, params: dict[str, Any] | None) -> None:
+    from backend.control.seekers import SeekerParamError, validate_params
+
+    if name is None and not params:
+        return
+    try:
+        validate_params(name or "model", params or {})
+    except SeekerParamError as exc:
+        raise ValueError(str(exc)) from None
+
+
 class TrialDefaults(_Strict):
     t_rev_s: Annotated[float, Field(ge=0.5, le=10.0)] = 2.0
     max_duration_s: Annotated[float, Field(gt=0, le=3600)] = 120.0
     stop_on_convergence: bool = True
     theta0_deg: Annotated[float, Field(gt=-90.0, le=90.0)] = 0.0
     esc: EscSettings = Field(default_factory=EscSettings)
+    #: seeker name (backend.control.seekers; ``classic`` uses ``esc``) and its settings
+    seeker: str = "model"
+    seeker_params: dict[str, float] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _seeker_ok(self) -> TrialDefaults:
+        _check_seeker(self.seeker, self.seeker_params)
+        return self
 
 
 class WarmupStep(_Strict):
@@ -97,6 +118,13 @@ class SetStep(_Strict):
     stop_on_convergence: bool | None = None
     theta0_deg: Annotated[float, Field(gt=-90.0, le=90.0)] | None = None
     esc: EscSettings | None = None
+    seeker: str | None = None
+    seeker_params: dict[str, float] | None = None
+
+    @model_validator(mode="after")
+    def _seeker_ok(self) -> SetStep:
+        _check_seeker(self.seeker, self.seeker_params)
+        return self
 
     @field_validator("weights")
     @classmethod
@@ -187,6 +215,8 @@ class Protocol(_Strict):
                         if s.stop_on_convergence is None
                         else s.stop_on_convergence,
                         "esc": esc,
+                        "seeker": s.seeker or d.seeker,
+                        "seeker_params": dict(d.seeker_params if s.seeker_params is None else s.seeker_params),
                         "rest_after_s": s.rest_between_trials_s if k + 1 < s.trials else 0.0,
                     }
                 )

@@ -296,7 +296,8 @@ def plan_steps(protocol: Protocol) -> list[PlannedStep]:
                     "protocol_step": i, "set": item["set"], "trial": item["trial"],
                     "weights": item["weights"], "theta0_deg": item["theta0_deg"],
                     "t_rev_s": item["t_rev_s"], "max_duration_s": item["max_duration_s"],
-                    "stop_on_convergence": item["stop_on_convergence"], "esc": item["esc"]}))
+                    "stop_on_convergence": item["stop_on_convergence"], "esc": item["esc"],
+                    "seeker": item.get("seeker", "model"), "seeker_params": item.get("seeker_params") or {}}))
                 if item["rest_after_s"] > 0:
                     out.append(PlannedStep("rest", "Rest", {
                         "protocol_step": i, "duration_s": item["rest_after_s"], "message": "Rest",
@@ -311,6 +312,7 @@ def trial_create(spec: dict[str, Any], subject_id: int | None, session_id: int |
         "weights": list(spec["weights"]), "theta0_deg": spec["theta0_deg"],
         "max_duration_s": spec["max_duration_s"], "stop_on_convergence": spec["stop_on_convergence"],
         "t_rev_s": spec["t_rev_s"], "esc": dict(spec["esc"]), "subject_id": subject_id,
+        "seeker": spec.get("seeker", "model"), "seeker_params": dict(spec.get("seeker_params") or {}),
         "session_id": session_id, "objective_units": objective_units,
     })
 

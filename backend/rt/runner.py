@@ -60,6 +60,8 @@ class TrialRun:
             "mean_J": None if r.get("mean_J") is None else float(f"{r['mean_J']:.6g}"),
             "duration_s": round(r["duration_s"], 4),
             "esc_hold_samples": r.get("esc_hold_samples", 0),
+            "seeker": r.get("seeker"),
+            "evidence": r.get("evidence"),
             "sim_speed_factor": round(self.sim_speed_factor, 2),
         }
 

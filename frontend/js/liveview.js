@@ -19,6 +19,7 @@ import {
   weightsText,
 } from "./dom.js";
 import { Chart } from "./plot.js";
+import { convergenceCell, estimateOverlays, seekerField } from "./seeker.js";
 import { SubjectView } from "./subjectview.js";
 
 const WINDOW_S = 60;
@@ -190,6 +191,7 @@ export class LiveView {
     const adv = h("details", { class: "adv", "data-testid": "trial-advanced" },
       h("summary", {}, "Advanced: extremum seeking parameters"),
       h("div", { class: "adv-body" },
+        seekerField(f.seeker, (v) => { this.form.seeker = v; this.persist(); }),
         h("p", { class: "muted", style: "font-size:.85rem" }, "Paper defaults: a = 0.1 rad, ω = 1 rad/s, ω_l = 0.1 rad/s, ω_h = 0.5 rad/s, k = 1000, phase 0."),
         this.escInputs,
         h("div", { class: "row", style: "margin-top:10px" },
@@ -563,6 +565,7 @@ export class LiveView {
       stop_on_convergence: !!this.form.stop_on_convergence,
       t_rev_s: num("t_rev_s", this.form.t_rev_s),
       esc: Object.fromEntries(ESC_FIELDS.map((e) => [e.key, num(`esc.${e.key}`, this.form.esc[e.key])])),
+      seeker: this.form.seeker || "model",
     };
     if (this.form.subject_id) body.subject_id = Number(this.form.subject_id);
     return body;
@@ -648,6 +651,7 @@ export class LiveView {
     if (Number.isFinite(d.convergence_time_s)) t.declared_at_s = d.convergence_time_s;
     if (Number.isFinite(d.rms_tracking_error_cm)) t.rms_cm = d.rms_tracking_error_cm;
     if (Number.isFinite(d.duration_s)) t.duration_s = d.duration_s;
+    if (d.evidence) t.evidence = d.evidence;
     if (Number.isInteger(d.session_id) && d.session_id !== t.session_id) {
       t.session_id = d.session_id;
       this.loadCalibration();
@@ -769,15 +773,9 @@ export class LiveView {
     this.elTrialId.textContent = `#${t.id}${t.weights ? ` · W_m ${weightsText(t.weights)}` : ""}`;
     this.elTime.replaceChildren(fmt(t.t_s ?? t.duration_s, 1), h("small", {}, " s"));
     this.elTheta.replaceChildren(fmt(t.theta_hat, 1), h("small", {}, "°"));
-    if (t.converged) {
-      this.elConv.replaceChildren(h("b", {}, "Converged"),
-        Number.isFinite(t.declared_at_s) ? h("span", {}, `at ${t.declared_at_s.toFixed(1)} s`) : null);
-      this.elConv.className = "conv ok";
-    } else {
-      this.elConv.replaceChildren(h("b", {}, status === "running" ? "Searching…" : "Not converged"),
-        h("span", {}, status === "running" ? "±10° for 10 s" : ""));
-      this.elConv.className = "conv";
-    }
+    const [convKids, convCls] = convergenceCell(t, status === "running");
+    this.elConv.replaceChildren(...convKids);
+    this.elConv.className = convCls;
     this.elSolution.replaceChildren(...(Number.isFinite(t.solution_deg)
       ? [t.solution_deg.toFixed(1), h("small", {}, "°")] : ["—"]));
     let rms = NaN;
@@ -803,6 +801,9 @@ export class LiveView {
     } else if (Number.isFinite(t.theta_hat) && Number.isFinite(t.t_s)) {
       o.bands.push({ t0: t.t_s - HOLD_S, t1: t.t_s, y0: t.theta_hat - BAND_DEG, y1: t.theta_hat + BAND_DEG, fill: "rgba(11,92,173,.12)", stroke: "rgba(11,92,173,.45)" });
     }
+    const est = estimateOverlays(t);
+    o.bands.push(...est.bands);
+    o.hlines.push(...est.hlines);
     this.thetaChart.setOverlays(o);
     this.jChart.setOverlays({ vlines });
   }

@@ -169,9 +169,11 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
 
     fmt = "[" + ",".join(c[1] for c in cols) + "]"
 
+    verdict = _verdict_json(live, trial_id)
+
     def gen_json() -> Iterator[str]:
         columns = ",".join(f'"{h}"' for h in header)
-        yield (f'{{"trial_id":{trial_id},"fs_hz":{_num(EMG_RATE_HZ / step)},"step":{step},'
+        yield (f'{{"trial_id":{trial_id},"fs_hz":{_num(EMG_RATE_HZ / step)},"step":{step},{verdict}'
                f'"columns":[{columns}],"rows":[')
         first = True
         for lines in _rows(live, trial_id, step, fmt):
@@ -197,10 +199,25 @@ def _mat_response(live: LiveService, trial_id: int, step: int, header: list[str]
     mdict["fs_hz"] = EMG_RATE_HZ / step
     mdict["trial_id"] = trial_id
     mdict["columns"] = np.array(header, dtype=object)
+    pub = live.get_trial(trial_id)
+    ev = pub.evidence or {}
+    mdict["seeker"] = pub.seeker or ""
+    mdict["verdict"] = str(ev.get("label", ""))
+    mdict["evidence_significant"] = float(bool(ev.get("significant")))
+    for key in ("gain_pct", "travel_deg", "p_value"):
+        mdict[f"evidence_{key}"] = np.nan if ev.get(key) is None else float(ev[key])
     buf = io.BytesIO()
     savemat(buf, mdict, do_compression=True, oned_as="column")
     return Response(buf.getvalue(), media_type="application/x-matlab-data", headers={
         "Content-Disposition": f'attachment; filename="trial-{trial_id}.mat"'})
+
+
+def _verdict_json(live: LiveService, trial_id: int) -> str:
+    """``"seeker":...,"evidence":{...},`` for the JSON export header (the trial's verdict)."""
+    import json
+
+    pub = live.get_trial(trial_id)
+    return f'"seeker":{json.dumps(pub.seeker)},"evidence":{json.dumps(pub.evidence, allow_nan=False, default=str)},'
 
 
 def _num(x: float) -> str:
