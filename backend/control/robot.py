@@ -14,6 +14,12 @@ returns the clipped torques and a mask of the joints that were clipped. A non-fi
 (bad state or gravity model output) is replaced by 0 N·m and flagged in the mask, and
 :attr:`PdGravityController.nonfinite` is set, so nothing non-finite reaches the motors.
 
+Exercise interaction (:class:`InteractionLaw`, :meth:`PdGravityController.compute_with_force`):
+a Cartesian force in the display plane — ``resist``, ``F = −B v``; ``assist``, ``F = K (P_des − p)``
+capped, faded in/out and faded out when the hand is far — added as ``Jᵀ F`` and scaled down as
+a whole (never clipped joint by joint) where the torque limits would cut it, so the force the
+robot delivers is always a non-negative multiple of the law's (``resist`` stays passive).
+
 Units: rad, rad/s, N·m, m, m/s. ``compute`` does not raise on bad *values*; it raises
 :class:`RobotControlError` only for a programming error (assist enabled without its inputs).
 """
@@ -25,7 +31,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["PdGravityController", "RobotControlError"]
+__all__ = ["InteractionLaw", "PdGravityController", "RobotControlError"]
 
 
 class RobotControlError(ValueError):
@@ -216,6 +222,57 @@ class PdGravityController:
         out[:] = tau
         return bool(mask.any())
 
+    def compute_with_force(
+        self, q: np.ndarray, dq: np.ndarray, jac: np.ndarray, force_w: np.ndarray, out: np.ndarray
+    ) -> tuple[bool, float]:
+        """The law without assistance plus ``Jᵀ F`` for a Cartesian force ``force_w`` (3,) N.
+
+        The force's torque is scaled by one factor ``s`` in [0, 1] so that no joint torque leaves
+        its limit (or, on a joint the posture law already saturates, so that the force does not
+        push it further); the rest is saturated as in :meth:`compute_into`. Writes τ into ``out``
+        and returns ``(saturated, s)``: the force actually delivered is ``s · force_w``.
+        """
+        sat = self.compute_into(q, dq, out)
+        if self.nonfinite:
+            return True, 0.0
+        ex = (np.asarray(jac, dtype=np.float64).T @ np.asarray(force_w, dtype=np.float64)).tolist()
+        base = out.tolist()
+        # Unsaturated base torques: compute_into clipped them; recompute where it did.
+        if sat:
+            g = self._gravity(q)
+            gl = g.tolist() if isinstance(g, np.ndarray) else [float(v) for v in g]
+            qd = self._q_des_l if self._alpha >= 1.0 else self._qd_now()
+            ql, dql = q.tolist(), dq.tolist()
+            base = [self._kp_l[i] * (qd[i] - ql[i]) - self._kd_l[i] * dql[i] + gl[i] for i in range(self._n)]
+        scale = 1.0
+        lim = self._limit_l
+        for i in range(self._n):
+            e = ex[i]
+            if e == 0.0 or not math.isfinite(e):
+                if not math.isfinite(e):
+                    scale = 0.0
+                continue
+            b = base[i]
+            room = max(lim[i], abs(b))
+            # largest s with |b + s e| <= room
+            s_i = (room - b) / e if e > 0.0 else (-room - b) / e
+            if s_i < scale:
+                scale = max(0.0, s_i)
+        sat_any = False
+        taus = [0.0] * self._n
+        for i in range(self._n):
+            t = base[i] + scale * ex[i]
+            li = lim[i]
+            if t > li:
+                t = li
+                sat_any = True
+            elif t < -li:
+                t = -li
+                sat_any = True
+            taus[i] = t
+        out[:] = taus
+        return sat_any, scale
+
     def compute(
         self,
         q: np.ndarray,
@@ -258,3 +315,81 @@ class PdGravityController:
         safe = np.where(finite, tau, 0.0)
         mask = ~finite | (np.abs(safe) > self._limit)
         return np.clip(safe, -self._limit, self._limit), mask
+
+
+class InteractionLaw:
+    """The exercise's force on the hand in the display plane (N), from plain floats (robot rate).
+
+    ``kind``: ``"none"``, ``"resist"`` (``damping`` N·s/m) or ``"assist"`` (``stiffness`` N/m,
+    ``cap_n`` N, ``far_m`` m). ``hard_cap_n`` is the safety supervisor's limit on any interaction
+    force: the law never returns more, whatever the exercise asks. :meth:`force` takes the hand's
+    position and velocity and the cursor in display coordinates (m, m/s) and ``fade`` in [0, 1]
+    (the trial's fade-in/out, set by the tick); it returns ``(fu, fv)``.
+    """
+
+    __slots__ = ("kind", "damping", "stiffness", "cap_n", "far_m", "hard_cap_n", "_resist", "_assist")
+
+    def __init__(
+        self,
+        kind: str = "none",
+        damping: float = 0.0,
+        stiffness: float = 0.0,
+        cap_n: float = 20.0,
+        far_m: float = 0.10,
+        hard_cap_n: float = 20.0,
+    ) -> None:
+        if kind not in ("none", "resist", "assist"):
+            raise RobotControlError(f"interaction must be none, resist or assist, got {kind!r}")
+        for name, v in (("damping", damping), ("stiffness", stiffness)):
+            if not (math.isfinite(v) and v >= 0.0):
+                raise RobotControlError(f"interaction {name} must be finite and >= 0, got {v!r}")
+        for name, v in (("cap_n", cap_n), ("far_m", far_m), ("hard_cap_n", hard_cap_n)):
+            if not (math.isfinite(v) and v > 0.0):
+                raise RobotControlError(f"interaction {name} must be finite and > 0, got {v!r}")
+        self.kind = kind
+        self.damping = float(damping)
+        self.stiffness = float(stiffness)
+        self.cap_n = min(float(cap_n), float(hard_cap_n))
+        self.far_m = float(far_m)
+        self.hard_cap_n = float(hard_cap_n)
+        self._resist = kind == "resist" and self.damping > 0.0
+        self._assist = kind == "assist" and self.stiffness > 0.0
+
+    @property
+    def active(self) -> bool:
+        return self._resist or self._assist
+
+    def force(self, pu: float, pv: float, vu: float, vv: float, du: float, dv: float, fade: float) -> tuple[float, float]:
+        """Force (N) on the hand at ``(pu, pv)`` moving at ``(vu, vv)`` with the cursor at ``(du, dv)``."""
+        if fade <= 0.0:
+            return 0.0, 0.0
+        if self._resist:
+            fu = -self.damping * vu
+            fv = -self.damping * vv
+        elif self._assist:
+            eu = du - pu
+            ev = dv - pv
+            dist = math.sqrt(eu * eu + ev * ev)
+            far = self.far_m
+            if dist >= 2.0 * far:
+                return 0.0, 0.0
+            if dist > far:  # fade out linearly between far_m and 2 far_m
+                fade *= (2.0 * far - dist) / far
+            fu = self.stiffness * eu
+            fv = self.stiffness * ev
+            mag = self.stiffness * dist
+            if mag > self.cap_n:
+                r = self.cap_n / mag
+                fu *= r
+                fv *= r
+        else:
+            return 0.0, 0.0
+        fu *= fade
+        fv *= fade
+        # The hard limit, whatever the law computed (resist at high hand speed included).
+        mag = math.sqrt(fu * fu + fv * fv)
+        if mag > self.hard_cap_n:
+            r = self.hard_cap_n / mag
+            fu *= r
+            fv *= r
+        return fu, fv

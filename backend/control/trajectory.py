@@ -10,6 +10,14 @@ Display coordinates ``(u, v)`` in metres (docs/INTERFACES.md): ``u`` to the subj
 so ``direction = +1`` moves counter-clockwise as the subject sees it. The phase is the cursor's
 own state: when θ changes, the ellipse turns about its centre and the cursor stays at the same
 phase on the turned ellipse (it moves with the ellipse, it does not jump along it).
+
+θ lives on the π-periodic circle (−π/2, π/2]: the ellipse at θ and at θ ± π is the same curve,
+but the point at phase φ on it is the point at φ + π on the other. When the orientation a caller
+passes wraps (e.g. from −89.9° to +89.9°, a 0.2° turn of the curve), the trajectory shifts its
+phase by π so that P_des stays where it was. Without that shift the cursor jumps to the
+diametrically opposite point of the ellipse (0.3 m for the 0.15 m semi-major axis) and the
+subject lunges after it: on the simulated rig that drove J4 past its 4 rad/s velocity limit
+whenever a trial dithered across ±90° (issue 16).
 """
 
 from __future__ import annotations
@@ -113,17 +121,48 @@ class EllipseTrajectory:
         self._b = self._ellipse.semi_minor_m
         self._omega = self._ellipse.omega_rad_s
         self.phase_rad = self._phase0
+        # The orientation of the last position()/step() (None: none yet), to see a wrap by π.
+        self._theta_last: float | None = None
+        self._morph_left = 0.0  # cursor time (s) left in a size change (start_morph)
 
     @property
     def ellipse(self) -> Ellipse:
         return self._ellipse
 
+    def start_morph(self, semi_major_from_m: float, semi_minor_from_m: float, duration_s: float) -> None:
+        """Grow or shrink the ellipse from the given semi-axes to its own over ``duration_s`` of
+        cursor time (smoothstep), so that a new exercise's ellipse never makes the cursor jump."""
+        self._morph_from = (float(semi_major_from_m), float(semi_minor_from_m))
+        self._morph_total = float(duration_s)
+        self._morph_left = float(duration_s) if duration_s > 0 else 0.0
+        if self._morph_left:
+            self._a, self._b = self._morph_from
+        else:
+            self._a, self._b = self._ellipse.semi_major_m, self._ellipse.semi_minor_m
+
     def reset(self) -> None:
         """Back to the initial phase."""
         self.phase_rad = self._phase0
+        self._theta_last = None
+
+    def _follow(self, theta_rad: float) -> None:
+        """Shift the phase by π when θ moved by more than π/2 on the 2π circle since the last
+        call: the same curve, re-parameterised (see the module docstring)."""
+        last = self._theta_last
+        self._theta_last = theta_rad
+        if last is None:
+            return
+        d = theta_rad - last
+        if d > math.pi or d < -math.pi:
+            d -= _TWO_PI * round(d / _TWO_PI)
+        if d > 0.5 * math.pi or d < -0.5 * math.pi:
+            phase = self.phase_rad + math.pi
+            self.phase_rad = phase - _TWO_PI if phase >= _TWO_PI else phase
 
     def position(self, theta_rad: float) -> np.ndarray:
-        """P_des ``(u, v)`` (m) at the current phase on the ellipse turned by θ (no advance)."""
+        """P_des ``(u, v)`` (m) at the current phase on the ellipse turned by θ (no advance; the
+        phase shifts by π if θ wrapped since the last call)."""
+        self._follow(theta_rad)
         ca = math.cos(self.phase_rad) * self._a
         sb = math.sin(self.phase_rad) * self._b
         ct = math.cos(theta_rad)
@@ -137,6 +176,18 @@ class EllipseTrajectory:
         if phase >= _TWO_PI or phase < 0.0:
             phase %= _TWO_PI
         self.phase_rad = phase
+        if self._morph_left > 0.0:
+            left = self._morph_left - abs(dt_s)
+            if left <= 0.0:
+                self._morph_left = 0.0
+                self._a, self._b = self._ellipse.semi_major_m, self._ellipse.semi_minor_m
+            else:
+                self._morph_left = left
+                x = 1.0 - left / self._morph_total
+                w = x * x * (3.0 - 2.0 * x)
+                a0, b0 = self._morph_from
+                self._a = a0 + w * (self._ellipse.semi_major_m - a0)
+                self._b = b0 + w * (self._ellipse.semi_minor_m - b0)
         return self.position(theta_rad)
 
     def polyline(self, theta_rad: float, n: int = 128, endpoint: bool = False) -> np.ndarray:

@@ -48,13 +48,17 @@ class SafetyLimits:
     emg_saturation_v: float = 0.0109
     #: Consecutive robot read errors tolerated before the robot is declared faulted.
     max_robot_errors: int = 3
+    #: Hard limit (N) on the exercise's interaction force at the hand (resist or assist),
+    #: whatever the exercise asks; the robot law never exceeds it.
+    interaction_force_max_n: float = 20.0
 
     def __post_init__(self) -> None:
         for name in ("tau_limit_nm", "dq_fault_rad_s"):
             vals = getattr(self, name)
             if len(vals) != 4 or not all(math.isfinite(v) and v > 0 for v in vals):
                 raise SafetyConfigError(f"{name} must be 4 finite values > 0, got {vals!r}")
-        for name in ("workspace_radius_m", "workspace_depth_m", "emg_timeout_s", "emg_saturation_v"):
+        for name in ("workspace_radius_m", "workspace_depth_m", "emg_timeout_s", "emg_saturation_v",
+                     "interaction_force_max_n"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise SafetyConfigError(f"{name} must be a finite value > 0, got {v!r}")

@@ -28,8 +28,9 @@ from backend.control.convergence import ConvergenceDetector
 from backend.control.emg import EmgChain, EmgChainConfig, Normalization
 from backend.control.esc import EscParams
 from backend.control.evidence import RevolutionLog, trial_evidence
+from backend.control.exercise import Exercise, ExerciseError, resolve_exercise
 from backend.control.objective import Objective, validate_weights
-from backend.control.robot import PdGravityController
+from backend.control.robot import InteractionLaw, PdGravityController
 from backend.control.seekers import (
     DEFAULT_SEEKER,
     SeekerContext,
@@ -98,6 +99,13 @@ class TrialConfig:
     #: already rescaled by the caller (k_mvc = k_volts · Σw(mvc − rest)/Σw).
     objective_units: str = "volts"
     normalization: dict[str, Any] | None = None
+    #: The exercise (backend.control.exercise): a preset name or a dict of fields; stored fully
+    #: resolved. None = the paper's ellipse with ``t_rev_s`` and no interaction (the tick's own
+    #: default; entry points resolve None to the default preset before building a config).
+    exercise: dict[str, Any] | str | None = None
+    #: mode "probe": {"orientations_rad": [...] in visiting order, "revolutions": R,
+    #: "settle_revolutions": S}; see Tick._probe_sample.
+    probe: dict[str, Any] | None = None
     #: The seeker that optimises θ (registry backend.control.seekers) and its settings; ``esc``
     #: holds the classic seeker's parameters. ``seeker_seed``: a landscape probe's result.
     seeker: str = DEFAULT_SEEKER
@@ -140,8 +148,17 @@ class TrialConfig:
             )
         if self.objective_units == "mvc":
             self.emg_normalization()
-        if self.mode not in ("esc", "fixed"):
-            raise TrialConfigError("mode", f"must be 'esc' or 'fixed', got {self.mode!r}")
+        if self.mode not in ("esc", "fixed", "probe"):
+            raise TrialConfigError("mode", f"must be 'esc', 'fixed' or 'probe', got {self.mode!r}")
+        if self.exercise is not None:
+            try:
+                ex = resolve_exercise(self.exercise)
+            except ExerciseError as exc:
+                raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
+            self.exercise = ex.to_dict()
+            self.t_rev_s = ex.period_s
+        if self.mode == "probe":
+            self._validate_probe()
         if not (math.isfinite(self.t_rev_s) and 0.5 <= self.t_rev_s <= 10.0):
             raise TrialConfigError("t_rev_s", f"must be in [0.5, 10] s, got {self.t_rev_s!r}")
         self.esc_params(1.0 / EMG_RATE_HZ)  # raises on invalid ESC parameters
@@ -149,6 +166,28 @@ class TrialConfig:
             self.seeker_params = validate_params(self.seeker, self.seeker_params)
         except SeekerParamError as exc:
             raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
+
+    def _validate_probe(self) -> None:
+        p = self.probe
+        if not isinstance(p, dict) or "orientations_rad" not in p:
+            raise TrialConfigError("probe", "mode 'probe' needs {'orientations_rad': [...], 'revolutions': R}")
+        try:
+            ths = [float(x) for x in p["orientations_rad"]]
+        except (TypeError, ValueError):
+            raise TrialConfigError("probe.orientations_rad", "must be a list of angles (rad)") from None
+        if not (5 <= len(ths) <= 36) or not all(math.isfinite(x) and -HALF_PI < x <= HALF_PI for x in ths):
+            raise TrialConfigError("probe.orientations_rad", "must hold 5..36 angles in (-pi/2, pi/2]")
+        revs = p.get("revolutions", 3)
+        settle = p.get("settle_revolutions", 1)
+        if isinstance(revs, bool) or not isinstance(revs, int) or not 1 <= revs <= 50:
+            raise TrialConfigError("probe.revolutions", f"must be an integer in 1..50, got {revs!r}")
+        if isinstance(settle, bool) or not isinstance(settle, int | float) or not 1 <= settle <= 10:
+            raise TrialConfigError("probe.settle_revolutions", f"must be in [1, 10] revolutions, got {settle!r}")
+        self.probe = {"orientations_rad": ths, "revolutions": int(revs), "settle_revolutions": float(settle)}
+
+    def exercise_settings(self) -> Exercise | None:
+        """The resolved exercise, or None (the paper's ellipse, no interaction)."""
+        return None if self.exercise is None else resolve_exercise(self.exercise)
 
     def emg_normalization(self) -> Normalization | None:
         """The EMG chain's normalisation for ``objective_units == "mvc"`` (None for volts)."""
@@ -192,6 +231,8 @@ class TrialConfig:
             "mode": self.mode,
             "objective_units": self.objective_units,
             "normalization": self.normalization,
+            "exercise": self.exercise,
+            "probe": self.probe,
             "seeker": self.seeker,
             "seeker_params": dict(self.seeker_params),
             "seeker_seed": self.seeker_seed,
@@ -346,6 +387,15 @@ class Tick:
         self._revlog: RevolutionLog | None = None
         self.detector: ConvergenceDetector | None = None
         self.theta_hat = 0.0
+        # exercise interaction (resist/assist): the law, its fade in [0, 1] and fade step per
+        # robot cycle (+ fading in, - fading out), the force delivered last cycle (display plane)
+        self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
+        self._ifade = 0.0
+        self._ifade_step = 0.0
+        self.interaction_force_uv = [0.0, 0.0]
+        self._probe_theta: list[float] = []
+        self._probe_targets: list[float] = []
+        self._probe_done = False
         self._reset_trial_stats()
         self._esc_pending = False
         self._esc_start_s = 0.0
@@ -443,6 +493,7 @@ class Tick:
             # _check_trial_end's tests, evaluated here to skip the call on all other samples
             t_end = trial.max_duration_s - 0.5 * dt
             det = self.detector if trial.stop_on_convergence else None
+            probe_on = bool(self._probe_targets)
         out: list[tuple[float, ...]] = []
         k = self.k
         for j in range(block):
@@ -491,7 +542,7 @@ class Tick:
                             self.theta, self.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
                             flags, trial.trial_id, 1.0 if self._converged_sent else 0.0,
                             *trial.weights))
-                if self.t_trial >= t_end or (det is not None and det.converged):
+                if self.t_trial >= t_end or (det is not None and det.converged) or (probe_on and self._probe_done):
                     self._check_trial_end()
                     trial = self.trial
             else:
@@ -535,10 +586,16 @@ class Tick:
             if safety.latched:
                 self._on_safety_trip()
         if safety.latched:
-            # Safe state: gravity support only, no active torques.
+            # Safe state: gravity support only, no active torques (no interaction force either,
+            # from this very cycle on; a reset does not bring it back).
             tau = self.model.gravity(self.q)
             self._sat_this_cycle = safety.saturate(tau)
             self.tau[:] = tau
+            if self._ifade_step or self._ifade:
+                self._ifade = self._ifade_step = 0.0
+                self.interaction_force_uv = [0.0, 0.0]
+        elif self._ifade_step or self._ifade > 0.0:
+            self._interaction_cycle(p_w, p_des_uv=self._p_des_l)
         elif self.controller.assist_enabled:
             p_des_w = self._c + self.p_des[0] * self._u + self.p_des[1] * self._v
             tau, sat = self.controller.compute(self.q, self.dq, jac=self.model.jacobian(self.q),
@@ -551,6 +608,40 @@ class Tick:
             self._engage_step()
         self._robot_part_l = [*self.q.tolist(), *self.dq.tolist(), *self.tau.tolist()]
         rig.robot.write(self.tau)
+
+    def _interaction_cycle(self, p_w: np.ndarray, p_des_uv: list[float]) -> None:
+        """The exercise's interaction force this robot cycle (fade, law, Jᵀ F within the limits)."""
+        f = self._ifade + self._ifade_step
+        if f >= 1.0:
+            f, self._ifade_step = 1.0, 0.0
+        elif f <= 0.0:
+            f, self._ifade_step = 0.0, 0.0
+        self._ifade = f
+        jac = self.model.jacobian(self.q)
+        v_w = jac @ self.dq
+        u, v = self._u, self._v
+        vu = float(v_w @ u)
+        vv = float(v_w @ v)
+        pu, pv = self._p_uv_l
+        # work of last cycle's (held) force over the displacement since: ∫ F·v dt exactly
+        fu0, fv0 = self.interaction_force_uv
+        if fu0 or fv0:
+            self._iwork += fu0 * (pu - self._ip_prev[0]) + fv0 * (pv - self._ip_prev[1])
+        self._ip_prev = (pu, pv)
+        fu, fv = self._ilaw.force(pu, pv, vu, vv, p_des_uv[0], p_des_uv[1], f * f * (3.0 - 2.0 * f))
+        if fu == 0.0 and fv == 0.0:
+            self.interaction_force_uv = [0.0, 0.0]
+            self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
+            return
+        force_w = fu * u + fv * v
+        sat, scale = self.controller.compute_with_force(self.q, self.dq, jac, force_w, self.tau)
+        self._sat_this_cycle = sat
+        fu *= scale
+        fv *= scale
+        self.interaction_force_uv = [fu, fv]
+        m = math.sqrt(fu * fu + fv * fv)
+        if m > self._iforce_max:
+            self._iforce_max = m
 
     def _begin_engage(self) -> None:
         self._engage_pending = False
@@ -598,7 +689,9 @@ class Tick:
                                                                    tr.seeker_seed), tr.seeker_params)
             self._seek_raw = not esc.uses_filtered_j
             self._esc_pending = False
-        if esc is None:  # fixed orientation, or the seeker has not started yet
+        if self._probe_targets:
+            theta_cmd = self._probe_sample(t_trial)
+        elif esc is None:  # fixed orientation, or the seeker has not started yet
             theta_cmd = self.theta_hat
         else:
             # a missing or invalid sample holds the seeker: adaptation frozen, dither continues
@@ -637,6 +730,67 @@ class Tick:
                 window_start_s=det.window_start_s,
             )
 
+    def _probe_init(self, cfg: TrialConfig) -> None:
+        """Mode "probe": hold θ at each orientation in turn; measure whole revolutions of J."""
+        self._probe_theta = []
+        self._probe_t: list[float] = []
+        self._probe_j: list[float] = []
+        self._probe_i = 0
+        self._probe_phase = 0  # 0 moving to the target, 1 settling, 2 measuring
+        self._probe_mark = 0.0
+        self._probe_count = 0
+        self._probe_done = False
+        if cfg.mode != "probe" or not cfg.probe:
+            self._probe_targets: list[float] = []
+            return
+        self._probe_targets = list(cfg.probe["orientations_rad"])
+        self._probe_revs = int(cfg.probe["revolutions"])
+        self._probe_settle_s = float(cfg.probe["settle_revolutions"]) * cfg.t_rev_s
+        self._probe_done = False
+        self.theta_hat = self._probe_targets[0]
+
+    def _probe_sample(self, t_trial: float) -> float:
+        """θ command of the probe at ``t_trial``; records one (θ, t, J) per measured revolution.
+
+        An orientation is reached when the rate-limited θ shown equals it; the subject then
+        tracks ``settle_revolutions`` there (the objective's window then holds only this
+        orientation) before ``revolutions`` whole revolutions are each recorded as the window's
+        mean J at the revolution's end."""
+        i = self._probe_i
+        targets = self._probe_targets
+        if i >= len(targets):
+            return self.theta_hat
+        target = targets[i]
+        ph = self._probe_phase
+        if ph == 0:
+            d = target - self.theta
+            d -= math.pi * round(d / math.pi)
+            if abs(d) < 1e-9:
+                self._probe_phase = 1
+                self._probe_mark = t_trial + self._probe_settle_s
+        elif ph == 1:
+            if t_trial >= self._probe_mark - 0.5 * self.dt:
+                self._probe_phase = 2
+                self._probe_mark = t_trial + self.trial.t_rev_s if self.trial else t_trial
+                self._probe_count = 0
+        elif t_trial >= self._probe_mark - 0.5 * self.dt:
+            obj = self.objective
+            if obj is not None and obj.window_full and math.isfinite(self.J):
+                self._probe_theta.append(target)
+                self._probe_t.append(t_trial)
+                self._probe_j.append(self.J)
+            self._probe_count += 1
+            self._probe_mark += self.trial.t_rev_s if self.trial else 0.0
+            if self._probe_count >= self._probe_revs:
+                self._probe_i = i = i + 1
+                self._probe_phase = 0
+                if i >= len(targets):
+                    self._probe_done = True
+                    return self.theta_hat
+                self.theta_hat = targets[i]
+                return targets[i]
+        return target
+
     def _check_trial_end(self) -> None:
         trial = self.trial
         if trial is None:
@@ -644,7 +798,9 @@ class Tick:
         det = self.detector
         if trial.stop_on_convergence and det is not None and det.converged:
             self._end_trial("converged")
-        elif self.t_trial >= trial.max_duration_s - 0.5 * self.dt:
+        elif (self._probe_targets and self._probe_i >= len(self._probe_targets)) or (
+            self.t_trial >= trial.max_duration_s - 0.5 * self.dt
+        ):
             self._end_trial("completed")
 
     # ------------------------------------------------------------------ trial lifecycle
@@ -659,12 +815,27 @@ class Tick:
         self._esc_pending = cfg.mode == "esc"
         self._esc_start_s = cfg.t_rev_s * self.settings.esc_start_revolutions
         self._conv_arm_s = self._esc_start_s + (
-            get_spec(cfg.seeker).arm_delay_s(cfg.esc) if self.settings.convergence_arm_after_lpf else 0.0
+            get_spec(cfg.seeker).arm_delay_s(cfg.esc, cfg.seeker_params) if self.settings.convergence_arm_after_lpf else 0.0
         )
         self._revlog = RevolutionLog(int(round(cfg.t_rev_s * s.emg_rate_hz)), cfg.theta0_rad) \
             if cfg.mode == "esc" else None
         self.detector = ConvergenceDetector(band_rad=s.convergence_band_rad, hold_s=s.convergence_hold_s)
-        self.trajectory = EllipseTrajectory(replace(s.ellipse, period_s=cfg.t_rev_s), self.trajectory.phase_rad)
+        ex = cfg.exercise_settings()
+        ellipse = replace(s.ellipse, period_s=cfg.t_rev_s)
+        if ex is not None:
+            ellipse = Ellipse(ex.semi_major_m, ex.semi_minor_m, ex.period_s, ex.direction)
+            self._ilaw = InteractionLaw(ex.interaction, ex.damping_n_s_m, ex.stiffness_n_m, ex.force_cap_n,
+                                        ex.far_m, hard_cap_n=s.safety.interaction_force_max_n)
+        else:
+            self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
+        fade_s = ex.fade_s if ex is not None else 0.5
+        self._ifade_dt = 1.0 / (max(fade_s, 0.5) * s.robot_rate_hz)
+        self._ifade_step = self._ifade_dt if self._ilaw.active else 0.0
+        self._probe_init(cfg)
+        old = self.trajectory.ellipse
+        self.trajectory = EllipseTrajectory(ellipse, self.trajectory.phase_rad)
+        if (old.semi_major_m, old.semi_minor_m) != (ellipse.semi_major_m, ellipse.semi_minor_m):
+            self.trajectory.start_morph(old.semi_major_m, old.semi_minor_m, 2.0)
         # self.theta (what the subject sees) is not set: the rate limiter turns the ellipse to θ0,
         # so the cursor never jumps under the subject's hand
         self.theta_hat = cfg.theta0_rad
@@ -683,6 +854,9 @@ class Tick:
         self._samples = 0
         self._emg_flagged = 0
         self._converged_sent = False
+        self._iwork = 0.0
+        self._iforce_max = 0.0
+        self._ip_prev = (0.0, 0.0)
 
     def _end_trial(self, status: str) -> None:
         cfg = self.trial
@@ -709,6 +883,20 @@ class Tick:
             if est is not None:
                 result["seeker_estimate"] = est
             self._revlog = None
+        if cfg.exercise is not None:
+            result["exercise"] = cfg.exercise
+            result["interaction_work_j"] = self._iwork
+            result["interaction_force_max_n"] = self._iforce_max
+        if cfg.mode == "probe":
+            result["probe"] = {
+                "theta_rad": list(self._probe_theta),
+                "t_s": list(self._probe_t),
+                "J": list(self._probe_j),
+                "orientations_rad": list(cfg.probe["orientations_rad"]) if cfg.probe else [],
+                "complete": self._probe_i >= len(self._probe_targets),
+            }
+        if self._ifade_step > 0.0 or self._ifade > 0.0:
+            self._ifade_step = -self._ifade_dt  # fade the interaction out after the trial
         self._event("trial_ended", trial_id=cfg.trial_id, status=status, result=result)
         if cfg.objective_units != "volts":
             self.chain.set_normalization(None)  # idle rows and calibrations stay in volts

@@ -28,6 +28,24 @@ Wolpert 2002 *J. Neurophysiol.* 88:1533). ``x``, ``v`` are the hand's actual pos
 (the impedance acts without delay). The force has no component normal to the display plane:
 the robot's held joints carry that direction.
 
+Force-field adaptation (what the hand learns)
+---------------------------------------------
+When the robot resists the motion (an exercise's ``resist`` interaction, docs/exercise.md), the
+subject learns it, as people learn a viscous force field within tens of movements (Shadmehr &
+Mussa-Ivaldi 1994 *J. Neurosci.* 14:3208; Lackner & DiZio 1994 *J. Neurophysiol.* 72:299). Every
+robot period it feels the residual ``r = m̂·a − F`` (the hand's acceleration times the mass it
+expects to push, minus its own force of the last period: what the environment added) and
+regresses it, with exponential forgetting over ``_ADAPT_TAU_S``, on the hand's velocity and
+acceleration, ``r ≈ −B̂ v + μ a`` (``μ`` absorbs the difference between the mass it expects and
+the arm's). Its feedforward adds ``B_ff v*`` (pushing through the learned damping along the
+intended velocity), ``B_ff`` following ``B̂ − _ADAPT_B_DEAD_NS_M`` (clipped at 0) with the same
+time constant: about three revolutions of 2 s to 95 %. The offset is the damping the subject
+already expects of this robot: the gravity-compensated WAM's joint friction reads as
+``B̂ ≈ 4.7–5.1 N·s/m`` in the paper's task (measured on the built-in subjects), so there
+``B_ff`` stays exactly 0 and the paper's task is unchanged. Assistance (``assist``) is not
+learned: the simulated subject keeps its own effort (real subjects tend to slack under
+assistance, Reinkensmeyer et al. 2009 *J. Neurophysiol.* 102; not modelled).
+
 Musculoskeletal side (what the muscles do)
 ------------------------------------------
 Every muscle update: inverse kinematics of the actual hand position (:class:`~hardware.sim.arm.Arm`,
@@ -109,6 +127,11 @@ _HISTORY_CAP = 4096
 _MAX_TARGET_OFFSET_M = 0.35
 _MAX_TARGET_ACC_M_S2 = 15.0
 _MAX_TARGET_VEL_M_S = 2.0
+#: Force-field adaptation (module doc): forgetting time constant of the regression (s), the
+#: damping already expected of the robot (N·s/m), and the largest damping the feedforward learns.
+_ADAPT_TAU_S = 2.0
+_ADAPT_B_DEAD_NS_M = 6.5
+_ADAPT_B_MAX_NS_M = 40.0
 #: Excitation of a synergist during an isometric maximal effort, as a fraction of the effort level:
 #: a modest, representative co-activation (cross-talk and synergist activity between neighbouring
 #: upper-limb muscles stay within 10-15 % of a muscle's own signal with standard electrode
@@ -361,6 +384,16 @@ class SimSubject:
         self._ramp_update()
         self._hand_prev_v = (0.0, 0.0, 0.0)
         self._hand_acc = 0.0
+        if not hasattr(self, "_ad_b"):
+            # Force-field adaptation: what was learned persists across trials (after-effects)
+            # and is lost only with a new subject; the regression's sums likewise.
+            self._ad_b = 0.0  # B_ff (N·s/m)
+            # EMA of the regressors' products (v, a) and of the residual with each, started at
+            # a prior of "no field" (typical tracking speed 0.2 m/s, acceleration 1 m/s², no
+            # residual) so that the first seconds of data do
+            # not make the estimate swing.
+            self._ad_s = [0.04, 0.0, 1.0, 0.0, 0.0]
+        self._ad_prev: tuple[float, float] | None = None  # the hand's velocity last period (u, v)
         # Effort override (set_effort_override): _effort_on selects the holding force law in
         # step() (during the effort and the release blend), _effort_drive is the excitation floor
         # (17,) the muscle update applies (None: none).
@@ -426,6 +459,11 @@ class SimSubject:
             xu, xv, su, sv, au, av = self._intended(t)
             fu = self._m_int * au + self._k * (xu - pu) + self._b * (su - vu)
             fv = self._m_int * av + self._k * (xv - pv) + self._b * (sv - vv)
+            if dt > 0.0:
+                self._adapt(dt, vu, vv)
+            if self._ad_b > 0.0:
+                fu += self._ad_b * su
+                fv += self._ad_b * sv
         nu, nv = self._motor_noise(dt)
         fu += (self._noise_floor + self._noise_frac * abs(fu)) * nu
         fv += (self._noise_floor + self._noise_frac * abs(fv)) * nv
@@ -690,6 +728,46 @@ class SimSubject:
         tu = self._m_int * au + self._k * (xu - pu) + self._b * (su - vu)
         tv = self._m_int * av + self._k * (xv - pv) + self._b * (sv - vv)
         return fu + w * (tu - fu), fv + w * (tv - fv)
+
+    def _adapt(self, dt: float, vu: float, vv: float) -> None:
+        """One period of force-field learning (module doc): regress the felt residual on the
+        hand's velocity and acceleration (whose coefficient absorbs any mismatch between the
+        mass the subject expects and the robot's); move the feedforward damping toward the
+        velocity coefficient found."""
+        prev = self._ad_prev
+        self._ad_prev = (vu, vv)
+        if prev is None:
+            return
+        x1u, x1v = prev
+        x2u = (vu - x1u) / dt
+        x2v = (vv - x1v) / dt
+        m = self._m_int
+        ru = m * x2u - self._fu
+        rv = m * x2v - self._fv
+        a = dt / _ADAPT_TAU_S
+        st = self._ad_s
+        st[0] += a * (x1u * x1u + x1v * x1v - st[0])  # v·v
+        st[1] += a * (x1u * x2u + x1v * x2v - st[1])  # v·a
+        st[2] += a * (x2u * x2u + x2v * x2v - st[2])  # a·a
+        st[3] += a * (ru * x1u + rv * x1v - st[3])  # r·v
+        st[4] += a * (ru * x2u + rv * x2v - st[4])  # r·a
+        det = st[0] * st[2] - st[1] * st[1]
+        if not det > 1e-30:
+            return
+        b_hat = -(st[3] * st[2] - st[4] * st[1]) / det - _ADAPT_B_DEAD_NS_M
+        b_hat = 0.0 if b_hat < 0.0 else (_ADAPT_B_MAX_NS_M if b_hat > _ADAPT_B_MAX_NS_M else b_hat)
+        b = self._ad_b + a * (b_hat - self._ad_b)
+        self._ad_b = 0.0 if b < 1e-9 else b
+
+    @property
+    def adaptation(self) -> dict[str, float]:
+        """What the subject has learned of the robot: the feedforward damping B_ff (N·s/m), the
+        estimated damping B̂ (N·s/m) and mass mismatch μ (kg)."""
+        st = self._ad_s
+        det = st[0] * st[2] - st[1] * st[1]
+        bv = (st[3] * st[2] - st[4] * st[1]) / det if det > 0 else 0.0
+        ba = (st[0] * st[4] - st[1] * st[3]) / det if det > 0 else 0.0
+        return {"b_ff_n_s_m": self._ad_b, "b_est_n_s_m": -bv, "mass_mismatch_kg": ba}
 
     def _motor_noise(self, dt: float) -> tuple[float, float]:
         """Two independent unit-variance low-pass noise samples (first order, noise_bandwidth_hz)."""
