@@ -108,8 +108,8 @@ class SeekerSpec:
     validate: Callable[[Mapping[str, Any]], dict[str, Any]] = _no_params
     description: str = ""
     #: Time (s) after the seeker starts before the paper's criterion may watch θ̂, from the
-    #: trial's ``esc`` block (the classic: one low-pass time constant 1/ω_l).
-    arm_delay_s: Callable[[Mapping[str, float]], float] = lambda esc: 0.0
+    #: trial's ``esc`` block and the seeker's settings (the classic: one low-pass time constant 1/ω_l).
+    arm_delay_s: Callable[[Mapping[str, float], Mapping[str, Any]], float] = lambda esc, params: 0.0
 
 
 _REGISTRY: dict[str, SeekerSpec] = {}

@@ -50,4 +50,4 @@ def build(ctx: SeekerContext, params: dict[str, Any]) -> ClassicSeeker:
 
 
 register(SeekerSpec("classic", build, description="the paper's sinusoidal-perturbation ESC (esc block)",
-                    arm_delay_s=lambda esc: 1.0 / esc["omega_l"]))
+                    arm_delay_s=lambda esc, params: 1.0 / esc["omega_l"]))

@@ -33,12 +33,18 @@ so the subject sees a wide probe while the optimum is unknown and a small one on
 A landscape probe run before the trial, when given, seeds the prior: a 2θ harmonic with its
 optimum at the probe's θ* and its curvature, and the first excursion amplitude from its interval.
 
-Convergence time, by analysis (:func:`predicted_time_s`): a sinusoidal excursion of amplitude A
-over P revolutions gives block-mean offsets of RMS u ≈ 0.59·A (P = 3); the slope estimate after n
-revolutions has SD ≈ σ / (u·√n), and the slope of ``1 + (D/2) cos 2(θ-θ*)`` at Δ from θ* is
-``D sin 2Δ``, so the uphill step is taken after ``n ≈ (z σ / (u D sin 2Δ))²`` revolutions (at least
-three at the start: the fit has six unknowns and the excursion three phases); each step moves θ̂
-``step_deg``. Time to enter the top-20 % set = (1 warm-up + detections) revolutions.
+Opening sweep: before the first decision the ellipse turns once through ``sweep_deg`` (the
+half-turn) at ``sweep_rate_deg_s`` with θ̂ held, so the first fit sees every orientation (a probe
+in motion: the block-averaged features make a moving revolution as good a measurement as a held
+one, attenuating the 2θ terms by sinc(2·Δθ_rev/2) ≈ 0.95 at 40° per revolution). This is what
+keeps the method off a local bump near θ0; a probe run before the trial replaces it.
+
+Convergence time, by analysis (:func:`predicted_time_s`): one warm-up revolution, then the
+decision at the end of the first revolution after the sweep (``ceil(sweep_s / t_rev)``
+revolutions) or, on a noisy landscape, once sd(θ*) < move_sd: the phase of a 2θ harmonic of
+amplitude R = D/2 from n revolution means has SD σ / (R √(n/2)) (in 2θ), so n ≈ 2 (σ / (2 R ·
+move_sd))²; then θ̂ slews at ``max_rate_deg_s`` to the edge of the top-20 % set (|θ - θ*| ≤ 26.6°
+for a pure 2θ landscape). E.g. D = 10 %, σ = 1 %, Δ = 60°: 2 + 10 + 2.2 = 14.2 s.
 
 Cost per sample: two trigonometric calls for the features, one for the excursion, a handful of
 float operations. Once per revolution: a 6×6 solve and a 360-point grid (tens of microseconds).
@@ -76,6 +82,8 @@ DEFAULTS: dict[str, float] = {
     "max_rate_deg_s": 15.0,
     "move_sd_deg": 12.0,
     "trust_deg": 30.0,
+    "sweep_deg": 180.0,
+    "sweep_rate_deg_s": 20.0,
     "step_deg": 15.0,
     "gain_z": 2.0,
     "slope_z": 2.0,
@@ -89,6 +97,8 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "max_rate_deg_s": (0.5, 30.0, "deg/s"),
     "move_sd_deg": (1.0, 45.0, "deg"),
     "trust_deg": (1.0, 90.0, "deg"),
+    "sweep_deg": (0.0, 180.0, "deg"),
+    "sweep_rate_deg_s": (1.0, 30.0, "deg/s"),
     "step_deg": (0.0, 45.0, "deg"),
     "gain_z": (0.0, 10.0, "standard deviations"),
     "slope_z": (0.0, 10.0, "standard deviations"),
@@ -124,31 +134,22 @@ def _wrap(x: float) -> float:
 
 
 def predicted_time_s(delta_deg: float, depth: float, noise: float, t_rev_s: float = 2.0,
-                     params: Mapping[str, Any] | None = None, min_revs: int = 3,
-                     success_frac: float = 0.8) -> float:
-    """Predicted time (s, from the trial start, one warm-up revolution included) until θ̂ enters
+                     params: Mapping[str, Any] | None = None, success_frac: float = 0.8) -> float:
+    """Predicted time (s, from the trial start, the warm-up revolution included) until θ̂ enters
     the top-20 % set of a pure 2θ landscape ``1 + (depth/2) cos 2(θ - θ*)`` with relative
     revolution noise ``noise``, starting ``delta_deg`` from θ* (see the module doc)."""
     p = validate(params or {})
-    a = p["probe_max_deg"] * _DEG
-    # RMS offset of the block-mean orientation under a sinusoidal excursion of period P revs
-    per = p["probe_period_revs"]
-    m = [per / (2 * _PI) * (math.cos(2 * _PI * i / per) - math.cos(2 * _PI * (i + 1) / per))
-         for i in range(int(round(per)))]
-    u_rms = a * math.sqrt(sum(x * x for x in m) / len(m))
-    # set edge: cos 2Δ >= 1 - 2·frac ... top (1 - frac) of the range
-    edge = 0.5 * math.acos(2.0 * success_frac - 1.0)
+    edge = 0.5 * math.acos(2.0 * success_frac - 1.0)  # the set is |θ - θ*| <= edge
     delta = abs(delta_deg) * _DEG
     if delta <= edge:
         return 0.0
-    revs = 1.0  # warm-up
-    th = delta
-    while th > edge:
-        slope = depth * math.sin(2.0 * th)
-        n_detect = (p["slope_z"] * noise / (u_rms * slope)) ** 2
-        revs += max(float(min_revs) if revs == 1.0 else 1.0, math.ceil(n_detect))
-        th -= min(p["step_deg"] * _DEG, p["max_rate_deg_s"] * _DEG * t_rev_s)
-    return revs * t_rev_s
+    sweep_s = p["sweep_deg"] / p["sweep_rate_deg_s"]
+    # revolutions for sd(θ*) < move_sd: the phase of a harmonic of amplitude R = D/2 fitted to n
+    # revolution means spread over the half-turn has SD σ / (R √(n/2)) in 2θ, half of it in θ
+    n_need = 2.0 * (noise / (0.5 * depth) / (2.0 * p["move_sd_deg"] * _DEG)) ** 2
+    revs = max(math.ceil(sweep_s / t_rev_s), math.ceil(n_need))
+    decide_s = t_rev_s + revs * t_rev_s  # the end of the revolution that decides
+    return decide_s + (delta - edge) / (p["max_rate_deg_s"] * _DEG)
 
 
 class ModelSeeker:
@@ -189,9 +190,12 @@ class ModelSeeker:
         self._grid = g
         self._grid_f = np.stack([np.cos(2 * g), np.sin(2 * g), np.cos(4 * g), np.sin(4 * g)])
 
+        self._sweep_total = p["sweep_deg"] * _DEG if not ctx.probe else 0.0
+        self._sweep_step = p["sweep_rate_deg_s"] * _DEG * self._dt
+        self._sweep = 0.0
         self._theta_hat = _wrap(float(ctx.theta0_rad))
         self._target = self._theta_hat
-        self._amp = self._a_max
+        self._amp = 0.0 if self._sweep_total > 0.0 else self._a_max
         self._amp_target = self._a_max
         self._phase = 0.0
         self._t = 0.0
@@ -240,6 +244,19 @@ class ModelSeeker:
             # the revolution in progress is incomplete: drop it; no adaptation until J is back
             self._holding = True
             self._reset_block()
+        if self._sweep < self._sweep_total:
+            # the opening sweep: one slow turn through the half-turn (θ̂ held), so the first fit
+            # sees every orientation once; then the model decides from global data
+            if not self._holding:
+                self._sweep += self._sweep_step
+                if self._sweep >= self._sweep_total:
+                    self._sweep = self._sweep_total
+                    if self._revs:
+                        self._decide()
+            out = self._theta_hat + self._sweep
+            if out > _HALF_PI or out <= -_HALF_PI:
+                out = _wrap(out)
+            return out
         da = self._amp_target - self._amp
         if da > self._a_step:
             da = self._a_step
@@ -275,7 +292,8 @@ class ModelSeeker:
         self._b_info = lam * self._b_info + (1.0 - lam) * self._b0 + phi * y
         self._cov = np.linalg.inv(self._a_info)
         self._beta = self._cov @ self._b_info
-        self._decide()
+        if self._sweep >= self._sweep_total:
+            self._decide()
 
     @property
     def sigma2(self) -> float:
@@ -326,10 +344,8 @@ class ModelSeeker:
         to_opt = _wrap(opt - th)
         near = abs(to_opt) <= self._trust
         precise = sd < self._move_sd
-        if precise and near:
+        if precise:  # the fit places θ* well: go there (the sweep made the fit global)
             self._target = opt
-        elif precise:  # a clear optimum beyond the trust region: walk toward it
-            self._target = _wrap(th + math.copysign(self._grad_step, to_opt))
         elif gain > self._z * gain_sd:
             self._target = tgt
         elif abs(self._slope) > self._z_slope * self._slope_sd:
@@ -398,6 +414,13 @@ class ModelSeeker:
         }
 
 
-register(SeekerSpec("model", lambda ctx, p: ModelSeeker(ctx, p), validate,
-                    "forgetting least squares of J's 2θ/4θ harmonics with drift; probing scaled "
-                    "to the uncertainty of θ* (default)"))
+def _arm_delay_s(esc: Mapping[str, float], params: Mapping[str, Any]) -> float:
+    """The criterion waits for the opening sweep: θ̂ is held while the ellipse turns."""
+    p = validate(params)
+    return p["sweep_deg"] / p["sweep_rate_deg_s"]
+
+
+register(SeekerSpec("model", lambda ctx, p: ModelSeeker(ctx, p), validate, arm_delay_s=_arm_delay_s,
+                    description=
+                    "forgetting least squares of J's 2θ/4θ harmonics with drift; an opening "
+                    "sweep, then probing scaled to the uncertainty of θ* (default)"))
