@@ -123,6 +123,52 @@ def _add_trial_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
 
 
+_EXERCISE_FLAGS = (
+    ("semi-major-m", "semi_major_m", float, "ellipse semi-major axis (m)"),
+    ("semi-minor-m", "semi_minor_m", float, "ellipse semi-minor axis (m)"),
+    ("period-s", "period_s", float, "revolution period (s)"),
+    ("direction", "direction", int, "+1 counter-clockwise, -1 clockwise"),
+    ("interaction", "interaction", str, "none | resist | assist"),
+    ("damping", "damping_n_s_m", float, "resist: viscous damping (N·s/m)"),
+    ("stiffness", "stiffness_n_m", float, "assist: spring toward the cursor (N/m)"),
+    ("force-cap-n", "force_cap_n", float, "assist: force cap (N)"),
+)
+
+
+def _add_exercise_args(p: argparse.ArgumentParser) -> None:
+    from backend.control.exercise import DEFAULT_EXERCISE
+
+    p.add_argument("--exercise", default=None, metavar="NAME",
+                   help=f"exercise preset (default {DEFAULT_EXERCISE}; `myoseek exercises` lists them)")
+    for flag, dest, typ, text in _EXERCISE_FLAGS:
+        p.add_argument(f"--{flag}", dest=f"ex_{dest}", type=typ, default=None, help=f"override the preset's {text}")
+
+
+def _exercise(args: argparse.Namespace, period_override: float | None = None) -> Any:
+    """The trial's exercise from ``--exercise`` and the override flags; exit 2 naming the flag."""
+    from backend.control.exercise import ExerciseError, resolve_exercise
+
+    spec: dict[str, Any] = {"preset": args.exercise} if args.exercise is not None else {}
+    if not spec:
+        from backend.control.exercise import DEFAULT_EXERCISE
+
+        spec = {"preset": DEFAULT_EXERCISE}
+    for _flag, dest, _typ, _text in _EXERCISE_FLAGS:
+        v = getattr(args, f"ex_{dest}", None)
+        if v is not None:
+            spec[dest] = v
+    if period_override is not None:
+        spec["period_s"] = period_override
+    try:
+        return resolve_exercise(spec)
+    except ExerciseError as exc:
+        field = exc.field.split(".")[-1]
+        flag = next((f"--{f}" for f, d, _t, _x in _EXERCISE_FLAGS if d == field), "--exercise")
+        if field == "period_s" and period_override is not None:
+            flag = "--t-rev-s"
+        _fail(f"{flag}: {str(exc).split(': ', 1)[-1]}")
+
+
 def _add_esc_args(p: argparse.ArgumentParser) -> None:
     for k, unit in (("a", "rad"), ("omega", "rad/s"), ("omega-l", "rad/s"), ("omega-h", "rad/s"),
                     ("k", ""), ("phase", "rad")):
@@ -146,8 +192,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "theta0_rad": math.radians(args.theta0_deg),
             "max_duration_s": args.max_duration_s,
             "stop_on_convergence": not args.no_stop_on_convergence,
-            "t_rev_s": args.t_rev_s,
             "esc": _esc(args),
+            "exercise": _exercise(args, args.t_rev_s).to_dict(),
             **_seeker(args),
         })
     except TrialConfigError as exc:
@@ -225,19 +271,84 @@ def cmd_landscape(args: argparse.Namespace) -> int:
     thetas_deg = 90.0 - args.step_deg * np.arange(n)[::-1]  # (-90, 90]
     if not (1 <= args.revolutions <= 100):
         _fail(f"--revolutions: must be in 1..100, got {args.revolutions}")
-    j = landscape(tuple(weights), np.radians(thetas_deg), subject=subject, seed=args.seed,
-                  fatigue=args.fatigue, measure_revolutions=args.revolutions)
+    ex = _exercise(args)
+    j, rms = landscape(tuple(weights), np.radians(thetas_deg), subject=subject, seed=args.seed,
+                       fatigue=args.fatigue, measure_revolutions=args.revolutions, exercise=ex,
+                       return_tracking=True)
     maxima = local_maxima_deg(thetas_deg, j)
+    finite = j[np.isfinite(j)]
+    ptp = float(100.0 * np.ptp(finite) / np.mean(finite)) if finite.size else None
+    rms_cm = float(100.0 * math.sqrt(np.nanmean(np.square(rms)))) if np.isfinite(rms).any() else None
     if args.json:
-        print(json.dumps({"weights": weights, "subject": subject,
+        print(json.dumps({"weights": weights, "subject": subject, "exercise": ex.to_dict(),
                           "theta_deg": [float(x) for x in thetas_deg],
-                          "J": [float(f"{x:.6g}") for x in j], "local_maxima_deg": maxima}))
+                          "J": [float(f"{x:.6g}") for x in j], "local_maxima_deg": maxima,
+                          "peak_to_peak_pct": ptp, "rms_tracking_error_cm": rms_cm}))
     else:
         jmax = float(np.nanmax(j))
         for th, v in zip(thetas_deg, j, strict=True):
             bar = "#" * int(40 * v / jmax) if math.isfinite(v) and jmax > 0 else ""
             print(f"{th:7.1f} deg  {v:.5g}  {bar}")
         print("local maxima (deg):", ", ".join(f"{m:.1f}" for m in maxima))
+        print(f"exercise {ex.name}: {ex.label()}; peak to peak {ptp:.1f} %; RMS tracking {rms_cm:.2f} cm")
+    return 0
+
+
+def cmd_probe(args: argparse.Namespace) -> int:
+    from backend.probe import run_probe
+
+    subject = _check_subject(args.subject)
+    weights = _weights(args)
+    if not (5 <= args.orientations <= 36):
+        _fail(f"--orientations: must be in 5..36, got {args.orientations}")
+    if not (1 <= args.revolutions <= 50):
+        _fail(f"--revolutions: must be in 1..50, got {args.revolutions}")
+    ex = _exercise(args)
+    out = run_probe(weights, subject=subject, seed=args.seed, exercise=ex,
+                    orientations=args.orientations, revolutions=args.revolutions,
+                    fatigue=not args.no_fatigue)
+    out["subject"] = subject
+    if args.json:
+        print(json.dumps(out))
+        return 0 if out["status"] == "completed" and "error" not in out else 1
+    if "error" in out:
+        print(f"myoseek: probe {out['status']}: {out['error']}", file=sys.stderr)
+        return 1
+    print(f"exercise          {ex.name}: {ex.label()}")
+    scale, unit = _j_scale(out["J"])
+    for th, jv in zip(out["theta_deg"], out["J"], strict=True):
+        print(f"  {th:7.1f} deg  {jv * scale:8.4f} {unit}")
+    print(out["summary"])
+    lo, hi = out["ci_deg"]
+    print(f"optimum           {out['optimum_deg']:.1f} deg, 95 % interval [{lo:.1f}, {hi:.1f}] deg")
+    print(f"peak to peak      {out['peak_to_peak_pct']:.1f} % ± {out['peak_to_peak_sd_pct']:.1f} %  (p = {out['p_value']:.3g})")
+    print(f"curvature         {out['curvature_per_rad2'] * scale:.4g} {unit}/rad²")
+    k = out["suggested_k"]
+    print(f"suggested k       {'-' if k is None else f'{k:.4g}'} (classic ESC, a = {out['suggested_k_a_rad']} rad, "
+          f"tau = {out['suggested_k_tau_s']} s)")
+    print(f"rig time          {out['duration_s']:.1f} s; RMS tracking {out['rms_tracking_error_cm']:.2f} cm")
+    return 0
+
+
+def _j_scale(values: list[float]) -> tuple[float, str]:
+    """Scale and unit to print J (volts) readably: mV or µV."""
+    m = max((abs(v) for v in values if math.isfinite(v)), default=0.0)
+    return (1e3, "mV") if m >= 1e-4 else (1e6, "µV")
+
+
+def cmd_exercises(args: argparse.Namespace) -> int:
+    from backend.control.exercise import BOUNDS, DEFAULT_EXERCISE, list_exercises
+
+    presets = list_exercises()
+    if args.json:
+        print(json.dumps({"default": DEFAULT_EXERCISE, "presets": [p.to_dict() for p in presets],
+                          "bounds": {k: list(v) for k, v in BOUNDS.items()}}))
+        return 0
+    for p in presets:
+        mark = " (default)" if p.name == DEFAULT_EXERCISE else ""
+        print(f"{p.name:<15}{p.label()}{mark}")
+        if p.description:
+            print(f"{'':<15}{p.description}")
     return 0
 
 
@@ -355,7 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--theta0-deg", type=float, default=0.0)
     s.add_argument("--max-duration-s", type=float, default=120.0)
     s.add_argument("--no-stop-on-convergence", action="store_true")
-    s.add_argument("--t-rev-s", type=float, default=2.0)
+    s.add_argument("--t-rev-s", type=float, default=None, help="revolution period (s); overrides the exercise's")
+    _add_exercise_args(s)
     _add_esc_args(s)
     _add_seeker_args(s)
     s.add_argument("--json", action="store_true")
@@ -369,6 +481,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--revolutions", type=int, default=5,
                    help="whole revolutions averaged per orientation after settling (EMG noise "
                    "averages out as 1/sqrt(revolutions))")
+    _add_exercise_args(s)
+    s.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("probe", help="measure the orientation landscape quickly (fit with an interval)")
+    _add_trial_args(s)
+    _add_exercise_args(s)
+    s.add_argument("--orientations", type=int, default=6, help="orientations over the half-turn (5..36)")
+    s.add_argument("--revolutions", type=int, default=3, help="measured revolutions per orientation (1..50)")
+    s.add_argument("--no-fatigue", action="store_true", help="freeze the simulated subject's fatigue")
+    s.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("exercises", help="list the exercise presets")
     s.add_argument("--json", action="store_true")
 
     s = sub.add_parser("protocol", help="validate or run a protocol file")
@@ -427,6 +551,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         handler = {
             "simulate": cmd_simulate,
             "landscape": cmd_landscape,
+            "probe": cmd_probe,
+            "exercises": cmd_exercises,
             "protocol": cmd_protocol,
             "subjects": cmd_subjects,
             "serve": cmd_serve,

@@ -63,6 +63,7 @@ class TrialRun:
             "seeker": r.get("seeker"),
             "evidence": r.get("evidence"),
             "sim_speed_factor": round(self.sim_speed_factor, 2),
+            "exercise": self.config.get("exercise"),
         }
 
 
@@ -168,10 +169,24 @@ def landscape(
     t_rev_s: float = 2.0,
     fatigue: bool = False,
     rig: str = "sim",
-) -> np.ndarray:
+    exercise: Any = None,
+    return_tracking: bool = False,
+) -> Any:
     """Steady-state J at fixed orientations (no ESC): for each θ, settle, then average J over
-    whole revolutions. Fatigue is off unless asked, so every orientation sees the same subject."""
+    whole revolutions. Fatigue is off unless asked, so every orientation sees the same subject.
+
+    ``exercise`` (a preset name, dict or Exercise; None = the paper's task with ``t_rev_s``) sets
+    the ellipse, period and interaction. With ``return_tracking`` also the RMS tracking error (m)
+    over the measured revolutions of each orientation: ``(J, rms)``."""
+    extra: dict[str, Any] = {}
+    if exercise is not None:
+        from backend.control.exercise import resolve_exercise
+
+        ex = resolve_exercise(exercise)
+        extra["exercise"] = ex.to_dict()
+        t_rev_s = ex.period_s
     out = np.empty(len(thetas_rad))
+    rms = np.full(len(thetas_rad), math.nan)
     sess = HeadlessSession(rig=rig, subject=subject, seed=seed, fatigue=fatigue)
     try:
         for i, th in enumerate(thetas_rad):
@@ -184,6 +199,7 @@ def landscape(
                     "stop_on_convergence": False,
                     "t_rev_s": t_rev_s,
                     "mode": "fixed",
+                    **extra,
                 },
                 record=True,
             )
@@ -193,9 +209,12 @@ def landscape(
             sel = t > settle_s
             # J is already the mean over the last revolution; average it over the measured ones
             out[i] = float(np.mean(j[sel])) if sel.any() else math.nan
+            if sel.any():
+                e = run.rows[sel][:, FIELDS["p_m"]] - run.rows[sel][:, FIELDS["p_des_m"]]
+                rms[i] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
     finally:
         sess.close()
-    return out
+    return (out, rms) if return_tracking else out
 
 
 def local_maxima_deg(thetas_deg: np.ndarray, j: np.ndarray) -> list[float]:

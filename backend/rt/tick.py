@@ -830,7 +830,11 @@ class Tick:
             self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
         fade_s = ex.fade_s if ex is not None else 0.5
         self._ifade_dt = 1.0 / (max(fade_s, 0.5) * s.robot_rate_hz)
+        # every trial's interaction fades in from nothing (a previous trial's may still be
+        # fading out: it is replaced at once, never blended with a different law)
+        self._ifade = 0.0
         self._ifade_step = self._ifade_dt if self._ilaw.active else 0.0
+        self.interaction_force_uv = [0.0, 0.0]
         self._probe_init(cfg)
         old = self.trajectory.ellipse
         self.trajectory = EllipseTrajectory(ellipse, self.trajectory.phase_rad)
