@@ -161,6 +161,32 @@ def bench_blocks(emg: np.ndarray, esc_factory: Callable[[], Any] | None) -> dict
     }
 
 
+def bench_seekers(n: int) -> dict[str, Any]:
+    """Every built-in seeker's ``step(J, θ)`` alone, per sample (µs): median, p99, mean and max
+    (the model seeker's once-per-revolution fit shows in the mean and the max)."""
+    from backend.control.seekers import SeekerContext, build_seeker
+    from backend.rt.tick import PAPER_ESC
+
+    out: dict[str, Any] = {}
+    clock = time.perf_counter_ns
+    for name in ("classic", "model"):
+        s = build_seeker(name, SeekerContext(dt_s=DT_S, theta0_rad=0.2, t_rev_s=2.0, esc=PAPER_ESC))
+        t = np.empty(n)
+        theta = 0.2
+        for i in range(n):
+            j = 1e-3 * (1.0 + 0.05 * math.cos(2.0 * (theta - 0.6)))
+            t0 = clock()
+            theta = s.step(j, theta)
+            t[i] = clock() - t0
+        us = t / 1e3
+        n_rev = int(round(2.0 / DT_S))  # the model refits at the end of each revolution
+        ends = us[n_rev - 1::n_rev]
+        out[name] = {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
+                     "mean_us": float(np.mean(us)), "max_us": float(np.max(us)),
+                     "revolution_end_median_us": float(np.median(ends)) if ends.size else None}
+    return out
+
+
 def run(seconds: float, repeats: int) -> dict[str, Any]:
     esc_factory, esc_error = _load_esc()
     rng = np.random.default_rng(0)
@@ -173,10 +199,11 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
     try:
         for _ in range(repeats):
             results.append((bench_per_sample(emg, esc_factory), bench_blocks(emg, esc_factory)))
+    # The repeat with the lowest median stands for the machine when it is least disturbed.
+        seekers = min((bench_seekers(n) for _ in range(repeats)), key=lambda r: r["model"]["median_us"])
     finally:
         if gc_was_enabled:
             gc.enable()
-    # The repeat with the lowest median stands for the machine when it is least disturbed.
     per = min((r[0] for r in results), key=lambda r: r["per_sample_us"])
     blk = min((r[1] for r in results), key=lambda r: r["block27_us_per_sample"])
     return {
@@ -186,6 +213,7 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
         "block27_p99_us_per_sample": blk["block27_p99_us_per_sample"],
         "block27_emg_objective_us_per_block": blk["block27_emg_objective_us_per_block"],
         "components_us": per["components_us"],
+        "seekers_us": seekers,
         "esc": "ok" if esc_factory is not None else "missing",
         "esc_error": esc_error,
         "targets_us": {"per_sample": TARGET_PER_SAMPLE_US, "block27_per_sample": TARGET_BLOCK_US},
@@ -239,6 +267,10 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  EMG chain + objective per 27-block:  {res['block27_emg_objective_us_per_block']:8.2f} us"
     )
+    print("  seekers alone, step(J, θ) per sample (us):   median      p99     mean  rev. end")
+    for name, v in res["seekers_us"].items():
+        end = v["revolution_end_median_us"]
+        print(f"    {name:<34} {v['median_us']:8.2f} {v['p99_us']:8.2f} {v['mean_us']:8.2f} {_fmt(end)}")
     print(f"  meets targets: {res['meets_targets']}")
     return 0
 
