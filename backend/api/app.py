@@ -34,6 +34,7 @@ from backend.api.routes import (
     audit,
     auth,
     control,
+    exercises,
     health,
     sessions,
     subjects,
@@ -302,7 +303,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         return JSONResponse({"detail": detail}, status_code=422)
 
     for r in (health.router, auth.router, users.router, tokens.router, subjects.router,
-              sessions.router, trials.router, control.router, audit.router):
+              sessions.router, trials.router, control.router, audit.router, exercises.router):
         app.include_router(r, prefix="/api")
     app.include_router(ws_router)
     # study automation: /api/protocol-runs, session calibration and report, the run manager

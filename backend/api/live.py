@@ -115,6 +115,17 @@ def _finite(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _probe_report(result: dict[str, Any]) -> dict[str, Any]:
+    """The probe's fitted landscape for the trial's config JSON (an error text if it cannot fit)."""
+    from backend.control.landscape_fit import LandscapeFitError
+    from backend.probe import analyse_probe
+
+    try:
+        return analyse_probe(result)
+    except LandscapeFitError as exc:
+        return {"error": str(exc), "J": (result.get("probe") or {}).get("J", [])}
+
+
 def _deg(x_rad: Any) -> float | None:
     v = _finite(x_rad)
     return None if v is None else math.degrees(v)
@@ -450,6 +461,8 @@ class LiveService:
         if status == "aborted":
             values["fault"] = self._last_fault_reason or "aborted by the real-time process"
         extra = {k: r[k] for k in ("seeker", "evidence") if r.get(k) is not None}
+        if r.get("probe") is not None:  # probe trials: the fitted landscape, in the config JSON
+            extra["probe_result"] = _probe_report(r)
         with self.db.session() as s:
             trial = s.get(Trial, tid)
             if trial is None or trial.status != "running":
@@ -547,9 +560,15 @@ class LiveService:
                 "stop_on_convergence": body.stop_on_convergence,
                 "t_rev_s": body.t_rev_s,
                 "esc": esc,
+                "exercise": body.exercise,
                 "seeker": body.seeker,
                 "seeker_params": dict(body.seeker_params),
             }
+            if body.mode == "probe":  # hold N orientations, fit the landscape (backend.probe)
+                from backend.probe import probe_trial_config
+
+                rt_config.update(probe_trial_config(weights, body.exercise, body.probe_orientations,
+                                                    body.probe_revolutions))
             if body.objective_units == "mvc":
                 rt_config = self._mvc_config(rt_config, body.session_id, trial_id)
             cmd = {"type": "start_trial", "config": rt_config}
@@ -726,6 +745,9 @@ class LiveService:
             esc={k: float(v) for k, v in (trial.esc or {}).items()},
             seeker=cfg.get("seeker"),
             evidence=cfg.get("evidence"),
+            exercise=cfg.get("exercise"),
+            mode=str(cfg.get("mode") or "esc"),
+            probe=cfg.get("probe_result"),
             started_at=trial.started_at,
             ended_at=trial.ended_at,
             fault=trial.fault,

@@ -354,7 +354,27 @@ class TrialCreate(_WeightsChoice):
         description="J from envelopes in volts (the paper) or from activations normalised by the "
         "session's latest calibration (%MVC; the ESC gain k is rescaled to adapt at the same speed)",
     )
+    exercise: str | dict[str, Any] | None = Field(
+        default=None,
+        description="exercise preset name, or {'preset': NAME, field: value, ...} (see GET "
+        "/api/exercises); null = the default preset. Its period replaces t_rev_s",
+    )
+    mode: Literal["esc", "probe"] = Field(
+        default="esc", description="'esc' seeks the orientation; 'probe' measures the landscape")
+    probe_orientations: int = Field(default=6, ge=5, le=36, description="probe: orientations over the half-turn")
+    probe_revolutions: int = Field(default=3, ge=1, le=50, description="probe: measured revolutions per orientation")
 
+    @model_validator(mode="after")
+    def _exercise_ok(self) -> TrialCreate:
+        from backend.control.exercise import ExerciseError, resolve_exercise
+
+        try:
+            ex = resolve_exercise(self.exercise)
+        except ExerciseError as exc:
+            raise ValueError(str(exc)) from None
+        self.__dict__["exercise"] = ex.to_dict()
+        self.__dict__["t_rev_s"] = ex.period_s
+        return self
 
     @field_validator("seeker")
     @classmethod
@@ -424,6 +444,11 @@ class TrialPublic(BaseModel):
     evidence: dict[str, Any] | None = Field(
         default=None, description="verdict with evidence once ended: significant, p_value, gain_pct "
         "(+ gain_ci_pct), ci_deg, travel_deg, verdict, label (see backend.control.evidence)")
+    exercise: dict[str, Any] | None = Field(default=None, description="the trial's exercise settings (all fields)")
+    mode: str = Field(default="esc", description="'esc' or 'probe'")
+    probe: dict[str, Any] | None = Field(
+        default=None, description="probe trials once ended: optimum_deg, ci_deg, peak_to_peak_pct, "
+        "p_value, significant, curvature_per_rad2, suggested_k, duration_s, theta_deg, J, curve (see backend.probe)")
     started_at: datetime
     ended_at: datetime | None
     fault: str | None
