@@ -1,0 +1,324 @@
+"""Seeker benchmark on the simulated rig: success rate and time to success per method and preset.
+
+For each subject × weight vector × exercise preset:
+
+1. **Reference landscape**: fixed-orientation trials every ``--ref-step-deg`` (15°) over the
+   half-turn, fatigue frozen, J averaged over ``--ref-revs`` (≥ 12) whole revolutions after one
+   settling revolution; fitted with the 2θ/4θ model (:func:`backend.control.landscape_fit.fit_landscape`).
+   θ_ref* is the fit's optimum; the *success set* is where J_ref ≥ J_min + 0.8 (J_max − J_min).
+2. **Trials** from θ0 ∈ {θ_ref* ± 60°, θ_ref* ± 30°, 0} × ``--seeds`` seeds, each method in turn,
+   each on a fresh simulated subject (fatigue on) with the same seed:
+
+   * ``classic-paper`` — the classic ESC with the paper's parameters (a = 0.1, k = 1000);
+   * ``classic-probe`` — a landscape probe (6 orientations × 3 revolutions, the probe mode of the
+     tick), then the classic ESC with a = 0.25 rad and k from the probe's curvature for a 5 s local
+     time constant (``suggested_k``); the probe's time is counted;
+   * ``model`` — the model-based seeker with its defaults (no probe).
+
+   Success: θ̂ enters the success set and stays there ≥ 10 s (or to the end of the trial, if the
+   trial ends less than 10 s later... no: it must stay 10 s, so trials run ``--duration-s`` past
+   the entry). Time to success = the entry time, counted from the start of the first trial of the
+   method (probe and warm-up included).
+3. **Fatigue**: for the model seeker, the paper's two back-to-back trials from the same θ0 on the
+   same (fatiguing) subject; the ratio of the second trial's time to success to the first's.
+
+Prints a table and writes ``--json`` / ``--plot``. ``--quick`` runs a reduced study (the default
+subject, one weight vector, fewer revolutions and seeds) for a slow machine.
+
+Usage: ``python benchmarks/seek.py [--quick] [--json out.json] [--plot out.png]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from backend.control.landscape_fit import (  # noqa: E402
+    design_matrix,
+    fit_landscape,
+    probe_orientations,
+)
+from backend.rt.runner import HeadlessSession  # noqa: E402
+from backend.rt.telemetry import FIELDS  # noqa: E402
+from backend.rt.tick import PAPER_ESC  # noqa: E402
+
+PAPER_WEIGHTS = ((1.0, 5.0, 3.0, 5.0), (3.0, 5.0, 1.0, 1.0), (1.0, 1.0, 5.0, 5.0))
+METHODS = ("classic-paper", "classic-probe", "model")
+HOLD_S = 10.0
+_T = FIELDS["t_s"].start
+_TH = FIELDS["theta_hat_rad"].start
+_J = FIELDS["J"].start
+
+
+def _presets() -> list[str]:
+    """The default preset and ``paper``, from the exercise registry."""
+    from backend.control.exercise import DEFAULT_EXERCISE, PRESETS
+
+    out = [DEFAULT_EXERCISE]
+    if "paper" in PRESETS and DEFAULT_EXERCISE != "paper":
+        out.append("paper")
+    return out
+
+
+def _period(exercise: str) -> float:
+    from backend.control.exercise import resolve_exercise
+
+    return float(resolve_exercise(exercise).period_s)
+
+
+def _wrap_deg(x: float) -> float:
+    y = 90.0 - (90.0 - x) % 180.0
+    return 90.0 if y <= -90.0 else y
+
+
+def reference(subject: str, weights: tuple[float, ...], exercise: str, seed: int, revs: int,
+              step_deg: float, cache: Path | None = None) -> dict[str, Any]:
+    """Long-averaged landscape at fixed orientations, fatigue frozen, and its 2θ/4θ fit.
+
+    With ``cache`` (a JSON file), a landscape measured before with the same settings is reused."""
+    key = f"{subject}|{list(weights)}|{exercise}|{seed}|{revs}|{step_deg}"
+    store: dict[str, Any] = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
+    if key in store:
+        return _fit_reference(store[key]["theta_deg"], store[key]["J"])
+    t_rev = _period(exercise)
+    n = int(round(180.0 / step_deg))
+    thetas = [_wrap_deg(90.0 - step_deg * i) for i in range(n)][::-1]
+    sess = HeadlessSession(subject=subject, seed=seed, fatigue=False)
+    js: list[float] = []
+    try:
+        for th in thetas:
+            settle = 2.0 * t_rev  # the rate limiter turns the ellipse, then one revolution settles
+            run = sess.run_trial({"weights": list(weights), "theta0_rad": math.radians(th),
+                                  "max_duration_s": settle + revs * t_rev, "stop_on_convergence": False,
+                                  "mode": "fixed", "exercise": exercise}, record=True)
+            assert run.rows is not None
+            t, j = run.rows[:, _T], run.rows[:, _J]
+            # J is the mean of the last revolution: sample it at whole revolutions after settling
+            marks = [settle + (k + 1) * t_rev for k in range(revs)]
+            idx = np.clip(np.searchsorted(t, marks) , 0, len(t) - 1)
+            js.append(float(np.mean(j[idx])))
+    finally:
+        sess.close()
+    if cache is not None:
+        store[key] = {"theta_deg": thetas, "J": js}
+        cache.write_text(json.dumps(store))
+    return _fit_reference(thetas, js)
+
+
+def _fit_reference(thetas: list[float], js: list[float]) -> dict[str, Any]:
+    fit = fit_landscape(np.radians(thetas), np.asarray(js))
+    grid = np.radians(np.arange(-89.5, 90.0, 0.5))
+    curve = design_matrix(grid, None) @ fit.coef[:5]
+    lo, hi = float(curve.min()), float(curve.max())
+    return {"theta_deg": thetas, "J": js, "optimum_deg": fit.optimum_deg, "ci_deg": list(fit.ci_deg),
+            "peak_to_peak_pct": fit.peak_to_peak_pct, "p_value": fit.p_value,
+            "significant": fit.significant, "coef": fit.coef.tolist(), "j_min": lo, "j_max": hi,
+            "curvature_per_rad2": fit.curvature}
+
+
+def _in_set(ref: dict[str, Any], theta_rad: np.ndarray) -> np.ndarray:
+    c = np.asarray(ref["coef"][:5])
+    j = design_matrix(theta_rad, None) @ c
+    return j >= ref["j_min"] + 0.8 * (ref["j_max"] - ref["j_min"])
+
+
+def _entry_time(t: np.ndarray, good: np.ndarray, hold_s: float) -> float | None:
+    start = None
+    for ti, g in zip(t.tolist(), good.tolist(), strict=True):
+        if g:
+            if start is None:
+                start = ti
+            if ti - start >= hold_s:
+                return start
+        else:
+            start = None
+    return None
+
+
+def _probe(sess: HeadlessSession, weights: tuple[float, ...], exercise: str) -> tuple[dict[str, Any], float]:
+    """The tick's probe mode: 6 orientations × 3 revolutions; returns (fit dict, duration)."""
+    ths = probe_orientations(6, 3)
+    run = sess.run_trial({"weights": list(weights), "theta0_rad": float(ths[0]), "max_duration_s": 300.0,
+                          "stop_on_convergence": False, "mode": "probe", "exercise": exercise,
+                          "probe": {"orientations_rad": [float(x) for x in ths], "revolutions": 3}},
+                         record=False)
+    p = run.result["probe"]
+    fit = fit_landscape(p["theta_rad"], p["J"], p["t_s"])
+    d = fit.to_dict(a=0.25, tau_s=5.0)
+    d["J"] = p["J"]
+    return d, float(run.result["duration_s"])
+
+
+def one_trial(method: str, subject: str, weights: tuple[float, ...], exercise: str, theta0_deg: float,
+              seed: int, duration_s: float, ref: dict[str, Any], second: bool = False) -> dict[str, Any]:
+    """One method from one θ0 on a fresh subject; with ``second``, two back-to-back trials."""
+    sess = HeadlessSession(subject=subject, seed=seed)
+    offset = 0.0
+    cfg: dict[str, Any] = {"weights": list(weights), "theta0_rad": math.radians(theta0_deg),
+                           "max_duration_s": duration_s, "stop_on_convergence": False,
+                           "exercise": exercise}
+    out: dict[str, Any] = {"method": method, "theta0_deg": theta0_deg, "seed": seed}
+    try:
+        if method == "classic-paper":
+            cfg.update(seeker="classic", esc=dict(PAPER_ESC))
+        elif method == "classic-probe":
+            probe, offset = _probe(sess, weights, exercise)
+            k = probe.get("suggested_k")
+            k = float(k) if k and math.isfinite(k) and k > 0 else PAPER_ESC["k"]
+            k = min(k, 1e7)
+            cfg.update(seeker="classic", esc={**PAPER_ESC, "a": 0.25, "k": k})
+            out["probe_k"] = k
+            out["probe_s"] = offset
+        else:
+            cfg.update(seeker="model")
+        runs = [sess.run_trial(cfg)]
+        if second:
+            runs.append(sess.run_trial(cfg))
+    finally:
+        sess.close()
+    times = []
+    for r in runs:
+        assert r.rows is not None
+        t = r.rows[:, _T]
+        good = _in_set(ref, r.rows[:, _TH])
+        e = _entry_time(t, good, HOLD_S)
+        times.append(None if e is None else e + offset)
+    r0 = runs[0]
+    out.update(time_s=times[0], success=times[0] is not None,
+               criterion_s=r0.result.get("convergence_time_s"),
+               converged=bool(r0.result.get("converged")),
+               final_theta_deg=math.degrees(r0.result["final_theta_rad"]),
+               evidence=r0.result.get("evidence"), seeker=r0.result.get("seeker"))
+    if second:
+        out["time2_s"] = times[1]
+    return out
+
+
+def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    ok = [t["time_s"] for t in trials if t["success"]]
+    n = len(trials)
+    sig = [t for t in trials if t.get("evidence")]
+    return {
+        "n": n,
+        "success_pct": 100.0 * len(ok) / n if n else None,
+        "median_s": float(np.median(ok)) if ok else None,
+        "p90_s": float(np.percentile(ok, 90)) if ok else None,
+        "significant_pct": 100.0 * sum(1 for t in sig if t["evidence"]["significant"]) / len(sig) if sig else None,
+        "criterion_met_pct": 100.0 * sum(1 for t in trials if t["converged"]) / n if n else None,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    ap.add_argument("--quick", action="store_true", help="reduced study (default subject, [1,5,3,5])")
+    ap.add_argument("--subjects", default=None, help="comma-separated subjects (default: all built-in)")
+    ap.add_argument("--presets", default=None, help="comma-separated presets (default: the default and paper)")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--ref-revs", type=int, default=None)
+    ap.add_argument("--ref-step-deg", type=float, default=15.0)
+    ap.add_argument("--duration-s", type=float, default=None)
+    ap.add_argument("--theta0", default=None, help="offsets from θ_ref* (deg) and 'zero', e.g. -60,-30,30,60,zero")
+    ap.add_argument("--no-fatigue-pair", action="store_true")
+    ap.add_argument("--ref-cache", default=None, help="JSON file to keep/reuse reference landscapes")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--plot", default=None)
+    a = ap.parse_args(argv)
+    warnings.simplefilter("ignore")
+    from hardware.sim.profiles import list_profiles
+
+    quick = a.quick
+    subjects = a.subjects.split(",") if a.subjects else (["default"] if quick else list(list_profiles()))
+    presets = a.presets.split(",") if a.presets else _presets()
+    weights_list = PAPER_WEIGHTS[:1] if quick else PAPER_WEIGHTS
+    seeds = a.seeds or (1 if quick else 5)
+    ref_revs = a.ref_revs or (6 if quick else 12)
+    duration = a.duration_s or (50.0 if quick else 90.0)
+    offsets = (a.theta0 or "-60,-30,30,60,zero").split(",")
+    methods = a.methods.split(",")
+    report: dict[str, Any] = {"config": {"subjects": subjects, "presets": presets, "weights": weights_list,
+                                         "seeds": seeds, "ref_revs": ref_revs, "duration_s": duration,
+                                         "offsets": offsets, "methods": methods, "quick": quick},
+                              "cases": []}
+    t_wall = time.time()
+    for subject in subjects:
+        for w in weights_list:
+            for preset in presets:
+                ref = reference(subject, w, preset, 0, ref_revs, a.ref_step_deg,
+                                Path(a.ref_cache) if a.ref_cache else None)
+                print(f"# {subject} W={list(w)} {preset}: θ_ref* = {ref['optimum_deg']:.1f}°, "
+                      f"landscape {ref['peak_to_peak_pct']:.1f} % p-p (p = {ref['p_value']:.2g})", flush=True)
+                case: dict[str, Any] = {"subject": subject, "weights": list(w), "preset": preset,
+                                        "reference": ref, "trials": {m: [] for m in methods}}
+                for off in offsets:
+                    th0 = 0.0 if off == "zero" else _wrap_deg(ref["optimum_deg"] + float(off))
+                    for seed in range(seeds):
+                        for m in methods:
+                            pair = m == "model" and not a.no_fatigue_pair and off == offsets[0]
+                            tr = one_trial(m, subject, w, preset, th0, seed + 1, duration, ref, second=pair)
+                            case["trials"][m].append(tr)
+                            ev = tr["evidence"] or {}
+                            ts = "-" if tr["time_s"] is None else f"{tr['time_s']:.1f} s"
+                            print(f"  {m:14s} θ0 {th0:6.1f}  seed {seed + 1}  success {ts:>8s}  "
+                                  f"criterion {tr['criterion_s'] or '-'}  final {tr['final_theta_deg']:.1f}  "
+                                  f"{ev.get('verdict')} p={ev.get('p_value')}", flush=True)
+                case["summary"] = {m: summarize(case["trials"][m]) for m in methods}
+                pairs = [t for t in case["trials"].get("model", []) if "time2_s" in t
+                         and t["time_s"] and t["time2_s"]]
+                case["fatigue_ratio"] = (float(np.median([t["time2_s"] / t["time_s"] for t in pairs]))
+                                         if pairs else None)
+                report["cases"].append(case)
+    report["wall_s"] = time.time() - t_wall
+    print()
+    print(f"{'subject':10s} {'W':14s} {'preset':8s} {'method':14s} {'success':>8s} {'median':>8s} "
+          f"{'p90':>8s} {'signif.':>8s}")
+    for c in report["cases"]:
+        for m, s in c["summary"].items():
+            def f(x: float | None, unit: str = "") -> str:
+                return "-" if x is None else f"{x:.1f}{unit}"
+            print(f"{c['subject']:10s} {str(c['weights']):14s} {c['preset']:8s} {m:14s} "
+                  f"{f(s['success_pct'], '%'):>8s} {f(s['median_s'], 's'):>8s} {f(s['p90_s'], 's'):>8s} "
+                  f"{f(s['significant_pct'], '%'):>8s}")
+        if c.get("fatigue_ratio") is not None:
+            print(f"  model: second/first trial time to success (fatigue) = {c['fatigue_ratio']:.2f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(report, indent=1, default=float))
+    if a.plot:
+        _plot(report, Path(a.plot))
+    return 0
+
+
+def _plot(report: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = report["cases"]
+    fig, axes = plt.subplots(1, max(1, len(cases)), figsize=(4.5 * max(1, len(cases)), 3.6), squeeze=False)
+    for ax, c in zip(axes[0], cases, strict=False):
+        for i, (m, trials) in enumerate(c["trials"].items()):
+            ts = [t["time_s"] for t in trials]
+            ok = [x for x in ts if x is not None]
+            ax.scatter([i] * len(ok), ok, s=14)
+            ax.text(i, 2, f"{c['summary'][m]['success_pct']:.0f}%", ha="center", fontsize=8)
+        ax.set_xticks(range(len(c["trials"])), list(c["trials"]), rotation=20, fontsize=8)
+        ax.set_ylabel("time to success (s)")
+        ax.set_title(f"{c['subject']} {c['weights']} {c['preset']}", fontsize=9)
+        ax.axhspan(23.9, 28.2, color="0.9", zorder=0)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
