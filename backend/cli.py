@@ -303,6 +303,11 @@ def cmd_probe(args: argparse.Namespace) -> int:
         _fail(f"--orientations: must be in 5..36, got {args.orientations}")
     if not (1 <= args.revolutions <= 50):
         _fail(f"--revolutions: must be in 1..50, got {args.revolutions}")
+    from backend.probe import MIN_REVOLUTION_MEANS
+
+    if args.orientations * args.revolutions < MIN_REVOLUTION_MEANS:
+        _fail(f"--revolutions: orientations × revolutions must be at least {MIN_REVOLUTION_MEANS} "
+              f"(the fit has 6 parameters), got {args.orientations} × {args.revolutions}")
     ex = _exercise(args)
     out = run_probe(weights, subject=subject, seed=args.seed, exercise=ex,
                     orientations=args.orientations, revolutions=args.revolutions,
@@ -393,6 +398,8 @@ def cmd_protocol(args: argparse.Namespace) -> int:
         mj = "-" if r["mean_J"] is None else f"{r['mean_J']:.4g}"
         verdict = (r.get("evidence") or {}).get("label", "-")
         print(f"{w:<16}{r['trial']:>6}{sol:>16}{ct:>16}{rms:>16}{mj:>12}  {verdict}")
+    for pr in out.get("probes") or []:
+        print(f"{pr['name']}: {pr.get('summary') or pr.get('error')}")
     return status
 
 

@@ -31,6 +31,8 @@ __all__ = [
     "run_probe",
 ]
 
+#: The fit needs at least this many revolution means (6 parameters + 2 residual degrees of freedom).
+MIN_REVOLUTION_MEANS = 8
 DEFAULT_ORIENTATIONS = 6
 DEFAULT_REVOLUTIONS = 3
 #: The classic seeker's dither (the paper's a = 0.1 rad) and the local time constant the

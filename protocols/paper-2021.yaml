@@ -14,6 +14,7 @@ defaults:
   theta0_deg: 0
   esc: {a: 0.1, omega: 1.0, omega_l: 0.1, omega_h: 0.5, k: 1000, phase: 0.0}
   seeker: classic  # the paper's ESC, numbers unchanged
+  exercise: paper  # the paper's light task (0.15 × 0.06 m, 2 s, no interaction)
 steps:
   - warmup: {duration_s: 60, theta_deg: 0, message: "Warm-up: follow the blue dot"}
   - calibration: {rest_s: 5, repetitions: 3, contraction_s: 4, rest_between_s: 30}

@@ -374,6 +374,9 @@ class TrialCreate(_WeightsChoice):
             raise ValueError(str(exc)) from None
         self.__dict__["exercise"] = ex.to_dict()
         self.__dict__["t_rev_s"] = ex.period_s
+        if self.mode == "probe" and self.probe_orientations * self.probe_revolutions < 8:
+            raise ValueError("probe_revolutions: probe_orientations × probe_revolutions must be at least 8 "
+                             "(the landscape fit has 6 parameters)")
         return self
 
     @field_validator("seeker")

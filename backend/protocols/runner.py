@@ -23,9 +23,24 @@ def run_protocol_headless(
     seed: int = 0,
     on_step: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """Run every step; returns ``{"trials": [...], "calibration": {...} | None}``."""
+    """Run every step; returns ``{"trials": [...], "probes": [...], "calibration": {...} | None}``."""
+    from backend.probe import run_probe
+
     sess = HeadlessSession(subject=subject, seed=seed)
     trials: list[dict[str, Any]] = []
+    probes: list[dict[str, Any]] = []
+    probe_plan = protocol.probe_plan()
+    d = protocol.defaults
+    warm_exercise = protocol._exercise(d.exercise, d.t_rev_s if "t_rev_s" in d.model_fields_set else None)
+
+    def probe(i: int) -> None:
+        spec = probe_plan[i]
+        rep = run_probe(spec["weights"], exercise=spec["exercise"], orientations=spec["orientations"],
+                        revolutions=spec["revolutions"], session=sess)
+        row = {"name": spec["name"], "step": i, **rep}
+        probes.append(row)
+        note("probe", row)
+
     calibration: dict[str, Any] | None = None
     plan = iter(protocol.trial_plan())
     n = 0
@@ -35,7 +50,7 @@ def run_protocol_headless(
             on_step(kind, info)
 
     try:
-        for step in protocol.steps:
+        for step_i, step in enumerate(protocol.steps):
             kind = step.kind
             body = step.body
             if kind == "warmup":
@@ -47,7 +62,7 @@ def run_protocol_headless(
                         "max_duration_s": body.duration_s,
                         "stop_on_convergence": False,
                         "mode": "fixed",
-                        "t_rev_s": protocol.defaults.t_rev_s,
+                        "exercise": warm_exercise,
                     },
                     record=False,
                 )
@@ -56,7 +71,7 @@ def run_protocol_headless(
                 if warm.status == "aborted":
                     reason = sess.tick.safety.reason or sess.tick.fault or "aborted"
                     return {"protocol": protocol.name, "subject": subject, "seed": seed,
-                            "trials": trials, "calibration": calibration,
+                            "trials": trials, "probes": probes, "calibration": calibration,
                             "aborted": f"warm-up: {reason}"}
             elif kind == "calibration":
                 calibration = _calibrate_rest(sess, body.rest_s)
@@ -76,7 +91,11 @@ def run_protocol_headless(
                     sess.idle(body.duration_s)
                 sess.tick.command({"type": "display", "message": None})
                 note("rest", {"duration_s": body.duration_s, "full_recovery": body.full_recovery})
+            elif kind == "probe":
+                probe(step_i)
             elif kind == "set":
+                if body.probe:
+                    probe(step_i)
                 for _ in range(body.trials):
                     item = next(plan)
                     n += 1
@@ -88,6 +107,7 @@ def run_protocol_headless(
                             "max_duration_s": item["max_duration_s"],
                             "stop_on_convergence": item["stop_on_convergence"],
                             "t_rev_s": item["t_rev_s"],
+                            "exercise": item["exercise"],
                             "esc": item["esc"],
                             "seeker": item.get("seeker", "model"),
                             "seeker_params": item.get("seeker_params") or {},
@@ -100,14 +120,14 @@ def run_protocol_headless(
                     if run.status == "aborted":
                         reason = sess.tick.safety.reason or sess.tick.fault or "aborted"
                         return {"protocol": protocol.name, "subject": subject, "seed": seed,
-                                "trials": trials, "calibration": calibration,
+                                "trials": trials, "probes": probes, "calibration": calibration,
                                 "aborted": f"{item['set']} trial {item['trial']}: {reason}"}
                     if item["rest_after_s"] > 0:
                         sess.idle(item["rest_after_s"])
     finally:
         sess.close()
     return {"protocol": protocol.name, "subject": subject, "seed": seed, "trials": trials,
-            "calibration": calibration, "aborted": None}
+            "probes": probes, "calibration": calibration, "aborted": None}
 
 
 def _calibrate_rest(sess: HeadlessSession, rest_s: float) -> dict[str, Any]:

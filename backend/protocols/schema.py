@@ -12,11 +12,17 @@ A protocol is a YAML document::
       esc: {a: 0.1, omega: 1.0, omega_l: 0.1, omega_h: 0.5, k: 1000, phase: 0}
       seeker: model                  # or classic (the paper's ESC with the esc settings)
       seeker_params: {}              # the seeker's own settings (see backend.control.seekers)
+      exercise: resist               # preset name or {preset: NAME, field: value} (myoseek exercises);
+                                     # omitted: the default preset; its period wins unless t_rev_s is given
     steps:                           # run in order; each item has exactly one key
       - warmup: {duration_s: 120, theta_deg: 0, message: "Warm-up"}
       - calibration: {rest_s: 5, repetitions: 3, contraction_s: 4, rest_between_s: 30}
       - set: {name: "Set 1", weights: [1, 5, 3, 5], trials: 2, rest_between_trials_s: 0}
       - rest: {duration_s: 120, message: "Rest", full_recovery: false}
+      - probe: {weights: [1, 5, 3, 5], orientations: 6, revolutions: 3}   # measure the landscape
+
+A set may also carry ``probe: true`` (or ``probe: {orientations: 6, revolutions: 3}``): a landscape
+probe with the set's weights and exercise runs before its trials.
 
 ``weights`` may instead be ``priorities`` (muscle → low/medium/high). A set may override any of the
 defaults. ``full_recovery`` marks a rest that stands for a break between days (the paper ran its
@@ -77,6 +83,33 @@ def _check_seeker(name: str | None, params: dict[str, Any] | None) -> None:
         raise ValueError(str(exc)) from None
 
 
+def _check_exercise(spec: Any) -> None:
+    if spec is None:
+        return
+    from backend.control.exercise import ExerciseError, resolve_exercise
+
+    try:
+        resolve_exercise(spec)
+    except ExerciseError as exc:
+        raise ValueError(str(exc)) from None
+
+
+class ProbeSettings(_Strict):
+    orientations: Annotated[int, Field(ge=5, le=36)] = 6
+    revolutions: Annotated[int, Field(ge=1, le=50)] = 3
+
+    @model_validator(mode="after")
+    def _enough(self) -> ProbeSettings:
+        _check_probe_size(self.orientations, self.revolutions)
+        return self
+
+
+def _check_probe_size(orientations: int, revolutions: int) -> None:
+    if orientations * revolutions < 8:
+        raise ValueError(f"orientations × revolutions must be at least 8 (the landscape fit has 6 "
+                         f"parameters), got {orientations} × {revolutions}")
+
+
 class TrialDefaults(_Strict):
     t_rev_s: Annotated[float, Field(ge=0.5, le=10.0)] = 2.0
     max_duration_s: Annotated[float, Field(gt=0, le=3600)] = 120.0
@@ -86,10 +119,13 @@ class TrialDefaults(_Strict):
     #: seeker name (backend.control.seekers; ``classic`` uses ``esc``) and its settings
     seeker: str = "model"
     seeker_params: dict[str, float] = Field(default_factory=dict)
+    #: exercise preset name or {preset: NAME, field: value, ...}; None = the default preset
+    exercise: str | dict[str, Any] | None = None
 
     @model_validator(mode="after")
     def _seeker_ok(self) -> TrialDefaults:
         _check_seeker(self.seeker, self.seeker_params)
+        _check_exercise(self.exercise)
         return self
 
 
@@ -120,10 +156,14 @@ class SetStep(_Strict):
     esc: EscSettings | None = None
     seeker: str | None = None
     seeker_params: dict[str, float] | None = None
+    exercise: str | dict[str, Any] | None = None
+    #: a landscape probe before the set's trials (true = default settings)
+    probe: bool | ProbeSettings | None = None
 
     @model_validator(mode="after")
     def _seeker_ok(self) -> SetStep:
         _check_seeker(self.seeker, self.seeker_params)
+        _check_exercise(self.exercise)
         return self
 
     @field_validator("weights")
@@ -153,6 +193,36 @@ class SetStep(_Strict):
         return [float(x) for x in weights_from_priorities(self.priorities)]
 
 
+class ProbeStep(_Strict):
+    name: str | None = None
+    weights: list[float] | None = None
+    priorities: dict[str, str | float] | None = None
+    exercise: str | dict[str, Any] | None = None
+    orientations: Annotated[int, Field(ge=5, le=36)] = 6
+    revolutions: Annotated[int, Field(ge=1, le=50)] = 3
+
+    @field_validator("weights")
+    @classmethod
+    def _weights(cls, v: list[float] | None) -> list[float] | None:
+        return None if v is None else [float(x) for x in validate_weights(v)]
+
+    @model_validator(mode="after")
+    def _ok(self) -> ProbeStep:
+        if (self.weights is None) == (self.priorities is None):
+            raise ValueError("give exactly one of 'weights' (4 numbers) or 'priorities' (muscle: low|medium|high)")
+        if self.priorities is not None:
+            weights_from_priorities(self.priorities)
+        _check_exercise(self.exercise)
+        _check_probe_size(self.orientations, self.revolutions)
+        return self
+
+    def resolved_weights(self) -> list[float]:
+        if self.weights is not None:
+            return list(self.weights)
+        assert self.priorities is not None
+        return [float(x) for x in weights_from_priorities(self.priorities)]
+
+
 class RestStep(_Strict):
     duration_s: Annotated[float, Field(ge=0, le=24 * 3600)] = 60.0
     message: str = "Rest"
@@ -164,19 +234,20 @@ class Step(_Strict):
     calibration: CalibrationStep | None = None
     set: SetStep | None = None
     rest: RestStep | None = None
+    probe: ProbeStep | None = None
 
     @model_validator(mode="after")
     def _exactly_one(self) -> Step:
-        given = [k for k in ("warmup", "calibration", "set", "rest") if getattr(self, k) is not None]
+        given = [k for k in ("warmup", "calibration", "set", "rest", "probe") if getattr(self, k) is not None]
         if len(given) != 1:
             raise ValueError(
-                f"each step has exactly one of warmup, calibration, set, rest (got {given or 'none'})"
+                f"each step has exactly one of warmup, calibration, set, rest, probe (got {given or 'none'})"
             )
         return self
 
     @property
-    def kind(self) -> Literal["warmup", "calibration", "set", "rest"]:
-        for k in ("warmup", "calibration", "set", "rest"):
+    def kind(self) -> Literal["warmup", "calibration", "set", "rest", "probe"]:
+        for k in ("warmup", "calibration", "set", "rest", "probe"):
             if getattr(self, k) is not None:
                 return k
         raise AssertionError("unreachable")
@@ -201,6 +272,9 @@ class Protocol(_Strict):
             s = step.set
             d = self.defaults
             esc = (s.esc or d.esc).model_dump()
+            exercise = self._exercise(s.exercise if s.exercise is not None else d.exercise,
+                                      s.t_rev_s if s.t_rev_s is not None else
+                                      (d.t_rev_s if "t_rev_s" in d.model_fields_set else None))
             for k in range(s.trials):
                 plan.append(
                     {
@@ -209,7 +283,8 @@ class Protocol(_Strict):
                         "trial": k + 1,
                         "weights": s.resolved_weights(),
                         "theta0_deg": d.theta0_deg if s.theta0_deg is None else s.theta0_deg,
-                        "t_rev_s": d.t_rev_s if s.t_rev_s is None else s.t_rev_s,
+                        "t_rev_s": exercise["period_s"],
+                        "exercise": exercise,
                         "max_duration_s": d.max_duration_s if s.max_duration_s is None else s.max_duration_s,
                         "stop_on_convergence": d.stop_on_convergence
                         if s.stop_on_convergence is None
@@ -221,6 +296,37 @@ class Protocol(_Strict):
                     }
                 )
         return plan
+
+    @staticmethod
+    def _exercise(spec: Any, period_s: float | None) -> dict[str, Any]:
+        from backend.control.exercise import resolve_exercise
+
+        ex = resolve_exercise(spec)
+        if period_s is not None and period_s != ex.period_s:
+            ex = resolve_exercise({**ex.to_dict(), "period_s": period_s, "name": f"{ex.name}+edit"})
+        return ex.to_dict()
+
+    def probe_plan(self) -> dict[int, dict[str, Any]]:
+        """The probes, by step index: a ``probe`` step, or a set with ``probe`` (run before its
+        trials): ``{name, weights, exercise (resolved), orientations, revolutions}``."""
+        out: dict[int, dict[str, Any]] = {}
+        d = self.defaults
+        default_period = d.t_rev_s if "t_rev_s" in d.model_fields_set else None
+        for i, step in enumerate(self.steps):
+            if step.probe is not None:
+                p = step.probe
+                out[i] = {"name": p.name or "Probe", "weights": p.resolved_weights(),
+                          "exercise": self._exercise(p.exercise if p.exercise is not None else d.exercise,
+                                                     default_period),
+                          "orientations": p.orientations, "revolutions": p.revolutions}
+            elif step.set is not None and step.set.probe:
+                s = step.set
+                ps = s.probe if isinstance(s.probe, ProbeSettings) else ProbeSettings()
+                out[i] = {"name": f"Probe · {s.name or 'set'}", "weights": s.resolved_weights(),
+                          "exercise": self._exercise(s.exercise if s.exercise is not None else d.exercise,
+                                                     s.t_rev_s if s.t_rev_s is not None else default_period),
+                          "orientations": ps.orientations, "revolutions": ps.revolutions}
+        return out
 
 
 def _path(loc: tuple[Any, ...]) -> str:

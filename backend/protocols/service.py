@@ -274,6 +274,7 @@ def plan_steps(protocol: Protocol) -> list[PlannedStep]:
     """The run's steps, in order (see the module docstring)."""
     out: list[PlannedStep] = []
     plan = protocol.trial_plan()
+    probes = protocol.probe_plan()
     by_step: dict[int, list[dict[str, Any]]] = {}
     for item in plan:
         by_step.setdefault(int(item["step"]), []).append(item)
@@ -291,13 +292,22 @@ def plan_steps(protocol: Protocol) -> list[PlannedStep]:
                 "protocol_step": i, "duration_s": body.duration_s, "message": body.message,
                 "full_recovery": body.full_recovery}))
         else:
+            if i in probes:  # a landscape probe (its own step, or before the set's trials)
+                pr = probes[i]
+                out.append(PlannedStep("trial", pr["name"], {
+                    "protocol_step": i, "set": pr["name"], "trial": 0, "weights": pr["weights"],
+                    "theta0_deg": 0.0, "t_rev_s": pr["exercise"]["period_s"], "max_duration_s": 3600.0,
+                    "stop_on_convergence": False, "esc": protocol.defaults.esc.model_dump(),
+                    "exercise": pr["exercise"], "mode": "probe", "probe_orientations": pr["orientations"],
+                    "probe_revolutions": pr["revolutions"]}))
             for item in by_step.get(i, []):
                 out.append(PlannedStep("trial", f"{item['set']} · trial {item['trial']}", {
                     "protocol_step": i, "set": item["set"], "trial": item["trial"],
                     "weights": item["weights"], "theta0_deg": item["theta0_deg"],
                     "t_rev_s": item["t_rev_s"], "max_duration_s": item["max_duration_s"],
                     "stop_on_convergence": item["stop_on_convergence"], "esc": item["esc"],
-                    "seeker": item.get("seeker", "model"), "seeker_params": item.get("seeker_params") or {}}))
+                    "seeker": item.get("seeker", "model"), "seeker_params": item.get("seeker_params") or {},
+                    "exercise": item.get("exercise")}))
                 if item["rest_after_s"] > 0:
                     out.append(PlannedStep("rest", "Rest", {
                         "protocol_step": i, "duration_s": item["rest_after_s"], "message": "Rest",
@@ -314,6 +324,8 @@ def trial_create(spec: dict[str, Any], subject_id: int | None, session_id: int |
         "t_rev_s": spec["t_rev_s"], "esc": dict(spec["esc"]), "subject_id": subject_id,
         "seeker": spec.get("seeker", "model"), "seeker_params": dict(spec.get("seeker_params") or {}),
         "session_id": session_id, "objective_units": objective_units,
+        "exercise": spec.get("exercise"), "mode": spec.get("mode", "esc"),
+        "probe_orientations": spec.get("probe_orientations", 6), "probe_revolutions": spec.get("probe_revolutions", 3),
     })
 
 
