@@ -25,7 +25,7 @@ ESC_KEYS = ("a", "omega", "omega_l", "omega_h", "k", "phase")
 RESULT_COLUMNS = (
     "subject", "seed", "theta0_deg", "weights", "esc_a", "esc_omega", "esc_omega_l", "esc_omega_h",
     "esc_k", "esc_phase", "status", "converged", "solution_deg", "convergence_time_s",
-    "final_theta_deg", "rms_tracking_error_cm", "mean_J", "duration_s", "wall_s", "error",
+    "final_theta_deg", "rms_tracking_error_cm", "mean_J", "duration_s", "wall_s", "error", "exercise",
 )
 
 
@@ -115,6 +115,12 @@ def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
         esc_axes[k] = [PAPER_ESC[k]] if text is None else parse_floats(
             text, f"--esc-{k.replace('_', '-')}", 0.0 if k != "phase" else -math.pi,
             None if k != "phase" else math.pi, lo_open=(k != "phase"))
+    from backend.control.exercise import ExerciseError, resolve_exercise
+
+    try:
+        exercise = resolve_exercise(getattr(args, "exercise", None)).to_dict()
+    except ExerciseError as exc:
+        _fail(f"--exercise: {str(exc).split(': ', 1)[-1]}")
     grid = []
     for subj, seed, th, w, *esc_vals in itertools.product(
         subjects, seeds, thetas, weight_sets, *(esc_axes[k] for k in ESC_KEYS)
@@ -126,7 +132,7 @@ def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
         except TrialConfigError as exc:
             _fail(f"--esc-*: the combination {esc} is invalid: {exc}")
         grid.append({"subject": subj, "seed": seed, "theta0_deg": th, "weights": w, "esc": esc,
-                     "max_duration_s": args.max_duration_s})
+                     "max_duration_s": args.max_duration_s, "exercise": exercise})
     return grid
 
 
@@ -156,6 +162,7 @@ def _run_one(job: dict[str, Any]) -> dict[str, Any]:
             "max_duration_s": job["max_duration_s"],
             "stop_on_convergence": job.get("stop_on_convergence", True),
             "esc": job["esc"],
+            "exercise": job.get("exercise"),
         }, record=False)
     finally:
         sess.close()
@@ -167,6 +174,7 @@ def _run_one(job: dict[str, Any]) -> dict[str, Any]:
     for k in ("status", "converged", "solution_deg", "convergence_time_s", "final_theta_deg",
               "rms_tracking_error_cm", "mean_J", "duration_s"):
         row[k] = s[k]
+    row["exercise"] = (job.get("exercise") or {}).get("name")
     row["wall_s"] = round(run.wall_s, 3)
     row["error"] = None
     return row
@@ -292,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(f"--esc-{k.replace('_', '-')}", dest=f"esc_{k}", default=None,
                        help=f"comma-separated values of ESC {k}")
     p.add_argument("--max-duration-s", type=float, default=90.0)
+    p.add_argument("--exercise", default=None, help="exercise preset for every trial (default: the default preset)")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", default="sweep-results.csv", help="results.csv or results.parquet")
     p.add_argument("--plot", default=None, help="PNG path (default: next to --out)")
