@@ -19,6 +19,8 @@ import {
   weightsText,
 } from "./dom.js";
 import { Chart } from "./plot.js";
+import { ExercisePicker } from "./exercise.js";
+import { ProbePanel } from "./probe.js";
 import { convergenceCell, estimateOverlays, seekerField } from "./seeker.js";
 import { SubjectView } from "./subjectview.js";
 
@@ -30,6 +32,12 @@ const FINAL = new Set(["converged", "completed", "stopped", "aborted", "interrup
 const STRIP_PERIOD_MS = 100;
 const RMS_FRAMES = 60; // ≈ 2 s of frames at 30 Hz: one cursor revolution
 const NO_ACTIVATIONS = [NaN, NaN, NaN, NaN];
+
+/** An axis tick for J or an envelope (volts): always µV, so an axis never reads 0.00070 V. */
+function voltTick(v) {
+  const u = v * 1e6;
+  return `${Math.abs(u) >= 100 || u === 0 ? u.toFixed(0) : u.toFixed(1)} µV`;
+}
 
 /** An envelope in volts for the legend: µV below 1 mV, else mV, three significant digits. */
 function fmtVolts(v) {
@@ -186,8 +194,9 @@ export class LiveView {
       this.persist();
     });
     this.escInputs = h("div", { class: "fields" },
-      ESC_FIELDS.map((e) => numField(`esc.${e.key}`, e.label, e.unit, f.esc[e.key], { step: e.step })),
-      numField("t_rev_s", "Revolution period t_rev", "s", f.t_rev_s, { step: "0.1", min: "0.5" }));
+      ESC_FIELDS.map((e) => numField(`esc.${e.key}`, e.label, e.unit, f.esc[e.key], { step: e.step })));
+    // the exercise (ellipse, period, robot interaction): its period is the revolution period
+    this.exercisePicker = new ExercisePicker(f.exercise, (st) => { this.form.exercise = st; this.persist(); });
     const adv = h("details", { class: "adv", "data-testid": "trial-advanced" },
       h("summary", {}, "Advanced: extremum seeking parameters"),
       h("div", { class: "adv-body" },
@@ -210,6 +219,7 @@ export class LiveView {
         h("div", { class: "fields" },
           numField("theta0_deg", "Initial orientation θ0", "deg", f.theta0_deg, { step: "1", min: "-89", max: "90" }),
           numField("max_duration_s", "Maximum duration", "s", f.max_duration_s, { step: "10", min: "1" }),
+          this.exercisePicker.el,
           h("div", { class: "field full" }, h("label", { class: "check" }, this.stopOnConv, "Stop when converged (θ̂ within ±10° for 10 s)"))),
         adv),
       h("div", { class: "card-f" }, this.startBtn, this.startHint));
@@ -254,11 +264,12 @@ export class LiveView {
     });
     this.jChart = new Chart(jCanvas, {
       series: [{ label: "J_f", color: "#0b5cad", width: 2 }, { label: "J", color: "#9aa6b4", width: 1 }],
-      capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, minSpan: 1e-6 },
+      capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, minSpan: 1e-6 }, yFormat: voltTick,
     });
     this.actChart = new Chart(actCanvas, {
       series: MUSCLES.map((m) => ({ label: m.label, color: m.color, width: 1.6 })),
       decimate: "mean", capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, includeZero: true, minSpan: 1e-6 },
+      yFormat: (v) => (this.actMvcCal ? `${v.toFixed(0)} %` : voltTick(v)),
     });
     this.trkChart = new Chart(trkCanvas, {
       series: [{ label: "|P − P_des|", color: "#b4232a", width: 1.6 }],
@@ -315,7 +326,7 @@ export class LiveView {
 
     this.root.append(
       h("div", { class: "grid live-grid" },
-        h("div", { class: "stack" }, setupCard, prioCard, this.trialForm),
+        h("div", { class: "stack" }, setupCard, prioCard, this.trialForm, (this.probePanel = new ProbePanel(this)).el),
         h("div", { class: "stack" }, strip, plots, plots2)));
     this.prioChanged(false);
     this.renderControls();
@@ -330,9 +341,30 @@ export class LiveView {
       this.form.esc[e.key] = String(e.def);
       this.root.querySelector(`#trial-esc-${e.key}`).value = String(e.def);
     }
-    this.form.t_rev_s = "2";
-    this.root.querySelector("#trial-t_rev_s").value = "2";
     this.persist();
+  }
+
+  /** From the landscape probe: the next trial starts at θ* (deg). */
+  setTheta0(deg) {
+    if (!Number.isFinite(deg)) return;
+    const v = String(Math.round(deg * 10) / 10);
+    this.form.theta0_deg = v;
+    this.root.querySelector("#trial-theta0_deg").value = v;
+    this.persist();
+    toast(`θ0 set to ${v}°.`);
+  }
+
+  /** From the landscape probe: the classic seeker's gain k for the measured curvature. */
+  setEscK(k) {
+    if (!Number.isFinite(k)) return;
+    const v = String(Number(k.toPrecision(3)));
+    this.form.esc.k = v;
+    this.form.seeker = "classic";
+    this.root.querySelector("#trial-esc-k").value = v;
+    const sel = this.root.querySelector("#trial-seeker");
+    if (sel) sel.value = "classic";
+    this.persist();
+    toast(`Classic ESC with k = ${v} (Advanced).`);
   }
 
   shown() {
@@ -563,7 +595,7 @@ export class LiveView {
       theta0_deg: num("theta0_deg", this.form.theta0_deg),
       max_duration_s: num("max_duration_s", this.form.max_duration_s),
       stop_on_convergence: !!this.form.stop_on_convergence,
-      t_rev_s: num("t_rev_s", this.form.t_rev_s),
+      exercise: this.exercisePicker.value(),
       esc: Object.fromEntries(ESC_FIELDS.map((e) => [e.key, num(`esc.${e.key}`, this.form.esc[e.key])])),
       seeker: this.form.seeker || "model",
     };
@@ -652,6 +684,7 @@ export class LiveView {
     if (Number.isFinite(d.rms_tracking_error_cm)) t.rms_cm = d.rms_tracking_error_cm;
     if (Number.isFinite(d.duration_s)) t.duration_s = d.duration_s;
     if (d.evidence) t.evidence = d.evidence;
+    if (d.probe && this.probePanel) this.probePanel.show(d.probe);
     if (Number.isInteger(d.session_id) && d.session_id !== t.session_id) {
       t.session_id = d.session_id;
       this.loadCalibration();
