@@ -184,11 +184,16 @@ class ModelSeeker:
         self._b_info = self._b0.copy()
         self._beta = np.asarray(_PRIOR_MEAN, dtype=float)
         self._cov = np.linalg.inv(self._a_info)  # A^-1 (covariance / σ²)
+        self._beta_l: list[float] = self._beta.tolist()
+        self._cov_l: list[list[float]] = self._cov.tolist()
         self._s2_sum = _SIGMA0_WEIGHT * _SIGMA0**2
         self._s2_w = _SIGMA0_WEIGHT
         g = np.linspace(-_HALF_PI, _HALF_PI, _GRID_N, endpoint=False) + _PI / _GRID_N
         self._grid = g
         self._grid_f = np.stack([np.cos(2 * g), np.sin(2 * g), np.cos(4 * g), np.sin(4 * g)])
+        self._grid_f_l: list[list[float]] = self._grid_f.T.tolist()
+        w = int(p["trust_deg"] * _DEG / (_PI / _GRID_N))
+        self._win = np.arange(-w, w + 1)
 
         self._sweep_total = p["sweep_deg"] * _DEG if not ctx.probe else 0.0
         self._sweep_step = p["sweep_rate_deg_s"] * _DEG * self._dt
@@ -280,9 +285,9 @@ class ModelSeeker:
         t_mid = (self._t - 0.5 * n * self._dt) / 60.0
         phi = np.array([1.0, self._bc2 / n, self._bs2 / n, self._bc4 / n, self._bs4 / n, t_mid])
         self._reset_block()
-        cov_phi = self._cov @ phi
-        h = float(phi @ cov_phi)
-        e = y - float(phi @ self._beta)
+        phi_l = phi.tolist()
+        h = self._quad(phi_l)
+        e = y - sum(a * b for a, b in zip(phi_l, self._beta_l, strict=True))
         lam = self._lam
         if self._revs > 0:  # the first innovation mostly measures the prior's guess of the level
             self._s2_sum = lam * self._s2_sum + e * e / (1.0 + h)
@@ -291,7 +296,10 @@ class ModelSeeker:
         self._a_info = lam * self._a_info + (1.0 - lam) * self._a0 + np.outer(phi, phi)
         self._b_info = lam * self._b_info + (1.0 - lam) * self._b0 + phi * y
         self._cov = np.linalg.inv(self._a_info)
-        self._beta = self._cov @ self._b_info
+        self._cov_l = cov_l = self._cov.tolist()
+        b_l = self._b_info.tolist()
+        self._beta_l = [sum(cij * bj for cij, bj in zip(row, b_l, strict=True)) for row in cov_l]
+        self._beta = np.asarray(self._beta_l)
         if self._sweep >= self._sweep_total:
             self._decide()
 
@@ -300,12 +308,18 @@ class ModelSeeker:
         """Noise variance per revolution (relative to the first revolution's J, squared)."""
         return self._s2_sum / self._s2_w
 
-    def _optimum(self) -> tuple[float, float]:
-        """θ* of the fitted harmonics and its SD (rad; SD inf when the fit has no maximum)."""
+    def _quad(self, g: list[float]) -> float:
+        """gᵀ A⁻¹ g in plain floats (a BLAS call on a 6×6 costs more than it computes)."""
+        cov = self._cov_l
+        return sum(gi * sum(cij * gj for cij, gj in zip(row, g, strict=True))
+                   for gi, row in zip(g, cov, strict=True) if gi != 0.0)
+
+    def _optimum(self, f: np.ndarray) -> tuple[float, float]:
+        """θ* of the fitted harmonics (``f``: their values on the grid) and its SD (rad; SD inf
+        when the fit has no maximum)."""
         c = self._beta[1:5]
-        f = c @ self._grid_f
-        k = int(np.argmax(f))
         n = _GRID_N
+        k = int(np.argmax(f))
         fm, f0, fp = float(f[(k - 1) % n]), float(f[k]), float(f[(k + 1) % n])
         den = fm - 2.0 * f0 + fp
         off = 0.5 * (fm - fp) / den if den < 0.0 else 0.0
@@ -315,32 +329,38 @@ class ModelSeeker:
         f2 = -4.0 * (a1 * c2 + b1 * s2) - 16.0 * (a2 * c4 + b2 * s4)
         if not f2 < 0.0:
             return th, math.inf
-        g = np.array([0.0, -2.0 * s2, 2.0 * c2, -4.0 * s4, 4.0 * c4, 0.0]) / (-f2)
-        var = self.sigma2 * float(g @ self._cov @ g)
+        inv = -1.0 / f2
+        g = [0.0, -2.0 * s2 * inv, 2.0 * c2 * inv, -4.0 * s4 * inv, 4.0 * c4 * inv, 0.0]
+        var = self.sigma2 * self._quad(g)
         return th, math.sqrt(max(var, 0.0))
 
     def _slope_at(self, th: float) -> tuple[float, float]:
-        g = np.array([0.0, -2.0 * math.sin(2 * th), 2.0 * math.cos(2 * th),
-                      -4.0 * math.sin(4 * th), 4.0 * math.cos(4 * th), 0.0])
-        return float(g @ self._beta), math.sqrt(max(self.sigma2 * float(g @ self._cov @ g), 0.0))
+        g = [0.0, -2.0 * math.sin(2 * th), 2.0 * math.cos(2 * th),
+             -4.0 * math.sin(4 * th), 4.0 * math.cos(4 * th), 0.0]
+        slope = sum(gi * bi for gi, bi in zip(g, self._beta_l, strict=True))
+        return slope, math.sqrt(max(self.sigma2 * self._quad(g), 0.0))
 
     def _decide(self) -> None:
-        opt, sd = self._optimum()
+        c = self._beta_l
+        gf = self._grid_f
+        f = c[1] * gf[0] + c[2] * gf[1] + c[3] * gf[2] + c[4] * gf[3]  # no BLAS call
+        opt, sd = self._optimum(f)
         self._opt, self._opt_sd = opt, sd
         th = self._theta_hat
         self._slope, self._slope_sd = self._slope_at(th)
         # Trust region: the best orientation of the model within trust_deg of θ̂, taken when
         # its predicted gain over θ̂ is significant (the data cover this neighbourhood).
-        c = self._beta[1:5]
-        f = c @ self._grid_f
-        dist = np.mod(self._grid - th + _HALF_PI, _PI) - _HALF_PI
-        inside = np.abs(dist) <= self._trust
-        k = int(np.argmax(np.where(inside, f, -np.inf)))
+        n = _GRID_N
+        step = _PI / n
+        k0 = int((th + _HALF_PI) / step)
+        idx = (self._win + k0) % n
+        k = int(idx[int(np.argmax(f[idx]))])
         tgt = float(self._grid[k])
-        d = self._grid_f[:, k] - np.array([math.cos(2 * th), math.sin(2 * th),
-                                           math.cos(4 * th), math.sin(4 * th)])
-        gain = float(d @ c)
-        gain_sd = math.sqrt(max(self.sigma2 * float(d @ self._cov[1:5, 1:5] @ d), 0.0))
+        gk = self._grid_f_l[k]
+        d = [0.0, gk[0] - math.cos(2 * th), gk[1] - math.sin(2 * th), gk[2] - math.cos(4 * th),
+             gk[3] - math.sin(4 * th), 0.0]
+        gain = sum(di * ci for di, ci in zip(d, c, strict=True))
+        gain_sd = math.sqrt(max(self.sigma2 * self._quad(d), 0.0))
         to_opt = _wrap(opt - th)
         near = abs(to_opt) <= self._trust
         precise = sd < self._move_sd
@@ -372,6 +392,7 @@ class ModelSeeker:
         self._b0 = self._a0 @ mean
         self._b_info = self._b0.copy()
         self._beta = mean
+        self._beta_l = mean.tolist()
         if isinstance(ci, list | tuple) and len(ci) == 2:
             half = 0.5 * abs(_wrap(math.radians(float(ci[1]) - float(ci[0]))))
             self._amp = self._amp_target = min(self._a_max, max(self._a_min, self._gain * half / 1.96))
