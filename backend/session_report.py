@@ -152,6 +152,25 @@ def _step_duration(step: ProtocolStep) -> str:
     return wall if wall == "—" else f"{wall} (wall)"
 
 
+def _exercise_text(config: dict[str, Any]) -> str:
+    """The trial's exercise for the report ('resist: 0.2 × 0.06 m, 2 s, resist 30 N·s/m'), a
+    probe's result appended; '' for trials stored before exercises existed."""
+    ex = config.get("exercise")
+    if not isinstance(ex, dict):
+        return ""
+    from backend.control.exercise import ExerciseError, resolve_exercise
+
+    try:
+        e = resolve_exercise(ex)
+    except ExerciseError:
+        return str(ex.get("name", ""))
+    text = f"{e.name}: {e.label()}"
+    pr = config.get("probe_result")
+    if isinstance(pr, dict) and pr.get("summary"):
+        text += f"; probe: {pr['summary']}"
+    return text
+
+
 def results_table(data: ReportData) -> list[dict[str, str]]:
     """Rows of the paper-like table, one per trial of the session (strings, for both formats)."""
     out: list[dict[str, str]] = []
@@ -169,6 +188,7 @@ def results_table(data: ReportData) -> list[dict[str, str]]:
             "status": t.status,
             "verdict": str(((t.config or {}).get("evidence") or {}).get("label", "")),
             "duration": _f(t.duration_s, "{:.1f}"),
+            "exercise": _exercise_text(t.config or {}),
         })
     return out
 
@@ -395,7 +415,8 @@ def render_html(data: ReportData) -> str:
                      '<th class="num">RMS tracking (cm)</th><th class="num">Mean J (mV)</th>'
                      '<th class="num">Duration (s)</th><th>Status</th></tr>')
         for r in rows:
-            parts.append(f"<tr><td>{r['n']}</td><td>{_esc(r['set'])}</td><td>{_esc(r['weights'])}</td>"
+            ex_html = f"<br><small>{_esc(r['exercise'])}</small>" if r.get("exercise") else ""
+            parts.append(f"<tr><td>{r['n']}</td><td>{_esc(r['set'])}</td><td>{_esc(r['weights'])}{ex_html}</td>"
                          f"<td class='num'>{r['trial']}</td><td class='num'>{r['solution']}</td>"
                          f"<td class='num'>{r['convergence']}</td><td class='num'>{r['rms']}</td>"
                          f"<td class='num'>{r['mean_j']}</td><td class='num'>{r['duration']}</td>"
@@ -538,6 +559,9 @@ def render_pdf(data: ReportData, out_path: Path) -> None:
                               "Mean J (mV)", "Status"],
                              [[r["n"], r["weights"], r["trial"], r["solution"], r["convergence"], r["rms"],
                                r["mean_j"], f"{r['status']} {r['verdict']}".strip()] for r in rows])))
+    exercises = sorted({r["exercise"].split(";")[0] for r in rows if r.get("exercise")})
+    if exercises:
+        blocks.append(("p", "Exercise: " + " | ".join(exercises)))
     with PdfPages(out_path) as pdf:
         _pdf_text_page(pdf, f"MyoSeek session {sess.id} — subject {code}", blocks)
         png = convergence_figure_png(data)

@@ -94,3 +94,21 @@ def test_exercises_endpoint_lists_presets_and_bounds(server: Server) -> None:
     assert d["default"] == DEFAULT_EXERCISE
     assert {p["name"] for p in d["presets"]} == set(PRESETS)
     assert d["bounds"]["damping_n_s_m"] == {"min": 0.0, "max": 40.0, "unit": "N·s/m"}
+
+
+def test_exports_carry_the_exercise(server: Server) -> None:
+    import io
+    import json
+
+    from scipy.io import loadmat
+
+    h = server.headers()
+    r = server.client.post("/api/trials", json={"weights": [1, 5, 3, 5], "exercise": "resist-light"}, headers=h)
+    tid = r.json()["id"]
+    server.advance(1.0)
+    server.client.post(f"/api/trials/{tid}/stop", headers=h)
+    doc = json.loads(server.client.get(f"/api/trials/{tid}/samples?format=json&step=100", headers=h).text)
+    assert doc["exercise"] == PRESETS["resist-light"].to_dict() and doc["mode"] == "esc"
+    mat = loadmat(io.BytesIO(server.client.get(f"/api/trials/{tid}/samples?format=mat&step=100", headers=h).content))
+    assert str(mat["exercise"].squeeze()) == "resist-light"
+    assert float(mat["exercise_damping_n_s_m"].squeeze()) == PRESETS["resist-light"].damping_n_s_m

@@ -169,7 +169,7 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
 
     fmt = "[" + ",".join(c[1] for c in cols) + "]"
 
-    verdict = _verdict_json(live, trial_id)
+    verdict = _verdict_json(live, trial_id) + _exercise_json(live, trial_id)
 
     def gen_json() -> Iterator[str]:
         columns = ",".join(f'"{h}"' for h in header)
@@ -202,6 +202,11 @@ def _mat_response(live: LiveService, trial_id: int, step: int, header: list[str]
     pub = live.get_trial(trial_id)
     ev = pub.evidence or {}
     mdict["seeker"] = pub.seeker or ""
+    ex = pub.exercise or {}
+    mdict["exercise"] = str(ex.get("name", ""))
+    for key in ("semi_major_m", "semi_minor_m", "period_s", "damping_n_s_m", "stiffness_n_m", "force_cap_n"):
+        mdict[f"exercise_{key}"] = np.nan if ex.get(key) is None else float(ex[key])
+    mdict["exercise_interaction"] = str(ex.get("interaction", ""))
     mdict["verdict"] = str(ev.get("label", ""))
     mdict["evidence_significant"] = float(bool(ev.get("significant")))
     for key in ("gain_pct", "travel_deg", "p_value"):
@@ -218,6 +223,15 @@ def _verdict_json(live: LiveService, trial_id: int) -> str:
 
     pub = live.get_trial(trial_id)
     return f'"seeker":{json.dumps(pub.seeker)},"evidence":{json.dumps(pub.evidence, allow_nan=False, default=str)},'
+
+
+def _exercise_json(live: LiveService, trial_id: int) -> str:
+    """``"exercise":{...},"mode":...,"probe":{...},`` for the JSON export header."""
+    import json
+
+    pub = live.get_trial(trial_id)
+    return (f'"exercise":{json.dumps(pub.exercise, allow_nan=False, default=str)},"mode":{json.dumps(pub.mode)},'
+            f'"probe":{json.dumps(pub.probe, allow_nan=False, default=str)},')
 
 
 def _num(x: float) -> str:
