@@ -822,19 +822,26 @@ class Tick:
         self.detector = ConvergenceDetector(band_rad=s.convergence_band_rad, hold_s=s.convergence_hold_s)
         ex = cfg.exercise_settings()
         ellipse = replace(s.ellipse, period_s=cfg.t_rev_s)
+        old_law = self._ilaw
         if ex is not None:
             ellipse = Ellipse(ex.semi_major_m, ex.semi_minor_m, ex.period_s, ex.direction)
             self._ilaw = InteractionLaw(ex.interaction, ex.damping_n_s_m, ex.stiffness_n_m, ex.force_cap_n,
                                         ex.far_m, hard_cap_n=s.safety.interaction_force_max_n)
         else:
             self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
-        fade_s = ex.fade_s if ex is not None else 0.5
-        self._ifade_dt = 1.0 / (max(fade_s, 0.5) * s.robot_rate_hz)
-        # every trial's interaction fades in from nothing (a previous trial's may still be
-        # fading out: it is replaced at once, never blended with a different law)
-        self._ifade = 0.0
+        fade_s = max(ex.fade_s if ex is not None else 0.5, 0.5)
+        self._ifade_dt = 1.0 / (fade_s * s.robot_rate_hz)
+        # Fading out takes at least the cursor's slow-down: the subject's learned push along the
+        # cursor's velocity then dies away with the force it was pushing against.
+        self._ifade_dt_out = 1.0 / (max(fade_s, s.cursor_ramp_s) * s.robot_rate_hz)
+        law_key = lambda w: (w.kind, w.damping, w.stiffness, w.cap_n, w.far_m)  # noqa: E731
+        if law_key(old_law) != law_key(self._ilaw):
+            # A different law fades in from nothing (the previous one, if still fading out, is
+            # replaced at once); the same law (back-to-back trials) carries on from where its
+            # fade is: dropping a resistance the subject pushes against would make the hand lurch.
+            self._ifade = 0.0
+            self.interaction_force_uv = [0.0, 0.0]
         self._ifade_step = self._ifade_dt if self._ilaw.active else 0.0
-        self.interaction_force_uv = [0.0, 0.0]
         self._probe_init(cfg)
         old = self.trajectory.ellipse
         self.trajectory = EllipseTrajectory(ellipse, self.trajectory.phase_rad)
@@ -900,7 +907,7 @@ class Tick:
                 "complete": self._probe_i >= len(self._probe_targets),
             }
         if self._ifade_step > 0.0 or self._ifade > 0.0:
-            self._ifade_step = -self._ifade_dt  # fade the interaction out after the trial
+            self._ifade_step = -self._ifade_dt_out  # fade the interaction out after the trial
         self._event("trial_ended", trial_id=cfg.trial_id, status=status, result=result)
         if cfg.objective_units != "volts":
             self.chain.set_normalization(None)  # idle rows and calibrations stay in volts

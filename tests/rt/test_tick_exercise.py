@@ -64,7 +64,7 @@ def test_resist_is_passive_over_30_s_and_inside_the_limits(sess):
 def test_assist_fades_in_and_out_and_is_capped(sess):
     ex = {"preset": "assist", "stiffness_n_m": 300.0, "force_cap_n": 12.0, "fade_s": 0.5}
     _start(sess, ex, duration=6.0)
-    rec = _run_cycles(sess, int(7.5 * 500))
+    rec = _run_cycles(sess, int(8.0 * 500))
     mag = np.hypot(rec[:, 0], rec[:, 1])
     active = rec[:, 10].astype(bool)
     assert np.max(mag) <= 12.0 + 1e-9 and np.max(mag) > 1.0
@@ -74,13 +74,12 @@ def test_assist_fades_in_and_out_and_is_capped(sess):
     x = np.clip(t / 0.5, 0, 1)
     env = 12.0 * x * x * (3 - 2 * x)
     assert np.all(mag[t < 0.5] <= env[t < 0.5] + 12.0 * 0.02)
-    # fade-out after the trial ended: not cut at once, gone within 0.5 s
+    # fade-out after the trial ended: not cut at once; gone once the cursor has stopped (1 s)
     end = int(np.argmin(active))  # first cycle without a trial
     assert end > 0
-    after = mag[end: end + 250]
     assert np.max(mag[end - 5:end]) > 0.5
-    assert np.max(after[:50]) > 0.1  # still there 0.1 s after the end
-    assert np.all(mag[end + 260:] == 0.0)
+    assert np.max(mag[end + 40:end + 60]) > 0.1  # still there 0.1 s after the end
+    assert np.all(mag[end + 510:] == 0.0)
 
 
 def test_estop_leaves_gravity_support_from_its_first_cycle(sess):
@@ -126,3 +125,17 @@ def test_exercise_stored_with_the_trial_and_its_result(sess):
     assert run.config["t_rev_s"] == resolve_exercise("resist-light").period_s
     assert run.result["exercise"]["name"] == "resist-light"
     assert run.summary()["exercise"]["name"] == "resist-light"
+
+
+def test_back_to_back_trials_keep_the_resistance(sess):
+    """The same law in the next trial carries on from its fade: no drop the subject would lurch into."""
+    ex = {"preset": "resist", "damping_n_s_m": 30.0}
+    _start(sess, ex, duration=6.0)
+    _run_cycles(sess, int(6.0 * 500) + 2)  # trial over, the resistance fading out
+    before = math.hypot(*sess.tick.interaction_force_uv)
+    _start(sess, ex, duration=4.0)
+    rec = _run_cycles(sess, 5)
+    assert before > 1.0
+    assert np.hypot(rec[0, 0], rec[0, 1]) > 0.5 * before
+    _run_cycles(sess, int(4.5 * 500))
+    assert sess.tick.last_result["status"] == "completed"
