@@ -225,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", default=None, help="comma-separated presets (default: the default and paper)")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--first-seed", type=int, default=1, help="seeds run first-seed, first-seed + 1, ...")
+    ap.add_argument("--weights", default=None, help="one weight vector, e.g. 3,5,1,1 (default: the paper's three)")
     ap.add_argument("--ref-revs", type=int, default=None)
     ap.add_argument("--ref-step-deg", type=float, default=15.0)
     ap.add_argument("--duration-s", type=float, default=None)
@@ -241,6 +243,8 @@ def main(argv: list[str] | None = None) -> int:
     subjects = a.subjects.split(",") if a.subjects else (["default"] if quick else list(list_profiles()))
     presets = a.presets.split(",") if a.presets else _presets()
     weights_list = PAPER_WEIGHTS[:1] if quick else PAPER_WEIGHTS
+    if a.weights:
+        weights_list = (tuple(float(x) for x in a.weights.split(",")),)
     seeds = a.seeds or (1 if quick else 5)
     ref_revs = a.ref_revs or (6 if quick else 12)
     duration = a.duration_s or (50.0 if quick else 90.0)
@@ -265,11 +269,12 @@ def main(argv: list[str] | None = None) -> int:
                     for seed in range(seeds):
                         for m in methods:
                             pair = m == "model" and not a.no_fatigue_pair and off == offsets[0]
-                            tr = one_trial(m, subject, w, preset, th0, seed + 1, duration, ref, second=pair)
+                            tr = one_trial(m, subject, w, preset, th0, seed + a.first_seed, duration, ref,
+                                           second=pair)
                             case["trials"][m].append(tr)
                             ev = tr["evidence"] or {}
                             ts = "-" if tr["time_s"] is None else f"{tr['time_s']:.1f} s"
-                            print(f"  {m:14s} θ0 {th0:6.1f}  seed {seed + 1}  success {ts:>8s}  "
+                            print(f"  {m:14s} θ0 {th0:6.1f}  seed {seed + a.first_seed}  success {ts:>8s}  "
                                   f"criterion {tr['criterion_s'] or '-'}  final {tr['final_theta_deg']:.1f}  "
                                   f"{ev.get('verdict')} p={ev.get('p_value')}", flush=True)
                 case["summary"] = {m: summarize(case["trials"][m]) for m in methods}
