@@ -245,7 +245,7 @@ def _print_summary(s: dict[str, Any]) -> None:
     if s["rms_tracking_error_cm"] is not None:
         print(f"RMS tracking      {s['rms_tracking_error_cm']:.2f} cm")
     if s["mean_J"] is not None:
-        print(f"mean J            {s['mean_J']:.4g} V")
+        print(f"mean J            {s['mean_J'] * 1e6:.1f} µV")
     print(f"speed             {s['sim_speed_factor']:.1f}x real time")
 
 
@@ -288,7 +288,7 @@ def cmd_landscape(args: argparse.Namespace) -> int:
         jmax = float(np.nanmax(j))
         for th, v in zip(thetas_deg, j, strict=True):
             bar = "#" * int(40 * v / jmax) if math.isfinite(v) and jmax > 0 else ""
-            print(f"{th:7.1f} deg  {v:.5g}  {bar}")
+            print(f"{th:7.1f} deg  {v * 1e6:8.1f} µV  {bar}")
         print("local maxima (deg):", ", ".join(f"{m:.1f}" for m in maxima))
         print(f"exercise {ex.name}: {ex.label()}; peak to peak {ptp:.1f} %; RMS tracking {rms_cm:.2f} cm")
     return 0

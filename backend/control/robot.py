@@ -232,10 +232,17 @@ class PdGravityController:
         push it further); the rest is saturated as in :meth:`compute_into`. Writes τ into ``out``
         and returns ``(saturated, s)``: the force actually delivered is ``s · force_w``.
         """
+        ex = (np.asarray(jac, dtype=np.float64).T @ np.asarray(force_w, dtype=np.float64)).tolist()
+        return self.compute_with_torque(q, dq, ex, out)
+
+    def compute_with_torque(
+        self, q: np.ndarray, dq: np.ndarray, ex: list[float], out: np.ndarray
+    ) -> tuple[bool, float]:
+        """:meth:`compute_with_force` with the force's joint torque ``ex = Jᵀ F`` (plain floats)
+        already computed (the robot-rate path)."""
         sat = self.compute_into(q, dq, out)
         if self.nonfinite:
             return True, 0.0
-        ex = (np.asarray(jac, dtype=np.float64).T @ np.asarray(force_w, dtype=np.float64)).tolist()
         base = out.tolist()
         # Unsaturated base torques: compute_into clipped them; recompute where it did.
         if sat:
@@ -253,11 +260,13 @@ class PdGravityController:
                     scale = 0.0
                 continue
             b = base[i]
-            room = max(lim[i], abs(b))
+            li = lim[i]
+            ab = b if b >= 0.0 else -b
+            room = li if li > ab else ab
             # largest s with |b + s e| <= room
             s_i = (room - b) / e if e > 0.0 else (-room - b) / e
             if s_i < scale:
-                scale = max(0.0, s_i)
+                scale = s_i if s_i > 0.0 else 0.0
         sat_any = False
         taus = [0.0] * self._n
         for i in range(self._n):

@@ -390,6 +390,8 @@ class Tick:
         # exercise interaction (resist/assist): the law, its fade in [0, 1] and fade step per
         # robot cycle (+ fading in, - fading out), the force delivered last cycle (display plane)
         self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
+        self._u_l: list[float] = self._u.tolist()
+        self._v_l: list[float] = self._v.tolist()
         self._ifade = 0.0
         self._ifade_step = 0.0
         self.interaction_force_uv = [0.0, 0.0]
@@ -617,11 +619,15 @@ class Tick:
         elif f <= 0.0:
             f, self._ifade_step = 0.0, 0.0
         self._ifade = f
-        jac = self.model.jacobian(self.q)
-        v_w = jac @ self.dq
-        u, v = self._u, self._v
-        vu = float(v_w @ u)
-        vv = float(v_w @ v)
+        j0, j1, j2 = self.model.jacobian(self.q).tolist()
+        d0, d1, d2, d3 = self.dq.tolist()
+        vx = j0[0] * d0 + j0[1] * d1 + j0[2] * d2 + j0[3] * d3
+        vy = j1[0] * d0 + j1[1] * d1 + j1[2] * d2 + j1[3] * d3
+        vz = j2[0] * d0 + j2[1] * d1 + j2[2] * d2 + j2[3] * d3
+        ux, uy, uz = self._u_l
+        wx, wy, wz = self._v_l
+        vu = vx * ux + vy * uy + vz * uz
+        vv = vx * wx + vy * wy + vz * wz
         pu, pv = self._p_uv_l
         # work of last cycle's (held) force over the displacement since: ∫ F·v dt exactly
         fu0, fv0 = self.interaction_force_uv
@@ -633,8 +639,11 @@ class Tick:
             self.interaction_force_uv = [0.0, 0.0]
             self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
             return
-        force_w = fu * u + fv * v
-        sat, scale = self.controller.compute_with_force(self.q, self.dq, jac, force_w, self.tau)
+        fx = fu * ux + fv * wx
+        fy = fu * uy + fv * wy
+        fz = fu * uz + fv * wz
+        ex = [j0[i] * fx + j1[i] * fy + j2[i] * fz for i in range(4)]  # Jᵀ F
+        sat, scale = self.controller.compute_with_torque(self.q, self.dq, ex, self.tau)
         self._sat_this_cycle = sat
         fu *= scale
         fv *= scale
