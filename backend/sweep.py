@@ -162,6 +162,7 @@ def _run_one(job: dict[str, Any]) -> dict[str, Any]:
             "max_duration_s": job["max_duration_s"],
             "stop_on_convergence": job.get("stop_on_convergence", True),
             "esc": job["esc"],
+            "seeker": "classic",  # the grid is over the classic ESC's parameters
             "exercise": job.get("exercise"),
         }, record=False)
     finally:
