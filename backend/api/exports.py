@@ -111,10 +111,11 @@ def _cell_column(name: str, texts: list[str]) -> bytes:
 
 
 def mat5_stream(columns: list[str], n_rows: int, chunks: Iterable[np.ndarray],
-                scalars: dict[str, float], description: str = "MyoSeek trial export") -> Iterator[bytes]:
+                scalars: dict[str, float | str], description: str = "MyoSeek trial export") -> Iterator[bytes]:
     """A MATLAB 5 (``.mat``, uncompressed) file, as bytes pieces: one ``n_rows`` × 1 double
     vector per name in ``columns`` (filled from ``chunks``, arrays of shape (k, len(columns))
-    whose k add up to ``n_rows``), each of ``scalars`` as a 1 × 1 double, and ``columns`` as a
+    whose k add up to ``n_rows``), each of ``scalars`` as a 1 × 1 double (or a char row for a
+    ``str``), and ``columns`` as a
     cell array of the names. Memory: one chunk plus one piece (:data:`PIECE_BYTES`)."""
     width = len(columns)
     header = f"MATLAB 5.0 MAT-file, {description}".encode("ascii")[:116].ljust(116, b" ")
@@ -142,5 +143,8 @@ def mat5_stream(columns: list[str], n_rows: int, chunks: Iterable[np.ndarray],
             yield _pad(nbytes)
         del store  # the mapping goes before the file
     for name, value in scalars.items():
-        yield _double_matrix(name, np.array([[float(value)]]))
+        if isinstance(value, str):
+            yield _char_matrix_full(name, value)
+        else:
+            yield _double_matrix(name, np.array([[float(value)]]))
     yield _cell_column("columns", list(columns))

@@ -123,10 +123,22 @@ class EllipseTrajectory:
         self.phase_rad = self._phase0
         # The orientation of the last position()/step() (None: none yet), to see a wrap by π.
         self._theta_last: float | None = None
+        self._morph_left = 0.0  # cursor time (s) left in a size change (start_morph)
 
     @property
     def ellipse(self) -> Ellipse:
         return self._ellipse
+
+    def start_morph(self, semi_major_from_m: float, semi_minor_from_m: float, duration_s: float) -> None:
+        """Grow or shrink the ellipse from the given semi-axes to its own over ``duration_s`` of
+        cursor time (smoothstep), so that a new exercise's ellipse never makes the cursor jump."""
+        self._morph_from = (float(semi_major_from_m), float(semi_minor_from_m))
+        self._morph_total = float(duration_s)
+        self._morph_left = float(duration_s) if duration_s > 0 else 0.0
+        if self._morph_left:
+            self._a, self._b = self._morph_from
+        else:
+            self._a, self._b = self._ellipse.semi_major_m, self._ellipse.semi_minor_m
 
     def reset(self) -> None:
         """Back to the initial phase."""
@@ -164,6 +176,18 @@ class EllipseTrajectory:
         if phase >= _TWO_PI or phase < 0.0:
             phase %= _TWO_PI
         self.phase_rad = phase
+        if self._morph_left > 0.0:
+            left = self._morph_left - abs(dt_s)
+            if left <= 0.0:
+                self._morph_left = 0.0
+                self._a, self._b = self._ellipse.semi_major_m, self._ellipse.semi_minor_m
+            else:
+                self._morph_left = left
+                x = 1.0 - left / self._morph_total
+                w = x * x * (3.0 - 2.0 * x)
+                a0, b0 = self._morph_from
+                self._a = a0 + w * (self._ellipse.semi_major_m - a0)
+                self._b = b0 + w * (self._ellipse.semi_minor_m - b0)
         return self.position(theta_rad)
 
     def polyline(self, theta_rad: float, n: int = 128, endpoint: bool = False) -> np.ndarray:

@@ -23,6 +23,9 @@ import {
 import { openDisplayDialog } from "./displaylink.js";
 import { runStepText } from "./runwatch.js";
 import { Chart, siTick } from "./plot.js";
+import { ExercisePicker } from "./exercise.js";
+import { ProbePanel } from "./probe.js";
+import { convergenceCell, estimateOverlays, seekerField } from "./seeker.js";
 import { SubjectView } from "./subjectview.js";
 
 const WINDOW_S = 60;
@@ -183,11 +186,13 @@ export class LiveView {
       this.persist();
     });
     this.escInputs = h("div", { class: "fields" },
-      ESC_FIELDS.map((e) => numField(`esc.${e.key}`, e.label, e.unit, f.esc[e.key], { step: e.step })),
-      numField("t_rev_s", "Revolution period t_rev", "s", f.t_rev_s, { step: "0.1", min: "0.5" }));
+      ESC_FIELDS.map((e) => numField(`esc.${e.key}`, e.label, e.unit, f.esc[e.key], { step: e.step })));
+    // the exercise (ellipse, period, robot interaction): its period is the revolution period
+    this.exercisePicker = new ExercisePicker(f.exercise, (st) => { this.form.exercise = st; this.persist(); });
     const adv = h("details", { class: "adv", "data-testid": "trial-advanced" },
       h("summary", {}, "Advanced: extremum seeking parameters"),
       h("div", { class: "adv-body" },
+        seekerField(f.seeker, (v) => { this.form.seeker = v; this.persist(); }),
         h("p", { class: "muted", style: "font-size:.85rem" }, "Paper defaults: a = 0.1 rad, ω = 1 rad/s, ω_l = 0.1 rad/s, ω_h = 0.5 rad/s, k = 1000, phase 0."),
         this.escInputs,
         h("div", { class: "row", style: "margin-top:10px" },
@@ -206,6 +211,7 @@ export class LiveView {
         h("div", { class: "fields" },
           numField("theta0_deg", "Initial orientation θ0", "deg", f.theta0_deg, { step: "1", min: "-89", max: "90" }),
           numField("max_duration_s", "Maximum duration", "s", f.max_duration_s, { step: "10", min: "1" }),
+          this.exercisePicker.el,
           h("div", { class: "field full" }, h("label", { class: "check" }, this.stopOnConv, "Stop when converged (θ̂ within ±10° for 10 s)"))),
         adv),
       h("div", { class: "card-f" }, this.startBtn, this.startHint));
@@ -318,7 +324,7 @@ export class LiveView {
 
     this.root.append(
       h("div", { class: "grid live-grid" },
-        h("div", { class: "stack" }, setupCard, prioCard, this.trialForm),
+        h("div", { class: "stack" }, setupCard, prioCard, this.trialForm, (this.probePanel = new ProbePanel(this)).el),
         h("div", { class: "stack" }, this.runNote, strip, plots, plots2)));
     this.prioChanged(false);
     this.renderControls();
@@ -333,9 +339,30 @@ export class LiveView {
       this.form.esc[e.key] = String(e.def);
       this.root.querySelector(`#trial-esc-${e.key}`).value = String(e.def);
     }
-    this.form.t_rev_s = "2";
-    this.root.querySelector("#trial-t_rev_s").value = "2";
     this.persist();
+  }
+
+  /** From the landscape probe: the next trial starts at θ* (deg). */
+  setTheta0(deg) {
+    if (!Number.isFinite(deg)) return;
+    const v = String(Math.round(deg * 10) / 10);
+    this.form.theta0_deg = v;
+    this.root.querySelector("#trial-theta0_deg").value = v;
+    this.persist();
+    toast(`θ0 set to ${v}°.`);
+  }
+
+  /** From the landscape probe: the classic seeker's gain k for the measured curvature. */
+  setEscK(k) {
+    if (!Number.isFinite(k)) return;
+    const v = String(Number(k.toPrecision(3)));
+    this.form.esc.k = v;
+    this.form.seeker = "classic";
+    this.root.querySelector("#trial-esc-k").value = v;
+    const sel = this.root.querySelector("#trial-seeker");
+    if (sel) sel.value = "classic";
+    this.persist();
+    toast(`Classic ESC with k = ${v} (Advanced).`);
   }
 
   shown() {
@@ -568,8 +595,9 @@ export class LiveView {
       theta0_deg: num("theta0_deg", this.form.theta0_deg),
       max_duration_s: num("max_duration_s", this.form.max_duration_s),
       stop_on_convergence: !!this.form.stop_on_convergence,
-      t_rev_s: num("t_rev_s", this.form.t_rev_s),
+      exercise: this.exercisePicker.value(),
       esc: Object.fromEntries(ESC_FIELDS.map((e) => [e.key, num(`esc.${e.key}`, this.form.esc[e.key])])),
+      seeker: this.form.seeker || "model",
     };
     if (this.form.subject_id) body.subject_id = Number(this.form.subject_id);
     return body;
@@ -665,6 +693,8 @@ export class LiveView {
       this.jChart.yFormat = d.objective_units === "mvc" ? null : siTick("V");
       this.jChart.dirty = true;
     }
+    if (d.evidence) t.evidence = d.evidence;
+    if (d.probe && this.probePanel) this.probePanel.show(d.probe);
     if (Number.isInteger(d.session_id) && d.session_id !== t.session_id) {
       t.session_id = d.session_id;
       this.loadCalibration();
@@ -791,17 +821,9 @@ export class LiveView {
     this.elTrialId.textContent = `#${t.id}${t.weights ? ` · W_m ${weightsText(t.weights)}` : ""}`;
     this.elTime.replaceChildren(fmt(t.t_s ?? t.duration_s, 1), h("small", {}, " s"));
     this.elTheta.replaceChildren(fmt(t.theta_hat, 1), h("small", {}, "°"));
-    const byHand = status === "stopped" ? ", then stopped" : "";
-    if (t.converged) {
-      this.elConv.replaceChildren(h("b", {}, "Converged"),
-        Number.isFinite(t.declared_at_s) ? h("span", {}, `at ${t.declared_at_s.toFixed(1)} s${byHand}`) : null);
-      this.elConv.className = "conv ok";
-    } else {
-      const why = { running: "±10° for 10 s", stopped: "stopped by hand", aborted: "aborted", interrupted: "interrupted" }[status] || "";
-      this.elConv.replaceChildren(h("b", {}, status === "running" || status === "ending" ? "Searching…" : "Not converged"),
-        h("span", {}, why));
-      this.elConv.className = "conv";
-    }
+    const [convKids, convCls] = convergenceCell(t, status);
+    this.elConv.replaceChildren(...convKids);
+    this.elConv.className = convCls;
     this.elSolution.replaceChildren(...(Number.isFinite(t.solution_deg)
       ? [t.solution_deg.toFixed(1), h("small", {}, "°")] : ["—"]));
     let rms = NaN;
@@ -827,6 +849,9 @@ export class LiveView {
     } else if (Number.isFinite(t.theta_hat) && Number.isFinite(t.t_s)) {
       o.bands.push({ t0: t.t_s - HOLD_S, t1: t.t_s, y0: t.theta_hat - BAND_DEG, y1: t.theta_hat + BAND_DEG, fill: "rgba(11,92,173,.12)", stroke: "rgba(11,92,173,.45)" });
     }
+    const est = estimateOverlays(t);
+    o.bands.push(...est.bands);
+    o.hlines.push(...est.hlines);
     this.thetaChart.setOverlays(o);
     this.jChart.setOverlays({ vlines });
   }

@@ -172,9 +172,11 @@ def _samples_response(live: LiveService, trial_id: int, step: int, format: str,
 
     fmt = "[" + ",".join(c[1] for c in cols) + "]"
 
+    verdict = _verdict_json(live, trial_id) + _exercise_json(live, trial_id)
+
     def gen_json() -> Iterator[str]:
         columns = ",".join(f'"{h}"' for h in header)
-        yield (f'{{"trial_id":{trial_id},"fs_hz":{_num(EMG_RATE_HZ / step)},"step":{step},'
+        yield (f'{{"trial_id":{trial_id},"fs_hz":{_num(EMG_RATE_HZ / step)},"step":{step},{verdict}'
                f'"columns":[{columns}],"rows":[')
         first = True
         for lines in _rows(live, trial_id, step, fmt):
@@ -198,10 +200,39 @@ def _mat_response(live: LiveService, trial_id: int, step: int, header: list[str]
         total = int(s.scalar(select(func.coalesce(func.sum(TrialChunk.n_rows), 0))
                              .where(TrialChunk.trial_id == trial_id)) or 0)
     n_rows = -(-total // step)
-    body = mat5_stream(header, n_rows, _export_chunks(live, trial_id, step),
-                       {"fs_hz": EMG_RATE_HZ / step, "trial_id": trial_id})
+    meta: dict[str, float | str] = {"fs_hz": EMG_RATE_HZ / step, "trial_id": trial_id}
+    pub = live.get_trial(trial_id)
+    ev = pub.evidence or {}
+    ex = pub.exercise or {}
+    meta["seeker"] = pub.seeker or ""
+    meta["exercise"] = str(ex.get("name", ""))
+    for key in ("semi_major_m", "semi_minor_m", "period_s", "damping_n_s_m", "stiffness_n_m", "force_cap_n"):
+        meta[f"exercise_{key}"] = math.nan if ex.get(key) is None else float(ex[key])
+    meta["exercise_interaction"] = str(ex.get("interaction", ""))
+    meta["verdict"] = str(ev.get("label", ""))
+    meta["evidence_significant"] = float(bool(ev.get("significant")))
+    for key in ("gain_pct", "travel_deg", "p_value"):
+        meta[f"evidence_{key}"] = math.nan if ev.get(key) is None else float(ev[key])
+    body = mat5_stream(header, n_rows, _export_chunks(live, trial_id, step), meta)
     return StreamingResponse(live.exports.stream(body), media_type="application/x-matlab-data", headers={
         "Content-Disposition": f'attachment; filename="trial-{trial_id}.mat"'})
+
+
+def _verdict_json(live: LiveService, trial_id: int) -> str:
+    """``"seeker":...,"evidence":{...},`` for the JSON export header (the trial's verdict)."""
+    import json
+
+    pub = live.get_trial(trial_id)
+    return f'"seeker":{json.dumps(pub.seeker)},"evidence":{json.dumps(pub.evidence, allow_nan=False, default=str)},'
+
+
+def _exercise_json(live: LiveService, trial_id: int) -> str:
+    """``"exercise":{...},"mode":...,"probe":{...},`` for the JSON export header."""
+    import json
+
+    pub = live.get_trial(trial_id)
+    return (f'"exercise":{json.dumps(pub.exercise, allow_nan=False, default=str)},"mode":{json.dumps(pub.mode)},'
+            f'"probe":{json.dumps(pub.probe, allow_nan=False, default=str)},')
 
 
 def _num(x: float) -> str:
