@@ -134,8 +134,9 @@ def test_loop_climbs_to_the_nearest_landscape_maximum(theta0_deg: float, expect_
     # k = 4000, ω_l = 0.3 give an averaged loop with ω_n ≈ 0.35 rad/s and ζ ≈ 0.4
     tick, _, _ = make_tick(block=4)
     esc = {"k": 4000.0, "omega_l": 0.3}
+    # the classic (gradient) ESC climbs the nearest hill; the model seeker looks for the global one
     cfg = {"theta0_rad": math.radians(theta0_deg), "esc": esc, "stop_on_convergence": False,
-           "max_duration_s": 60.0}
+           "max_duration_s": 60.0, "seeker": "classic"}
     assert start(tick, **cfg)["ok"]
     events = run(tick, 61.0)
     ended = [e for e in events if e["type"] == "trial_ended"]
