@@ -34,7 +34,7 @@ def test_trial_over_rest_converges_is_stored_and_exported_at_2khz(db_url: str) -
         assert trial["lost_samples"] == 0
         rows = client.get(f"/api/trials/{tid}/samples?format=csv", headers=h).text.strip().splitlines()
         header, n = rows[0].split(","), len(rows) - 1
-        assert header[:3] == ["t_s", "theta_deg", "theta_hat_deg"] and "J" in header
+        assert header[:3] == ["t_s", "theta_rad", "theta_hat_rad"] and "J" in header
         expected = trial["duration_s"] * 2000.0
         assert abs(n - expected) <= 0.01 * expected, (n, expected)
         assert trial["n_samples"] == n
