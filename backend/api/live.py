@@ -130,15 +130,20 @@ def _finite(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _probe_report(result: dict[str, Any]) -> dict[str, Any]:
-    """The probe's fitted landscape for the trial's config JSON (an error text if it cannot fit)."""
+def _probe_report(result: dict[str, Any], status: str = "completed",
+                  fault: str | None = None) -> dict[str, Any]:
+    """The probe's fitted landscape for the trial's config JSON (an error text if it cannot fit;
+    a probe that ended early says how it ended, since that is why it has too few revolutions)."""
     from backend.control.landscape_fit import LandscapeFitError
     from backend.probe import analyse_probe
 
     try:
         return analyse_probe(result)
     except LandscapeFitError as exc:
-        return {"error": str(exc), "J": (result.get("probe") or {}).get("J", [])}
+        why = str(exc)
+        if status != "completed":
+            why = f"the probe trial was {status}" + (f" ({fault})" if fault else "") + f": {why}"
+        return {"error": why, "J": (result.get("probe") or {}).get("J", [])}
 
 
 def _deg(x_rad: Any) -> float | None:
@@ -650,7 +655,7 @@ class LiveService:
             values["fault"] = self._last_fault_reason or "aborted by the real-time process"
         extra = {k: r[k] for k in ("seeker", "evidence") if r.get(k) is not None}
         if r.get("probe") is not None:  # probe trials: the fitted landscape, in the config JSON
-            extra["probe_result"] = _probe_report(r)
+            extra["probe_result"] = _probe_report(r, status, values.get("fault"))
         with self._lock:  # the live view ends now, even while the database write waits
             if self._trial is not None and self._trial.id == tid:
                 self._trial.status = status

@@ -19,6 +19,7 @@ PROBE_WALL_S = 120  # ~60 s of rig time at time scale 10, with margin for a load
 
 
 def test_exercise_picker_and_probe(page: Any, server: Server) -> None:
+    server.make_idle()  # tests share one server: no trial running, no e-stop latched
     login(page, server)
     picker = page.get_by_test_id("trial-exercise")
     expect(picker.locator("option:checked")).to_have_text("resist (default)")
