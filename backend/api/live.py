@@ -194,6 +194,15 @@ class RtGateway:
             return True, None
         return False, str(ack.get("error") if isinstance(ack, dict) else ack)
 
+    def estop_seq(self) -> int | None:
+        """The client's e-stop request number (see ``RtClient.estop_seq``), None without one."""
+        fn = getattr(self.client, "estop_seq", None)
+        try:
+            seq = fn() if callable(fn) else None
+        except Exception:
+            return None
+        return seq if isinstance(seq, int) else None
+
     def send(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
         if not self.alive:
             return {"ok": False, "error": "the real-time process is not running", "unavailable": True}
@@ -541,6 +550,8 @@ class LiveService:
                        if e.get("type") == "trial_ended" and e.get("trial_id") is not None}
             with self.db.sessionmaker() as s:
                 running = list(s.scalars(select(Trial.id).where(Trial.status == "running")))
+            if rt_tid is not None and rt_tid not in running:
+                self._stop_orphan(rt_tid)
             now = time.monotonic()
             for tid in list(self._missing_since):
                 if tid not in running:
@@ -565,6 +576,16 @@ class LiveService:
                         self._trial.status = "aborted"
         finally:
             self._control_lock.release()
+
+    def _stop_orphan(self, rt_tid: int) -> None:
+        """RT -> database: the RT process runs a trial with no running row (a start whose
+        cancel was lost, a row deleted): stop it there, the robot must not move for nothing."""
+        ack = self.rt.send({"type": "stop", "trial_id": rt_tid}, timeout_s=1.0)
+        log.warning("trial %s ran on the RT process with no running trial row: stopped (%s)",
+                    rt_tid, "ok" if ack.get("ok") else ack.get("error"))
+        self.audit_later("server", "trial.reconciled", f"trial:{rt_tid}",
+                         {"status": "stopped on the RT process", "reason": "no running trial row",
+                          "ok": bool(ack.get("ok")), "error": ack.get("error")})
 
     def _on_rt_dead(self) -> None:
         with self._lock:
@@ -775,7 +796,7 @@ class LiveService:
                               {"error": str(ack.get("error")), "weights": weights}, ip)
                     s.commit()
                     msg = f"the real-time process refused the trial: {ack.get('error')}"
-                    if ack.get("unavailable"):
+                    if ack.get("unavailable") or ack.get("late"):
                         raise Unavailable(msg)
                     if ack.get("field"):
                         raise FieldError(msg, str(ack["field"]))
@@ -879,10 +900,16 @@ class LiveService:
         return self.estop_state()
 
     def reset(self, who: Principal, ip: str | None = None) -> dict[str, Any]:
-        """Clear the e-stop latch and faults if their cause is gone; nothing resumes."""
+        """Clear the e-stop latch and faults if their cause is gone; nothing resumes. The reset
+        carries the e-stop word's request number from now: an e-stop posted after this call
+        began (while it waits for a lock or the channel) is never undone by it."""
+        stamp = self.rt.estop_seq()
         with self._control_lock:
             self._require_rt()
-            ack = self.rt.send({"type": "reset"})
+            cmd: dict[str, Any] = {"type": "reset"}
+            if stamp is not None:
+                cmd["estop_seq"] = stamp
+            ack = self.rt.send(cmd)
             with self.db.session() as s:
                 add_audit(s, who, "estop.reset", None,
                           {"ok": bool(ack.get("ok")), "error": ack.get("error")}, ip)

@@ -50,8 +50,9 @@ class EstopWord:
         if self._owner:
             self._hdr[:] = 0
         self._lock = threading.Lock()
-        #: the last request sequence number the RT side handled (RT side only)
-        self.seen = 0 if self._hdr is None else int(self._hdr[0])
+        #: the last request sequence number the RT side handled (RT side only); starts from the
+        #: ack slot, so a request posted while the RT process was starting is still latched
+        self.seen = int(self._hdr[1])
 
     # ------------------------------------------------------------------ server side
     def request(self, reason: str) -> int:
@@ -65,6 +66,12 @@ class EstopWord:
             seq = int(hdr[0]) + 1
             hdr[0] = seq
         return seq
+
+    def request_seq(self) -> int:
+        """The newest request's sequence number (0 before the first). A reset carries it from
+        the moment it was sent, so the RT process can refuse one older than an e-stop."""
+        hdr, _ = self._need()
+        return int(hdr[0])
 
     def acked(self, seq: int) -> bool:
         """True once the RT process has latched request ``seq`` (or a later one)."""

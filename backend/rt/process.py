@@ -81,6 +81,12 @@ OVERRUN_LIMIT_S = 0.1
 #: A command must reach the RT process this long (s) before its deadline, so its answer can
 #: still reach the waiting server in time.
 DEADLINE_MARGIN_S = 0.05
+#: commands that make the rig safer or end it: never dropped for arriving late (a cancel of a
+#: timed-out start must still cancel it)
+NEVER_LATE = frozenset({"stop", "estop", "shutdown"})
+#: a reset carries the e-stop word's request number at send time (:meth:`RtClient.send`); the RT
+#: process refuses it when a newer e-stop was posted since
+RESET_ESTOP_SEQ_KEY = "estop_seq"
 
 #: Names in the shared timing record the RT process publishes (µs, s, counts).
 TIMING_FIELDS: tuple[str, ...] = (
@@ -372,9 +378,12 @@ class _Loop:
         word = self.estop_word
         if word is None:
             return
+        prev = word.seen
         seq, reason = word.take()
-        self._command({"type": "estop", "reason": reason})
-        word.ack(seq)
+        if self._command({"type": "estop", "reason": reason}).get("ok"):
+            word.ack(seq)  # acknowledged only once latched ...
+        else:
+            word.seen = prev  # ... else taken again on the next pass
         self.forward_events()
 
     def _deadline_command(self, cmd: Any) -> dict[str, Any]:
@@ -383,7 +392,8 @@ class _Loop:
         if isinstance(cmd, dict) and DEADLINE_KEY in cmd:
             cmd = dict(cmd)
             deadline = cmd.pop(DEADLINE_KEY)
-            if isinstance(deadline, int | float) and time.monotonic() > deadline - DEADLINE_MARGIN_S:
+            if (isinstance(deadline, int | float) and cmd.get("type") not in NEVER_LATE
+                    and time.monotonic() > deadline - DEADLINE_MARGIN_S):
                 self.commands_late += 1
                 return {"ok": False, "late": True,
                         "error": f"command {cmd.get('type')!r} reached the RT process after its "
@@ -395,6 +405,15 @@ class _Loop:
     def _reset(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """A reset is refused while the loop still overruns; once accepted the overrun watchdog
         is re-armed at once (it would otherwise wait for a met deadline)."""
+        cmd = dict(cmd)
+        stamp = cmd.pop(RESET_ESTOP_SEQ_KEY, None)
+        word = self.estop_word
+        if word is not None:
+            if word.pending():
+                self.take_estop()  # posted before this reset was served: latched first
+            if isinstance(stamp, int) and word.request_seq() > stamp:
+                return {"ok": False, "estop_newer": True,
+                        "error": "an e-stop was posted after this reset was sent; it stays latched"}
         limit = self.overrun_limit_ticks
         misses = self.pacer.consecutive_misses
         if limit > 0 and misses >= limit:
@@ -717,10 +736,20 @@ class RtClient:
             raise RtNotRunning(self._not_running_text())
         if isinstance(cmd, dict) and cmd.get("type") == "shutdown":
             self._stopping = True
+        if (isinstance(cmd, dict) and cmd.get("type") == "reset"
+                and RESET_ESTOP_SEQ_KEY not in cmd and self._estop_word is not None):
+            cmd = {**cmd, RESET_ESTOP_SEQ_KEY: self._estop_word.request_seq()}
         try:
             return self._channel.request(cmd, timeout_s=timeout_s)
         except ChannelClosed:
             raise RtNotRunning(self._not_running_text()) from None
+
+    def estop_seq(self) -> int | None:
+        """The e-stop word's newest request number (None before start): a reset sent with it
+        (``{"type": "reset", "estop_seq": n}``) is refused by the RT process if an e-stop was
+        posted after it was taken."""
+        word = self._estop_word
+        return None if word is None else word.request_seq()
 
     def latch_estop(self, reason: str, timeout_s: float = 0.5) -> bool:
         """Latch the e-stop through the e-stop word, bypassing the command channel (a command in

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from sqlalchemy import create_engine, select
+from sqlalchemy import create_engine, delete, select
 from starlette.websockets import WebSocketDisconnect
 
 from backend.db.models import AuditEvent, ServerSecret, Trial
@@ -161,6 +161,75 @@ def test_a_start_whose_answer_timed_out_is_cancelled_never_a_ghost_trial(make_sq
             assert list(s.scalars(select(Trial))) == []
         srv.fake.__class__ = FakeRtClient  # answers arrive again: the next start works
         assert srv.client.post("/api/trials", json={"weights": [1, 5, 3, 5]}, headers=h).status_code == 201
+
+
+class LateStart(FakeRtClient):
+    """The RT process answers a start_trial: it arrived after its deadline and was dropped."""
+
+    def send(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
+        if cmd.get("type") == "start_trial":
+            self.commands.append(cmd)
+            return {"ok": False, "late": True, "error": "command 'start_trial' reached the RT "
+                    "process after its deadline and was dropped"}
+        return super().send(cmd, timeout_s)
+
+
+def test_a_start_the_rt_dropped_as_late_is_503_not_409(make_sqlite_server) -> None:
+    with make_sqlite_server(fake=LateStart()) as srv:
+        r = srv.client.post("/api/trials", json={"weights": [1, 5, 3, 5]}, headers=srv.headers())
+        assert r.status_code == 503, r.text
+
+
+def test_a_trial_the_rt_runs_without_a_database_row_is_stopped(make_sqlite_server) -> None:
+    with make_sqlite_server(status_interval_s=1e-3) as srv:
+        h = srv.headers()
+        assert srv.client.post("/api/trials", json={"weights": [1, 5, 3, 5]}, headers=h).status_code == 201
+        srv.advance(1.0)
+        assert srv.fake.trial is not None
+        with srv.live.db.session() as s:  # e.g. a timed-out start whose cancel was lost
+            s.execute(delete(Trial).where(Trial.id == 1))
+        srv.advance(1.0)
+        assert srv.fake.trial is None
+        assert {"type": "stop", "trial_id": 1} in srv.fake.commands
+        assert [e.target for e in _audit(srv, "trial.reconciled")] == ["trial:1"]
+
+
+class StampedResets(FakeRtClient):
+    """Numbers its e-stops like the e-stop word and refuses a reset older than the newest."""
+
+    seq = 0
+
+    def estop_seq(self) -> int:
+        return self.seq
+
+    def latch_estop(self, reason: str, timeout_s: float = 0.5) -> bool:
+        self.seq += 1
+        return super().latch_estop(reason, timeout_s)
+
+    def send(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
+        if cmd.get("type") == "reset" and int(cmd.get("estop_seq", self.seq)) < self.seq:
+            return {"ok": False, "error": "an e-stop was posted after this reset was sent"}
+        return super().send(cmd, timeout_s)
+
+
+def test_a_reset_waiting_for_the_control_lock_does_not_undo_a_later_e_stop(make_sqlite_server) -> None:
+    with make_sqlite_server(fake=StampedResets()) as srv:
+        h = srv.headers()
+        assert srv.client.post("/api/estop", json={"reason": "first"}, headers=h).status_code == 200
+        result: dict[str, Any] = {}
+        stamped = threading.Event()
+        real_seq = srv.live.rt.estop_seq
+        srv.live.rt.estop_seq = lambda: (real_seq(), stamped.set())[0]  # type: ignore[method-assign]
+        with srv.live._control_lock:  # the reset is accepted, then waits behind a control action
+            t = threading.Thread(target=lambda: result.update(
+                r=srv.client.post("/api/estop/reset", headers=h)))
+            t.start()
+            assert stamped.wait(10)  # the reset took its stamp ...
+            # ... and an e-stop is pressed (and reported latched) while it waits
+            assert srv.client.post("/api/estop", json={"reason": "second"}, headers=h).status_code == 200
+        t.join(10)
+        assert result["r"].status_code == 409, result["r"].text
+        assert srv.fake.estop and srv.live.snapshot().estop
 
 
 # ----------------------------------------------------------------------------- trial ends

@@ -506,3 +506,103 @@ def test_commands_past_their_deadline_are_dropped_by_the_rt_side() -> None:
     assert loop.tick.events == []
     ok = loop._deadline_command({"type": "emit", "count": 2, DEADLINE_KEY: time.monotonic() + 5})
     assert ok["ok"] and len(loop.tick.events) == 2
+
+
+# ----------------------------------------------------------------------------- e-stop ordering
+def _loop_with_word() -> tuple[Any, Any]:
+    from backend.rt.estop_word import EstopWord
+
+    word = EstopWord()
+    loop = _stub_loop(limit=0)
+    loop.estop_word = EstopWord(word.name)  # the RT side attaches, as in rt_main
+    return loop, word
+
+
+def test_a_reset_sent_before_an_e_stop_never_clears_it() -> None:
+    loop, word = _loop_with_word()
+    try:
+        stamp = word.request_seq()  # the reset is sent ...
+        seq = word.request("pressed after the reset")  # ... then the e-stop is posted
+        loop.take_estop()  # the next pass takes the e-stop before serving the command queue
+        assert word.acked(seq) and loop.tick.estop
+        refused = loop._deadline_command({"type": "reset", "estop_seq": stamp})
+        assert not refused["ok"] and refused["estop_newer"]
+        assert loop.tick.estop
+        # an e-stop posted but not yet taken when the older reset is served: latched, kept
+        stamp = word.request_seq()
+        seq = word.request("not yet taken")
+        assert not loop._deadline_command({"type": "reset", "estop_seq": stamp})["ok"]
+        assert word.acked(seq) and loop.tick.estop
+        # a reset sent after the e-stop clears it
+        assert loop._deadline_command({"type": "reset", "estop_seq": word.request_seq()})["ok"]
+        assert not loop.tick.estop
+    finally:
+        loop.estop_word.close()
+        word.close()
+
+
+def test_the_rt_client_stamps_a_reset_with_the_e_stop_request_number(monkeypatch) -> None:
+    from backend.rt.estop_word import EstopWord
+    from backend.rt.process import RtClient
+
+    client = RtClient(rig="sim")
+    sent: list[dict[str, Any]] = []
+
+    class _Chan:
+        def request(self, cmd: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+            sent.append(cmd)
+            return {"ok": True}
+
+    client._channel = _Chan()  # type: ignore[assignment]
+    client._estop_word = EstopWord()
+    monkeypatch.setattr(RtClient, "alive", property(lambda self: True))
+    try:
+        client._estop_word.request("one")
+        client.send({"type": "reset"})
+        assert sent[-1]["estop_seq"] == 1 == client.estop_seq()
+    finally:
+        client._estop_word.close()
+
+
+def test_an_e_stop_is_acknowledged_only_once_latched_and_retried_otherwise() -> None:
+    loop, word = _loop_with_word()
+    try:
+        real = loop.tick.command
+        loop.tick.command = lambda cmd: (_ for _ in ()).throw(RuntimeError("bus error"))
+        seq = word.request("first try fails")
+        loop.take_estop()
+        assert not word.acked(seq) and loop.estop_word.pending()  # not acked, taken again
+        loop.tick.command = real
+        loop.take_estop()
+        assert word.acked(seq) and loop.tick.estop
+    finally:
+        loop.estop_word.close()
+        word.close()
+
+
+def test_an_e_stop_posted_while_the_rt_process_starts_is_latched() -> None:
+    from backend.rt.estop_word import EstopWord
+
+    word = EstopWord()
+    try:
+        word.request("pressed during start-up")
+        rt_side = EstopWord(word.name)  # attached after the request
+        try:
+            assert rt_side.pending()
+        finally:
+            rt_side.close()
+    finally:
+        word.close()
+
+
+@pytest.mark.parametrize("kind", ["stop", "estop", "shutdown"])
+def test_stop_estop_and_shutdown_are_never_dropped_for_lateness(kind: str) -> None:
+    from backend.rt.channel import DEADLINE_KEY
+
+    loop = _stub_loop(limit=0)
+    seen: list[dict[str, Any]] = []
+    real = loop.tick.command
+    loop.tick.command = lambda cmd: (seen.append(cmd), real(cmd))[1]
+    resp = loop._deadline_command({"type": kind, "reason": "late", DEADLINE_KEY: time.monotonic() - 1})
+    assert not resp.get("late") and [c["type"] for c in seen] == [kind]
+    assert DEADLINE_KEY not in seen[0]
