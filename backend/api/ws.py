@@ -192,12 +192,28 @@ def _error(request: str | None, message: str, field: str | None = None, status: 
 
 
 CONTROL_TYPES = ("set_weights", "stop", "estop")
+#: an e-stop message longer than :data:`MAX_MESSAGE_CHARS` (a long reason) still latches, up to
+#: this size (its type is read first); anything else that long is refused unparsed
+MAX_ESTOP_MESSAGE_CHARS = 1_048_576
+
+
+def message_kind(text: str) -> str | None:
+    """The ``type`` of a message (None when it is not a JSON object or is over
+    :data:`MAX_ESTOP_MESSAGE_CHARS`), read before the size check so an e-stop is never refused."""
+    if len(text) > MAX_ESTOP_MESSAGE_CHARS:
+        return None
+    try:
+        msg = json.loads(text)
+    except ValueError:
+        return None
+    kind = msg.get("type") if isinstance(msg, dict) else None
+    return kind if isinstance(kind, str) else None
 
 
 async def handle_message(live: LiveService, principal: Principal, text: str, ip: str | None,
                          token: str) -> dict[str, Any]:
     """Answer one client message (ack or error frame); never raises."""
-    if len(text) > MAX_MESSAGE_CHARS:
+    if len(text) > MAX_MESSAGE_CHARS and message_kind(text) != "estop":
         return _error(None, f"message too long ({len(text)} > {MAX_MESSAGE_CHARS} characters)")
     try:
         msg = json.loads(text)
@@ -262,6 +278,11 @@ async def handle_message(live: LiveService, principal: Principal, text: str, ip:
         return _error(kind, f"internal error: {type(exc).__name__}", None, 500, msg_id)
 
 
+async def _reply(live: LiveService, principal: Principal, text: str, ip: str | None, token: str,
+                 mb: Mailbox) -> None:
+    mb.put_reply(json.dumps(await handle_message(live, principal, text, ip, token)))
+
+
 router = APIRouter()
 
 
@@ -322,6 +343,7 @@ async def live_socket(websocket: WebSocket) -> None:
             if still is None:
                 return
 
+    control_tasks: set[asyncio.Task[None]] = set()
     send_task = asyncio.create_task(sender())
     watch_task = asyncio.create_task(token_watch())
     try:
@@ -347,11 +369,21 @@ async def live_socket(websocket: WebSocket) -> None:
                     text = message["bytes"].decode("utf-8")
                 except UnicodeDecodeError:
                     text = "\ufffd"
-            reply = await handle_message(live, principal, text or "", ip, token)
-            mb.put_reply(json.dumps(reply))
+            text = text or ""
+            if len(text) <= MAX_MESSAGE_CHARS and message_kind(text) in ("set_weights", "stop"):
+                # run as a task: a control message waiting for the control lock or the RT
+                # process never holds up an e-stop sent after it on this socket
+                task = asyncio.create_task(_reply(live, principal, text, ip, token, mb))
+                control_tasks.add(task)
+                task.add_done_callback(control_tasks.discard)
+                continue
+            # the e-stop (and ping, and errors) answered straight from the receive loop
+            mb.put_reply(json.dumps(await handle_message(live, principal, text, ip, token)))
     except WebSocketDisconnect:
         pass
     finally:
+        for task in list(control_tasks):
+            task.cancel()
         broadcaster.remove(mb)
         send_task.cancel()
         watch_task.cancel()

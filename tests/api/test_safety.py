@@ -134,6 +134,48 @@ def test_websocket_estop_with_the_database_unreachable(server: Server, tmp_path)
     assert [e.details["reason"] for e in _audit(server, "estop")] == ["r" * 1000]
 
 
+def _control_reply(ws: Any) -> dict[str, Any]:
+    for _ in range(2000):
+        m = ws.receive_json()
+        if m["type"] in ("ack", "error"):
+            return m
+    raise AssertionError("no ack or error")
+
+
+def test_websocket_estop_is_answered_before_a_control_message_that_waits(server: Server) -> None:
+    tok = server.token()
+    server.client.post("/api/trials", json={"weights": [1, 1, 1, 1]}, headers=_auth(tok))
+    lock = server.live._control_lock
+    with server.client.websocket_connect(f"/ws/live?token={tok}") as ws:
+        lock.acquire()  # a control action in progress: the stop below waits for it
+        unblock = threading.Timer(10.0, lock.release)  # only if the e-stop never came first
+        unblock.start()
+        try:
+            ws.send_json({"type": "stop", "id": 1})
+            ws.send_json({"type": "estop", "id": 2, "reason": "pedal"})
+            first = _control_reply(ws)
+            assert first["id"] == 2 and first["type"] == "ack" and first["estop"] is True, first
+        finally:
+            if unblock.is_alive():
+                unblock.cancel()
+                lock.release()
+        second = _control_reply(ws)
+        assert second["id"] == 1
+    assert server.fake.estop
+
+
+def test_an_oversize_websocket_estop_still_latches(server: Server) -> None:
+    tok = server.token()
+    with server.client.websocket_connect(f"/ws/live?token={tok}") as ws:
+        ws.send_json({"type": "set_weights", "id": 1, "weights": [1, 1, 1, 1], "pad": "x" * 20_000})
+        err = _control_reply(ws)
+        assert err["type"] == "error" and "too long" in err["error"]
+        ws.send_json({"reason": "r" * 20_000, "type": "estop", "id": 2})  # type after the long text
+        ack = _control_reply(ws)
+        assert ack["type"] == "ack" and ack["id"] == 2 and ack["estop"] is True, ack
+    assert server.fake.estop
+
+
 # ----------------------------------------------------------------------------- late commands
 class TimingOutStart(FakeRtClient):
     """Takes a start_trial, but its answer arrives after the server gave up (CommandTimeout)."""
