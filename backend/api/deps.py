@@ -110,13 +110,16 @@ def current_principal(
     return principal
 
 
-#: Threads reserved for the e-stop path (its rare database look-up, its delivery wait): the
-#: request threadpool may be full of calls stuck on an unreachable database.
+#: Threads reserved for the e-stop's delivery (its wait for the RT acknowledgement): the request
+#: threadpool may be full of calls stuck on an unreachable database. Nothing else runs here.
 ESTOP_EXECUTOR = ThreadPoolExecutor(max_workers=4, thread_name_prefix="myoseek-estop")
+#: Threads for the e-stop's rare database look-up (a token memory cannot place): a hung
+#: look-up waits here and can never starve the delivery of an e-stop from a cached token.
+ESTOP_LOOKUP_EXECUTOR = ThreadPoolExecutor(max_workers=2, thread_name_prefix="myoseek-estop-db")
 
 
 async def run_estop_thread(fn: Callable[..., T], *args: Any) -> T:
-    """Run ``fn(*args)`` on the e-stop's own threads."""
+    """Run ``fn(*args)`` on the e-stop's delivery threads."""
     return await asyncio.get_running_loop().run_in_executor(ESTOP_EXECUTOR, fn, *args)
 
 
@@ -130,7 +133,8 @@ async def principal_for_estop(live: LiveService, token: str | None) -> Principal
     principal = live.users.principal(token, live.signer)
     if principal is None:
         try:
-            principal = await run_estop_thread(resolve_token, live, token)
+            principal = await asyncio.get_running_loop().run_in_executor(
+                ESTOP_LOOKUP_EXECUTOR, resolve_token, live, token)
         except (SQLAlchemyError, OSError) as exc:
             raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
                                 "cannot check this token: the database is unreachable and the "

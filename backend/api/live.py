@@ -40,6 +40,7 @@ from backend.api.schemas import (
 )
 from backend.db.models import (
     TRIAL_FINAL_STATUSES,
+    ApiToken,
     AuditEvent,
     Calibration,
     Subject,
@@ -366,10 +367,22 @@ class LiveService:
 
     # ------------------------------------------------------------------ startup
     def load_users(self) -> None:
-        """Fill the user cache from the database (start-up)."""
+        """Fill the user cache from the database (start-up): the users and their usable API
+        tokens (not revoked, not expired, user enabled), so a pedal's e-stop is answered from
+        memory after a restart with the database down."""
         with self.db.sessionmaker() as s:
+            users = {}
             for user in s.scalars(select(User)):
                 self.users.remember(user)
+                users[user.id] = user
+            now = utcnow()
+            for row in s.scalars(select(ApiToken).where(ApiToken.revoked_at.is_(None))):
+                user = users.get(row.user_id)
+                if user is None or user.disabled or (row.expires_at is not None and row.expires_at <= now):
+                    continue
+                self.users.remember_api_token(
+                    row.token_hash, Principal(user.id, user.username, user.role, "api", row.id),
+                    None if row.expires_at is None else row.expires_at.timestamp())
 
     # ------------------------------------------------------------------ deferred audit
     def audit_later(self, actor: Principal | str | None, action: str, target: str | None = None,

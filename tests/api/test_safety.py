@@ -176,6 +176,62 @@ def test_an_oversize_websocket_estop_still_latches(server: Server) -> None:
     assert server.fake.estop
 
 
+def test_an_api_token_e_stops_after_a_restart_with_the_database_down(server: Server, tmp_path) -> None:
+    from backend.api.auth import UserCache
+
+    tok = server.client.post("/api/tokens", json={"name": "pedal"}, headers=server.headers()).json()["token"]
+    revoked = server.client.post("/api/tokens", json={"name": "old"}, headers=server.headers()).json()
+    assert server.client.delete(f"/api/tokens/{revoked['id']}", headers=server.headers()).status_code < 300
+    server.live.users = UserCache()  # a restarted server: only what start-up loads
+    server.live.load_users()
+    with database_unreachable(server, tmp_path):
+        assert server.client.post("/api/estop", json={}, headers=_auth(tok)).status_code == 200
+        assert server.client.post("/api/estop", json={}, headers=_auth(revoked["token"])).status_code == 503
+    assert server.fake.estop
+
+
+def test_a_hung_token_look_up_does_not_hold_up_a_cached_e_stop(server: Server, monkeypatch) -> None:
+    import backend.api.deps as deps
+
+    release = threading.Event()
+    entered = threading.Semaphore(0)
+
+    def hung(live: Any, token: str | None) -> None:
+        entered.release()
+        release.wait(30)
+        return None
+
+    monkeypatch.setattr(deps, "resolve_token", hung)
+    h = server.headers()  # cached: answered from memory
+    threads = [threading.Thread(target=lambda: server.client.post(
+        "/api/estop", json={}, headers=_auth("not-a-known-token"))) for _ in range(8)]
+    for t in threads:
+        t.start()
+    try:
+        for _ in range(2):  # the look-up threads are all stuck
+            assert entered.acquire(timeout=10)
+        got: dict[str, Any] = {}
+        cached = threading.Thread(target=lambda: got.update(r=server.client.post(
+            "/api/estop", json={"reason": "cached"}, headers=h)))
+        cached.start()
+        cached.join(10)  # generous; the stuck look-ups hold out for 30 s
+        assert "r" in got and got["r"].status_code == 200
+        assert server.fake.estop
+    finally:
+        release.set()
+        for t in threads:
+            t.join(30)
+
+
+def test_postgresql_connects_time_out(monkeypatch) -> None:
+    import backend.db.session as session_mod
+
+    seen: dict[str, Any] = {}
+    monkeypatch.setattr(session_mod, "create_engine", lambda url, **kw: seen.update(kw) or object())
+    session_mod.make_engine("postgresql+psycopg://u@127.0.0.1:1/x")
+    assert seen["connect_args"] == {"connect_timeout": 3}
+
+
 # ----------------------------------------------------------------------------- late commands
 class TimingOutStart(FakeRtClient):
     """Takes a start_trial, but its answer arrives after the server gave up (CommandTimeout)."""
