@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import delete, select, update
-from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.exc import DBAPIError, OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from backend.api.auth import LoginGuard, Passwords, Principal, TokenSigner, UserCache
@@ -103,6 +103,20 @@ class FieldError(ApiError):
     """Input that passed the schema but is wrong in context (unknown subject...): 422."""
 
     status = 422
+
+
+#: waits (s) between database retries while it is down: doubled per failure up to the last
+DB_RETRY_BACKOFF_S = (0.25, 2.0)
+#: a "the database is down" warning at most this often (s)
+DB_WARN_EVERY_S = 30.0
+
+
+def transient_db_error(exc: BaseException) -> bool:
+    """True for a failure worth retrying (the database unreachable, a dropped connection);
+    False for a permanent one (an IntegrityError: the same write would fail forever)."""
+    if isinstance(exc, OperationalError | OSError):
+        return True
+    return isinstance(exc, DBAPIError) and bool(exc.connection_invalidated)
 
 
 def flag_names(flags: int) -> list[str]:
@@ -344,6 +358,11 @@ class LiveService:
         self._control_lock = threading.Lock()
         self._cursor = 0
         self._last_flush = time.monotonic()
+        #: the clock of the database retry back-off (tests inject a virtual one)
+        self.clock: Callable[[], float] = time.monotonic
+        self._db_retry_at = -math.inf
+        self._db_backoff_s = 0.0
+        self._db_warned_at = -math.inf
         self._last_status = -math.inf
         self._rt_status: dict[str, Any] = {}
         self._estop = False
@@ -398,8 +417,27 @@ class LiveService:
                              "target": target, "details": details or {}, "ip": ip,
                              "at": utcnow()})
 
+    def _db_backing_off(self) -> bool:
+        return self.clock() < self._db_retry_at
+
+    def _db_failed(self, what: str, exc: BaseException) -> None:
+        """A transient database failure: back off (no retry before the wait ends), warn at most
+        every :data:`DB_WARN_EVERY_S`."""
+        first, cap = DB_RETRY_BACKOFF_S
+        self._db_backoff_s = min(cap, max(first, 2 * self._db_backoff_s))
+        now = self.clock()
+        self._db_retry_at = now + self._db_backoff_s
+        if now - self._db_warned_at >= DB_WARN_EVERY_S:
+            self._db_warned_at = now
+            log.warning("%s failed (%s); retried with back-off up to %g s (%s)", what,
+                        type(exc).__name__, cap, self.pending_writes)
+
+    def _db_ok(self) -> None:
+        self._db_backoff_s = 0.0
+        self._db_retry_at = -math.inf
+
     def _flush_outbox(self) -> None:
-        if not self._outbox:
+        if not self._outbox or self._db_backing_off():
             return
         batch = list(self._outbox)
         try:
@@ -407,9 +445,28 @@ class LiveService:
                 for entry in batch:
                     s.add(AuditEvent(**entry))
         except Exception as exc:
-            log.warning("audit: %d entries wait for the database (%s)", len(batch), type(exc).__name__)
-            return
-        for _ in batch:
+            if transient_db_error(exc):
+                self._db_failed(f"audit: storing {len(batch)} entries", exc)
+                return
+            self._drop_audit(batch, exc)
+        else:
+            self._db_ok()
+            for _ in batch:
+                self._outbox.popleft()
+
+    def _drop_audit(self, batch: list[dict[str, Any]], exc: BaseException) -> None:
+        """A batch that fails for good: stored one by one, the entries the database refuses are
+        dropped with a log line (never retried forever)."""
+        for entry in batch:
+            try:
+                with self.db.session() as s:
+                    s.add(AuditEvent(**entry))
+            except Exception as one:
+                if transient_db_error(one):
+                    self._db_failed("audit: storing an entry", one)
+                    return
+                log.error("audit: entry %r dropped: the database refuses it (%s: %s)",
+                          entry.get("action"), type(one).__name__, str(one)[:200])
             self._outbox.popleft()
 
     @property
@@ -479,17 +536,25 @@ class LiveService:
                 self._flush()
                 self._last_flush = now
             retry, self._retry_events = self._retry_events, []
+            db_up = not (retry and self._db_backing_off())
             for ev in [*retry, *events]:
+                if not db_up:  # kept, in order, for after the back-off (first failure stops)
+                    self._keep_event(ev)
+                    continue
                 try:
                     self._apply_event(ev)
                 except (SQLAlchemyError, OSError) as exc:
-                    # kept, in order, until the database takes it: a lost trial_ended would
-                    # leave the trial "running" forever
-                    if len(self._retry_events) < MAX_PENDING:
-                        self._retry_events.append(ev)
-                    if ev in events:
-                        log.warning("pump: storing RT event %r failed (%s); retried every pump",
-                                    ev.get("type"), type(exc).__name__)
+                    if transient_db_error(exc):
+                        # kept, in order, until the database takes it: a lost trial_ended
+                        # would leave the trial "running" forever
+                        self._keep_event(ev)
+                        db_up = False
+                        self._db_failed(f"pump: storing RT event {ev.get('type')!r}", exc)
+                    else:
+                        log.error("pump: RT event %r dropped: the database refuses it (%s: %s)",
+                                  ev.get("type"), type(exc).__name__, str(exc)[:200])
+                        self.audit_later("server", "rt_event.dropped", None,
+                                         {"type": ev.get("type"), "error": type(exc).__name__})
                 except Exception:
                     log.exception("pump: could not apply RT event %r", ev.get("type"))
             if not alive and not self.stopping:
@@ -507,6 +572,16 @@ class LiveService:
             self._flush_outbox()
             if events and self.on_change is not None:
                 self.on_change()
+
+    def _keep_event(self, ev: dict[str, Any]) -> None:
+        if len(self._retry_events) < MAX_PENDING:
+            self._retry_events.append(ev)
+        if ev.get("type") == "trial_ended" and ev.get("trial_id") is not None:
+            with self._lock:  # the live view ends now, even while the database write waits
+                t = self._trial
+                if t is not None and t.id == int(ev["trial_id"]) and t.status == "running":
+                    st = str(ev.get("status"))
+                    t.status = st if st in TRIAL_FINAL_STATUSES else "aborted"
 
     def _read_rows(self) -> None:
         rows, self._cursor, lost = self.rt.client.read_new(self._cursor)

@@ -430,6 +430,8 @@ def _server_factory(db_url: str) -> Callable[..., Any]:
             fake = FakeRtClient(clock=clock)
         app = create_app(settings_for(db_url, **overrides), rt_client=fake)
         with TestClient(app) as client:
+            if clock is not None:  # the database retry back-off runs on the virtual clock
+                app.state.live.clock = clock
             yield Server(client, fake, clock)
 
     return factory

@@ -232,6 +232,39 @@ def test_postgresql_connects_time_out(monkeypatch) -> None:
     assert seen["connect_args"] == {"connect_timeout": 3}
 
 
+def test_a_permanently_refused_audit_entry_is_dropped_not_retried_forever(server: Server, caplog) -> None:
+    server.live.audit_later("ghost", "ghost.action")
+    server.live._outbox[-1]["user_id"] = 999_999  # no such user: a foreign-key violation
+    server.live.audit_later("server", "kept.action")
+    with caplog.at_level("ERROR", logger="backend.api.live"):
+        server.advance(0.5)
+    assert server.live.pending_writes["audit"] == 0
+    assert [e.action for e in _audit(server, "kept.action")] == ["kept.action"]
+    assert _audit(server, "ghost.action") == []
+    assert any("ghost.action" in r.getMessage() and "dropped" in r.getMessage() for r in caplog.records)
+
+
+def test_retries_back_off_and_warn_once_while_the_database_is_down(server: Server, tmp_path, caplog) -> None:
+    attempts = 0
+    real = server.live.db.session
+
+    def counting() -> Any:
+        nonlocal attempts
+        attempts += 1
+        return real()
+
+    server.live.db.session = counting  # type: ignore[method-assign]
+    server.live.audit_later("server", "waits")
+    with database_unreachable(server, tmp_path), caplog.at_level("WARNING", logger="backend.api.live"):
+        server.advance(3.0, step_s=0.1)  # 30 pumps, 10 per second
+        warnings = [r for r in caplog.records if "audit" in r.getMessage()]
+        assert len(warnings) == 1, [r.getMessage() for r in warnings]
+        assert attempts <= 6, attempts  # 0.25, 0.5, 1, 2 s waits: not one attempt per pump
+        assert server.live.pending_writes["audit"] == 1
+    server.advance(2.5)
+    assert server.live.pending_writes["audit"] == 0 and _audit(server, "waits")
+
+
 # ----------------------------------------------------------------------------- late commands
 class TimingOutStart(FakeRtClient):
     """Takes a start_trial, but its answer arrives after the server gave up (CommandTimeout)."""
@@ -340,7 +373,7 @@ def test_a_trial_end_that_could_not_be_stored_is_retried_with_its_result(server:
     with database_unreachable(server, tmp_path):
         server.advance(5.0)  # the trial completes on the RT while nothing can be stored
         assert server.fake.trial is None
-    server.advance(0.5)
+    server.advance(2.5)  # the next retry, after the back-off
     t = _trial(server, 1)
     assert t.status == "completed" and t.duration_s == pytest.approx(5.0, abs=0.01)
     assert server.client.post("/api/trials", json={"weights": [1, 1, 1, 1]}, headers=h).status_code == 201
