@@ -183,54 +183,6 @@ def is_api_token(token: str) -> bool:
     return token.startswith(API_TOKEN_PREFIX)
 
 
-class LoginThrottle:
-    """Counts failed logins per key in a sliding window (monotonic seconds)."""
-
-    def __init__(self, max_failures: int, window_s: float,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        if max_failures < 1 or window_s <= 0:
-            raise AuthError(
-                f"login throttle needs max_failures >= 1 and window_s > 0, got {max_failures}, {window_s}"
-            )
-        self.max_failures = max_failures
-        self.window_s = window_s
-        self._clock = clock
-        self._fail: dict[str, deque[float]] = {}
-        self._lock = threading.Lock()
-
-    def _prune(self, key: str, now: float) -> deque[float] | None:
-        q = self._fail.get(key)
-        if q is None:
-            return None
-        while q and q[0] <= now - self.window_s:
-            q.popleft()
-        if not q:
-            del self._fail[key]
-            return None
-        return q
-
-    def retry_after_s(self, key: str) -> float | None:
-        """Seconds until ``key`` may try again, or None if it may try now."""
-        with self._lock:
-            now = self._clock()
-            q = self._prune(key, now)
-            if q is None or len(q) < self.max_failures:
-                return None
-            return max(0.0, q[-self.max_failures] + self.window_s - now)
-
-    def failure(self, key: str) -> None:
-        with self._lock:
-            now = self._clock()
-            self._prune(key, now)
-            self._fail.setdefault(key, deque()).append(now)
-            if len(self._fail) > 100_000:  # bound memory under a spray of usernames
-                self._fail.pop(next(iter(self._fail)))
-
-    def success(self, key: str) -> None:
-        with self._lock:
-            self._fail.pop(key, None)
-
-
 def is_loopback(ip: str | None) -> bool:
     """True for 127.0.0.0/8 and ::1 (a caller on the machine itself)."""
     if not ip:

@@ -8,7 +8,7 @@ import logging
 import pytest
 
 from backend.api.app import RedactSecretsFilter
-from backend.api.auth import LoginThrottle, TokenSigner, hash_api_token, new_api_token
+from backend.api.auth import TokenSigner, hash_api_token, new_api_token
 from backend.api.usercmd import main as users_main
 from tests.api.conftest import ADMIN_PASSWORD, PASSWORD, Server
 
@@ -42,22 +42,6 @@ def test_api_tokens_are_random_and_stored_as_sha256() -> None:
     assert digest == hashlib.sha256(plain.encode()).hexdigest() == hash_api_token(plain)
     assert plain.startswith(prefix) and len(prefix) < 16
     assert new_api_token()[0] != plain
-
-
-def test_throttle_window_on_a_stepped_clock() -> None:
-    now = [0.0]
-    th = LoginThrottle(max_failures=3, window_s=60.0, clock=lambda: now[0])
-    for t in (0.0, 10.0, 20.0):
-        now[0] = t
-        assert th.retry_after_s("u|ip") is None
-        th.failure("u|ip")
-    now[0] = 30.0
-    assert th.retry_after_s("u|ip") == pytest.approx(30.0)  # first failure ages out at 60 s
-    assert th.retry_after_s("v|ip") is None  # other key unaffected
-    now[0] = 60.0
-    assert th.retry_after_s("u|ip") is None
-    th.success("u|ip")
-    assert th.retry_after_s("u|ip") is None
 
 
 def test_login_contract_and_me(server: Server) -> None:
