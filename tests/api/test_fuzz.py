@@ -18,7 +18,8 @@ from typing import Any
 import pytest
 
 schemathesis = pytest.importorskip("schemathesis", reason="schemathesis not installed (pip install -e '.[test]')")
-hypothesis = pytest.importorskip("hypothesis")
+hypothesis = pytest.importorskip("hypothesis", reason="hypothesis not installed (pip install -e '.[test]')")
+requests = pytest.importorskip("requests", reason="requests not installed (pip install -e '.[test]')")
 
 from hypothesis import HealthCheck, Phase, settings  # noqa: E402
 
@@ -36,7 +37,7 @@ def _free_port() -> int:
 
 @pytest.fixture
 def live_server(tmp_path) -> Any:
-    import requests
+
     import uvicorn
 
     from backend.api.app import create_app
@@ -62,7 +63,7 @@ def live_server(tmp_path) -> Any:
 
 
 def _token(base: str, user: str, password: str) -> str:
-    import requests
+
 
     r = requests.post(f"{base}/api/auth/token", data={"username": user, "password": password}, timeout=10)
     assert r.status_code == 200, r.text
@@ -70,7 +71,7 @@ def _token(base: str, user: str, password: str) -> str:
 
 
 def test_no_operation_answers_5xx_to_generated_input(live_server) -> None:
-    import requests
+
 
     app, base = live_server
     admin = _token(base, "admin", ADMIN_PASSWORD)
@@ -125,11 +126,18 @@ def _bind(call: Any, op: Any, role: str) -> Any:
 def _restore_admin(app: Any, base: str) -> str:
     """A generated PATCH may have changed the admin's password (a valid request): put it back
     in the database and sign in again, so the admin keeps exploring."""
+    from sqlalchemy import select
+
     from backend.db.models import User
 
     live = app.state.live
     with live.db.session() as s:
         user = s.get(User, 1)
+        if user is None:  # a generated DELETE removed the admin (a valid request): recreate it
+            user = s.scalar(select(User).where(User.username == "admin"))
+        if user is None:
+            user = User(username="admin", password_hash="", role="admin")
+            s.add(user)
         user.password_hash = live.passwords.hash(ADMIN_PASSWORD)
         user.disabled = False
         user.role = "admin"

@@ -525,16 +525,21 @@ def test_guard_limits_attempts_per_address() -> None:
 
 
 def test_seven_wrong_passwords_do_not_lock_the_admin_out_for_minutes(server: Server) -> None:
+    from tests.api.conftest import VirtualClock
+
+    clock = VirtualClock()
+    clock.t_s = 1000.0
+    server.live.throttle._clock = clock  # the guard's waits pass on a virtual clock, not in sleeps
     for _ in range(7):
         r = server.client.post("/api/auth/token", data={"username": "admin", "password": "wrong-pass"})
         if r.status_code == 429:
             assert int(r.headers["retry-after"]) <= 5
-            time.sleep(float(r.headers["retry-after"]))
+            clock.advance(float(r.headers["retry-after"]))
     r = server.client.post("/api/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
     if r.status_code == 429:
         wait = int(r.headers["retry-after"])
         assert wait <= 8
-        time.sleep(wait)
+        clock.advance(wait)
         r = server.client.post("/api/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
     assert r.status_code == 200
 
