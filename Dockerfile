@@ -1,5 +1,5 @@
 # MyoSeek control server: FastAPI + RT process + viser subject display, one container.
-#   docker build -t myoseek . && docker run -p 8000:8000 -p 8080:8080 -v myoseek-data:/data myoseek
+#   docker build -t myoseek . && docker run -p 8000:8000 -p 127.0.0.1:8080:8080 -v myoseek-data:/data myoseek
 # Configuration by MYOSEEK_* environment variables (see backend/settings.py); docker-compose.yml
 # adds PostgreSQL.
 FROM python:3.11-slim
@@ -24,10 +24,12 @@ COPY protocols ./protocols
 USER myoseek
 ENV MYOSEEK_DATABASE_URL=sqlite:////data/myoseek.db \
     MYOSEEK_DATA_DIR=/data \
+    MYOSEEK_VISER_HOST=0.0.0.0 \
     MYOSEEK_FRONTEND_DIR=/app/frontend
 VOLUME ["/data"]
-# 8000: console + REST + websocket; 8080: viser subject display (no authentication: bound to
-# loopback unless MYOSEEK_VISER_HOST says otherwise; publish it with -p 127.0.0.1:8080:8080)
+# 8000: console + REST + websocket; 8080: viser subject display. viser listens on all the
+# container's interfaces (MYOSEEK_VISER_HOST above) so a port mapping reaches it; it has no
+# authentication, so publish it on the host's loopback only: -p 127.0.0.1:8080:8080
 EXPOSE 8000 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s \
     CMD python -c "import urllib.request, sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4).status != 200)"

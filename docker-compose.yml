@@ -45,9 +45,9 @@ services:
     ports:
       - "8000:8000"
       - "${MYOSEEK_VISER_PUBLISH:-127.0.0.1:8080}:8080"
-    # lets the RT process ask for SCHED_FIFO (it logs and carries on without it)
     volumes:
       - appdata:/data
+    # lets the RT process ask for SCHED_FIFO (it logs and carries on without it)
     cap_add:
       - SYS_NICE
     restart: unless-stopped

@@ -6,6 +6,7 @@ Every field can be set as ``MYOSEEK_<FIELD_NAME>`` (e.g. ``MYOSEEK_DATABASE_URL`
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -20,6 +21,18 @@ def rig_is_simulated(rig: str) -> bool:
     """True for the simulated rigs (``sim``, ``sim:...``, ``wam-sim``...)."""
     name = rig.split(":", 1)[0].strip()
     return name in SIMULATED_RIG_PREFIXES
+
+
+def default_data_dir(database_url: str) -> Path:
+    """Where the server keeps its own files when ``data_dir`` is unset: beside the SQLite
+    database file (absolute), else the per-user ``$XDG_DATA_HOME/myoseek``."""
+    prefix = "sqlite:///"
+    if database_url.startswith(prefix):
+        path = database_url[len(prefix):].split("?", 1)[0]
+        if path and path != ":memory:":
+            return Path(path).expanduser().resolve().parent
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "myoseek"
 
 
 class Settings(BaseSettings):
@@ -41,7 +54,10 @@ class Settings(BaseSettings):
     )
     data_dir: Path = Field(
         default=Path("."),
-        description="directory of the server's own files (the token signing key file secret_key)",
+        description="directory of the server's own files (the token signing key file secret_key); "
+        "unset: the directory of the SQLite database file, or ~/.local/share/myoseek for another "
+        "database, never the working directory (a start from elsewhere would make a new key and "
+        "sign everyone out)",
     )
     admin_password: SecretStr | None = Field(
         default=None,
@@ -98,6 +114,12 @@ class Settings(BaseSettings):
     def _empty_is_unset(cls, v: object) -> object:
         # docker-compose passes unset variables as empty strings: an empty password is no password
         return None if isinstance(v, str) and not v.strip() else v
+
+    @model_validator(mode="after")
+    def _default_data_dir(self) -> Settings:
+        if "data_dir" not in self.model_fields_set:
+            self.__dict__["data_dir"] = default_data_dir(self.database_url)
+        return self
 
     @model_validator(mode="after")
     def _time_scale_only_on_sim(self) -> Settings:

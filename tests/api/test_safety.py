@@ -657,3 +657,30 @@ def test_creating_a_user_while_every_hash_slot_is_busy_is_503_not_500(server: Se
         for _ in range(taken):
             slots.release()
     assert r.status_code == 503 and r.headers["retry-after"] == "1", r.text
+
+
+# ----------------------------------------------------------------------------- deployment
+def test_the_data_dir_follows_the_database_file_not_the_working_directory(tmp_path, monkeypatch) -> None:
+    from backend.settings import Settings
+
+    monkeypatch.delenv("MYOSEEK_DATA_DIR", raising=False)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    s = Settings(database_url=f"sqlite:///{tmp_path / 'lab' / 'myoseek.db'}")
+    assert s.data_dir == tmp_path / "lab"
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    assert Settings(database_url="postgresql+psycopg://u@h/db").data_dir == tmp_path / "xdg" / "myoseek"
+    assert Settings(database_url="postgresql+psycopg://u@h/db", data_dir=tmp_path).data_dir == tmp_path
+
+
+def test_the_container_image_makes_viser_reachable_through_its_port_mapping() -> None:
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    docker = (root / "Dockerfile").read_text()
+    assert "MYOSEEK_VISER_HOST=0.0.0.0" in docker
+    assert "-p 127.0.0.1:8080:8080" in docker.splitlines()[1]
+    compose = (root / "docker-compose.yml").read_text()
+    lines = compose.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.strip() == "cap_add:")
+    assert "SCHED_FIFO" in lines[at - 1]  # the comment sits on the capability it explains
