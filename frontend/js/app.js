@@ -69,9 +69,12 @@ function recoveryText(r) {
   return Number.isFinite(d) && !said ? `${r.message} (${d.toFixed(2)} m to go)` : r.message;
 }
 
+/** How long (ms) the websocket e-stop fallback waits for the server's ack. */
+const WS_ESTOP_ACK_MS = 1500;
+
 const NON_TEXT_INPUTS = new Set(["button", "checkbox", "radio", "range", "color", "file", "submit", "reset", "image"]);
 
-/** A field one types into: Esc there must not latch the e-stop. */
+/** A field one types into (text, number, ...): Esc there leaves the field, a second Esc latches. */
 function isTextField(el) {
   if (!(el instanceof Element)) return false;
   if (el.isContentEditable || el.tagName === "TEXTAREA") return true;
@@ -536,16 +539,42 @@ class App {
       const out = await api("POST", "/api/estop", { body: { reason: `console ${source}` } });
       this.applyEstop(out || { estop: true });
     } catch (e) {
-      // the REST path failed: try the live connection, which carries the same command
-      const sent = this.socket && this.socket.send({ type: "estop" });
-      toast(sent
-        ? `E-stop sent over the live connection (REST failed: ${e.message}).`
-        : `E-STOP NOT DELIVERED: ${e.message}. Use the hardware stop.`, "error");
+      // the REST path failed: try the live connection, which carries the same command, and
+      // report only what the server answered
+      const id = `estop-${Date.now()}-${Math.random().toString(36).slice(2, 8)}`;
+      const answer = this.awaitSocketReply(id, WS_ESTOP_ACK_MS);
+      const sent = this.socket && this.socket.send({ type: "estop", id, reason: `console ${source}` });
+      const reply = sent ? await answer : null;
+      if (reply && reply.type === "ack" && reply.estop) {
+        this.applyEstop(reply);
+        toast(`E-stop latched (over the live connection; REST failed: ${e.message}).`, "error");
+      } else if (reply) {
+        toast(`E-STOP NOT CONFIRMED: ${reply.error || "refused"}. Use the hardware stop.`, "error");
+      } else {
+        toast(sent
+          ? `E-STOP: no answer from the server (REST failed: ${e.message}). Use the hardware stop.`
+          : `E-STOP NOT DELIVERED: ${e.message}. Use the hardware stop.`, "error");
+      }
     } finally {
       this.estop.pending = false;
       this.renderEstop();
       this.pollStatus();
     }
+  }
+
+  /** The ack or error frame answering the socket message ``id``, or null after ``ms``. */
+  awaitSocketReply(id, ms) {
+    return new Promise((resolve) => {
+      let off = null;
+      const timer = setTimeout(() => { off(); resolve(null); }, ms);
+      off = this.on((kind, msg) => {
+        if (kind === "ws" && msg && msg.id === id && (msg.type === "ack" || msg.type === "error")) {
+          clearTimeout(timer);
+          off();
+          resolve(msg);
+        }
+      });
+    });
   }
 
   applyEstop(st) {
@@ -587,8 +616,13 @@ class App {
   onKey(ev) {
     if (ev.key !== "Escape" || ev.repeat) return;
     if (this.resetDlg && this.resetDlg.open) return; // Esc cancels the reset dialog
-    if (isTextField(ev.target)) return; // Esc in a text field is for the field (undo, close pickers)
     if (document.querySelector(".login-overlay, .login-page")) return;
+    if (isTextField(ev.target)) {
+      // Esc in a field first leaves it (never silent): the next Esc latches the e-stop
+      ev.target.blur();
+      toast("Left the field: press Esc again to E-STOP.", "info");
+      return;
+    }
     ev.preventDefault();
     this.pressEstop("keyboard (Esc)");
   }

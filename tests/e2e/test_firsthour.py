@@ -137,12 +137,35 @@ def test_escape_in_a_text_field_does_not_latch_the_estop(page: Any, server: Serv
     page.wait_for_timeout(1500)  # an e-stop would have been posted by now
     expect(page.get_by_test_id("estop")).to_have_attribute("data-state", "armed")
     assert server.status()["estop"] is False
-    # outside a text field Esc still presses the e-stop (the documented shortcut)
+    # never silent: the field is left and a toast says what the next Esc does
+    expect(page.locator("#toast")).to_contain_text("press Esc again to E-STOP")
+    assert page.evaluate("document.activeElement === document.querySelector('[data-testid=trial-theta0_deg]')") is False
+    page.keyboard.press("Escape")  # the second Esc latches
+    expect(page.get_by_test_id("estop")).to_have_attribute("data-state", "latched")
+    assert server.status()["estop"] is True
+    server.make_idle()
+    # outside a text field Esc presses the e-stop at once (the documented shortcut)
     page.locator("#h-current").click()
     page.keyboard.press("Escape")
     expect(page.get_by_test_id("estop")).to_have_attribute("data-state", "latched")
     assert server.status()["estop"] is True
     server.make_idle()
+
+
+def test_the_websocket_estop_fallback_reports_the_servers_answer(page: Any, server: Server) -> None:
+    login(page, server)
+    page.wait_for_function("window.myoseek.socket && window.myoseek.socket.ws && window.myoseek.socket.ws.readyState === 1")
+    page.route("**/api/estop", lambda route: route.abort())  # the REST path fails
+    page.get_by_test_id("estop").click()
+    expect(page.locator("#toast")).to_contain_text("E-stop latched")
+    assert server.status()["estop"] is True
+    server.make_idle()
+    # the socket takes the message but no answer comes back: said so, never "sent"
+    page.evaluate("window.myoseek.socket.send = () => true")
+    page.get_by_test_id("estop").click()
+    expect(page.locator("#toast")).to_contain_text("no answer from the server")
+    expect(page.locator("#toast")).to_contain_text("hardware stop")
+    page.unroute("**/api/estop")
 
 
 def _fake_status(page: Any, patch: Callable[[], dict[str, Any]]) -> None:
