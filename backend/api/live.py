@@ -638,7 +638,8 @@ class LiveService:
                        if e.get("type") == "trial_ended" and e.get("trial_id") is not None}
             with self.db.sessionmaker() as s:
                 running = list(s.scalars(select(Trial.id).where(Trial.status == "running")))
-            if rt_tid is not None and rt_tid not in running:
+            # ids <= 0 are the server's own runs with no row (a protocol's warm-up, id -1)
+            if rt_tid is not None and rt_tid > 0 and rt_tid not in running:
                 self._stop_orphan(rt_tid)
             now = time.monotonic()
             for tid in list(self._missing_since):
