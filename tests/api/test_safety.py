@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from sqlalchemy import create_engine, select
+from sqlalchemy import create_engine, delete, select
 from starlette.websockets import WebSocketDisconnect
 
 from backend.db.models import AuditEvent, ServerSecret, Trial
@@ -134,6 +134,137 @@ def test_websocket_estop_with_the_database_unreachable(server: Server, tmp_path)
     assert [e.details["reason"] for e in _audit(server, "estop")] == ["r" * 1000]
 
 
+def _control_reply(ws: Any) -> dict[str, Any]:
+    for _ in range(2000):
+        m = ws.receive_json()
+        if m["type"] in ("ack", "error"):
+            return m
+    raise AssertionError("no ack or error")
+
+
+def test_websocket_estop_is_answered_before_a_control_message_that_waits(server: Server) -> None:
+    tok = server.token()
+    server.client.post("/api/trials", json={"weights": [1, 1, 1, 1]}, headers=_auth(tok))
+    lock = server.live._control_lock
+    with server.client.websocket_connect(f"/ws/live?token={tok}") as ws:
+        lock.acquire()  # a control action in progress: the stop below waits for it
+        unblock = threading.Timer(10.0, lock.release)  # only if the e-stop never came first
+        unblock.start()
+        try:
+            ws.send_json({"type": "stop", "id": 1})
+            ws.send_json({"type": "estop", "id": 2, "reason": "pedal"})
+            first = _control_reply(ws)
+            assert first["id"] == 2 and first["type"] == "ack" and first["estop"] is True, first
+        finally:
+            if unblock.is_alive():
+                unblock.cancel()
+                lock.release()
+        second = _control_reply(ws)
+        assert second["id"] == 1
+    assert server.fake.estop
+
+
+def test_an_oversize_websocket_estop_still_latches(server: Server) -> None:
+    tok = server.token()
+    with server.client.websocket_connect(f"/ws/live?token={tok}") as ws:
+        ws.send_json({"type": "set_weights", "id": 1, "weights": [1, 1, 1, 1], "pad": "x" * 20_000})
+        err = _control_reply(ws)
+        assert err["type"] == "error" and "too long" in err["error"]
+        ws.send_json({"reason": "r" * 20_000, "type": "estop", "id": 2})  # type after the long text
+        ack = _control_reply(ws)
+        assert ack["type"] == "ack" and ack["id"] == 2 and ack["estop"] is True, ack
+    assert server.fake.estop
+
+
+def test_an_api_token_e_stops_after_a_restart_with_the_database_down(server: Server, tmp_path) -> None:
+    from backend.api.auth import UserCache
+
+    tok = server.client.post("/api/tokens", json={"name": "pedal"}, headers=server.headers()).json()["token"]
+    revoked = server.client.post("/api/tokens", json={"name": "old"}, headers=server.headers()).json()
+    assert server.client.delete(f"/api/tokens/{revoked['id']}", headers=server.headers()).status_code < 300
+    server.live.users = UserCache()  # a restarted server: only what start-up loads
+    server.live.load_users()
+    with database_unreachable(server, tmp_path):
+        assert server.client.post("/api/estop", json={}, headers=_auth(tok)).status_code == 200
+        assert server.client.post("/api/estop", json={}, headers=_auth(revoked["token"])).status_code == 503
+    assert server.fake.estop
+
+
+def test_a_hung_token_look_up_does_not_hold_up_a_cached_e_stop(server: Server, monkeypatch) -> None:
+    import backend.api.deps as deps
+
+    release = threading.Event()
+    entered = threading.Semaphore(0)
+
+    def hung(live: Any, token: str | None) -> None:
+        entered.release()
+        release.wait(30)
+        return None
+
+    monkeypatch.setattr(deps, "resolve_token", hung)
+    h = server.headers()  # cached: answered from memory
+    threads = [threading.Thread(target=lambda: server.client.post(
+        "/api/estop", json={}, headers=_auth("not-a-known-token"))) for _ in range(8)]
+    for t in threads:
+        t.start()
+    try:
+        for _ in range(2):  # the look-up threads are all stuck
+            assert entered.acquire(timeout=10)
+        got: dict[str, Any] = {}
+        cached = threading.Thread(target=lambda: got.update(r=server.client.post(
+            "/api/estop", json={"reason": "cached"}, headers=h)))
+        cached.start()
+        cached.join(10)  # generous; the stuck look-ups hold out for 30 s
+        assert "r" in got and got["r"].status_code == 200
+        assert server.fake.estop
+    finally:
+        release.set()
+        for t in threads:
+            t.join(30)
+
+
+def test_postgresql_connects_time_out(monkeypatch) -> None:
+    import backend.db.session as session_mod
+
+    seen: dict[str, Any] = {}
+    monkeypatch.setattr(session_mod, "create_engine", lambda url, **kw: seen.update(kw) or object())
+    session_mod.make_engine("postgresql+psycopg://u@127.0.0.1:1/x")
+    assert seen["connect_args"] == {"connect_timeout": 3}
+
+
+def test_a_permanently_refused_audit_entry_is_dropped_not_retried_forever(server: Server, caplog) -> None:
+    server.live.audit_later("ghost", "ghost.action")
+    server.live._outbox[-1]["user_id"] = 999_999  # no such user: a foreign-key violation
+    server.live.audit_later("server", "kept.action")
+    with caplog.at_level("ERROR", logger="backend.api.live"):
+        server.advance(0.5)
+    assert server.live.pending_writes["audit"] == 0
+    assert [e.action for e in _audit(server, "kept.action")] == ["kept.action"]
+    assert _audit(server, "ghost.action") == []
+    assert any("ghost.action" in r.getMessage() and "dropped" in r.getMessage() for r in caplog.records)
+
+
+def test_retries_back_off_and_warn_once_while_the_database_is_down(server: Server, tmp_path, caplog) -> None:
+    attempts = 0
+    real = server.live.db.session
+
+    def counting() -> Any:
+        nonlocal attempts
+        attempts += 1
+        return real()
+
+    server.live.db.session = counting  # type: ignore[method-assign]
+    server.live.audit_later("server", "waits")
+    with database_unreachable(server, tmp_path), caplog.at_level("WARNING", logger="backend.api.live"):
+        server.advance(3.0, step_s=0.1)  # 30 pumps, 10 per second
+        warnings = [r for r in caplog.records if "audit" in r.getMessage()]
+        assert len(warnings) == 1, [r.getMessage() for r in warnings]
+        assert attempts <= 6, attempts  # 0.25, 0.5, 1, 2 s waits: not one attempt per pump
+        assert server.live.pending_writes["audit"] == 1
+    server.advance(2.5)
+    assert server.live.pending_writes["audit"] == 0 and _audit(server, "waits")
+
+
 # ----------------------------------------------------------------------------- late commands
 class TimingOutStart(FakeRtClient):
     """Takes a start_trial, but its answer arrives after the server gave up (CommandTimeout)."""
@@ -163,6 +294,75 @@ def test_a_start_whose_answer_timed_out_is_cancelled_never_a_ghost_trial(make_sq
         assert srv.client.post("/api/trials", json={"weights": [1, 5, 3, 5]}, headers=h).status_code == 201
 
 
+class LateStart(FakeRtClient):
+    """The RT process answers a start_trial: it arrived after its deadline and was dropped."""
+
+    def send(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
+        if cmd.get("type") == "start_trial":
+            self.commands.append(cmd)
+            return {"ok": False, "late": True, "error": "command 'start_trial' reached the RT "
+                    "process after its deadline and was dropped"}
+        return super().send(cmd, timeout_s)
+
+
+def test_a_start_the_rt_dropped_as_late_is_503_not_409(make_sqlite_server) -> None:
+    with make_sqlite_server(fake=LateStart()) as srv:
+        r = srv.client.post("/api/trials", json={"weights": [1, 5, 3, 5]}, headers=srv.headers())
+        assert r.status_code == 503, r.text
+
+
+def test_a_trial_the_rt_runs_without_a_database_row_is_stopped(make_sqlite_server) -> None:
+    with make_sqlite_server(status_interval_s=1e-3) as srv:
+        h = srv.headers()
+        assert srv.client.post("/api/trials", json={"weights": [1, 5, 3, 5]}, headers=h).status_code == 201
+        srv.advance(1.0)
+        assert srv.fake.trial is not None
+        with srv.live.db.session() as s:  # e.g. a timed-out start whose cancel was lost
+            s.execute(delete(Trial).where(Trial.id == 1))
+        srv.advance(1.0)
+        assert srv.fake.trial is None
+        assert {"type": "stop", "trial_id": 1} in srv.fake.commands
+        assert [e.target for e in _audit(srv, "trial.reconciled")] == ["trial:1"]
+
+
+class StampedResets(FakeRtClient):
+    """Numbers its e-stops like the e-stop word and refuses a reset older than the newest."""
+
+    seq = 0
+
+    def estop_seq(self) -> int:
+        return self.seq
+
+    def latch_estop(self, reason: str, timeout_s: float = 0.5) -> bool:
+        self.seq += 1
+        return super().latch_estop(reason, timeout_s)
+
+    def send(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
+        if cmd.get("type") == "reset" and int(cmd.get("estop_seq", self.seq)) < self.seq:
+            return {"ok": False, "error": "an e-stop was posted after this reset was sent"}
+        return super().send(cmd, timeout_s)
+
+
+def test_a_reset_waiting_for_the_control_lock_does_not_undo_a_later_e_stop(make_sqlite_server) -> None:
+    with make_sqlite_server(fake=StampedResets()) as srv:
+        h = srv.headers()
+        assert srv.client.post("/api/estop", json={"reason": "first"}, headers=h).status_code == 200
+        result: dict[str, Any] = {}
+        stamped = threading.Event()
+        real_seq = srv.live.rt.estop_seq
+        srv.live.rt.estop_seq = lambda: (real_seq(), stamped.set())[0]  # type: ignore[method-assign]
+        with srv.live._control_lock:  # the reset is accepted, then waits behind a control action
+            t = threading.Thread(target=lambda: result.update(
+                r=srv.client.post("/api/estop/reset", headers=h)))
+            t.start()
+            assert stamped.wait(10)  # the reset took its stamp ...
+            # ... and an e-stop is pressed (and reported latched) while it waits
+            assert srv.client.post("/api/estop", json={"reason": "second"}, headers=h).status_code == 200
+        t.join(10)
+        assert result["r"].status_code == 409, result["r"].text
+        assert srv.fake.estop and srv.live.snapshot().estop
+
+
 # ----------------------------------------------------------------------------- trial ends
 def test_a_trial_end_that_could_not_be_stored_is_retried_with_its_result(server: Server, tmp_path) -> None:
     h = server.headers()
@@ -173,7 +373,7 @@ def test_a_trial_end_that_could_not_be_stored_is_retried_with_its_result(server:
     with database_unreachable(server, tmp_path):
         server.advance(5.0)  # the trial completes on the RT while nothing can be stored
         assert server.fake.trial is None
-    server.advance(0.5)
+    server.advance(2.5)  # the next retry, after the back-off
     t = _trial(server, 1)
     assert t.status == "completed" and t.duration_s == pytest.approx(5.0, abs=0.01)
     assert server.client.post("/api/trials", json={"weights": [1, 1, 1, 1]}, headers=h).status_code == 201
@@ -325,16 +525,21 @@ def test_guard_limits_attempts_per_address() -> None:
 
 
 def test_seven_wrong_passwords_do_not_lock_the_admin_out_for_minutes(server: Server) -> None:
+    from tests.api.conftest import VirtualClock
+
+    clock = VirtualClock()
+    clock.t_s = 1000.0
+    server.live.throttle._clock = clock  # the guard's waits pass on a virtual clock, not in sleeps
     for _ in range(7):
         r = server.client.post("/api/auth/token", data={"username": "admin", "password": "wrong-pass"})
         if r.status_code == 429:
             assert int(r.headers["retry-after"]) <= 5
-            time.sleep(float(r.headers["retry-after"]))
+            clock.advance(float(r.headers["retry-after"]))
     r = server.client.post("/api/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
     if r.status_code == 429:
         wait = int(r.headers["retry-after"])
         assert wait <= 8
-        time.sleep(wait)
+        clock.advance(wait)
         r = server.client.post("/api/auth/token", data={"username": "admin", "password": ADMIN_PASSWORD})
     assert r.status_code == 200
 
@@ -452,3 +657,30 @@ def test_creating_a_user_while_every_hash_slot_is_busy_is_503_not_500(server: Se
         for _ in range(taken):
             slots.release()
     assert r.status_code == 503 and r.headers["retry-after"] == "1", r.text
+
+
+# ----------------------------------------------------------------------------- deployment
+def test_the_data_dir_follows_the_database_file_not_the_working_directory(tmp_path, monkeypatch) -> None:
+    from backend.settings import Settings
+
+    monkeypatch.delenv("MYOSEEK_DATA_DIR", raising=False)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    s = Settings(database_url=f"sqlite:///{tmp_path / 'lab' / 'myoseek.db'}")
+    assert s.data_dir == tmp_path / "lab"
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    assert Settings(database_url="postgresql+psycopg://u@h/db").data_dir == tmp_path / "xdg" / "myoseek"
+    assert Settings(database_url="postgresql+psycopg://u@h/db", data_dir=tmp_path).data_dir == tmp_path
+
+
+def test_the_container_image_makes_viser_reachable_through_its_port_mapping() -> None:
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    docker = (root / "Dockerfile").read_text()
+    assert "MYOSEEK_VISER_HOST=0.0.0.0" in docker
+    assert "-p 127.0.0.1:8080:8080" in docker.splitlines()[1]
+    compose = (root / "docker-compose.yml").read_text()
+    lines = compose.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.strip() == "cap_add:")
+    assert "SCHED_FIFO" in lines[at - 1]  # the comment sits on the capability it explains
