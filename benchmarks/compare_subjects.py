@@ -9,7 +9,8 @@ per measured muscle its preferred orientation (mean activation maximal) and modu
 Presets: ``paper`` is the paper's task (0.15 × 0.06 m, 2 s, no robot resistance — what
 ``measure_landscape`` runs). When ``backend.control.exercise`` exists (exercise presets), its
 preset names are listed and every other preset is run through ``backend.rt.runner.landscape``
-if that function takes a ``preset`` argument (J only, through the real tick and EMG chain).
+(:func:`tick_landscape`: ``runner.landscape`` through the real tick and EMG chain, one
+trial per orientation for all three weight vectors; J, activations, tracking).
 
     nice python benchmarks/compare_subjects.py [--subjects default,myoarm,myoarm:nopassive]
         [--step-deg 15]
@@ -19,7 +20,6 @@ if that function takes a ``preset`` argument (J only, through the real tick and 
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import sys
@@ -107,6 +107,83 @@ def summarize(th_deg: np.ndarray, j: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _muscles(th_deg: np.ndarray, act: np.ndarray) -> dict[str, dict[str, float]]:
+    """Per channel: preferred (mean activation maximal) and least orientation, modulation."""
+    out = {}
+    for c, name in enumerate(MUSCLES):
+        a = act[:, c]
+        out[name] = {
+            "preferred_deg": float(th_deg[int(np.argmax(a))]),
+            "least_deg": float(th_deg[int(np.argmin(a))]),
+            "mean_activation": float(a.mean()),
+            "modulation_pct": float(100.0 * (a.max() - a.min()) / a.mean()),
+        }
+    return out
+
+
+def tick_landscape(
+    subject: str,
+    preset: str,
+    weights: list[list[float]],
+    th_deg: np.ndarray,
+    revs: int,
+    settle_s: float = 4.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``backend.rt.runner.landscape`` for every weight vector from one trial per orientation.
+
+    As ``runner.landscape`` (fatigue off, ``mode: fixed``, ``settle_s`` — the rate limiter turns
+    the ellipse, then a revolution settles — then ``revs`` whole revolutions; J averaged over the
+    samples after settling) but the trial is run once, with the first weight vector, and J for each
+    weight vector is rebuilt from the recorded activations: the tick's J is ``w · (mean of the
+    activations over the last revolution)`` (backend/control/objective.py), linear in ``w``. The
+    rebuilt J for the weights the trial ran with is checked against the tick's own (1e-9 relative),
+    so a change of the objective cannot pass unnoticed. Returns J (k, n), mean activation over the
+    measured revolutions (n, 4) and RMS tracking error (n,), metres."""
+    from backend.control.exercise import resolve_exercise
+    from backend.rt.runner import HeadlessSession
+    from backend.rt.telemetry import FIELDS
+
+    ex = resolve_exercise(preset)
+    w = np.asarray(weights, dtype=float)
+    js = np.empty((len(w), len(th_deg)))
+    act_mean = np.empty((len(th_deg), len(MUSCLES)))
+    rms = np.empty(len(th_deg))
+    sess = HeadlessSession(subject=subject, seed=0, fatigue=False)
+    try:
+        for i, th in enumerate(th_deg):
+            run = sess.run_trial(
+                {
+                    "weights": w[0].tolist(),
+                    "theta0_rad": math.radians(float(th)),
+                    "max_duration_s": settle_s + revs * ex.period_s,
+                    "stop_on_convergence": False,
+                    "mode": "fixed",
+                    "exercise": ex.to_dict(),
+                },
+                record=True,
+            )
+            assert run.rows is not None
+            t = run.rows[:, FIELDS["t_s"].start]
+            act = run.rows[:, FIELDS["act_v"]]
+            n_win = int(round(ex.period_s / float(np.median(np.diff(t)))))
+            c = np.vstack([np.zeros(act.shape[1]), np.cumsum(act, axis=0)])
+            k = np.arange(1, len(t) + 1)
+            lo = np.maximum(0, k - n_win)
+            roll = (c[k] - c[lo]) / (k - lo)[:, None]  # the objective's one-revolution window
+            j_tick = run.rows[:, FIELDS["J"].start]
+            err = np.max(np.abs(roll @ w[0] - j_tick) / np.maximum(np.abs(j_tick), 1e-12))
+            if not err < 1e-9:
+                raise RuntimeError(f"J rebuilt from the activations differs from the tick's by {err:.2e}")
+            sel = t > settle_s
+            js[:, i] = w @ roll[sel].mean(axis=0)
+            act_mean[i] = act[sel].mean(axis=0)
+            e = run.rows[sel][:, FIELDS["p_m"]] - run.rows[sel][:, FIELDS["p_des_m"]]
+            rms[i] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+    finally:
+        sess.close()
+    return js, act_mean, rms
+
+
 def run_one(
     subject: str,
     preset: str,
@@ -128,15 +205,7 @@ def run_one(
             s, np.array(weights), np.radians(th_deg), revolutions=revs, settle_revolutions=settle
         )
         act = r["mean_activation"]
-        muscles = {}
-        for c, name in enumerate(MUSCLES):
-            a = act[:, c]
-            muscles[name] = {
-                "preferred_deg": float(th_deg[int(np.argmax(a))]),
-                "least_deg": float(th_deg[int(np.argmin(a))]),
-                "mean_activation": float(a.mean()),
-                "modulation_pct": float(100.0 * (a.max() - a.min()) / a.mean()),
-            }
+        muscles = _muscles(th_deg, act)
         js = np.atleast_2d(r["J"])
         out: dict[str, Any] = {
             "J_v": js.tolist(),
@@ -146,26 +215,14 @@ def run_one(
             "infeasible_updates": int(getattr(s, "infeasible_count", 0)),
         }
     else:
-        from backend.rt.runner import landscape
-
-        if "preset" not in inspect.signature(landscape).parameters:
-            print(
-                f"  {subject}/{preset}: runner.landscape takes no preset; skipped", file=sys.stderr
-            )
-            return None
-        js = np.array(
-            [
-                landscape(
-                    tuple(w),
-                    np.radians(th_deg),
-                    subject=subject,
-                    measure_revolutions=revs,
-                    preset=preset,  # type: ignore[call-arg]
-                )
-                for w in weights
-            ]
-        )
-        out = {"J_v": js.tolist()}
+        js, act, rms = tick_landscape(subject, preset, weights, th_deg, revs)
+        out = {
+            "J_v": js.tolist(),
+            "mean_activation": act.tolist(),
+            "rms_tracking_error_cm": (100.0 * rms).tolist(),
+            "muscles": _muscles(th_deg, act),
+            "infeasible_updates": None,  # not visible through the tick
+        }
     out["summary"] = [summarize(th_deg, js[k]) for k in range(len(weights))]
     out["wall_s"] = time.perf_counter() - t0
     return out
@@ -303,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
         if "rms_tracking_error_cm" in r:
             e = r["rms_tracking_error_cm"]
             print(
-                f"  tracking RMS {min(e):.2f}-{max(e):.2f} cm; infeasible SO updates {r['infeasible_updates']}"
+                f"  tracking RMS {min(e):.2f}-{max(e):.2f} cm; infeasible SO updates {'-' if r['infeasible_updates'] is None else r['infeasible_updates']}"
             )
     return 0
 

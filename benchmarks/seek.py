@@ -22,10 +22,23 @@ For each subject × weight vector × exercise preset:
 3. **Fatigue**: for the model seeker, the paper's two back-to-back trials from the same θ0 on the
    same (fatiguing) subject; the ratio of the second trial's time to success to the first's.
 
-Prints a table and writes ``--json`` / ``--plot``. ``--quick`` runs a reduced study (the default
-subject, one weight vector, fewer revolutions and seeds) for a slow machine.
+Subjects: by default every built-in profile (``default``, ``left_fatigable``, ``small_weak`` and the
+MuJoCo MyoArm ``myoarm``, ``myoarm_left``); ``--quick``: ``default`` and ``myoarm``. A MyoArm
+subject is skipped, with the reason printed, when its extra (``myoseek[myoarm]``) is missing.
 
-Usage: ``python benchmarks/seek.py [--quick] [--json out.json] [--plot out.png]``
+``--population N --population-seed S`` replaces the subjects by N subjects sampled from the
+virtual cohort (:mod:`hardware.sim.population`, docs/cohort.md) exactly as ``myoseek sweep
+--population`` samples them (:func:`backend.sweep._population_subjects`: YAML profiles written
+beside ``--json``, or under /tmp); every case and trial carries the subject's key parameters
+(``subject_params``: sex, age, height, mass, strength, placement, stiffness, delay) and the
+report adds success by subgroup per method (:func:`backend.sweep.summarize_subgroups`: sex × age
+band, height and strength terciles; "success" is the benchmark's — the success set held 10 s).
+
+Prints a table and writes ``--json`` / ``--plot``. ``--quick`` runs a reduced study (``default``
+and ``myoarm``, one weight vector, fewer revolutions and seeds) for a slow machine.
+
+Usage: ``python benchmarks/seek.py [--quick] [--population N --population-seed S] [--json out.json]
+[--plot out.png]``
 """
 
 from __future__ import annotations
@@ -194,6 +207,8 @@ def one_trial(method: str, subject: str, weights: tuple[float, ...], exercise: s
         e = _entry_time(t, good, HOLD_S)
         times.append(None if e is None else e + offset)
     r0 = runs[0]
+    s0 = r0.summary()
+    out.update(status=s0["status"], rms_tracking_error_cm=s0["rms_tracking_error_cm"])
     out.update(time_s=times[0], success=times[0] is not None,
                criterion_s=r0.result.get("convergence_time_s"),
                converged=bool(r0.result.get("converged")),
@@ -218,6 +233,70 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def unavailable_reason(subject: str) -> str | None:
+    """Why ``subject`` cannot run here (a MyoArm profile without the ``myoarm`` extra), or None."""
+    from hardware.sim.profiles import load_profile
+
+    if load_profile(subject).model != "myoarm":
+        return None
+    from hardware.sim.myoarm import MyoArmUnavailable, myoarm_model
+
+    try:
+        myoarm_model()
+    except MyoArmUnavailable as exc:
+        return str(exc)
+    return None
+
+
+def default_subjects(quick: bool) -> list[str]:
+    """The subject list without ``--subjects``: all built-in profiles (``myoarm`` among them), or
+    ``default`` and ``myoarm`` for ``--quick``."""
+    from hardware.sim.profiles import list_profiles
+
+    names = list(list_profiles())
+    return [s for s in ("default", "myoarm") if s in names] if quick else names
+
+
+def population_subjects(n: int, seed: int, json_path: str | None) -> tuple[list[str], dict[str, dict[str, Any]]]:
+    """N sampled subjects as ``myoseek sweep --population`` samples them (the same call): their
+    YAML paths (written to ``<json stem>-subjects/``, or under /tmp without ``--json``) and key
+    parameters by path."""
+    from backend.sweep import _population_subjects
+
+    out = json_path or str(Path("/tmp") / f"myoseek-seek-population-{seed}.json")
+    return _population_subjects(argparse.Namespace(population=n, population_seed=seed, out=out))
+
+
+def build_cases(subjects: list[str], weights_list: tuple[tuple[float, ...], ...], presets: list[str],
+                params: dict[str, dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """The study's cases, subject × weights × preset (each run from every θ0 × seed × method);
+    with ``params`` (a population) each case carries its subject's key parameters."""
+    cases = []
+    for subject in subjects:
+        for w in weights_list:
+            for preset in presets:
+                c: dict[str, Any] = {"subject": subject, "weights": list(w), "preset": preset}
+                if params:
+                    c["subject_params"] = params[subject]
+                cases.append(c)
+    return cases
+
+
+def subgroup_summary(cases: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Per method, success by subgroup (``backend.sweep.summarize_subgroups`` over the trials,
+    with the benchmark's success as "converged")."""
+    from backend.sweep import summarize_subgroups
+
+    by_method: dict[str, list[dict[str, Any]]] = {}
+    for c in cases:
+        for m, trials in c["trials"].items():
+            for t in trials:
+                by_method.setdefault(m, []).append({
+                    **t["subject_params"], "subject": c["subject"], "status": t["status"],
+                    "converged": t["success"], "rms_tracking_error_cm": t["rms_tracking_error_cm"]})
+    return {m: summarize_subgroups(rows) for m, rows in by_method.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--quick", action="store_true", help="reduced study (default subject, [1,5,3,5])")
@@ -233,14 +312,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--theta0", default=None, help="offsets from θ_ref* (deg) and 'zero', e.g. -60,-30,30,60,zero")
     ap.add_argument("--no-fatigue-pair", action="store_true")
     ap.add_argument("--ref-cache", default=None, help="JSON file to keep/reuse reference landscapes")
+    ap.add_argument("--population", type=int, default=None, metavar="N",
+                    help="run every case on each of N subjects sampled from the cohort (docs/cohort.md)")
+    ap.add_argument("--population-seed", type=int, default=0, metavar="S")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
-    from hardware.sim.profiles import list_profiles
 
     quick = a.quick
-    subjects = a.subjects.split(",") if a.subjects else (["default"] if quick else list(list_profiles()))
+    params: dict[str, dict[str, Any]] = {}
+    if a.population is not None:
+        if a.subjects:
+            ap.error("--population replaces --subjects; give one of them")
+        from backend.sweep import SweepError
+
+        try:
+            subjects, params = population_subjects(a.population, a.population_seed, a.json)
+        except SweepError as exc:
+            ap.error(str(exc))
+    else:
+        subjects = a.subjects.split(",") if a.subjects else default_subjects(quick)
+        runnable = []
+        for subj in subjects:
+            why = unavailable_reason(subj)
+            if why is None:
+                runnable.append(subj)
+            else:
+                print(f"# skipped subject {subj}: {why}", flush=True)
+        subjects = runnable
     presets = a.presets.split(",") if a.presets else _presets()
     weights_list = PAPER_WEIGHTS[:1] if quick else PAPER_WEIGHTS
     if a.weights:
@@ -254,36 +354,40 @@ def main(argv: list[str] | None = None) -> int:
                                          "seeds": seeds, "ref_revs": ref_revs, "duration_s": duration,
                                          "offsets": offsets, "methods": methods, "quick": quick},
                               "cases": []}
+    if a.population is not None:
+        report["population"] = {"n": a.population, "seed": a.population_seed}
     t_wall = time.time()
-    for subject in subjects:
-        for w in weights_list:
-            for preset in presets:
-                ref = reference(subject, w, preset, 0, ref_revs, a.ref_step_deg,
-                                Path(a.ref_cache) if a.ref_cache else None)
-                print(f"# {subject} W={list(w)} {preset}: θ_ref* = {ref['optimum_deg']:.1f}°, "
-                      f"landscape {ref['peak_to_peak_pct']:.1f} % p-p (p = {ref['p_value']:.2g})", flush=True)
-                case: dict[str, Any] = {"subject": subject, "weights": list(w), "preset": preset,
-                                        "reference": ref, "trials": {m: [] for m in methods}}
-                for off in offsets:
-                    th0 = 0.0 if off == "zero" else _wrap_deg(ref["optimum_deg"] + float(off))
-                    for seed in range(seeds):
-                        for m in methods:
-                            pair = m == "model" and not a.no_fatigue_pair and off == offsets[0]
-                            tr = one_trial(m, subject, w, preset, th0, seed + a.first_seed, duration, ref,
-                                           second=pair)
-                            case["trials"][m].append(tr)
-                            ev = tr["evidence"] or {}
-                            ts = "-" if tr["time_s"] is None else f"{tr['time_s']:.1f} s"
-                            print(f"  {m:14s} θ0 {th0:6.1f}  seed {seed + a.first_seed}  success {ts:>8s}  "
-                                  f"criterion {tr['criterion_s'] or '-'}  final {tr['final_theta_deg']:.1f}  "
-                                  f"{ev.get('verdict')} p={ev.get('p_value')}", flush=True)
-                case["summary"] = {m: summarize(case["trials"][m]) for m in methods}
-                pairs = [t for t in case["trials"].get("model", []) if "time2_s" in t
-                         and t["time_s"] and t["time2_s"]]
-                case["fatigue_ratio"] = (float(np.median([t["time2_s"] / t["time_s"] for t in pairs]))
-                                         if pairs else None)
-                report["cases"].append(case)
+    for spec in build_cases(subjects, weights_list, presets, params):
+        subject, w, preset = spec["subject"], tuple(spec["weights"]), spec["preset"]
+        ref = reference(subject, w, preset, 0, ref_revs, a.ref_step_deg,
+                        Path(a.ref_cache) if a.ref_cache else None)
+        print(f"# {subject} W={list(w)} {preset}: θ_ref* = {ref['optimum_deg']:.1f}°, "
+              f"landscape {ref['peak_to_peak_pct']:.1f} % p-p (p = {ref['p_value']:.2g})", flush=True)
+        case: dict[str, Any] = {**spec, "reference": ref, "trials": {m: [] for m in methods}}
+        for off in offsets:
+            th0 = 0.0 if off == "zero" else _wrap_deg(ref["optimum_deg"] + float(off))
+            for seed in range(seeds):
+                for m in methods:
+                    pair = m == "model" and not a.no_fatigue_pair and off == offsets[0]
+                    tr = one_trial(m, subject, w, preset, th0, seed + a.first_seed, duration, ref,
+                                   second=pair)
+                    if "subject_params" in spec:
+                        tr["subject_params"] = spec["subject_params"]
+                    case["trials"][m].append(tr)
+                    ev = tr["evidence"] or {}
+                    ts = "-" if tr["time_s"] is None else f"{tr['time_s']:.1f} s"
+                    print(f"  {m:14s} θ0 {th0:6.1f}  seed {seed + a.first_seed}  success {ts:>8s}  "
+                          f"criterion {tr['criterion_s'] or '-'}  final {tr['final_theta_deg']:.1f}  "
+                          f"{ev.get('verdict')} p={ev.get('p_value')}", flush=True)
+        case["summary"] = {m: summarize(case["trials"][m]) for m in methods}
+        pairs = [t for t in case["trials"].get("model", []) if "time2_s" in t
+                 and t["time_s"] and t["time2_s"]]
+        case["fatigue_ratio"] = (float(np.median([t["time2_s"] / t["time_s"] for t in pairs]))
+                                 if pairs else None)
+        report["cases"].append(case)
     report["wall_s"] = time.time() - t_wall
+    if params:
+        report["subgroups"] = subgroup_summary(report["cases"])
     print()
     print(f"{'subject':10s} {'W':14s} {'preset':8s} {'method':14s} {'success':>8s} {'median':>8s} "
           f"{'p90':>8s} {'signif.':>8s}")
@@ -296,6 +400,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"{f(s['significant_pct'], '%'):>8s}")
         if c.get("fatigue_ratio") is not None:
             print(f"  model: second/first trial time to success (fatigue) = {c['fatigue_ratio']:.2f}")
+    for m, groups in report.get("subgroups", {}).items():
+        print(f"\nsuccess by subgroup, {m} (population of {a.population}, seed {a.population_seed}):")
+        for g in groups:
+            track = g["median_rms_tracking_error_cm"]
+            print(f"  {g['grouping']:16s} {g['group']:12s} {g['subjects']:3d} subjects {g['trials']:4d} trials "
+                  f"success {100 * g['convergence_rate']:5.1f} %  aborted {g['aborted']}  "
+                  f"tracking {'-' if track is None else f'{track:.2f} cm'}")
     if a.json:
         Path(a.json).write_text(json.dumps(report, indent=1, default=float))
     if a.plot:
