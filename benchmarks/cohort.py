@@ -3,6 +3,7 @@
     python benchmarks/cohort.py [--json] [--subjects 50] [--population-seed 0] [--seeds 0,1]
                                 [--theta0-deg -80,-40,0,40,80] [--duration-s 10] [--workers 1]
                                 [--presets NAME,...] [--weights 3,5,1,1] [--out rows.csv]
+                                [--first-subject K] [--summarize rows.csv,...]
 
 Runs ``subjects × exercise presets × θ0 × seeds`` trials headless (the ESC trial a user starts:
 the paper's ESC parameters, fatigue on, one fresh rig per trial, 2 s of settling first) on
@@ -166,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--subjects", type=int, default=50)
     ap.add_argument("--population-seed", type=int, default=0)
+    ap.add_argument("--first-subject", type=int, default=0, metavar="K",
+                    help="run subjects K … K + N − 1 of the cohort (subject i depends only on the seed "
+                         "and i: continues a stopped run; join the CSVs and --summarize them)")
     ap.add_argument("--seeds", default="0,1")
     ap.add_argument("--theta0-deg", default="-80,-40,0,40,80")
     ap.add_argument("--duration-s", type=float, default=10.0)
@@ -175,12 +179,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="CSV of every trial")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--summarize", default=None, metavar="CSV",
-                    help="only summarize the rows of an earlier run's --out CSV (also a partial one)")
+                    help="only summarize the rows of earlier runs' --out CSVs (comma-separated; partial ones too)")
     from backend.sweep import join_negative_values
 
     args = ap.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     if args.summarize:
-        rows = read_rows(Path(args.summarize))
+        rows = [r for f in args.summarize.split(",") if f for r in read_rows(Path(f))]
         thetas = sorted({r["theta0_deg"] for r in rows})
         summary = summarize(rows, thetas)
         summary.update(theta0_deg=thetas, presets=sorted({_label(r["preset"]) for r in rows}),
@@ -201,7 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     weights = [float(x) for x in args.weights.split(",")]
     presets: list[str | None] = (discover_presets() if args.presets is None
                                  else [p.strip() for p in args.presets.split(",") if p.strip()])
-    profiles = sample_profiles(args.subjects, args.population_seed)
+    if args.first_subject < 0:
+        print(f"cohort.py: error: --first-subject must be >= 0, got {args.first_subject}", file=sys.stderr)
+        return 2
+    profiles = sample_profiles(args.first_subject + args.subjects, args.population_seed)[args.first_subject:]
     folder = Path(args.out).with_suffix("") if args.out else Path("/tmp") / f"myoseek-cohort-{args.population_seed}"
     paths = write_profiles(profiles, folder.with_name(folder.name + "-subjects"), args.population_seed)
     jobs = []
