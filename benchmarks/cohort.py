@@ -151,6 +151,8 @@ def summarize(rows: list[dict[str, Any]], thetas: list[float]) -> dict[str, Any]
         "tracking_cm_by_preset": {p: _quantiles(v) for p, v in by_preset_track.items()},
         "paper_tracking_cm": PAPER_TRACKING_CM,
         "fraction_at_or_below_paper": below / len(track) if track else None,
+        "fraction_at_or_below_paper_by_preset": {
+            p: sum(1 for x in v if x <= PAPER_TRACKING_CM) / len(v) for p, v in by_preset_track.items() if v},
         "landscape_depth_by_preset": {p: _quantiles(v) for p, v in depth.items()},
     }
 
@@ -272,7 +274,9 @@ def main(argv: list[str] | None = None) -> int:
     if frac is not None:
         print(f"  the paper's {PAPER_TRACKING_CM} cm is at the {100 * frac:.0f}th percentile of the cohort's trials")
     for p, q in summary["tracking_cm_by_preset"].items():
-        print(f"  preset {p}: {_fmt_q(q, unit=' cm')}")
+        fp = summary["fraction_at_or_below_paper_by_preset"].get(p)
+        at = "" if fp is None else f"; the paper's {PAPER_TRACKING_CM} cm at its {100 * fp:.0f}th percentile"
+        print(f"  preset {p}: {_fmt_q(q, unit=' cm')}{at}")
     for p, q in summary["landscape_depth_by_preset"].items():
         print(f"landscape depth (max-min)/mean of J over θ0, preset {p}: {_fmt_q(q, scale=100.0, unit=' %')}")
     return 0
