@@ -21,9 +21,11 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
+from backend import _jit
 from backend.control.filters import (
     NYQUIST_WARN_FRACTION,
     FilterWarning,
@@ -213,6 +215,35 @@ def mvc_from_envelope(env_v: np.ndarray, fs_hz: float, window_s: float = 0.5) ->
     return float(out[0]) if arr.ndim == 1 else out
 
 
+_NO_STATE = np.zeros((0, 2, 1))
+
+
+def _kernel_state(f: SosFilter | None) -> np.ndarray:
+    """The filter's own state array (n_sections, 2, n_channels), which the kernel updates."""
+    if f is None:
+        return _NO_STATE
+    f._sync_to_array()
+    if not f._zi.flags.c_contiguous:
+        f._zi = np.ascontiguousarray(f._zi)
+    return f._zi
+
+
+def _kernel_constants(chain: EmgChain, kn: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(band-pass, low-pass, normalisation constants, flags) of a chain for ``kn.emg_envelope``."""
+    none = np.zeros((0, 7))
+    bp, lp, norm = chain._bp, chain._lp, chain._norm
+    bp_k = none if bp is None else kn.filter_params(bp._sos, bp._zi_unit)
+    lp_k = none if lp is None else kn.filter_params(lp._sos, lp._zi_unit)
+    if norm is None:
+        norm_k = np.zeros((3, chain._n))
+    else:
+        norm_k = np.ascontiguousarray(np.vstack(
+            [norm.rest_v, norm._scale, np.full(chain._n, float(norm.clip_max))]))
+    flags = ((kn.HAS_BP if bp is not None else 0) | (kn.RECTIFY if chain._rectify else 0)
+             | (kn.HAS_LP if lp is not None else 0) | (kn.HAS_NORM if norm is not None else 0))
+    return bp_k, lp_k, norm_k, flags
+
+
 class EmgChain:
     """Band-pass -> |x| -> low-pass on every channel, optionally normalised to MVC.
 
@@ -292,6 +323,8 @@ class EmgChain:
             raise EmgConfigError(f"emg_v must have shape (n, {self._n}), got {x.shape}")
         if x.shape[0] == 0:
             return np.empty((0, self._n))
+        if _jit.ENABLED:
+            return self._process_compiled(x)
         if self._bp is not None:
             x = self._bp.process(x)
         if self._rectify:
@@ -301,6 +334,29 @@ class EmgChain:
         if self._norm is not None:
             x = self._norm.apply(x)
         return x
+
+    def _process_compiled(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`process` through the fused kernel (``backend.control._kernels.emg_envelope``):
+        bit-identical to :meth:`step` sample by sample, equal to the matrix path to rounding."""
+        from backend.control import _kernels as kn
+
+        kc = self.__dict__.get("_kconst")
+        if kc is None or kc[0] is not self._norm:
+            kc = self._kconst = (self._norm, *_kernel_constants(self, kn))
+        _, bp_k, lp_k, norm_k, flags = kc
+        bp_zi = _kernel_state(self._bp)
+        lp_zi = _kernel_state(self._lp)
+        if self._bp is not None and not self._bp._initialised:
+            flags |= kn.BP_INIT
+        if self._lp is not None and not self._lp._initialised:
+            flags |= kn.LP_INIT
+        out = np.empty(x.shape)
+        kn.emg_envelope(x if x.flags.c_contiguous else np.ascontiguousarray(x), out,
+                        bp_k, bp_zi, lp_k, lp_zi, norm_k, flags)
+        for f in (self._bp, self._lp):
+            if f is not None:
+                f._initialised = True
+        return out
 
     def step(self, emg_v: np.ndarray) -> np.ndarray:
         """One sample ``(n_channels,)`` volts -> ``(n_channels,)`` envelopes (the real-time path)."""

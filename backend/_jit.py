@@ -1,0 +1,20 @@
+"""The switch for MyoSeek's compiled (numba) kernels.
+
+The kernels live beside the reference code they implement (``backend/control/_kernels.py``,
+``hardware/sim/_kernels.py``) and are imported on first use, never at package import: importing
+numba costs about a second, and compiling is paid once per machine because every kernel is
+``cache=True`` (the cache sits in ``__pycache__`` next to the module).
+
+``MYOSEEK_KERNELS=0`` (or ``false``/``off``/``no``) runs the pure-Python reference paths everywhere;
+so does a missing numba. Tests flip :data:`ENABLED` to compare both paths in one process.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+ENABLED: bool = (
+    os.environ.get("MYOSEEK_KERNELS", "1").strip().lower() not in ("0", "false", "off", "no")
+    and importlib.util.find_spec("numba") is not None
+)

@@ -1,0 +1,74 @@
+"""The compiled EMG chain (backend/control/_kernels.py) against the pure-Python reference paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend import _jit
+from backend.control.emg import EmgChain, EmgChainConfig, Normalization
+
+pytest.importorskip("numba")
+
+
+@pytest.fixture
+def kernels(monkeypatch: pytest.MonkeyPatch):
+    def use(flag: bool) -> None:
+        monkeypatch.setattr(_jit, "ENABLED", flag)
+
+    return use
+
+
+def _emg(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    # a DC offset, so the start-up initialisation matters, plus wide-band noise of EMG size
+    return 2e-4 + 1e-4 * rng.standard_normal((n, 4))
+
+
+def _chunks(x: np.ndarray, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out, i = [], 0
+    while i < x.shape[0]:
+        k = int(rng.integers(1, 40))
+        out.append(x[i : i + k])
+        i += k
+    return out
+
+
+@pytest.mark.parametrize("norm", [None, Normalization(rest_v=np.full(4, 1e-5), mvc_v=np.full(4, 2e-4))])
+def test_compiled_blocks_are_bit_identical_to_the_per_sample_path(kernels, norm) -> None:
+    x = _emg(3000)
+    ref = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4), norm)
+    want = np.array([ref.step(row) for row in x])
+    kernels(True)
+    fast = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4), norm)
+    got = np.vstack([fast.process(c) for c in _chunks(x, 1)])
+    assert np.array_equal(got, want)
+
+
+def test_compiled_blocks_match_the_matrix_block_path_to_rounding(kernels) -> None:
+    x = _emg(4000, seed=2)
+    kernels(False)
+    ref = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
+    want = np.vstack([ref.process(x[i : i + 4]) for i in range(0, x.shape[0], 4)])
+    kernels(True)
+    fast = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
+    got = np.vstack([fast.process(x[i : i + 4]) for i in range(0, x.shape[0], 4)])
+    assert not np.array_equal(got, want)  # two different evaluation orders...
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())  # ...same values
+
+
+def test_compiled_and_reference_paths_share_the_filter_state(kernels) -> None:
+    """Alternating kernel blocks and per-sample steps on one chain equals the per-sample path."""
+    x = _emg(400, seed=3)
+    ref = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
+    want = np.array([ref.step(row) for row in x])
+    kernels(True)
+    mixed = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
+    got = []
+    for i in range(0, 400, 8):
+        got.append(mixed.process(x[i : i + 4]))
+        got.extend(mixed.step(row)[None, :] for row in x[i + 4 : i + 8])
+    assert np.array_equal(np.vstack(got), want)
+    mixed.reset()  # the reset re-arms the start-up on the compiled path too
+    np.testing.assert_array_equal(mixed.process(x[:50]), want[:50])
