@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
+from backend import _jit
 from hardware.wam.model import J2MP, NOMINAL_Q, WamModel
 
 if TYPE_CHECKING:
@@ -232,6 +233,10 @@ class SimWam:
         if not (h_total > 0.0 and math.isfinite(h_total)):
             raise SimWamError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         h = h_total / self.substeps
+        if _jit.ENABLED:
+            done = self._step_compiled(state, tau_total_nm, h)
+            if done is not None:
+                return done
         q = np.asarray(state.q, dtype=float)
         v = np.asarray(state.dq, dtype=float)
         ql: list[float] = q.tolist()
@@ -244,6 +249,25 @@ class SimWam:
             else:
                 ql, vl = self._rk4_free(ql, vl, tl, h)
         return WamSimState(q=np.array(ql), dq=np.array(vl))
+
+    def _step_compiled(
+        self, state: WamSimState, tau_total_nm: np.ndarray, h: float
+    ) -> WamSimState | None:
+        """:meth:`step_generalized` through ``hardware.sim._kernels.rk4_free_steps`` (equal to
+        the reference to rounding); None near the joint stops, where the reference path runs."""
+        from hardware.sim import _kernels as kn
+
+        par = self.__dict__.get("_kconst")
+        if par is None:
+            par = self._kconst = kn.integrator_params(
+                self._pm, self.friction_viscous, self.friction_coulomb,
+                self.coulomb_velocity_scale_rad_s, self.joint_stops, self._q_min, self._q_max,
+            )
+        qv = np.array((state.q, state.dq), dtype=float)
+        tau = tau_total_nm if type(tau_total_nm) is np.ndarray else np.asarray(tau_total_nm, float)
+        if kn.rk4_free_steps(par, qv, tau, h, self.substeps):
+            return WamSimState(q=qv[0], dq=qv[1])
+        return None
 
     def _near_limits(self, q: list[float], v: list[float], h: float) -> bool:
         """True unless every joint stays clear of its limits during a step of ``h`` s.

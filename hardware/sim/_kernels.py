@@ -1,0 +1,277 @@
+"""Compiled kernels for the simulated rig (numba, ``cache=True``), beside their references.
+
+- :func:`forward_dynamics`: ddq of a serial chain of revolute-z joints (the WAM of
+  ``hardware.wam.model.WamModel``), from the recursive Newton-Euler algorithm (mass matrix column by
+  column, bias torque with gravity) and a Cholesky solve; reference ``pinocchio.aba`` on the same
+  model. Agrees to rounding (relative 1e-12, tests/hardware/test_sim_kernels.py), not bit for bit.
+- :func:`rk4_free_steps`: :meth:`hardware.sim.wam.SimWam._rk4_free` over ``substeps`` sub-steps,
+  the same arithmetic term by term, with :func:`forward_dynamics` in place of ``pinocchio.aba``;
+  it gives up (returns False) where the reference would switch to its joint-stop path.
+
+Import this module only when a kernel is about to run (it imports numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+def chain_params(pin_model: object) -> np.ndarray:
+    """Per joint ``[R (9, row-major), p (3), mass, com (3), inertia about com (9), armature]``
+    (n_joints, 26) from a Pinocchio model of revolute-z joints in a serial chain, plus a last row
+    holding the gravity vector in its first three entries."""
+    pm = pin_model
+    n = pm.njoints - 1
+    if list(pm.parents)[1:] != list(range(n)):
+        raise ValueError("forward_dynamics needs a serial chain")
+    for i in range(1, n + 1):
+        if pm.joints[i].shortname() != "JointModelRZ":
+            raise ValueError(f"joint {i} is {pm.joints[i].shortname()}, forward_dynamics needs RZ")
+    out = np.zeros((n + 1, 26))
+    for i in range(1, n + 1):
+        placement, inertia = pm.jointPlacements[i], pm.inertias[i]
+        out[i - 1, 0:9] = np.asarray(placement.rotation).ravel()
+        out[i - 1, 9:12] = np.asarray(placement.translation)
+        out[i - 1, 12] = inertia.mass
+        out[i - 1, 13:16] = np.asarray(inertia.lever)
+        out[i - 1, 16:25] = np.asarray(inertia.inertia).ravel()
+        out[i - 1, 25] = pm.armature[i - 1]
+    out[n, 0:3] = np.asarray(pm.gravity.linear)
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _inv_act(R: np.ndarray, p: np.ndarray, src: np.ndarray, dst: np.ndarray) -> None:
+    # X^-1 on a motion: (R^T (v - p x w), R^T w)
+    lx = src[0] - (p[1] * src[5] - p[2] * src[4])
+    ly = src[1] - (p[2] * src[3] - p[0] * src[5])
+    lz = src[2] - (p[0] * src[4] - p[1] * src[3])
+    for k in range(3):
+        dst[k] = R[0, k] * lx + R[1, k] * ly + R[2, k] * lz
+        dst[3 + k] = R[0, k] * src[3] + R[1, k] * src[4] + R[2, k] * src[5]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _inertia_act(par: np.ndarray, i: int, src: np.ndarray, dst: np.ndarray) -> None:
+    # spatial inertia about the joint origin on a motion: (m (v - c x w), I_c w + c x h)
+    m = par[i, 12]
+    cx, cy, cz = par[i, 13], par[i, 14], par[i, 15]
+    wx, wy, wz = src[3], src[4], src[5]
+    lx = m * (src[0] - (cy * wz - cz * wy))
+    ly = m * (src[1] - (cz * wx - cx * wz))
+    lz = m * (src[2] - (cx * wy - cy * wx))
+    dst[0] = lx
+    dst[1] = ly
+    dst[2] = lz
+    dst[3] = (par[i, 16] * wx + par[i, 17] * wy + par[i, 18] * wz) + (cy * lz - cz * ly)
+    dst[4] = (par[i, 19] * wx + par[i, 20] * wy + par[i, 21] * wz) + (cz * lx - cx * lz)
+    dst[5] = (par[i, 22] * wx + par[i, 23] * wy + par[i, 24] * wz) + (cx * ly - cy * lx)
+
+
+def workspace(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Scratch arrays for :func:`forward_dynamics` on ``n`` joints (rotations, positions,
+    (n + 2, 6) motions/forces, (n + 7, n) vectors)."""
+    return np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((3 * n + 4, 6)), np.empty((n + 7, n))
+
+
+@njit(cache=True, nogil=True)
+def _rnea(par: np.ndarray, q: np.ndarray, v: np.ndarray, a: np.ndarray, gravity: bool,
+          tau: np.ndarray, rot: np.ndarray, pos: np.ndarray, sp: np.ndarray) -> None:
+    """Inverse dynamics tau = M(q)·a + C(q, v)·v (+ g(q)); motions (linear, angular) in joint
+    frames, as in Pinocchio. ``rot``, ``pos``, ``sp`` scratch from :func:`workspace`."""
+    n = q.shape[0]
+    f = sp[0:n]  # spatial force on each body
+    vel = sp[n : 2 * n]
+    acc = sp[2 * n : 3 * n]
+    base = sp[3 * n]
+    base_a = sp[3 * n + 1]
+    hv = sp[3 * n + 2]
+    fa = sp[3 * n + 3]
+    for k in range(6):
+        base[k] = 0.0
+        base_a[k] = 0.0
+    if gravity:
+        for k in range(3):
+            base_a[k] = -par[n, k]  # the base accelerates against gravity
+    for i in range(n):
+        c, s = math.cos(q[i]), math.sin(q[i])
+        for r in range(3):
+            p0 = par[i, 3 * r]
+            p1 = par[i, 3 * r + 1]
+            rot[i, r, 0] = p0 * c + p1 * s
+            rot[i, r, 1] = -p0 * s + p1 * c
+            rot[i, r, 2] = par[i, 3 * r + 2]
+            pos[i, r] = par[i, 9 + r]
+        vi = vel[i]
+        ai = acc[i]
+        if i == 0:
+            _inv_act(rot[i], pos[i], base, vi)
+            _inv_act(rot[i], pos[i], base_a, ai)
+        else:
+            _inv_act(rot[i], pos[i], vel[i - 1], vi)
+            _inv_act(rot[i], pos[i], acc[i - 1], ai)
+        # joint motion about local z: a += v x (e_z qd), v += e_z qd, a += e_z qdd
+        ai[0] += vi[1] * v[i]
+        ai[1] -= vi[0] * v[i]
+        ai[3] += vi[4] * v[i]
+        ai[4] -= vi[3] * v[i]
+        vi[5] += v[i]
+        ai[5] += a[i]
+        # f = I·a + v x* (I·v)
+        _inertia_act(par, i, vi, hv)
+        _inertia_act(par, i, ai, fa)
+        wx, wy, wz = vi[3], vi[4], vi[5]
+        ux, uy, uz = vi[0], vi[1], vi[2]
+        f[i, 0] = fa[0] + (wy * hv[2] - wz * hv[1])
+        f[i, 1] = fa[1] + (wz * hv[0] - wx * hv[2])
+        f[i, 2] = fa[2] + (wx * hv[1] - wy * hv[0])
+        f[i, 3] = fa[3] + (wy * hv[5] - wz * hv[4]) + (uy * hv[2] - uz * hv[1])
+        f[i, 4] = fa[4] + (wz * hv[3] - wx * hv[5]) + (uz * hv[0] - ux * hv[2])
+        f[i, 5] = fa[5] + (wx * hv[4] - wy * hv[3]) + (ux * hv[1] - uy * hv[0])
+    for i in range(n - 1, -1, -1):
+        tau[i] = f[i, 5] + par[i, 25] * a[i]
+        if i > 0:
+            R = rot[i]
+            p = pos[i]
+            fx = R[0, 0] * f[i, 0] + R[0, 1] * f[i, 1] + R[0, 2] * f[i, 2]
+            fy = R[1, 0] * f[i, 0] + R[1, 1] * f[i, 1] + R[1, 2] * f[i, 2]
+            fz = R[2, 0] * f[i, 0] + R[2, 1] * f[i, 1] + R[2, 2] * f[i, 2]
+            nx = R[0, 0] * f[i, 3] + R[0, 1] * f[i, 4] + R[0, 2] * f[i, 5]
+            ny = R[1, 0] * f[i, 3] + R[1, 1] * f[i, 4] + R[1, 2] * f[i, 5]
+            nz = R[2, 0] * f[i, 3] + R[2, 1] * f[i, 4] + R[2, 2] * f[i, 5]
+            f[i - 1, 0] += fx
+            f[i - 1, 1] += fy
+            f[i - 1, 2] += fz
+            f[i - 1, 3] += nx + (p[1] * fz - p[2] * fy)
+            f[i - 1, 4] += ny + (p[2] * fx - p[0] * fz)
+            f[i - 1, 5] += nz + (p[0] * fy - p[1] * fx)
+
+
+@njit(cache=True, nogil=True)
+def forward_dynamics(par: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                     out: np.ndarray, rot: np.ndarray, pos: np.ndarray, sp: np.ndarray,
+                     vec: np.ndarray) -> None:
+    """ddq (into ``out``) for generalized torque ``tau``: solve M(q)·ddq = tau - b(q, v).
+    ``rot``, ``pos``, ``sp``, ``vec``: scratch from :func:`workspace`."""
+    n = q.shape[0]
+    mass = vec[0:n]
+    zero = vec[n]
+    e = vec[n + 1]
+    col = vec[n + 2]
+    rhs = vec[n + 3]
+    for j in range(n):
+        zero[j] = 0.0
+        e[j] = 0.0
+    for j in range(n):
+        e[j] = 1.0
+        _rnea(par, q, zero, e, False, col, rot, pos, sp)
+        for i in range(n):
+            mass[i, j] = col[i]
+        e[j] = 0.0
+    _rnea(par, q, v, zero, True, col, rot, pos, sp)
+    for i in range(n):
+        rhs[i] = tau[i] - col[i]
+    # Cholesky M = L Lᵀ in place (lower triangle), then two triangular solves
+    for j in range(n):
+        d = mass[j, j]
+        for k in range(j):
+            d -= mass[j, k] * mass[j, k]
+        d = math.sqrt(d)
+        mass[j, j] = d
+        for i in range(j + 1, n):
+            s = mass[i, j]
+            for k in range(j):
+                s -= mass[i, k] * mass[j, k]
+            mass[i, j] = s / d
+    for i in range(n):
+        s = rhs[i]
+        for k in range(i):
+            s -= mass[i, k] * rhs[k]
+        rhs[i] = s / mass[i, i]
+    for i in range(n - 1, -1, -1):
+        s = rhs[i]
+        for k in range(i + 1, n):
+            s -= mass[k, i] * rhs[k]
+        rhs[i] = s / mass[i, i]
+    for i in range(n):
+        out[i] = rhs[i]
+
+
+@njit(cache=True, nogil=True)
+def _acc(par: np.ndarray, x: np.ndarray, w: np.ndarray, tau: np.ndarray, b: np.ndarray,
+         fc: np.ndarray, inv: float, f: np.ndarray, out: np.ndarray, rot: np.ndarray,
+         pos: np.ndarray, sp: np.ndarray, vec: np.ndarray) -> None:
+    for j in range(x.shape[0]):
+        f[j] = tau[j] - b[j] * w[j] - fc[j] * math.tanh(w[j] * inv)
+    forward_dynamics(par, x, w, f, out, rot, pos, sp, vec)
+
+
+def integrator_params(pin_model: object, friction_viscous: np.ndarray,
+                      friction_coulomb: np.ndarray, coulomb_velocity_scale: float,
+                      joint_stops: bool, q_min: np.ndarray, q_max: np.ndarray) -> np.ndarray:
+    """:func:`chain_params` plus rows for :func:`rk4_free_steps`: viscous friction, Coulomb
+    friction, q_min, q_max, then ``[1 / coulomb velocity scale, joint_stops]``."""
+    chain = chain_params(pin_model)
+    n = chain.shape[0] - 1
+    extra = np.zeros((5, chain.shape[1]))
+    extra[0, :n] = friction_viscous
+    extra[1, :n] = friction_coulomb
+    extra[2, :n] = q_min
+    extra[3, :n] = q_max
+    extra[4, 0] = 1.0 / coulomb_velocity_scale
+    extra[4, 1] = 1.0 if joint_stops else 0.0
+    return np.ascontiguousarray(np.vstack([chain, extra]))
+
+
+@njit(cache=True, nogil=True)
+def rk4_free_steps(par: np.ndarray, qv: np.ndarray, tau: np.ndarray, h: float,
+                   substeps: int) -> bool:
+    """``substeps`` RK4 steps of ``h`` s on ``qv`` = (q, dq) (2, n), in place; ``par`` from
+    :func:`integrator_params`. False, with ``qv`` untouched, if any sub-step starts within reach
+    of a joint limit (where the reference switches to its joint-stop path)."""
+    n = qv.shape[1]
+    b = par[n + 1]
+    fc = par[n + 2]
+    q_min = par[n + 3]
+    q_max = par[n + 4]
+    inv = par[n + 5, 0]
+    joint_stops = par[n + 5, 1] != 0.0
+    rot, pos, sp, vec = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((3 * n + 4, 6)), np.empty((n + 7, n))
+    w = np.empty((11, n))
+    q0, v0, f, a1, a2, a3, a4, x, v2, v3, v4 = (w[0], w[1], w[2], w[3], w[4], w[5], w[6],
+                                                w[7], w[8], w[9], w[10])
+    for j in range(n):
+        q0[j] = qv[0, j]
+        v0[j] = qv[1, j]
+    half = 0.5 * h
+    sixth = h / 6.0
+    for _ in range(substeps):
+        if joint_stops:
+            for j in range(n):
+                reach = abs(v0[j]) * h + 0.01
+                if q0[j] - q_min[j] < reach or q_max[j] - q0[j] < reach:
+                    return False
+        _acc(par, q0, v0, tau, b, fc, inv, f, a1, rot, pos, sp, vec)
+        for j in range(n):
+            v2[j] = v0[j] + half * a1[j]
+            x[j] = q0[j] + half * v0[j]
+        _acc(par, x, v2, tau, b, fc, inv, f, a2, rot, pos, sp, vec)
+        for j in range(n):
+            v3[j] = v0[j] + half * a2[j]
+            x[j] = q0[j] + half * v2[j]
+        _acc(par, x, v3, tau, b, fc, inv, f, a3, rot, pos, sp, vec)
+        for j in range(n):
+            v4[j] = v0[j] + h * a3[j]
+            x[j] = q0[j] + h * v3[j]
+        _acc(par, x, v4, tau, b, fc, inv, f, a4, rot, pos, sp, vec)
+        for j in range(n):
+            qn = q0[j] + sixth * (v0[j] + 2.0 * (v2[j] + v3[j]) + v4[j])
+            v0[j] = v0[j] + sixth * (a1[j] + 2.0 * (a2[j] + a3[j]) + a4[j])
+            q0[j] = qn
+    for j in range(n):
+        qv[0, j] = q0[j]
+        qv[1, j] = v0[j]
+    return True

@@ -1,0 +1,85 @@
+"""The compiled WAM integrator (hardware/sim/_kernels.py) against Pinocchio and the reference path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from backend import _jit
+from hardware.wam.model import NOMINAL_Q, WamModel
+
+pytest.importorskip("numba")
+
+from hardware.sim import _kernels as kn  # noqa: E402
+from hardware.sim.wam import SimWam, WamSimState  # noqa: E402
+
+
+@pytest.mark.parametrize("armature", [True, False])
+def test_forward_dynamics_matches_pinocchio_aba(armature: bool) -> None:
+    model = WamModel(armature=armature)
+    par = kn.chain_params(model.pin_model)
+    ws = kn.workspace(4)
+    rng = np.random.default_rng(4)
+    out = np.empty(4)
+    for _ in range(300):
+        q, v, tau = rng.uniform(-2.5, 2.5, 4), rng.uniform(-4, 4, 4), rng.uniform(-25, 25, 4)
+        want = pin.aba(model.pin_model, model.pin_data, q, v, tau)
+        kn.forward_dynamics(par, q, v, tau, out, *ws)
+        np.testing.assert_allclose(out, want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
+def test_forward_dynamics_sees_gravity_and_armature() -> None:
+    """A wrong gravity sign or a dropped armature would not pass for the same torque."""
+    with_arm, without = WamModel(armature=True), WamModel(armature=False)
+    q, v, tau = np.array(NOMINAL_Q, float), np.zeros(4), np.zeros(4)
+    outs = []
+    for m in (with_arm, without):
+        out = np.empty(4)
+        kn.forward_dynamics(kn.chain_params(m.pin_model), q, v, tau, out, *kn.workspace(4))
+        outs.append(out)
+    assert np.abs(outs[0] - outs[1]).max() > 1e-3
+    np.testing.assert_allclose(outs[1], pin.aba(without.pin_model, without.pin_data, q, v, tau),
+                               atol=1e-10)
+
+
+def _trajectory(sim: SimWam, enabled: bool, q0: np.ndarray, n: int, seed: int,
+                monkeypatch: pytest.MonkeyPatch) -> np.ndarray:
+    monkeypatch.setattr(_jit, "ENABLED", enabled)
+    rng = np.random.default_rng(seed)
+    st = WamSimState(q=q0.copy(), dq=np.zeros(4))
+    out = []
+    for _ in range(n):
+        st = sim.step_generalized(st, rng.uniform(-6.0, 6.0, 4))
+        out.append(np.concatenate([st.q, st.dq]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_compiled_integrator_follows_the_reference(substeps: int, monkeypatch) -> None:
+    sim = SimWam(WamModel(), substeps=substeps)
+    q0 = np.array(NOMINAL_Q, float)
+    ref = _trajectory(sim, False, q0, 1500, 7, monkeypatch)
+    fast = _trajectory(sim, True, q0, 1500, 7, monkeypatch)
+    assert np.abs(ref[-1] - ref[0]).max() > 0.1  # the arm really moved
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10)
+
+
+def test_compiled_integrator_hands_the_joint_stops_to_the_reference(monkeypatch) -> None:
+    """A step that starts within reach of a limit takes the reference's stop path, bit for bit
+    (pushed 2 mrad past the stop, the stop torque decides the step)."""
+    model = WamModel()
+    sim = SimWam(model)
+    rng = np.random.default_rng(8)
+    for j in range(4):
+        q0 = np.array(NOMINAL_Q, float)
+        q0[j] = float(model.q_max[j]) + 0.002
+        st = WamSimState(q=q0, dq=rng.uniform(-0.5, 0.5, 4))
+        tau = rng.uniform(-6.0, 6.0, 4)
+        monkeypatch.setattr(_jit, "ENABLED", False)
+        ref = sim.step_generalized(st, tau)
+        monkeypatch.setattr(_jit, "ENABLED", True)
+        fast = sim.step_generalized(st, tau)
+        np.testing.assert_array_equal(fast.q, ref.q)
+        np.testing.assert_array_equal(fast.dq, ref.dq)
+        assert sim.stop_torque(st.q, st.dq)[j] < 0.0  # the stop is acting on this step
