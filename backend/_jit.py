@@ -18,3 +18,21 @@ ENABLED: bool = (
     os.environ.get("MYOSEEK_KERNELS", "1").strip().lower() not in ("0", "false", "off", "no")
     and importlib.util.find_spec("numba") is not None
 )
+
+
+def warm_up() -> float:
+    """Load every kernel now (compiling any missing from the cache); returns the seconds spent.
+
+    The RT process calls this before its loop, so no deadline pays for importing numba.
+    """
+    if not ENABLED:
+        return 0.0
+    import time
+
+    t0 = time.perf_counter()
+    from backend.control import _kernels as control_kernels
+    from hardware.sim import _kernels as sim_kernels
+
+    control_kernels.warm()
+    sim_kernels.warm()
+    return time.perf_counter() - t0

@@ -72,3 +72,12 @@ def emg_envelope(x: np.ndarray, out: np.ndarray, bp_k: np.ndarray, bp_zi: np.nda
                 elif v > norm_k[2, ch]:
                     v = norm_k[2, ch]
             out[i, ch] = v
+
+
+def warm() -> None:
+    """Load (or compile, the first time on a machine) every kernel of this module."""
+    x = np.zeros((2, 1))
+    k = np.zeros((1, 7))
+    zi = np.zeros((1, 2, 1))
+    emg_envelope(x, np.empty((2, 1)), k, zi, k, zi.copy(), np.zeros((3, 1)),
+                 HAS_BP | BP_INIT | RECTIFY | HAS_LP | LP_INIT | HAS_NORM)

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from backend._jit import warm_up
 from backend.control.constants import EMG_RATE_HZ
 from backend.rt.channel import (
     ChannelClosed,
@@ -202,6 +203,7 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
         if block > 1 and rows is not None and rows.shape[1] != ring.width:
             raise ValueError(f"tick.rows has {rows.shape[1]} columns, the ring {ring.width}")
         period_s = options.period_s or float(getattr(tick, "dt", 1.0 / EMG_RATE_HZ)) * block
+        kernels_load_s = warm_up()  # numba's import and cache load, before any deadline
     except BaseException:
         channel.announce_failure(traceback.format_exc())
         channel.close(flush=False)
@@ -231,6 +233,7 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
             "block": block,
             "overrun_limit_ticks": loop.overrun_limit_ticks,
             "realtime": rt_info,
+            "kernels_load_s": kernels_load_s,
         })
     except _Stop as stop:
         exit_code = loop.finish(stop.reason)

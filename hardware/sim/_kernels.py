@@ -275,3 +275,15 @@ def rk4_free_steps(par: np.ndarray, qv: np.ndarray, tau: np.ndarray, h: float,
         qv[0, j] = q0[j]
         qv[1, j] = v0[j]
     return True
+
+
+def warm() -> None:
+    """Load (or compile, the first time on a machine) every kernel of this module."""
+    from hardware.wam.model import NOMINAL_Q, WamModel
+
+    model = WamModel()
+    par = integrator_params(model.pin_model, np.zeros(4), np.zeros(4), 1.0, True,
+                            np.full(4, -10.0), np.full(4, 10.0))
+    rk4_free_steps(par, np.array([NOMINAL_Q, np.zeros(4)], dtype=float), np.zeros(4), 1e-3, 1)
+    forward_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),
+                     np.empty(4), *workspace(4))
