@@ -32,7 +32,10 @@ RESULT_COLUMNS = (
     "subject", "seed", "theta0_deg", "weights", "esc_a", "esc_omega", "esc_omega_l", "esc_omega_h",
     "esc_k", "esc_phase", "status", "converged", "solution_deg", "convergence_time_s",
     "final_theta_deg", "rms_tracking_error_cm", "mean_J", "duration_s", "wall_s", "error",
+    "worker",
 )
+#: Columns that name a grid point (a resumed sweep skips points whose key is in the output).
+KEY_COLUMNS = ("subject", "seed", "theta0_deg", "weights") + tuple(f"esc_{k}" for k in ESC_KEYS)
 #: Extra columns of a population sweep (``--population N``): the subject's key parameters.
 POPULATION_COLUMNS = (
     "sex", "age_y", "age_band", "height_cm", "mass_kg", "bmi", "strength_scale", "handedness",
@@ -184,14 +187,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     try:
         return _run_one(job)
     except Exception as exc:  # one failing grid point must not end the sweep
-        row: dict[str, Any] = {k: None for k in RESULT_COLUMNS}
-        row.update(subject=job["subject"], seed=job["seed"], theta0_deg=job["theta0_deg"],
-                   weights=",".join(f"{x:g}" for x in job["weights"]), status="error",
-                   converged=False, error=f"{type(exc).__name__}: {exc}")
-        for k in ESC_KEYS:
-            row[f"esc_{k}"] = job["esc"][k]
-        row.update(job.get("subject_params", {}))
-        return row
+        return error_row(job, exc)
 
 
 def _run_one(job: dict[str, Any]) -> dict[str, Any]:
@@ -237,6 +233,107 @@ def _run_jobs(grid: list[dict[str, Any]], workers: int) -> Iterator[dict[str, An
         raise
     finally:
         pool.join()
+
+
+def _task_on_worker(fn: Any, job: dict[str, Any]) -> tuple[Any, str]:
+    """What a Dask task runs: ``fn(job)`` and the name of the worker that ran it (its ``--name``
+    when one was given, otherwise its address)."""
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+        name = w.name if isinstance(w.name, str) and w.name else w.address
+    except (ImportError, ValueError):
+        name = "local"
+    return fn(job), str(name)
+
+
+def _warm_worker() -> float:
+    from backend._jit import warm_up
+
+    return warm_up()
+
+
+def open_client(scheduler: str | None = None, workers: int | None = None) -> tuple[Any, Any]:
+    """A ``distributed.Client`` on ``scheduler`` (``tcp://HOST:8786``), or on a new
+    ``LocalCluster`` of ``workers`` processes (default: one per core) with one thread each.
+    Returns ``(client, cluster)``; ``cluster`` is None for an external scheduler. Every worker
+    loads the compiled kernels before the first task."""
+    import os
+
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler, timeout="20s")
+    else:
+        n = workers or os.cpu_count() or 1
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=40)
+        client = Client(cluster)
+    client.run(_warm_worker)
+    return client, cluster
+
+
+def dask_map(fn: Any, jobs: Sequence[dict[str, Any]], client: Any,
+             on_error: Any = None) -> Iterator[tuple[dict[str, Any], Any, str]]:
+    """Submit ``fn(job)`` for every job as one Dask task each and yield ``(job, result, worker)``
+    as tasks finish. A task that fails outside ``fn`` (its worker died, say) yields
+    ``on_error(job, exc)`` as result and worker "?" (raises if ``on_error`` is None).
+    ``fn`` must be importable on the workers (a module-level function). Used by ``myoseek
+    sweep``; ``benchmarks/seek.py`` can submit its trials the same way."""
+    from distributed import as_completed
+
+    futures = {}
+    for job in jobs:
+        fut = client.submit(_task_on_worker, fn, job, pure=False)
+        futures[fut] = job
+    try:
+        for fut in as_completed(futures):
+            job = futures.pop(fut)
+            try:
+                result, worker = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost task must not end the sweep
+                if on_error is None:
+                    raise
+                result, worker = on_error(job, exc), "?"
+            yield job, result, worker
+    finally:
+        if futures:
+            client.cancel(list(futures))
+
+
+def error_row(job: dict[str, Any], exc: BaseException) -> dict[str, Any]:
+    """The row of a grid point whose trial failed: its key, status "error" and the message."""
+    row: dict[str, Any] = {k: None for k in RESULT_COLUMNS}
+    row.update(subject=job["subject"], seed=job["seed"], theta0_deg=job["theta0_deg"],
+               weights=",".join(f"{x:g}" for x in job["weights"]), status="error",
+               converged=False, error=f"{type(exc).__name__}: {exc}")
+    for k in ESC_KEYS:
+        row[f"esc_{k}"] = job["esc"][k]
+    row.update(job.get("subject_params", {}))
+    return row
+
+
+def job_key(job: dict[str, Any]) -> tuple[Any, ...]:
+    """The grid point of a job, as :func:`row_key` gives it for its row."""
+    return (str(job["subject"]), int(job["seed"]), float(job["theta0_deg"]),
+            ",".join(f"{x:g}" for x in job["weights"]),
+            *(float(job["esc"][k]) for k in ESC_KEYS))
+
+
+def row_key(row: dict[str, Any]) -> tuple[Any, ...]:
+    """The grid point of a result row (as written to CSV: strings; or as produced: numbers)."""
+    return (str(row["subject"]), int(row["seed"]), float(row["theta0_deg"]), str(row["weights"]),
+            *(float(row[f"esc_{k}"]) for k in ESC_KEYS))
+
+
+def run_grid(grid: Sequence[dict[str, Any]], client: Any) -> Iterator[dict[str, Any]]:
+    """Every grid point as a Dask task; rows (with ``worker``) as they finish. A failing point,
+    inside the trial or on its worker, is an error row."""
+    for _job, row, worker in dask_map(run_one, grid, client, on_error=error_row):
+        row["worker"] = worker
+        yield row
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -338,37 +435,118 @@ def plot_sweep(rows: Sequence[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-class _RowWriter:
-    """Writes finished rows immediately (CSV) or keeps them for a Parquet file at the end."""
+_STRING_COLUMNS = {"subject", "weights", "status", "error", "worker", "sex", "age_band",
+                   "handedness"}
+_BOOL_COLUMNS = {"converged"}
+_INT_COLUMNS = {"seed"}
 
-    def __init__(self, path: Path, population: bool = False) -> None:
-        self.path = path
+
+def _parquet_schema(columns: Sequence[str]) -> Any:
+    import pyarrow as pa
+
+    def kind(c: str) -> Any:
+        if c in _STRING_COLUMNS:
+            return pa.string()
+        if c in _BOOL_COLUMNS:
+            return pa.bool_()
+        if c in _INT_COLUMNS:
+            return pa.int64()
+        return pa.float64()
+
+    return pa.schema([(c, kind(c)) for c in columns])
+
+
+def _from_csv(row: dict[str, str], columns: Sequence[str]) -> dict[str, Any]:
+    """A row read back from the CSV journal, with the types it was written with."""
+    out: dict[str, Any] = {}
+    for c in columns:
+        v = row.get(c)
+        if v is None or v == "":
+            out[c] = None
+        elif c in _STRING_COLUMNS:
+            out[c] = v
+        elif c in _BOOL_COLUMNS:
+            out[c] = v == "True"
+        elif c in _INT_COLUMNS:
+            out[c] = int(v)
+        else:
+            out[c] = float(v)
+    return out
+
+
+class _RowWriter:
+    """Streams finished rows to ``<stem>.csv`` (one flushed line per row: the journal a resumed
+    sweep reads) and ``<stem>.parquet`` (a row group per batch, a valid file once closed; a
+    resumed sweep rewrites it from the journal plus the new rows).
+
+    ``resume``: keep the rows already in the CSV (:attr:`previous`) and append; otherwise start
+    both files afresh.
+    """
+
+    def __init__(self, path: Path, population: bool = False, resume: bool = True,
+                 parquet_every_s: float = 5.0) -> None:
+        self.csv_path = path.with_suffix(".csv")
+        self.parquet_path = path.with_suffix(".parquet")
         self.columns = RESULT_COLUMNS + (POPULATION_COLUMNS if population else ())
+        self.previous: list[dict[str, Any]] = []
         self.rows: list[dict[str, Any]] = []
-        self._fh = None
-        self._csv: Any = None
-        if path.suffix == ".csv":
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = path.open("w", newline="")
+        self.csv_path.parent.mkdir(parents=True, exist_ok=True)
+        if resume and self.csv_path.exists() and self.csv_path.stat().st_size > 0:
+            with self.csv_path.open(newline="") as fh:
+                reader = csv.DictReader(fh)
+                if tuple(reader.fieldnames or ()) != self.columns:
+                    _fail(f"--out: {self.csv_path} has columns {reader.fieldnames}, this sweep "
+                          f"writes {list(self.columns)}; choose another --out to start afresh")
+                self.previous = [_from_csv(r, self.columns) for r in reader]
+            self._fh = self.csv_path.open("a", newline="")
+            self._csv = csv.DictWriter(self._fh, fieldnames=self.columns)
+        else:
+            self._fh = self.csv_path.open("w", newline="")
             self._csv = csv.DictWriter(self._fh, fieldnames=self.columns)
             self._csv.writeheader()
             self._fh.flush()
+        self._pq: Any = None
+        self._pending: list[dict[str, Any]] = []
+        self._every = parquet_every_s
+        self._last = time.monotonic()
+        try:
+            import pyarrow.parquet as pq
+
+            self._pq = pq.ParquetWriter(self.parquet_path, _parquet_schema(self.columns))
+            if self.previous:
+                self._write_parquet(self.previous)
+        except ImportError:
+            self._pq = None
+
+    def done_keys(self) -> set[tuple[Any, ...]]:
+        return {row_key(r) for r in self.previous}
+
+    def _write_parquet(self, rows: list[dict[str, Any]]) -> None:
+        import pyarrow as pa
+
+        cols = {c: [r.get(c) for r in rows] for c in self.columns}
+        self._pq.write_table(pa.table(cols, schema=self._pq.schema))
 
     def add(self, row: dict[str, Any]) -> None:
         self.rows.append(row)
-        if self._csv is not None and self._fh is not None:
-            self._csv.writerow(row)
-            self._fh.flush()
+        self._csv.writerow({c: row.get(c) for c in self.columns})
+        self._fh.flush()
+        if self._pq is not None:
+            self._pending.append(row)
+            now = time.monotonic()
+            if now - self._last >= self._every:
+                self._last = now
+                self._write_parquet(self._pending)
+                self._pending = []
 
     def close(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-        elif self.path.suffix == ".parquet":
-            import pyarrow as pa  # checked at start
-            import pyarrow.parquet as pq
-
-            cols = {c: [r.get(c) for r in self.rows] for c in self.columns}
-            pq.write_table(pa.table(cols), self.path)
+        self._fh.close()
+        if self._pq is not None:
+            if self._pending:
+                self._write_parquet(self._pending)
+                self._pending = []
+            self._pq.close()
+            self._pq = None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -386,8 +564,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--population-seed", type=int, default=0, metavar="S",
                    help="seed of the sampled cohort (the same seed, the same subjects)")
     p.add_argument("--max-duration-s", type=float, default=90.0)
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--out", default="sweep-results.csv", help="results.csv or results.parquet")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes of the local Dask cluster (default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                   help="run the trials on this Dask scheduler's workers instead of a local cluster")
+    p.add_argument("--out", default="sweep-results.csv",
+                   help="results.csv or results.parquet; both files are written (same stem), and "
+                   "an existing one is resumed: grid points already in it are skipped")
+    p.add_argument("--restart", action="store_true",
+                   help="discard the rows already in --out instead of resuming")
     p.add_argument("--plot", default=None, help="PNG path (default: next to --out)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true")
@@ -415,8 +600,11 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
-        if args.workers < 1 or args.workers > 64:
-            _fail(f"--workers: must be in 1..64, got {args.workers}")
+        if args.workers is not None and not (1 <= args.workers <= 256):
+            _fail(f"--workers: must be in 1..256, got {args.workers}")
+        if args.scheduler is not None and not re.fullmatch(r"(tcp|tls|inproc|ucx)://\S+",
+                                                           args.scheduler):
+            _fail(f"--scheduler: expected an address like tcp://HOST:8786, got {args.scheduler!r}")
         if not (0 < args.max_duration_s <= 3600):
             _fail(f"--max-duration-s: must be in (0, 3600], got {args.max_duration_s}")
         out = Path(args.out)
@@ -428,38 +616,52 @@ def main(argv: Sequence[str] | None = None) -> int:
             except ImportError:
                 _fail("--out: writing .parquet needs pyarrow (pip install pyarrow); use .csv instead")
         grid = build_grid(args)
+        writer = _RowWriter(out, population=args.population is not None, resume=not args.restart)
     except SweepError as exc:
         print(f"myoseek sweep: error: {exc}", file=sys.stderr)
         return 2
     plot_path = Path(args.plot) if args.plot else out.with_suffix(".png")
-    writer = _RowWriter(out, population=args.population is not None)
+    done = writer.done_keys()
+    todo = [job for job in grid if job_key(job) not in done]
     interrupted = False
     t0 = time.perf_counter()
     bar: Any = None
-    if not args.no_progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(grid), unit="trial", file=sys.stderr, dynamic_ncols=True)
+    client = cluster = None
     try:
-        for row in _run_jobs(grid, args.workers):
+        if todo:
+            client, cluster = open_client(args.scheduler, args.workers)
+        if not args.no_progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(grid), initial=len(grid) - len(todo), unit="trial",
+                       file=sys.stderr, dynamic_ncols=True)
+        n_conv = sum(1 for r in writer.previous if r["converged"])
+        for row in run_grid(todo, client) if todo else ():
             writer.add(row)
+            n_conv += 1 if row["converged"] else 0
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(converged=sum(1 for r in writer.rows if r["converged"]))
+                bar.set_postfix(converged=n_conv)
     except KeyboardInterrupt:
         interrupted = True
     finally:
         if bar is not None:
             bar.close()
         writer.close()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
     wall = time.perf_counter() - t0
-    rows = writer.rows
+    wanted = {job_key(job) for job in grid}
+    rows = [r for r in writer.previous if row_key(r) in wanted] + writer.rows
     summary = summarize(rows)
     subgroups = summarize_subgroups(rows)
     if rows:
         plot_sweep(rows, plot_path)
     if args.json:
-        doc = {"trials": len(rows), "planned": len(grid), "interrupted": interrupted,
+        doc = {"trials": len(rows), "planned": len(grid), "ran": len(writer.rows),
+               "skipped": len(grid) - len(todo), "interrupted": interrupted,
                "wall_s": round(wall, 2), "summary": summary, "out": str(out),
                "plot": str(plot_path) if rows else None}
         if args.population is not None:
@@ -467,8 +669,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             doc["subgroups"] = subgroups
         print(json.dumps(doc))
     else:
-        print(f"{len(rows)}/{len(grid)} trials in {wall:.1f} s"
-              f"{' (interrupted; finished rows kept)' if interrupted else ''} -> {out}")
+        resumed = f" ({len(grid) - len(todo)} already in {out.name})" if len(todo) < len(grid) else ""
+        print(f"{len(rows)}/{len(grid)} trials, {len(writer.rows)} run in {wall:.1f} s{resumed}"
+              f"{' (interrupted; finished rows kept, run again to resume)' if interrupted else ''}"
+              f" -> {writer.csv_path}, {writer.parquet_path}")
         print(f"{'subject':<10}{'weights':<12}{'k':>8}{'a':>6}{'omega':>7}{'n':>5}{'conv':>7}"
               f"{'t_med(s)':>10}{'spread(°)':>11}{'track(cm)':>11}  solutions")
         for s in summary:
