@@ -7,6 +7,8 @@
 - :func:`rk4_free_steps`: :meth:`hardware.sim.wam.SimWam._rk4_free` over ``substeps`` sub-steps,
   the same arithmetic term by term, with :func:`forward_dynamics` in place of ``pinocchio.aba``;
   it gives up (returns False) where the reference would switch to its joint-stop path.
+- :func:`fatigue_step`: :meth:`hardware.sim.fatigue.ThreeCompartmentFatigue.step`, element by
+  element with the same operations (NaN propagates as in numpy): bit-identical.
 
 Import this module only when a kernel is about to run (it imports numba).
 """
@@ -277,6 +279,50 @@ def rk4_free_steps(par: np.ndarray, qv: np.ndarray, tau: np.ndarray, h: float,
     return True
 
 
+
+@njit(cache=True, nogil=True)
+def fatigue_step(target_load: np.ndarray, m_r: np.ndarray, m_a: np.ndarray, m_f: np.ndarray,
+                 fatigue_rate: np.ndarray, recovery_rate: np.ndarray, ld: float, lr: float,
+                 n_sub: int, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """New ``(M_R, M_A, M_F)`` after ``n_sub`` Euler sub-steps of ``h`` s (inputs untouched)."""
+    n = m_a.shape[0]
+    out_r = np.empty(n)
+    out_a = np.empty(n)
+    out_f = np.empty(n)
+    for j in range(n):
+        tl = target_load[j]
+        if tl < 0.0:
+            tl = 0.0
+        if tl > 1.0:
+            tl = 1.0
+        r_, a_, f_ = m_r[j], m_a[j], m_f[j]
+        fr, rr = fatigue_rate[j], recovery_rate[j]
+        for k in range(n_sub):
+            gap = tl - a_
+            lo = gap if (gap <= r_ or gap != gap) else r_  # np.minimum: NaN wins
+            c = lo * ld if ld == lr else (ld * lo if gap > 0.0 else lr * gap)
+            fa = fr * a_
+            rf = rr * f_
+            a_ = a_ + h * (c - fa)
+            if k + 1 < n_sub:
+                r_ = r_ + h * (rf - c)
+            f_ = f_ + h * (fa - rf)
+        if a_ < 0.0:
+            a_ = 0.0
+        if a_ > 1.0:
+            a_ = 1.0
+        if f_ < 0.0:
+            f_ = 0.0
+        if f_ > 1.0:
+            f_ = 1.0
+        rest = 1.0 - a_ - f_
+        if rest < 0.0:
+            rest = 0.0
+        out_r[j] = rest
+        out_a[j] = a_
+        out_f[j] = f_
+    return out_r, out_a, out_f
+
 def warm() -> None:
     """Load (or compile, the first time on a machine) every kernel of this module."""
     from hardware.wam.model import NOMINAL_Q, WamModel
@@ -287,3 +333,5 @@ def warm() -> None:
     rk4_free_steps(par, np.array([NOMINAL_Q, np.zeros(4)], dtype=float), np.zeros(4), 1e-3, 1)
     forward_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),
                      np.empty(4), *workspace(4))
+    one = np.ones(2)
+    fatigue_step(one, one, one, one, one, one, 1.0, 1.0, 1, 0.1)

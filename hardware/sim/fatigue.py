@@ -32,6 +32,8 @@ import math
 
 import numpy as np
 
+from backend import _jit
+
 __all__ = ["FatigueError", "ThreeCompartmentFatigue"]
 
 
@@ -99,9 +101,19 @@ class ThreeCompartmentFatigue:
         Does nothing while :attr:`enabled` is False."""
         if not self.enabled or dt_s <= 0.0:
             return
-        tl = np.minimum(np.maximum(target_load, 0.0), 1.0)
         n_sub = max(1, math.ceil(dt_s / self._h_max))
         h = dt_s / n_sub
+        if _jit.ENABLED:
+            from hardware.sim._kernels import fatigue_step
+
+            tl = np.asarray(target_load, dtype=float)
+            if tl.shape != (self.n,) or not tl.flags.c_contiguous:
+                tl = np.ascontiguousarray(np.broadcast_to(tl, (self.n,)))
+            self.m_r, self.m_a, self.m_f = fatigue_step(
+                tl, self.m_r, self.m_a, self.m_f,
+                self.fatigue_rate, self.recovery_rate, self.develop_gain, self.relax_gain, n_sub, h)
+            return
+        tl = np.minimum(np.maximum(target_load, 0.0), 1.0)
         f, r = self.fatigue_rate, self.recovery_rate
         ld, lr = self.develop_gain, self.relax_gain
         m_r, m_a, m_f = self.m_r, self.m_a, self.m_f

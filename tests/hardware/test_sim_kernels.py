@@ -83,3 +83,29 @@ def test_compiled_integrator_hands_the_joint_stops_to_the_reference(monkeypatch)
         np.testing.assert_array_equal(fast.q, ref.q)
         np.testing.assert_array_equal(fast.dq, ref.dq)
         assert sim.stop_torque(st.q, st.dq)[j] < 0.0  # the stop is acting on this step
+
+
+@pytest.mark.parametrize("gains", [(10.0, 10.0), (10.0, 4.0)])
+def test_compiled_fatigue_is_bit_identical_to_the_reference(gains, monkeypatch) -> None:
+    from hardware.sim.fatigue import ThreeCompartmentFatigue
+
+    rng = np.random.default_rng(9)
+    loads = rng.uniform(-0.2, 1.2, (400, 4))  # out-of-range loads exercise the clip
+    loads[50, 2] = np.nan  # NaN propagates the same way on both paths
+    dts = rng.choice([0.008, 0.05, 0.3], size=400)
+    states = []
+    for enabled in (False, True):
+        monkeypatch.setattr(_jit, "ENABLED", enabled)
+        model = ThreeCompartmentFatigue(4, fatigue_rate=[0.01, 0.02, 0.005, 0.03],
+                                        develop_gain=gains[0], relax_gain=gains[1])
+        trace = []
+        for tl, dt in zip(loads, dts, strict=True):
+            model.step(tl, float(dt))
+            trace.append(np.concatenate([model.m_r, model.m_a, model.m_f]))
+        model.step(0.5, 0.01)  # a scalar load, broadcast
+        trace.append(np.concatenate([model.m_r, model.m_a, model.m_f]))
+        states.append(np.array(trace))
+    ref, fast = states
+    assert np.isnan(ref[:, 6]).any() and not np.isnan(ref[:, 4]).any()
+    assert np.nanmax(ref[-2, 8:]) > 0.01  # fatigue developed
+    np.testing.assert_array_equal(fast, ref)
