@@ -8,7 +8,8 @@ Two modes, both on synthetic 4-channel EMG (Gaussian noise, 0.1 mV):
   block, then ``ExtremumSeeker.step`` + ``EllipseTrajectory.step`` per sample of the block.
 
 Prints the median (and p99) microseconds per sample, the components' medians, and the targets
-(<= 30 µs per sample per-sample, <= 5 µs per sample in blocks). ``--json`` prints one JSON object
+(<= 10 µs per sample per-sample, <= 2 µs per sample in blocks), with the compiled kernels and, in
+the same run, with the pure-Python reference paths (``backend._jit.ENABLED`` off), and the ratios. ``--json`` prints one JSON object
 instead. The garbage collector is off while timing, as in the real-time loop. If
 ``backend.control.esc`` does not import, the ESC is reported missing and left out (θ held at 0).
 
@@ -33,6 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from backend import _jit  # noqa: E402
 from backend.control.emg import EmgChain  # noqa: E402
 from backend.control.filters import FilterWarning  # noqa: E402
 from backend.control.objective import Objective  # noqa: E402
@@ -41,8 +43,8 @@ from backend.control.trajectory import EllipseTrajectory  # noqa: E402
 FS_HZ = 2000.0
 DT_S = 1.0 / FS_HZ
 BLOCK = 27
-TARGET_PER_SAMPLE_US = 30.0
-TARGET_BLOCK_US = 5.0
+TARGET_PER_SAMPLE_US = 10.0
+TARGET_BLOCK_US = 2.0
 
 
 def _load_esc() -> tuple[Callable[[], Any] | None, str | None]:
@@ -162,6 +164,30 @@ def bench_blocks(emg: np.ndarray, esc_factory: Callable[[], Any] | None) -> dict
 
 
 def run(seconds: float, repeats: int) -> dict[str, Any]:
+    """Both paths in one run: the kernels (when numba is there) and the reference."""
+    load_s = _jit.warm_up()
+    res = run_path(seconds, repeats)
+    res["kernels"] = _jit.ENABLED
+    res["kernels_load_s"] = round(load_s, 3)
+    if _jit.ENABLED:
+        _jit.ENABLED = False
+        try:
+            ref = run_path(seconds, repeats)
+        finally:
+            _jit.ENABLED = True
+        res["reference"] = {k: ref[k] for k in ("per_sample_us", "block27_us_per_sample",
+                                                "block27_emg_objective_us_per_block",
+                                                "components_us")}
+        res["reference_vs_kernel"] = {
+            "per_sample": round(ref["per_sample_us"] / res["per_sample_us"], 2),
+            "block27": round(ref["block27_us_per_sample"] / res["block27_us_per_sample"], 2),
+            "block27_emg_objective": round(ref["block27_emg_objective_us_per_block"]
+                                           / res["block27_emg_objective_us_per_block"], 2),
+        }
+    return res
+
+
+def run_path(seconds: float, repeats: int) -> dict[str, Any]:
     esc_factory, esc_error = _load_esc()
     rng = np.random.default_rng(0)
     n = max(BLOCK, int(round(seconds * FS_HZ)))
@@ -239,6 +265,13 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  EMG chain + objective per 27-block:  {res['block27_emg_objective_us_per_block']:8.2f} us"
     )
+    if "reference" in res:
+        ref, rat = res["reference"], res["reference_vs_kernel"]
+        print(f"  reference path (kernels off): per-sample {_fmt(ref['per_sample_us'])} us, "
+              f"blocks {_fmt(ref['block27_us_per_sample'])} us/sample, EMG+objective "
+              f"{ref['block27_emg_objective_us_per_block']:.2f} us/block")
+        print(f"  reference / kernels: per-sample x{rat['per_sample']}, blocks x{rat['block27']}, "
+              f"EMG+objective x{rat['block27_emg_objective']}")
     print(f"  meets targets: {res['meets_targets']}")
     return 0
 
