@@ -87,6 +87,12 @@ class Settings(BaseSettings):
         # docker-compose passes unset variables as empty strings: an empty password is no password
         return None if isinstance(v, str) and not v.strip() else v
 
+    @field_validator("rt_block", mode="before")
+    @classmethod
+    def _block_from_env(cls, v: object) -> object:
+        # MYOSEEK_RT_BLOCK=4 arrives as the string "4", which a Literal of ints does not take
+        return int(v) if isinstance(v, str) and v.strip().isdigit() else v
+
     @model_validator(mode="after")
     def _time_scale_only_on_sim(self) -> Settings:
         if self.time_scale != 1.0 and not rig_is_simulated(self.rig):

@@ -1,6 +1,7 @@
 """Real-time loop timing: deadline misses, lateness and tick compute time of the RT process.
 
     python benchmarks/rt_loop.py [--json] [--duration-s 60] [--with-server] [--fake-tick]
+                                 [--block 1|4] [--ws-clients 50] [--runs 3]
 
 Runs an :class:`~backend.rt.process.RtClient` on the simulated rig at time scale 1 (the real tick
 from ``backend.rt.tick``; a trivial stand-in tick, with a printed note, when the real one cannot
@@ -11,10 +12,12 @@ be built), reads the ring like the recorder does, and reports the RT process's o
 * tick compute time (loop body: step + ring push + housekeeping) p50 / p99 / max in µs.
 
 ``--with-server`` instead starts ``python -m backend.cli serve --rig sim`` (when the server
-package is importable), logs in, starts a trial, keeps one websocket client reading
-``/ws/live``, and reports the server's RT figures from ``GET /api/status``.
+package is importable) with ``MYOSEEK_RT_BLOCK=--block``, logs in, starts a trial, keeps
+``--ws-clients`` websocket clients (default 1) reading ``/ws/live`` at the server's frame rate
+(30 Hz), and reports the server's RT figures from ``GET /api/status``. ``--runs N`` repeats the
+whole measurement N times in a row and reports each run.
 
-Targets (issue 4): misses <= 0.1 %, p99 lateness <= 250 µs.
+Targets (issue 12): misses <= 0.01 %, p99 lateness <= 100 µs, in every run.
 """
 
 from __future__ import annotations
@@ -36,8 +39,8 @@ import numpy as np
 
 from backend.rt.telemetry import FIELDS, ROW_WIDTH
 
-TARGET_MISS_RATE = 1e-3
-TARGET_P99_LATENESS_US = 250.0
+TARGET_MISS_RATE = 1e-4
+TARGET_P99_LATENESS_US = 100.0
 REAL_TICK = "backend.rt.tick:build_tick"
 BENCH_TICK = "rt_loop:build_bench_tick"  # this file; the spawned child finds it on sys.path
 
@@ -170,7 +173,7 @@ def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
     password = secrets.token_urlsafe(16)
     tmp = tempfile.mkdtemp(prefix="myoseek_bench_")
     env = dict(os.environ, MYOSEEK_DATABASE_URL=f"sqlite:///{tmp}/bench.db",
-               MYOSEEK_ADMIN_PASSWORD=password)
+               MYOSEEK_ADMIN_PASSWORD=password, MYOSEEK_RT_BLOCK=str(args.block))
     cmd = [sys.executable, "-m", "backend.cli", "serve", "--rig", "sim", "--host", "127.0.0.1",
            "--port", str(port), "--viser-port", str(viser_port)]
     server = subprocess.Popen(cmd, env=env, cwd=tmp, stdout=subprocess.DEVNULL,
@@ -178,6 +181,7 @@ def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
     base = f"http://127.0.0.1:{port}"
     out: dict[str, Any] = {"mode": "server", "notes": [], "server_log": str(Path(tmp, "server.log"))}
     frames = [0]
+    lock = threading.Lock()
     stop = threading.Event()
     try:
         http = httpx.Client(base_url=base, timeout=10.0)
@@ -201,12 +205,13 @@ def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
                 while not stop.is_set():
                     try:
                         ws.recv(timeout=1.0)
-                        frames[0] += 1
+                        with lock:
+                            frames[0] += 1
                     except TimeoutError:
                         continue
 
-        ws_thread = threading.Thread(target=reader, daemon=True)
-        ws_thread.start()
+        for _ in range(max(1, args.ws_clients)):
+            threading.Thread(target=reader, daemon=True).start()
         r = http.post("/api/trials", headers=auth, json={
             "weights": [1, 5, 3, 5], "max_duration_s": args.duration_s + 30,
             "stop_on_convergence": False})
@@ -218,8 +223,9 @@ def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
         out["timing"] = _find_timing(status)
         if out["timing"] is None:
             out["notes"].append("GET /api/status carries no RT timing figures")
+        out["ws_clients"] = max(1, args.ws_clients)
         out["ws_frames"] = frames[0]
-        out["ws_frame_rate_hz"] = frames[0] / args.duration_s
+        out["ws_frame_rate_hz"] = frames[0] / args.duration_s / out["ws_clients"]
     finally:
         stop.set()
         server.terminate()
@@ -254,24 +260,43 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--busy-wait-us", type=float, default=300.0)
     ap.add_argument("--block", type=int, default=1,
                     help="EMG samples per real-tick step (1, or 4: one step per robot period)")
+    ap.add_argument("--ws-clients", type=int, default=1,
+                    help="websocket clients on /ws/live (with --with-server)")
+    ap.add_argument("--runs", type=int, default=1, help="repeat the measurement this many times")
     args = ap.parse_args(argv)
     if not args.duration_s > 0:
         ap.error("--duration-s must be > 0")
 
+    runs = [_one_measurement(args) for _ in range(max(1, args.runs))]
+    if args.json:
+        doc = runs[0] if len(runs) == 1 else {
+            "runs": runs,
+            "all_met": all(bool(r["verdict"]) and all(r["verdict"].values()) for r in runs)}
+        print(json.dumps(doc, indent=2, default=str))
+        return 0
+    for i, result in enumerate(runs):
+        if len(runs) > 1:
+            print(f"--- run {i + 1} of {len(runs)}")
+        _print(args, result)
+    return 0
+
+
+def _one_measurement(args: argparse.Namespace) -> dict[str, Any]:
     result = run_server(args) if args.with_server else None
     if result is None:
         result = run_client(args)
-    result.update(duration_s=args.duration_s, targets={
+    result.update(duration_s=args.duration_s, block=args.block, targets={
         "miss_rate_max": TARGET_MISS_RATE, "lateness_p99_us_max": TARGET_P99_LATENESS_US},
         verdict=_verdict(result.get("timing")))
-    if args.json:
-        print(json.dumps(result, indent=2, default=str))
-        return 0
+    return result
+
+
+def _print(args: argparse.Namespace, result: dict[str, Any]) -> None:
     for note in result.get("notes", []):
         print(f"note: {note}")
     t = result.get("timing") or {}
-    print(f"mode {result['mode']}, tick {result.get('tick', 'server')}, {args.duration_s:g} s, "
-          f"SCHED_FIFO {t.get('sched_fifo')}, affinity {t.get('affinity')}")
+    print(f"mode {result['mode']}, tick {result.get('tick', 'server')}, block {args.block}, "
+          f"{args.duration_s:g} s, SCHED_FIFO {t.get('sched_fifo')}, affinity {t.get('affinity')}")
     if t:
         print(f"ticks {t['ticks']}, misses {t['misses']} ({100 * t['miss_rate']:.4f} %, "
               f"max run {t['max_consecutive_misses']})")
@@ -282,11 +307,10 @@ def main(argv: list[str] | None = None) -> int:
     if "rows_read" in result:
         print(f"ring: {result['rows_read']} rows read, {result['rows_lost']} lost")
     if "ws_frames" in result:
-        print(f"websocket: {result['ws_frames']} frames ({result['ws_frame_rate_hz']:.1f} Hz)")
+        print(f"websocket: {result['ws_clients']} clients, {result['ws_frames']} frames "
+              f"({result['ws_frame_rate_hz']:.1f} Hz each)")
     print(f"targets: misses <= {100 * TARGET_MISS_RATE:g} %, p99 lateness <= "
           f"{TARGET_P99_LATENESS_US:g} µs -> {result['verdict']}")
-    return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
