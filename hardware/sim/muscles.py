@@ -53,6 +53,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend import _jit
+
 __all__ = [
     "MUSCLE_TABLE",
     "N_MUSCLES",
@@ -525,6 +527,10 @@ class StaticOptimizer:
         # Written for the 125 Hz subject update: 4×17 problems, where each numpy call costs
         # far more than its arithmetic, so the loop keeps the calls few (``.dot`` rather than
         # ``@``, one searchsorted for the bound status, a 4×4 Cholesky on floats).
+        if _jit.ENABLED:
+            done = self._solve_compiled(c, tau)
+            if done is not None:
+                return done
         lam = self._lam
         c = np.ascontiguousarray(c, dtype=float)
         tau = np.asarray(tau, dtype=float)
@@ -569,6 +575,23 @@ class StaticOptimizer:
             r = c.dot(a) + eps * lam - tau
         self._lam = lam
         residual = c.dot(a) - tau
+        tol = self.tol_nm
+        feasible = all([abs(x) <= tol for x in residual.tolist()])  # NaN: infeasible
+        return SolveResult(a, feasible, residual, it)
+
+
+    def _solve_compiled(self, c: np.ndarray, tau: np.ndarray) -> SolveResult | None:
+        """:meth:`solve` through ``hardware.sim._static_opt.solve`` (equal to rounding); None
+        where the kernel hands the call back to the reference."""
+        from hardware.sim._static_opt import solve
+
+        c = np.ascontiguousarray(c, dtype=float)
+        tau = np.ascontiguousarray(tau, dtype=float)
+        a = np.empty(c.shape[1])
+        residual = np.empty(c.shape[0])
+        it = solve(c, tau, self._lam, self.eps_rel, self.tol_nm, self.max_iter, a, residual)
+        if it < 0:
+            return None
         tol = self.tol_nm
         feasible = all([abs(x) <= tol for x in residual.tolist()])  # NaN: infeasible
         return SolveResult(a, feasible, residual, it)

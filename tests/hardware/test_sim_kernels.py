@@ -109,3 +109,33 @@ def test_compiled_fatigue_is_bit_identical_to_the_reference(gains, monkeypatch) 
     assert np.isnan(ref[:, 6]).any() and not np.isnan(ref[:, 4]).any()
     assert np.nanmax(ref[-2, 8:]) > 0.01  # fatigue developed
     np.testing.assert_array_equal(fast, ref)
+
+
+def test_compiled_static_optimisation_matches_the_reference(monkeypatch) -> None:
+    """Random feasible and infeasible torque demands on a subject's real capacity matrices:
+    the same feasibility and iteration counts, activations within 1e-7 and residuals within 1e-7
+    N·m. (The dual's Newton matrix carries ε ≈ 1e-9·trace/4, so its condition number is ~1e8 and
+    BLAS vs index-order sums differ there by up to ~1e-8; the solver's own torque tolerance is
+    1e-3 N·m.)"""
+    from hardware.sim.muscles import StaticOptimizer
+
+    rng = np.random.default_rng(10)
+    n_bound = n_infeasible = 0
+    for trial in range(60):
+        c = rng.uniform(-40.0, 40.0, (4, 17))
+        tau = rng.uniform(-1.0, 1.0, 4) * (5.0 if trial % 3 else 60.0)  # every third: too much
+        out = []
+        for enabled in (False, True):
+            monkeypatch.setattr(_jit, "ENABLED", enabled)
+            opt = StaticOptimizer()
+            res = [opt.solve(c, tau), opt.solve(c, 0.9 * tau)]  # the second one warm-started
+            out.append(res)
+        for ref, fast in zip(*out, strict=True):
+            assert fast.feasible == ref.feasible
+            assert fast.iterations == ref.iterations
+            np.testing.assert_allclose(fast.activations, ref.activations, rtol=0, atol=1e-7)
+            np.testing.assert_allclose(fast.residual_nm, ref.residual_nm, rtol=0, atol=1e-7)
+            n_bound += int(((ref.activations == 0.0) | (ref.activations == 1.0)).sum())
+            n_infeasible += 0 if ref.feasible else 1
+    assert n_bound > 0  # the bounds (and so the line search) were exercised
+    assert 0 < n_infeasible < 120
