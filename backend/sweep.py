@@ -316,16 +316,17 @@ def error_row(job: dict[str, Any], exc: BaseException) -> dict[str, Any]:
 
 
 def job_key(job: dict[str, Any]) -> tuple[Any, ...]:
-    """The grid point of a job, as :func:`row_key` gives it for its row."""
+    """The grid point of a job, as :func:`row_key` gives it for its row (an exercise preset, when
+    the job names one, is part of the point)."""
     return (str(job["subject"]), int(job["seed"]), float(job["theta0_deg"]),
             ",".join(f"{x:g}" for x in job["weights"]),
-            *(float(job["esc"][k]) for k in ESC_KEYS))
+            *(float(job["esc"][k]) for k in ESC_KEYS), (job.get("exercise") or {}).get("name"))
 
 
 def row_key(row: dict[str, Any]) -> tuple[Any, ...]:
     """The grid point of a result row (as written to CSV: strings; or as produced: numbers)."""
     return (str(row["subject"]), int(row["seed"]), float(row["theta0_deg"]), str(row["weights"]),
-            *(float(row[f"esc_{k}"]) for k in ESC_KEYS))
+            *(float(row[f"esc_{k}"]) for k in ESC_KEYS), row.get("exercise") or None)
 
 
 def run_grid(grid: Sequence[dict[str, Any]], client: Any) -> Iterator[dict[str, Any]]:
@@ -436,7 +437,7 @@ def plot_sweep(rows: Sequence[dict[str, Any]], path: Path) -> None:
 
 
 _STRING_COLUMNS = {"subject", "weights", "status", "error", "worker", "sex", "age_band",
-                   "handedness"}
+                   "handedness", "exercise"}
 _BOOL_COLUMNS = {"converged"}
 _INT_COLUMNS = {"seed"}
 

@@ -164,30 +164,6 @@ def bench_blocks(emg: np.ndarray, esc_factory: Callable[[], Any] | None) -> dict
 
 
 def run(seconds: float, repeats: int) -> dict[str, Any]:
-    """Both paths in one run: the kernels (when numba is there) and the reference."""
-    load_s = _jit.warm_up()
-    res = run_path(seconds, repeats)
-    res["kernels"] = _jit.ENABLED
-    res["kernels_load_s"] = round(load_s, 3)
-    if _jit.ENABLED:
-        _jit.ENABLED = False
-        try:
-            ref = run_path(seconds, repeats)
-        finally:
-            _jit.ENABLED = True
-        res["reference"] = {k: ref[k] for k in ("per_sample_us", "block27_us_per_sample",
-                                                "block27_emg_objective_us_per_block",
-                                                "components_us")}
-        res["reference_vs_kernel"] = {
-            "per_sample": round(ref["per_sample_us"] / res["per_sample_us"], 2),
-            "block27": round(ref["block27_us_per_sample"] / res["block27_us_per_sample"], 2),
-            "block27_emg_objective": round(ref["block27_emg_objective_us_per_block"]
-                                           / res["block27_emg_objective_us_per_block"], 2),
-        }
-    return res
-
-
-def run_path(seconds: float, repeats: int) -> dict[str, Any]:
     esc_factory, esc_error = _load_esc()
     rng = np.random.default_rng(0)
     n = max(BLOCK, int(round(seconds * FS_HZ)))
@@ -226,6 +202,30 @@ def run_path(seconds: float, repeats: int) -> dict[str, Any]:
     }
 
 
+def run_both(seconds: float, repeats: int) -> dict[str, Any]:
+    """Both paths in one run: the kernels (when numba is there) and the reference."""
+    load_s = _jit.warm_up()
+    res = run(seconds, repeats)
+    res["kernels"] = _jit.ENABLED
+    res["kernels_load_s"] = round(load_s, 3)
+    if _jit.ENABLED:
+        _jit.ENABLED = False
+        try:
+            ref = run(seconds, repeats)
+        finally:
+            _jit.ENABLED = True
+        res["reference"] = {k: ref[k] for k in ("per_sample_us", "block27_us_per_sample",
+                                                "block27_emg_objective_us_per_block",
+                                                "components_us")}
+        res["reference_vs_kernel"] = {
+            "per_sample": round(ref["per_sample_us"] / res["per_sample_us"], 2),
+            "block27": round(ref["block27_us_per_sample"] / res["block27_us_per_sample"], 2),
+            "block27_emg_objective": round(ref["block27_emg_objective_us_per_block"]
+                                           / res["block27_emg_objective_us_per_block"], 2),
+        }
+    return res
+
+
 def _fmt(value: float | None) -> str:
     return (
         "missing"
@@ -242,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seconds <= 0 or args.repeats < 1:
         parser.error("--seconds must be > 0 and --repeats >= 1")
-    res = run(args.seconds, args.repeats)
+    res = run_both(args.seconds, args.repeats)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -265,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  EMG chain + objective per 27-block:  {res['block27_emg_objective_us_per_block']:8.2f} us"
     )
+    print(f"  meets targets: {res['meets_targets']}")
     if "reference" in res:
         ref, rat = res["reference"], res["reference_vs_kernel"]
         print(f"  reference path (kernels off): per-sample {_fmt(ref['per_sample_us'])} us, "
@@ -272,7 +273,6 @@ def main(argv: list[str] | None = None) -> int:
               f"{ref['block27_emg_objective_us_per_block']:.2f} us/block")
         print(f"  reference / kernels: per-sample x{rat['per_sample']}, blocks x{rat['block27']}, "
               f"EMG+objective x{rat['block27_emg_objective']}")
-    print(f"  meets targets: {res['meets_targets']}")
     return 0
 
 
