@@ -16,12 +16,13 @@ Import this module only when a kernel is about to run (it imports numba).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
 
-def chain_params(pin_model: object) -> np.ndarray:
+def chain_params(pin_model: Any) -> np.ndarray:
     """Per joint ``[R (9, row-major), p (3), mass, com (3), inertia about com (9), armature]``
     (n_joints, 26) from a Pinocchio model of revolute-z joints in a serial chain, plus a last row
     holding the gravity vector in its first three entries."""
@@ -211,7 +212,7 @@ def _acc(par: np.ndarray, x: np.ndarray, w: np.ndarray, tau: np.ndarray, b: np.n
     forward_dynamics(par, x, w, f, out, rot, pos, sp, vec)
 
 
-def integrator_params(pin_model: object, friction_viscous: np.ndarray,
+def integrator_params(pin_model: Any, friction_viscous: np.ndarray,
                       friction_coulomb: np.ndarray, coulomb_velocity_scale: float,
                       joint_stops: bool, q_min: np.ndarray, q_max: np.ndarray) -> np.ndarray:
     """:func:`chain_params` plus rows for :func:`rk4_free_steps`: viscous friction, Coulomb
