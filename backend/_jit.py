@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import importlib.util
 import os
+from typing import Any
+
+import numpy as np
 
 ENABLED: bool = (
     os.environ.get("MYOSEEK_KERNELS", "1").strip().lower() not in ("0", "false", "off", "no")
@@ -38,3 +41,14 @@ def warm_up() -> float:
     sim_kernels.warm()
     _static_opt.warm()
     return time.perf_counter() - t0
+
+
+def kernel_array(x: object) -> Any:
+    """``x`` as the one array type the kernels are compiled for (float64, C order, writeable);
+    ``x`` itself when it already is one. Any other type (a read-only view of a device buffer,
+    float32, a strided slice) would make numba compile a new specialisation on the spot, which in
+    the RT loop would be a stall of seconds."""
+    if (type(x) is np.ndarray and x.dtype == np.float64 and x.flags.c_contiguous
+            and x.flags.writeable):
+        return x
+    return np.array(x, dtype=np.float64, order="C")

@@ -351,7 +351,7 @@ class EmgChain:
         if self._lp is not None and not self._lp._initialised:
             flags |= kn.LP_INIT
         out = np.empty(x.shape)
-        kn.emg_envelope(x if x.flags.c_contiguous else np.ascontiguousarray(x), out,
+        kn.emg_envelope(_jit.kernel_array(x), out,
                         bp_k, bp_zi, lp_k, lp_zi, norm_k, flags)
         for f in (self._bp, self._lp):
             if f is not None:

@@ -106,8 +106,8 @@ class ThreeCompartmentFatigue:
         if _jit.ENABLED:
             from hardware.sim._kernels import fatigue_step
 
-            tl = np.asarray(target_load, dtype=float)
-            if tl.shape != (self.n,) or not tl.flags.c_contiguous:
+            tl = _jit.kernel_array(target_load)
+            if tl.shape != (self.n,):
                 tl = np.ascontiguousarray(np.broadcast_to(tl, (self.n,)))
             self.m_r, self.m_a, self.m_f = fatigue_step(
                 tl, self.m_r, self.m_a, self.m_f,

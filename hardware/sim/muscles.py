@@ -585,8 +585,8 @@ class StaticOptimizer:
         where the kernel hands the call back to the reference."""
         from hardware.sim._static_opt import solve
 
-        c = np.ascontiguousarray(c, dtype=float)
-        tau = np.ascontiguousarray(tau, dtype=float)
+        c = _jit.kernel_array(c)
+        tau = _jit.kernel_array(tau)
         a = np.empty(c.shape[1])
         residual = np.empty(c.shape[0])
         it = solve(c, tau, self._lam, self.eps_rel, self.tol_nm, self.max_iter, a, residual)

@@ -264,7 +264,7 @@ class SimWam:
                 self.coulomb_velocity_scale_rad_s, self.joint_stops, self._q_min, self._q_max,
             )
         qv = np.array((state.q, state.dq), dtype=float)
-        tau = tau_total_nm if type(tau_total_nm) is np.ndarray else np.asarray(tau_total_nm, float)
+        tau = _jit.kernel_array(tau_total_nm)
         if kn.rk4_free_steps(par, qv, tau, h, self.substeps):
             return WamSimState(q=qv[0], dq=qv[1])
         return None

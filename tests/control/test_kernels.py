@@ -72,3 +72,22 @@ def test_compiled_and_reference_paths_share_the_filter_state(kernels) -> None:
     assert np.array_equal(np.vstack(got), want)
     mixed.reset()  # the reset re-arms the start-up on the compiled path too
     np.testing.assert_array_equal(mixed.process(x[:50]), want[:50])
+
+
+def test_read_only_and_strided_input_do_not_compile_new_specialisations(kernels) -> None:
+    """A device buffer (read-only), a strided view or float32 would otherwise make numba compile
+    on the spot: seconds of stall in the RT loop."""
+    from backend.control import _kernels as kn
+
+    kernels(True)
+    chain = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
+    x = _emg(64, seed=4)
+    chain.process(x[:8])
+    before = len(kn.emg_envelope.signatures)
+    ro = x[8:16].copy()
+    ro.flags.writeable = False
+    chain.process(ro)
+    chain.process(np.asfortranarray(x[16:24]))
+    chain.process(x[24:40:2])
+    chain.step(x[40])
+    assert len(kn.emg_envelope.signatures) == before == 1
