@@ -68,6 +68,36 @@ def _esc(args: argparse.Namespace) -> dict[str, float]:
     return esc
 
 
+def _add_seeker_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seeker", default=None,
+                   help="seeker that turns the ellipse: model (default) | classic (the paper's ESC, "
+                   "--esc-* settings) | any registered name")
+    p.add_argument("--seeker-param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the seeker, e.g. probe_max_deg=20 (repeatable)")
+
+
+def _seeker(args: argparse.Namespace) -> dict[str, Any]:
+    """``seeker`` and ``seeker_params`` for a trial config (validated by TrialConfig)."""
+    from backend.control.seekers import DEFAULT_SEEKER, SeekerParamError, validate_params
+
+    name = args.seeker or DEFAULT_SEEKER
+    params: dict[str, Any] = {}
+    for item in args.seeker_param:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            _fail(f"--seeker-param: expected KEY=VALUE, got {item!r}")
+        try:
+            params[key.strip()] = float(value)
+        except ValueError:
+            _fail(f"--seeker-param {key.strip()}: expected a number, got {value!r}")
+    try:
+        validate_params(name, params)
+    except SeekerParamError as exc:
+        flag = "--seeker" if exc.field == "seeker" else f"--seeker-param {exc.field.split('.', 1)[-1]}"
+        _fail(f"{flag}: {exc}")
+    return {"seeker": name, "seeker_params": params}
+
+
 def _check_subject(name: str) -> str:
     from hardware.sim.profiles import ProfileError, load_profile
     from hardware.sim.profiles import list_profiles as list_subjects
@@ -93,6 +123,52 @@ def _add_trial_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
 
 
+_EXERCISE_FLAGS = (
+    ("semi-major-m", "semi_major_m", float, "ellipse semi-major axis (m)"),
+    ("semi-minor-m", "semi_minor_m", float, "ellipse semi-minor axis (m)"),
+    ("period-s", "period_s", float, "revolution period (s)"),
+    ("direction", "direction", int, "+1 counter-clockwise, -1 clockwise"),
+    ("interaction", "interaction", str, "none | resist | assist"),
+    ("damping", "damping_n_s_m", float, "resist: viscous damping (N·s/m)"),
+    ("stiffness", "stiffness_n_m", float, "assist: spring toward the cursor (N/m)"),
+    ("force-cap-n", "force_cap_n", float, "assist: force cap (N)"),
+)
+
+
+def _add_exercise_args(p: argparse.ArgumentParser) -> None:
+    from backend.control.exercise import DEFAULT_EXERCISE
+
+    p.add_argument("--exercise", default=None, metavar="NAME",
+                   help=f"exercise preset (default {DEFAULT_EXERCISE}; `myoseek exercises` lists them)")
+    for flag, dest, typ, text in _EXERCISE_FLAGS:
+        p.add_argument(f"--{flag}", dest=f"ex_{dest}", type=typ, default=None, help=f"override the preset's {text}")
+
+
+def _exercise(args: argparse.Namespace, period_override: float | None = None) -> Any:
+    """The trial's exercise from ``--exercise`` and the override flags; exit 2 naming the flag."""
+    from backend.control.exercise import ExerciseError, resolve_exercise
+
+    spec: dict[str, Any] = {"preset": args.exercise} if args.exercise is not None else {}
+    if not spec:
+        from backend.control.exercise import DEFAULT_EXERCISE
+
+        spec = {"preset": DEFAULT_EXERCISE}
+    for _flag, dest, _typ, _text in _EXERCISE_FLAGS:
+        v = getattr(args, f"ex_{dest}", None)
+        if v is not None:
+            spec[dest] = v
+    if period_override is not None:
+        spec["period_s"] = period_override
+    try:
+        return resolve_exercise(spec)
+    except ExerciseError as exc:
+        field = exc.field.split(".")[-1]
+        flag = next((f"--{f}" for f, d, _t, _x in _EXERCISE_FLAGS if d == field), "--exercise")
+        if field == "period_s" and period_override is not None:
+            flag = "--t-rev-s"
+        _fail(f"{flag}: {str(exc).split(': ', 1)[-1]}")
+
+
 def _add_esc_args(p: argparse.ArgumentParser) -> None:
     for k, unit in (("a", "rad"), ("omega", "rad/s"), ("omega-l", "rad/s"), ("omega-h", "rad/s"),
                     ("k", ""), ("phase", "rad")):
@@ -116,8 +192,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "theta0_rad": math.radians(args.theta0_deg),
             "max_duration_s": args.max_duration_s,
             "stop_on_convergence": not args.no_stop_on_convergence,
-            "t_rev_s": args.t_rev_s,
             "esc": _esc(args),
+            "exercise": _exercise(args, args.t_rev_s).to_dict(),
+            **_seeker(args),
         })
     except TrialConfigError as exc:
         _fail(f"--{exc.field.replace('_', '-').replace('.', '-')}: {exc}")
@@ -155,15 +232,25 @@ def _print_summary(s: dict[str, Any]) -> None:
         print(f"solution          {s['solution_deg']:.2f} deg")
         print(f"convergence time  {s['convergence_time_s']:.1f} s")
     print(f"final theta       {s['final_theta_deg']:.2f} deg")
+    ev = s.get("evidence")
+    if ev:
+        print(f"seeker            {s.get('seeker')}")
+        print(f"verdict           {ev['label']}")
+        gain = "-" if ev["gain_pct"] is None else (
+            f"{ev['gain_pct']:+.1f} % [{ev['gain_ci_pct'][0]:+.1f}, {ev['gain_ci_pct'][1]:+.1f}]")
+        ci = "-" if ev["ci_deg"] is None else f"[{ev['ci_deg'][0]:.1f}, {ev['ci_deg'][1]:.1f}] deg"
+        p = "-" if ev["p_value"] is None else f"{ev['p_value']:.2g}"
+        print(f"evidence          travel {ev['travel_deg']:.1f} deg, J gain over theta0 {gain}, "
+              f"optimum interval {ci}, p = {p}")
     if s["rms_tracking_error_cm"] is not None:
         print(f"RMS tracking      {s['rms_tracking_error_cm']:.2f} cm")
     if s["mean_J"] is not None:
-        print(f"mean J            {s['mean_J']:.4g} V")
+        print(f"mean J            {s['mean_J'] * 1e6:.1f} µV")
     print(f"speed             {s['sim_speed_factor']:.1f}x real time")
 
 
 def _write_rows(path: Path, rows: np.ndarray | None) -> None:
-    from backend.rt.telemetry import COLUMN_NAMES
+    from backend.columns import ROW_COLUMNS as COLUMN_NAMES  # the export's names (SI units)
 
     assert rows is not None
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -184,19 +271,89 @@ def cmd_landscape(args: argparse.Namespace) -> int:
     thetas_deg = 90.0 - args.step_deg * np.arange(n)[::-1]  # (-90, 90]
     if not (1 <= args.revolutions <= 100):
         _fail(f"--revolutions: must be in 1..100, got {args.revolutions}")
-    j = landscape(tuple(weights), np.radians(thetas_deg), subject=subject, seed=args.seed,
-                  fatigue=args.fatigue, measure_revolutions=args.revolutions)
+    ex = _exercise(args)
+    j, rms = landscape(tuple(weights), np.radians(thetas_deg), subject=subject, seed=args.seed,
+                       fatigue=args.fatigue, measure_revolutions=args.revolutions, exercise=ex,
+                       return_tracking=True)
     maxima = local_maxima_deg(thetas_deg, j)
+    finite = j[np.isfinite(j)]
+    ptp = float(100.0 * np.ptp(finite) / np.mean(finite)) if finite.size else None
+    rms_cm = float(100.0 * math.sqrt(np.nanmean(np.square(rms)))) if np.isfinite(rms).any() else None
     if args.json:
-        print(json.dumps({"weights": weights, "subject": subject,
+        print(json.dumps({"weights": weights, "subject": subject, "exercise": ex.to_dict(),
                           "theta_deg": [float(x) for x in thetas_deg],
-                          "J": [float(f"{x:.6g}") for x in j], "local_maxima_deg": maxima}))
+                          "J": [float(f"{x:.6g}") for x in j], "local_maxima_deg": maxima,
+                          "peak_to_peak_pct": ptp, "rms_tracking_error_cm": rms_cm}))
     else:
         jmax = float(np.nanmax(j))
         for th, v in zip(thetas_deg, j, strict=True):
             bar = "#" * int(40 * v / jmax) if math.isfinite(v) and jmax > 0 else ""
-            print(f"{th:7.1f} deg  {v:.5g}  {bar}")
+            print(f"{th:7.1f} deg  {v * 1e6:8.1f} µV  {bar}")
         print("local maxima (deg):", ", ".join(f"{m:.1f}" for m in maxima))
+        print(f"exercise {ex.name}: {ex.label()}; peak to peak {ptp:.1f} %; RMS tracking {rms_cm:.2f} cm")
+    return 0
+
+
+def cmd_probe(args: argparse.Namespace) -> int:
+    from backend.probe import run_probe
+
+    subject = _check_subject(args.subject)
+    weights = _weights(args)
+    if not (5 <= args.orientations <= 36):
+        _fail(f"--orientations: must be in 5..36, got {args.orientations}")
+    if not (1 <= args.revolutions <= 50):
+        _fail(f"--revolutions: must be in 1..50, got {args.revolutions}")
+    from backend.probe import MIN_REVOLUTION_MEANS
+
+    if args.orientations * args.revolutions < MIN_REVOLUTION_MEANS:
+        _fail(f"--revolutions: orientations × revolutions must be at least {MIN_REVOLUTION_MEANS} "
+              f"(the fit has 6 parameters), got {args.orientations} × {args.revolutions}")
+    ex = _exercise(args)
+    out = run_probe(weights, subject=subject, seed=args.seed, exercise=ex,
+                    orientations=args.orientations, revolutions=args.revolutions,
+                    fatigue=not args.no_fatigue)
+    out["subject"] = subject
+    if args.json:
+        print(json.dumps(out))
+        return 0 if out["status"] == "completed" and "error" not in out else 1
+    if "error" in out:
+        print(f"myoseek: probe {out['status']}: {out['error']}", file=sys.stderr)
+        return 1
+    print(f"exercise          {ex.name}: {ex.label()}")
+    scale, unit = _j_scale(out["J"])
+    for th, jv in zip(out["theta_deg"], out["J"], strict=True):
+        print(f"  {th:7.1f} deg  {jv * scale:8.4f} {unit}")
+    print(out["summary"])
+    lo, hi = out["ci_deg"]
+    print(f"optimum           {out['optimum_deg']:.1f} deg, 95 % interval [{lo:.1f}, {hi:.1f}] deg")
+    print(f"peak to peak      {out['peak_to_peak_pct']:.1f} % ± {out['peak_to_peak_sd_pct']:.1f} %  (p = {out['p_value']:.3g})")
+    print(f"curvature         {out['curvature_per_rad2'] * scale:.4g} {unit}/rad²")
+    k = out["suggested_k"]
+    print(f"suggested k       {'-' if k is None else f'{k:.4g}'} (classic ESC, a = {out['suggested_k_a_rad']} rad, "
+          f"tau = {out['suggested_k_tau_s']} s)")
+    print(f"rig time          {out['duration_s']:.1f} s; RMS tracking {out['rms_tracking_error_cm']:.2f} cm")
+    return 0
+
+
+def _j_scale(values: list[float]) -> tuple[float, str]:
+    """Scale and unit to print J (volts) readably: mV or µV."""
+    m = max((abs(v) for v in values if math.isfinite(v)), default=0.0)
+    return (1e3, "mV") if m >= 1e-4 else (1e6, "µV")
+
+
+def cmd_exercises(args: argparse.Namespace) -> int:
+    from backend.control.exercise import BOUNDS, DEFAULT_EXERCISE, list_exercises
+
+    presets = list_exercises()
+    if args.json:
+        print(json.dumps({"default": DEFAULT_EXERCISE, "presets": [p.to_dict() for p in presets],
+                          "bounds": {k: list(v) for k, v in BOUNDS.items()}}))
+        return 0
+    for p in presets:
+        mark = " (default)" if p.name == DEFAULT_EXERCISE else ""
+        print(f"{p.name:<15}{p.label()}{mark}")
+        if p.description:
+            print(f"{'':<15}{p.description}")
     return 0
 
 
@@ -226,20 +383,23 @@ def cmd_protocol(args: argparse.Namespace) -> int:
     if out.get("aborted"):
         print(f"myoseek: protocol stopped by a safety fault: {out['aborted']}", file=sys.stderr)
     keys = ("weights", "trial", "solution_deg", "convergence_time_s", "converged",
-            "rms_tracking_error_cm", "mean_J")
+            "rms_tracking_error_cm", "mean_J", "seeker", "evidence")
     status = 1 if out.get("aborted") else 0
     if args.json:
-        print(json.dumps([{k: r[k] for k in keys} for r in rows]))
+        print(json.dumps([{k: r.get(k) for k in keys} for r in rows]))
         return status
     print(f"{'Weight factor':<16}{'Trial':>6}{'Solution (deg)':>16}{'Conv. time (s)':>16}"
-          f"{'RMS track (cm)':>16}{'mean J (V)':>12}")
+          f"{'RMS track (cm)':>16}{'mean J (V)':>12}  Verdict")
     for r in rows:
         w = "[" + ",".join(f"{x:g}" for x in r["weights"]) + "]"
         sol = "-" if r["solution_deg"] is None else f"{r['solution_deg']:.2f}"
         ct = "-" if r["convergence_time_s"] is None else f"{r['convergence_time_s']:.1f}"
         rms = "-" if r["rms_tracking_error_cm"] is None else f"{r['rms_tracking_error_cm']:.2f}"
         mj = "-" if r["mean_J"] is None else f"{r['mean_J']:.4g}"
-        print(f"{w:<16}{r['trial']:>6}{sol:>16}{ct:>16}{rms:>16}{mj:>12}")
+        verdict = (r.get("evidence") or {}).get("label", "-")
+        print(f"{w:<16}{r['trial']:>6}{sol:>16}{ct:>16}{rms:>16}{mj:>12}  {verdict}")
+    for pr in out.get("probes") or []:
+        print(f"{pr['name']}: {pr.get('summary') or pr.get('error')}")
     return status
 
 
@@ -289,7 +449,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         _fail(f"--time-scale: only 1.0 is allowed on a real rig ({args.rig!r}); >1 only on simulated rigs")
     for name in ("port", "viser_port"):
         v = getattr(args, name)
-        if not (0 <= v <= 65535):
+        if v is not None and not (0 <= v <= 65535):
             _fail(f"--{name.replace('_', '-')}: must be a TCP port in 0..65535, got {v}")
     if not (0 < args.time_scale <= 50):
         _fail(f"--time-scale: must be in (0, 50], got {args.time_scale}")
@@ -339,8 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--theta0-deg", type=float, default=0.0)
     s.add_argument("--max-duration-s", type=float, default=120.0)
     s.add_argument("--no-stop-on-convergence", action="store_true")
-    s.add_argument("--t-rev-s", type=float, default=2.0)
+    s.add_argument("--t-rev-s", type=float, default=None, help="revolution period (s); overrides the exercise's")
+    _add_exercise_args(s)
     _add_esc_args(s)
+    _add_seeker_args(s)
     s.add_argument("--json", action="store_true")
     s.add_argument("--out", help="write every sample to FILE.csv or FILE.npz")
     s.add_argument("--plot", help="draw θ(t), J(t) and the activations to FILE.png")
@@ -352,6 +514,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--revolutions", type=int, default=5,
                    help="whole revolutions averaged per orientation after settling (EMG noise "
                    "averages out as 1/sqrt(revolutions))")
+    _add_exercise_args(s)
+    s.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("probe", help="measure the orientation landscape quickly (fit with an interval)")
+    _add_trial_args(s)
+    _add_exercise_args(s)
+    s.add_argument("--orientations", type=int, default=6, help="orientations over the half-turn (5..36)")
+    s.add_argument("--revolutions", type=int, default=3, help="measured revolutions per orientation (1..50)")
+    s.add_argument("--no-fatigue", action="store_true", help="freeze the simulated subject's fatigue")
+    s.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("exercises", help="list the exercise presets")
     s.add_argument("--json", action="store_true")
 
     s = sub.add_parser("protocol", help="validate or run a protocol file")
@@ -371,9 +545,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("serve", help="run the control server and console")
     s.add_argument("--rig", default="sim", help="sim | wam-sim | wam:... | RIG.yaml")
-    s.add_argument("--host", default="127.0.0.1")
-    s.add_argument("--port", type=int, default=8000)
-    s.add_argument("--viser-port", type=int, default=8080)
+    # unset options leave MYOSEEK_HOST / _PORT / _VISER_PORT (or the defaults) in charge
+    s.add_argument("--host", default=None, help="default: MYOSEEK_HOST or 127.0.0.1")
+    s.add_argument("--port", type=int, default=None, help="default: MYOSEEK_PORT or 8000")
+    s.add_argument("--viser-port", type=int, default=None, help="default: MYOSEEK_VISER_PORT or 8080")
     s.add_argument("--time-scale", type=float, default=1.0, help="simulated rigs only")
 
     sub.add_parser("users", help="manage users (add, list, passwd, disable)", add_help=False)
@@ -415,6 +590,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         handler = {
             "simulate": cmd_simulate,
             "landscape": cmd_landscape,
+            "probe": cmd_probe,
+            "exercises": cmd_exercises,
             "protocol": cmd_protocol,
             "subjects": cmd_subjects,
             "serve": cmd_serve,

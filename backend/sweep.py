@@ -31,11 +31,12 @@ ESC_KEYS = ("a", "omega", "omega_l", "omega_h", "k", "phase")
 RESULT_COLUMNS = (
     "subject", "seed", "theta0_deg", "weights", "esc_a", "esc_omega", "esc_omega_l", "esc_omega_h",
     "esc_k", "esc_phase", "status", "converged", "solution_deg", "convergence_time_s",
-    "final_theta_deg", "rms_tracking_error_cm", "mean_J", "duration_s", "wall_s", "error",
+    "final_theta_deg", "rms_tracking_error_cm", "mean_J", "duration_s", "wall_s", "error", "exercise",
     "worker",
 )
 #: Columns that name a grid point (a resumed sweep skips points whose key is in the output).
-KEY_COLUMNS = ("subject", "seed", "theta0_deg", "weights") + tuple(f"esc_{k}" for k in ESC_KEYS)
+KEY_COLUMNS = ("subject", "seed", "theta0_deg", "weights") + tuple(f"esc_{k}" for k in ESC_KEYS) + (
+    "exercise",)
 #: Extra columns of a population sweep (``--population N``): the subject's key parameters.
 POPULATION_COLUMNS = (
     "sex", "age_y", "age_band", "height_cm", "mass_kg", "bmi", "strength_scale", "handedness",
@@ -132,6 +133,12 @@ def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
         esc_axes[k] = [PAPER_ESC[k]] if text is None else parse_floats(
             text, f"--esc-{k.replace('_', '-')}", 0.0 if k != "phase" else -math.pi,
             None if k != "phase" else math.pi, lo_open=(k != "phase"))
+    from backend.control.exercise import ExerciseError, resolve_exercise
+
+    try:
+        exercise = resolve_exercise(getattr(args, "exercise", None)).to_dict()
+    except ExerciseError as exc:
+        _fail(f"--exercise: {str(exc).split(': ', 1)[-1]}")
     grid = []
     for subj, seed, th, w, *esc_vals in itertools.product(
         subjects, seeds, thetas, weight_sets, *(esc_axes[k] for k in ESC_KEYS)
@@ -143,7 +150,7 @@ def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
         except TrialConfigError as exc:
             _fail(f"--esc-*: the combination {esc} is invalid: {exc}")
         job = {"subject": subj, "seed": seed, "theta0_deg": th, "weights": w, "esc": esc,
-               "max_duration_s": args.max_duration_s}
+               "max_duration_s": args.max_duration_s, "exercise": exercise}
         if population:
             job["subject_params"] = population[subj]
         grid.append(job)
@@ -201,6 +208,8 @@ def _run_one(job: dict[str, Any]) -> dict[str, Any]:
             "max_duration_s": job["max_duration_s"],
             "stop_on_convergence": job.get("stop_on_convergence", True),
             "esc": job["esc"],
+            "seeker": "classic",  # the grid is over the classic ESC's parameters
+            "exercise": job.get("exercise"),
         }, record=False)
     finally:
         sess.close()
@@ -212,6 +221,7 @@ def _run_one(job: dict[str, Any]) -> dict[str, Any]:
     for k in ("status", "converged", "solution_deg", "convergence_time_s", "final_theta_deg",
               "rms_tracking_error_cm", "mean_J", "duration_s"):
         row[k] = s[k]
+    row["exercise"] = (job.get("exercise") or {}).get("name")
     row["wall_s"] = round(run.wall_s, 3)
     row["error"] = None
     row.update(job.get("subject_params", {}))
@@ -311,6 +321,7 @@ def error_row(job: dict[str, Any], exc: BaseException) -> dict[str, Any]:
                converged=False, error=f"{type(exc).__name__}: {exc}")
     for k in ESC_KEYS:
         row[f"esc_{k}"] = job["esc"][k]
+    row["exercise"] = (job.get("exercise") or {}).get("name")
     row.update(job.get("subject_params", {}))
     return row
 
@@ -565,6 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--population-seed", type=int, default=0, metavar="S",
                    help="seed of the sampled cohort (the same seed, the same subjects)")
     p.add_argument("--max-duration-s", type=float, default=90.0)
+    p.add_argument("--exercise", default=None, help="exercise preset for every trial (default: the default preset)")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes of the local Dask cluster (default: one per core)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",

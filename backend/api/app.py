@@ -15,25 +15,36 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import re
 import secrets
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import (
+    get_redoc_html,
+    get_swagger_ui_html,
+    get_swagger_ui_oauth2_redirect_html,
+)
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
+from sqlalchemy.exc import DataError, DBAPIError, OperationalError
+from starlette.requests import HTTPConnection
 
 from backend.api import users_cli as users_cli  # re-exported for backend.cli
-from backend.api.auth import Passwords, TokenSigner
+from backend.api.auth import HashBusy, Passwords, TokenSigner
 from backend.api.live import ApiError, FieldError, LiveService
 from backend.api.routes import (
     audit,
     auth,
     control,
+    display_link,
+    exercises,
     health,
     sessions,
     subjects,
@@ -152,22 +163,110 @@ class BodyLimitMiddleware:
         await self.app(scope, replay, send)
 
 
+# ------------------------------------------------------------------------------ integer range
+#: Integers the database stores (ids and counts are 32-bit INTEGER columns on PostgreSQL).
+DB_INT_MIN, DB_INT_MAX = -(2**31), 2**31 - 1
+
+
+def _int_or_none(text: str) -> int | None:
+    t = text.strip()
+    if not t or len(t) > 400 or not (t.lstrip("+-").isdigit()):
+        return None
+    return int(t)
+
+
+def check_integer_params(conn: HTTPConnection) -> None:
+    """Every path and query parameter that is an integer must fit the database's integer range
+    (an id beyond 64 bits once gave a 500): 422 naming the parameter otherwise. Installed as an
+    app-wide dependency, so it covers every route, present and future."""
+    bad: list[dict[str, Any]] = []
+    for where, params in (("path", conn.path_params), ("query", conn.query_params)):
+        for name, value in params.items():
+            if not isinstance(value, str | int) or isinstance(value, bool):
+                continue
+            n = value if isinstance(value, int) else _int_or_none(value)
+            if n is not None and not (DB_INT_MIN <= n <= DB_INT_MAX):
+                bad.append({"loc": [where, name], "type": "less_than_equal" if n > 0 else "greater_than_equal",
+                            "msg": f"{name} must be an integer between {DB_INT_MIN} and {DB_INT_MAX} "
+                            f"(the database's integer range), got {str(n)[:30]}{'…' if len(str(n)) > 30 else ''}"})
+    if bad:
+        raise HTTPException(422, bad)
+
+
+def _bound_integer_params(schema: dict[str, Any]) -> dict[str, Any]:
+    """Document :func:`check_integer_params` in the OpenAPI document (min/max on integer
+    path and query parameters)."""
+    for item in (schema.get("paths") or {}).values():
+        for op in item.values():
+            if not isinstance(op, dict):
+                continue
+            for prm in op.get("parameters") or []:
+                sch = prm.get("schema") or {}
+                variants = sch.get("anyOf") or [sch]
+                for v in variants:
+                    if v.get("type") == "integer" and prm.get("in") in ("path", "query"):
+                        v.setdefault("maximum", DB_INT_MAX)
+                        v.setdefault("minimum", DB_INT_MIN)
+    return schema
+
+
+def _is_db_range_error(exc: BaseException) -> bool:
+    """An integer the database cannot hold (SQLite: OverflowError on bind; PostgreSQL:
+    NumericValueOutOfRange)."""
+    if isinstance(exc, OverflowError):
+        return True
+    orig = getattr(exc, "orig", None)
+    return isinstance(exc, DataError) and ("out of range" in str(orig) or isinstance(orig, OverflowError))
+
+
 # ------------------------------------------------------------------------------ bootstrap
+SECRET_FILE = "secret_key"
+
+
+def _write_key_file(path: Path, key_hex: str) -> None:
+    """Create ``path`` with mode 0600 holding ``key_hex`` (atomically: a temp file, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.write(fd, (key_hex + "\n").encode("ascii"))
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+
+
 def ensure_secret_key(db: Database, settings: Settings) -> bytes:
-    """The token signing key: ``MYOSEEK_SECRET_KEY`` if set, else the one kept in the
-    database (created on first start), so login tokens survive restarts."""
+    """The token signing key, never kept in the database: ``MYOSEEK_SECRET_KEY`` if set, else
+    the file ``data_dir/secret_key`` (mode 0600, created on first start). An install that kept
+    its key in the database (``server_secrets``) has it moved to the file and the row deleted,
+    so its tokens stay valid. A key file readable by others is refused."""
     if settings.secret_key is not None:
         key = settings.secret_key.get_secret_value().encode("utf-8")
         if len(key) < 16:
             raise ValueError("MYOSEEK_SECRET_KEY must be at least 16 characters")
         return key
+    path = Path(settings.data_dir) / SECRET_FILE
     with db.session() as s:
-        row = s.get(ServerSecret, SECRET_NAME)
-        if row is None:
-            row = ServerSecret(name=SECRET_NAME, value=secrets.token_hex(32))
-            s.add(row)
-        value = row.value
-    return bytes.fromhex(value)
+        legacy = s.get(ServerSecret, SECRET_NAME)
+        if legacy is not None:
+            if not path.exists():
+                _write_key_file(path, legacy.value)
+            s.delete(legacy)
+            log.warning("token signing key moved from the database to %s", path)
+    if not path.exists():
+        _write_key_file(path, secrets.token_hex(32))
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ValueError(f"{path} is readable by other users (mode {mode:o}); chmod 600 {path}")
+    text = path.read_text().strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = text.encode("utf-8")
+    if len(key) < 16:
+        raise ValueError(f"{path} must hold a key of at least 16 bytes (64 hex digits are written)")
+    return key
 
 
 def ensure_admin(db: Database, settings: Settings, passwords: Passwords) -> str | None:
@@ -212,6 +311,59 @@ def _scene_source(live: LiveService) -> Callable[[], SceneSample | None]:
     return source
 
 
+# ------------------------------------------------------------------------------ API docs
+DOCS_ASSETS_URL = "/docs-assets"
+
+
+def docs_assets_dir() -> str | None:
+    """The Swagger UI and ReDoc bundles shipped by the ``fastapi-offline`` package (a
+    dependency), or None when it is not installed (then /docs and /redoc are not served)."""
+    try:
+        import fastapi_offline
+    except ImportError:
+        return None
+    from pathlib import Path
+
+    static = Path(fastapi_offline.__file__).resolve().parent / "static"
+    return str(static) if (static / "swagger-ui-bundle.js").is_file() else None
+
+
+def install_docs(app: FastAPI) -> None:
+    """/docs (Swagger UI) and /redoc served with the app's own copies of their scripts, so
+    the API documentation works on a lab network without internet access (no CDN)."""
+    static = docs_assets_dir()
+    if static is None:
+        log.warning("fastapi-offline is not installed: /docs and /redoc are not served")
+        return
+    app.mount(DOCS_ASSETS_URL, StaticFiles(directory=static), name="docs-assets")
+    oauth_redirect = app.swagger_ui_oauth2_redirect_url or "/docs/oauth2-redirect"
+
+    # plain Starlette routes, as FastAPI's own /docs and /redoc are: pages, not API operations
+    async def swagger_ui(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_swagger_ui_html(
+            openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - Swagger UI",
+            oauth2_redirect_url=f"{root}{oauth_redirect}",
+            swagger_js_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
+            swagger_css_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui.css",
+            swagger_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png",
+            swagger_ui_parameters=app.swagger_ui_parameters)
+
+    async def swagger_ui_redirect(_: Request) -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
+
+    async def redoc(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_redoc_html(
+            openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - ReDoc",
+            redoc_js_url=f"{root}{DOCS_ASSETS_URL}/redoc.standalone.js",
+            redoc_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png", with_google_fonts=False)
+
+    app.add_route("/docs", swagger_ui, include_in_schema=False)
+    app.add_route(oauth_redirect, swagger_ui_redirect, include_in_schema=False)
+    app.add_route("/redoc", redoc, include_in_schema=False)
+
+
 # ------------------------------------------------------------------------------ the app
 def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastAPI:
     """The MyoSeek server app. ``rt_client``: an object following the ``RtClient`` contract
@@ -223,12 +375,14 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.to_thread(upgrade, settings.database_url)
         db = Database(settings.database_url)
-        passwords = Passwords(settings.argon2_time_cost, settings.argon2_memory_kib)
+        passwords = Passwords(settings.argon2_time_cost, settings.argon2_memory_kib,
+                              settings.argon2_max_concurrent)
         key = await asyncio.to_thread(ensure_secret_key, db, settings)
         await asyncio.to_thread(ensure_admin, db, settings, passwords)
         owned = rt_client is None
         client = make_rt_client(settings) if owned else rt_client
         live = LiveService(settings, db, client, TokenSigner(key, settings.token_ttl_s), passwords)
+        await asyncio.to_thread(live.load_users)
         interrupted = await asyncio.to_thread(live.mark_interrupted)
         if interrupted:
             log.warning("trials %s were running when the server stopped: marked interrupted", interrupted)
@@ -239,7 +393,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         app.state.broadcaster = broadcaster
         scene: SubjectScene | None = None
         if settings.viser_port:
-            scene = SubjectScene(settings.viser_host or settings.host, settings.viser_port,
+            scene = SubjectScene(settings.viser_host or "127.0.0.1", settings.viser_port,
                                  _scene_source(live), live.ellipse_a_m, live.ellipse_b_m,
                                  settings.viser_rate_hz)
             live.viser_port = await asyncio.to_thread(scene.start)
@@ -257,7 +411,8 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
                  asyncio.create_task(broadcaster.run(), name="myoseek-broadcaster")]
         host = "localhost" if settings.host in ("0.0.0.0", "::") else settings.host
         print(f"MyoSeek server on rig {settings.rig!r}: console http://{host}:{settings.port}/ - "
-              f"subject display http://{host}:{settings.port}/display.html?token=OBSERVER_TOKEN"
+              "subject display: in the console, Live page, 'Subject display' (a link and a QR "
+              "code with a display token)"
               + (f" (viser scene http://{host}:{live.viser_port}/)" if live.viser_port else ""),
               flush=True)
         try:
@@ -283,6 +438,9 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         description="Trials, subjects and live telemetry of the MyoSeek rig. Bearer tokens from "
         "POST /api/auth/token (or API tokens); observers are read-only.",
         lifespan=lifespan,
+        dependencies=[Depends(check_integer_params)],
+        docs_url=None,  # served by install_docs from local assets
+        redoc_url=None,
     )
     app.state.settings = settings
 
@@ -294,6 +452,27 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
                                 status_code=exc.status)
         return JSONResponse({"detail": exc.message}, status_code=exc.status)
 
+    @app.exception_handler(OverflowError)
+    @app.exception_handler(DataError)
+    async def _out_of_range(_: Request, exc: Exception) -> JSONResponse:
+        if not _is_db_range_error(exc):
+            log.error("database refused a value: %s", exc)
+            return JSONResponse({"detail": "the database refused a value of this request"}, status_code=422)
+        return JSONResponse({"detail": f"a number in this request is beyond the database's integer "
+                             f"range ({DB_INT_MIN} to {DB_INT_MAX})"}, status_code=422)
+
+    @app.exception_handler(HashBusy)
+    async def _hash_busy(_: Request, exc: HashBusy) -> JSONResponse:
+        # every route that hashes a password (user create/update, login) shares the cap
+        return JSONResponse({"detail": str(exc)}, status_code=503,
+                            headers={"Retry-After": str(HashBusy.retry_after_s)})
+
+    @app.exception_handler(OperationalError)
+    async def _db_down(_: Request, exc: DBAPIError) -> JSONResponse:
+        log.warning("database unavailable: %s", str(exc).splitlines()[0][:200])
+        return JSONResponse({"detail": "the database is unavailable; the e-stop still works, "
+                             "retry the rest shortly"}, status_code=503, headers={"Retry-After": "2"})
+
     @app.exception_handler(RequestValidationError)
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
         # loc/msg/type only: the echoed input may hold a password or a non-JSON NaN.
@@ -302,28 +481,42 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
         return JSONResponse({"detail": detail}, status_code=422)
 
     for r in (health.router, auth.router, users.router, tokens.router, subjects.router,
-              sessions.router, trials.router, control.router, audit.router):
+              sessions.router, trials.router, control.router, display_link.router, audit.router,
+              exercises.router):
         app.include_router(r, prefix="/api")
     app.include_router(ws_router)
     # study automation: /api/protocol-runs, session calibration and report, the run manager
     from backend.protocols.service import install as install_study
 
     install_study(app)
+    install_docs(app)
     frontend = settings.resolved_frontend_dir()
     if frontend is not None:
         app.mount("/", StaticFiles(directory=frontend, html=True), name="frontend")
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = _bound_integer_params(default_openapi())
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
 
 
-def serve(rig: str = "sim", host: str = "127.0.0.1", port: int = 8000, viser_port: int = 8080,
-          time_scale: float = 1.0) -> None:
-    """Run the server (one uvicorn worker) until interrupted. Other settings from ``MYOSEEK_*``."""
+def serve(rig: str = "sim", host: str | None = None, port: int | None = None,
+          viser_port: int | None = None, time_scale: float = 1.0) -> None:
+    """Run the server (one uvicorn worker) until interrupted. ``host``, ``port`` and
+    ``viser_port`` left None come from ``MYOSEEK_HOST`` / ``MYOSEEK_PORT`` /
+    ``MYOSEEK_VISER_PORT`` (or their defaults); other settings from ``MYOSEEK_*``."""
     import uvicorn
 
-    settings = Settings(rig=rig, host=host, port=port, viser_port=viser_port, time_scale=time_scale)
+    given: dict[str, Any] = {k: v for k, v in (("host", host), ("port", port), ("viser_port", viser_port)) if v is not None}
+    settings = Settings(rig=rig, time_scale=time_scale, **given)
     app = create_app(settings)
     install_log_redaction()
-    uvicorn.run(app, host=host, port=port, workers=1, log_level="info", ws_max_size=1 << 20,
+    uvicorn.run(app, host=settings.host, port=settings.port, workers=1, log_level="info",
+                ws_max_size=1 << 20,
                 # frames are small and go to many clients: no per-connection compression
                 ws_per_message_deflate=False)

@@ -344,6 +344,9 @@ class TrialCreate(_WeightsChoice):
     stop_on_convergence: bool = True
     t_rev_s: FiniteFloat = Field(default=T_REV_S, ge=0.5, le=10, description="revolution period, s")
     esc: EscIn = Field(default_factory=EscIn)
+    seeker: str = Field(default="model", description="seeker that turns the ellipse: 'model' (default: "
+                        "model-based, scale-free) or 'classic' (the paper's ESC with the esc settings)")
+    seeker_params: dict[str, float] = Field(default_factory=dict, description="the seeker's own settings")
     subject_id: int | None = None
     session_id: int | None = None
     objective_units: Literal["volts", "mvc"] = Field(
@@ -351,6 +354,51 @@ class TrialCreate(_WeightsChoice):
         description="J from envelopes in volts (the paper) or from activations normalised by the "
         "session's latest calibration (%MVC; the ESC gain k is rescaled to adapt at the same speed)",
     )
+    exercise: str | dict[str, Any] | None = Field(
+        default=None,
+        description="exercise preset name, or {'preset': NAME, field: value, ...} (see GET "
+        "/api/exercises); null = the default preset. Its period replaces t_rev_s",
+    )
+    mode: Literal["esc", "probe"] = Field(
+        default="esc", description="'esc' seeks the orientation; 'probe' measures the landscape")
+    probe_orientations: int = Field(default=6, ge=5, le=36, description="probe: orientations over the half-turn")
+    probe_revolutions: int = Field(default=3, ge=1, le=50, description="probe: measured revolutions per orientation")
+
+    @model_validator(mode="after")
+    def _exercise_ok(self) -> TrialCreate:
+        from backend.control.exercise import ExerciseError, resolve_exercise
+
+        try:
+            ex = resolve_exercise(self.exercise)
+        except ExerciseError as exc:
+            raise ValueError(str(exc)) from None
+        self.__dict__["exercise"] = ex.to_dict()
+        self.__dict__["t_rev_s"] = ex.period_s
+        if self.mode == "probe" and self.probe_orientations * self.probe_revolutions < 8:
+            raise ValueError("probe_revolutions: probe_orientations × probe_revolutions must be at least 8 "
+                             "(the landscape fit has 6 parameters)")
+        return self
+
+    @field_validator("seeker")
+    @classmethod
+    def _seeker_known(cls, v: str) -> str:
+        from backend.control.seekers import SeekerParamError, get_spec
+
+        try:
+            get_spec(v)
+        except SeekerParamError as exc:
+            raise ValueError(str(exc)) from None
+        return v
+
+    @model_validator(mode="after")
+    def _seeker_params_ok(self) -> TrialCreate:
+        from backend.control.seekers import SeekerParamError, validate_params
+
+        try:
+            validate_params(self.seeker, self.seeker_params)
+        except SeekerParamError as exc:
+            raise ValueError(str(exc)) from None
+        return self
 
 
 class WeightsUpdate(_WeightsChoice):
@@ -395,12 +443,23 @@ class TrialPublic(BaseModel):
     max_duration_s: float
     stop_on_convergence: bool
     esc: dict[str, float]
+    seeker: str | None = Field(default=None, description="the seeker that ran the trial")
+    evidence: dict[str, Any] | None = Field(
+        default=None, description="verdict with evidence once ended: significant, p_value, gain_pct "
+        "(+ gain_ci_pct), ci_deg, travel_deg, verdict, label (see backend.control.evidence)")
+    exercise: dict[str, Any] | None = Field(default=None, description="the trial's exercise settings (all fields)")
+    mode: str = Field(default="esc", description="'esc' or 'probe'")
+    probe: dict[str, Any] | None = Field(
+        default=None, description="probe trials once ended: optimum_deg, ci_deg, peak_to_peak_pct, "
+        "p_value, significant, curvature_per_rad2, suggested_k, duration_s, theta_deg, J, curve (see backend.probe)")
     started_at: datetime
     ended_at: datetime | None
     fault: str | None
     n_samples: int
     lost_samples: int
     flags_seen: list[str]
+    objective_units: Literal["volts", "mvc"] = Field(
+        default="volts", description="units of J and mean_J: volts, or fractions of MVC (mvc)")
 
 
 class EstopState(BaseModel):

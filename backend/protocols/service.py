@@ -105,6 +105,7 @@ from backend.protocols.schema import (
     ProtocolError,
     list_protocols,
     load_protocol,
+    load_yaml,
     parse_protocol,
 )
 from backend.rt.telemetry import FIELDS, ROW_WIDTH
@@ -139,9 +140,13 @@ class InvalidInput(FieldError):
     """422 for a request field, with its full location under the body (``loc``), e.g.
     ``("protocol_yaml", "steps[2].set.weights")``."""
 
-    def __init__(self, message: str, loc: Sequence[str]) -> None:
+    def __init__(self, message: str, loc: Sequence[str],
+                 more: Sequence[tuple[Sequence[str], str]] = ()) -> None:
         super().__init__(message, ".".join(loc))
         self.loc = tuple(loc)
+        #: every problem found, the first being (loc, message): all are reported at once
+        self.problems: list[tuple[tuple[str, ...], str]] = [(self.loc, message)] + [
+            (tuple(lc), m) for lc, m in more]
 
 
 # ------------------------------------------------------------------------------------ schemas
@@ -274,6 +279,7 @@ def plan_steps(protocol: Protocol) -> list[PlannedStep]:
     """The run's steps, in order (see the module docstring)."""
     out: list[PlannedStep] = []
     plan = protocol.trial_plan()
+    probes = protocol.probe_plan()
     by_step: dict[int, list[dict[str, Any]]] = {}
     for item in plan:
         by_step.setdefault(int(item["step"]), []).append(item)
@@ -291,12 +297,22 @@ def plan_steps(protocol: Protocol) -> list[PlannedStep]:
                 "protocol_step": i, "duration_s": body.duration_s, "message": body.message,
                 "full_recovery": body.full_recovery}))
         else:
+            if i in probes:  # a landscape probe (its own step, or before the set's trials)
+                pr = probes[i]
+                out.append(PlannedStep("trial", pr["name"], {
+                    "protocol_step": i, "set": pr["name"], "trial": 0, "weights": pr["weights"],
+                    "theta0_deg": 0.0, "t_rev_s": pr["exercise"]["period_s"], "max_duration_s": 3600.0,
+                    "stop_on_convergence": False, "esc": protocol.defaults.esc.model_dump(),
+                    "exercise": pr["exercise"], "mode": "probe", "probe_orientations": pr["orientations"],
+                    "probe_revolutions": pr["revolutions"]}))
             for item in by_step.get(i, []):
                 out.append(PlannedStep("trial", f"{item['set']} · trial {item['trial']}", {
                     "protocol_step": i, "set": item["set"], "trial": item["trial"],
                     "weights": item["weights"], "theta0_deg": item["theta0_deg"],
                     "t_rev_s": item["t_rev_s"], "max_duration_s": item["max_duration_s"],
-                    "stop_on_convergence": item["stop_on_convergence"], "esc": item["esc"]}))
+                    "stop_on_convergence": item["stop_on_convergence"], "esc": item["esc"],
+                    "seeker": item.get("seeker", "model"), "seeker_params": item.get("seeker_params") or {},
+                    "exercise": item.get("exercise")}))
                 if item["rest_after_s"] > 0:
                     out.append(PlannedStep("rest", "Rest", {
                         "protocol_step": i, "duration_s": item["rest_after_s"], "message": "Rest",
@@ -311,42 +327,47 @@ def trial_create(spec: dict[str, Any], subject_id: int | None, session_id: int |
         "weights": list(spec["weights"]), "theta0_deg": spec["theta0_deg"],
         "max_duration_s": spec["max_duration_s"], "stop_on_convergence": spec["stop_on_convergence"],
         "t_rev_s": spec["t_rev_s"], "esc": dict(spec["esc"]), "subject_id": subject_id,
+        "seeker": spec.get("seeker", "model"), "seeker_params": dict(spec.get("seeker_params") or {}),
         "session_id": session_id, "objective_units": objective_units,
+        "exercise": spec.get("exercise"), "mode": spec.get("mode", "esc"),
+        "probe_orientations": spec.get("probe_orientations", 6), "probe_revolutions": spec.get("probe_revolutions", 3),
     })
 
 
 def _check_trials_fit_the_api(steps: list[PlannedStep], root: str) -> None:
     """Every trial must pass ``POST /api/trials`` validation (its ESC limits are tighter than the
     protocol schema's); the error names the protocol field."""
+    found: dict[tuple[str, ...], str] = {}  # a set's trials share their settings: once per field
     for st in steps:
         if st.kind != "trial":
             continue
         try:
             trial_create(st.spec, None, None)
         except ValidationError as exc:
-            err = exc.errors()[0]
-            loc = [str(p) for p in err.get("loc", ())]
-            fld = ".".join(loc) if loc else "esc"
-            raise InvalidInput(
-                f"{err.get('msg')} (trial {st.spec['trial']} of {st.spec['set']}; accepted by "
-                f"POST /api/trials)", (root, f"steps[{st.spec['protocol_step']}].set.{fld}")) from None
+            for err in exc.errors():
+                loc = [str(p) for p in err.get("loc", ())]
+                fld = ".".join(loc) if loc else "esc"
+                key = (root, f"steps[{st.spec['protocol_step']}].set.{fld}")
+                found.setdefault(key, f"{err.get('msg')} (trial {st.spec['trial']} of "
+                                      f"{st.spec['set']}; accepted by POST /api/trials)")
+    if found:
+        (loc0, msg0), *more = found.items()
+        raise InvalidInput(msg0, loc0, more)
 
 
 def parse_uploaded_protocol(text: str) -> Protocol:
     """Validate an uploaded YAML document exactly like the CLI (``parse_protocol``);
     :class:`InvalidInput` at ``("protocol_yaml", <field path>)``."""
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise InvalidInput(f"not valid YAML: {exc}", ("protocol_yaml",)) from None
+        data = load_yaml(text)
+    except ProtocolError as exc:
+        raise InvalidInput(str(exc), ("protocol_yaml",)) from None
     try:
         return parse_protocol(data, "protocol_yaml")
     except ProtocolError as exc:
-        loc = ("protocol_yaml", exc.path) if exc.path else ("protocol_yaml",)
-        msg = str(exc)
-        if exc.path and msg.startswith(exc.path + ": "):
-            msg = msg[len(exc.path) + 2:]
-        raise InvalidInput(msg, loc) from None
+        problems = [(("protocol_yaml", p) if p else ("protocol_yaml",), m) for p, m in exc.errors]
+        (loc, msg), *more = problems
+        raise InvalidInput(msg, loc, more) from None
 
 
 def resolve_protocol(body: ProtocolRunCreate) -> tuple[Protocol, str, str]:

@@ -17,8 +17,15 @@ import {
   showFieldErrors,
   toast,
   weightsText,
+  sessionLabel,
+  fmtVolts,
 } from "./dom.js";
-import { Chart } from "./plot.js";
+import { openDisplayDialog } from "./displaylink.js";
+import { runStepText } from "./runwatch.js";
+import { Chart, siTick } from "./plot.js";
+import { ExercisePicker } from "./exercise.js";
+import { ProbePanel } from "./probe.js";
+import { convergenceCell, estimateOverlays, seekerField } from "./seeker.js";
 import { SubjectView } from "./subjectview.js";
 
 const WINDOW_S = 60;
@@ -29,12 +36,6 @@ const FINAL = new Set(["converged", "completed", "stopped", "aborted", "interrup
 const STRIP_PERIOD_MS = 100;
 const RMS_FRAMES = 60; // ≈ 2 s of frames at 30 Hz: one cursor revolution
 const NO_ACTIVATIONS = [NaN, NaN, NaN, NaN];
-
-/** An envelope in volts for the legend: µV below 1 mV, else mV, three significant digits. */
-function fmtVolts(v) {
-  if (!Number.isFinite(v)) return "—";
-  return Math.abs(v) < 1e-3 ? `${(v * 1e6).toPrecision(3)} µV` : `${(v * 1e3).toPrecision(3)} mV`;
-}
 
 const DEFAULT_FORM = {
   subject_id: "",
@@ -185,11 +186,13 @@ export class LiveView {
       this.persist();
     });
     this.escInputs = h("div", { class: "fields" },
-      ESC_FIELDS.map((e) => numField(`esc.${e.key}`, e.label, e.unit, f.esc[e.key], { step: e.step })),
-      numField("t_rev_s", "Revolution period t_rev", "s", f.t_rev_s, { step: "0.1", min: "0.5" }));
+      ESC_FIELDS.map((e) => numField(`esc.${e.key}`, e.label, e.unit, f.esc[e.key], { step: e.step })));
+    // the exercise (ellipse, period, robot interaction): its period is the revolution period
+    this.exercisePicker = new ExercisePicker(f.exercise, (st) => { this.form.exercise = st; this.persist(); });
     const adv = h("details", { class: "adv", "data-testid": "trial-advanced" },
       h("summary", {}, "Advanced: extremum seeking parameters"),
       h("div", { class: "adv-body" },
+        seekerField(f.seeker, (v) => { this.form.seeker = v; this.persist(); }),
         h("p", { class: "muted", style: "font-size:.85rem" }, "Paper defaults: a = 0.1 rad, ω = 1 rad/s, ω_l = 0.1 rad/s, ω_h = 0.5 rad/s, k = 1000, phase 0."),
         this.escInputs,
         h("div", { class: "row", style: "margin-top:10px" },
@@ -208,6 +211,7 @@ export class LiveView {
         h("div", { class: "fields" },
           numField("theta0_deg", "Initial orientation θ0", "deg", f.theta0_deg, { step: "1", min: "-89", max: "90" }),
           numField("max_duration_s", "Maximum duration", "s", f.max_duration_s, { step: "10", min: "1" }),
+          this.exercisePicker.el,
           h("div", { class: "field full" }, h("label", { class: "check" }, this.stopOnConv, "Stop when converged (θ̂ within ±10° for 10 s)"))),
         adv),
       h("div", { class: "card-f" }, this.startBtn, this.startHint));
@@ -230,6 +234,8 @@ export class LiveView {
       onclick: () => this.stopTrial(),
     }, "■ Stop trial");
     this.reportLink = h("a", { class: "btn", hidden: true, "data-testid": "trial-report-link" }, "Open report");
+    // the protocol run in progress, if any: its trials are started by the run, not from here
+    this.runNote = h("div", { class: "run-note live-run", hidden: true, "data-testid": "live-run", role: "status" });
     const strip = h("section", { class: "card", "aria-labelledby": "h-current" },
       h("div", { class: "card-h" }, h("h2", { id: "h-current" }, "Current trial"), this.elTrialId, h("span", { class: "spacer" }), this.reportLink, this.stopBtn),
       h("div", { class: "trial-strip" },
@@ -252,11 +258,12 @@ export class LiveView {
     });
     this.jChart = new Chart(jCanvas, {
       series: [{ label: "J_f", color: "#0b5cad", width: 2 }, { label: "J", color: "#9aa6b4", width: 1 }],
-      capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, minSpan: 1e-6 },
+      capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, minSpan: 1e-6, emptySpan: 1e-3 }, yFormat: siTick("V"),
     });
     this.actChart = new Chart(actCanvas, {
       series: MUSCLES.map((m) => ({ label: m.label, color: m.color, width: 1.6 })),
-      decimate: "mean", capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, includeZero: true, minSpan: 1e-6 },
+      decimate: "mean", capacity: CAPACITY, windowS: WINDOW_S, y: { auto: true, includeZero: true, minSpan: 1e-6, emptySpan: 1e-3 },
+      yFormat: siTick("V"),
     });
     this.trkChart = new Chart(trkCanvas, {
       series: [{ label: "|P − P_des|", color: "#b4232a", width: 1.6 }],
@@ -279,7 +286,11 @@ export class LiveView {
     const msgBtn = (label, value) => h("button", { type: "button", class: "btn-sm", onclick: () => this.setDisplayMessage(value) }, label);
     const subjectCard = h("section", { class: "card plot-card", "aria-labelledby": "h-sv" },
       h("div", { class: "card-h" }, h("h3", { id: "h-sv" }, "Subject's view"), h("span", { class: "spacer" }),
-        h("a", { href: "display.html", target: "myoseek-display", class: "hint nowrap", title: "Open the full-screen subject display (for the second screen)" }, "Open subject display ↗")),
+        h("button", {
+          type: "button", class: "btn-sm", "data-testid": "subject-display",
+          title: "Open the full-screen subject display here, or on a tablet with a QR code",
+          onclick: () => openDisplayDialog(),
+        }, "Subject display…")),
       h("div", { class: "card-b" }, svCanvas, this.viserFrame,
         h("div", { class: "legend", style: "margin-top:8px; justify-content:center" },
           h("span", {}, h("i", { style: "background:#2f7bff; height:10px; width:10px; border-radius:50%" }), "P_des (target)"),
@@ -313,8 +324,8 @@ export class LiveView {
 
     this.root.append(
       h("div", { class: "grid live-grid" },
-        h("div", { class: "stack" }, setupCard, prioCard, this.trialForm),
-        h("div", { class: "stack" }, strip, plots, plots2)));
+        h("div", { class: "stack" }, setupCard, prioCard, this.trialForm, (this.probePanel = new ProbePanel(this)).el),
+        h("div", { class: "stack" }, this.runNote, strip, plots, plots2)));
     this.prioChanged(false);
     this.renderControls();
   }
@@ -328,9 +339,30 @@ export class LiveView {
       this.form.esc[e.key] = String(e.def);
       this.root.querySelector(`#trial-esc-${e.key}`).value = String(e.def);
     }
-    this.form.t_rev_s = "2";
-    this.root.querySelector("#trial-t_rev_s").value = "2";
     this.persist();
+  }
+
+  /** From the landscape probe: the next trial starts at θ* (deg). */
+  setTheta0(deg) {
+    if (!Number.isFinite(deg)) return;
+    const v = String(Math.round(deg * 10) / 10);
+    this.form.theta0_deg = v;
+    this.root.querySelector("#trial-theta0_deg").value = v;
+    this.persist();
+    toast(`θ0 set to ${v}°.`);
+  }
+
+  /** From the landscape probe: the classic seeker's gain k for the measured curvature. */
+  setEscK(k) {
+    if (!Number.isFinite(k)) return;
+    const v = String(Number(k.toPrecision(3)));
+    this.form.esc.k = v;
+    this.form.seeker = "classic";
+    this.root.querySelector("#trial-esc-k").value = v;
+    const sel = this.root.querySelector("#trial-seeker");
+    if (sel) sel.value = "classic";
+    this.persist();
+    toast(`Classic ESC with k = ${v} (Advanced).`);
   }
 
   shown() {
@@ -412,6 +444,8 @@ export class LiveView {
   renderActivationUnits() {
     const mvc = !!this.actMvcCal;
     this.actToggle.checked = mvc;
+    this.actChart.yFormat = mvc ? (v) => `${Math.round(v)} %` : siTick("V");
+    this.actChart.dirty = true;
     this.actCanvas.dataset.units = mvc ? "mvc" : "v";
     this.actCanvas.setAttribute("aria-label", `Muscle activations over time, ${mvc ? "%MVC" : "volts"}`);
     this.renderActivationValues();
@@ -468,7 +502,7 @@ export class LiveView {
     sessions.sort((a, b) => b.id - a.id);
     sel.replaceChildren(h("option", { value: "new" }, "New session (created at start)"),
       ...sessions.map((s) => h("option", { value: String(s.id) },
-        `Session ${s.id} · ${new Date(s.created_at).toLocaleDateString()}${s.trial_ids ? ` · ${s.trial_ids.length} trial(s)` : ""}`)));
+        sessionLabel(s))));
     const keep = this.form.session_id;
     sel.value = sessions.some((s) => String(s.id) === String(keep)) ? String(keep) : "new";
     this.form.session_id = sel.value;
@@ -561,8 +595,9 @@ export class LiveView {
       theta0_deg: num("theta0_deg", this.form.theta0_deg),
       max_duration_s: num("max_duration_s", this.form.max_duration_s),
       stop_on_convergence: !!this.form.stop_on_convergence,
-      t_rev_s: num("t_rev_s", this.form.t_rev_s),
+      exercise: this.exercisePicker.value(),
       esc: Object.fromEntries(ESC_FIELDS.map((e) => [e.key, num(`esc.${e.key}`, this.form.esc[e.key])])),
+      seeker: this.form.seeker || "model",
     };
     if (this.form.subject_id) body.subject_id = Number(this.form.subject_id);
     return body;
@@ -643,11 +678,23 @@ export class LiveView {
     const t = this.trial;
     t.status = d.status || t.status;
     if (Array.isArray(d.weights)) t.weights = d.weights;
-    if (d.converged) t.converged = true;
+    if (FINAL.has(t.status)) {
+      // the stored result decides once the trial has ended (frames may have said otherwise)
+      t.converged = !!d.converged;
+      t.solution_deg = Number.isFinite(d.solution_deg) ? d.solution_deg : null;
+      t.declared_at_s = Number.isFinite(d.convergence_time_s) ? d.convergence_time_s : null;
+    } else if (d.converged) t.converged = true;
     if (Number.isFinite(d.solution_deg)) t.solution_deg = d.solution_deg;
     if (Number.isFinite(d.convergence_time_s)) t.declared_at_s = d.convergence_time_s;
     if (Number.isFinite(d.rms_tracking_error_cm)) t.rms_cm = d.rms_tracking_error_cm;
     if (Number.isFinite(d.duration_s)) t.duration_s = d.duration_s;
+    if (d.objective_units && d.objective_units !== t.objective_units) {
+      t.objective_units = d.objective_units; // J in volts (paper) or in fractions of MVC
+      this.jChart.yFormat = d.objective_units === "mvc" ? null : siTick("V");
+      this.jChart.dirty = true;
+    }
+    if (d.evidence) t.evidence = d.evidence;
+    if (d.probe && this.probePanel) this.probePanel.show(d.probe);
     if (Number.isInteger(d.session_id) && d.session_id !== t.session_id) {
       t.session_id = d.session_id;
       this.loadCalibration();
@@ -670,6 +717,7 @@ export class LiveView {
 
   onAppEvent(kind, data) {
     if (kind === "estop" || kind === "me") this.renderControls();
+    if (kind === "run") this.renderRun(data);
     if (kind === "status") {
       const st = data;
       const tr = st.trial;
@@ -679,8 +727,10 @@ export class LiveView {
           this.trial.status = tr.status;
           if (FINAL.has(tr.status)) this.refreshDetail();
         }
-        if (tr.converged) this.trial.converged = true;
-        if (Number.isFinite(tr.solution_deg)) this.trial.solution_deg = tr.solution_deg;
+        if (!FINAL.has(this.trial.status)) { // once ended, the stored result (applyDetail) decides
+          if (tr.converged) this.trial.converged = true;
+          if (Number.isFinite(tr.solution_deg)) this.trial.solution_deg = tr.solution_deg;
+        }
         this.stripDirty = true;
       } else if (this.trial && this.trial.status === "running" && !tr) {
         this.refreshDetail();
@@ -706,9 +756,11 @@ export class LiveView {
         this.renderControls();
       }
       const c = f.convergence || {};
-      if (c.converged || f.converged) t.converged = true;
-      if (Number.isFinite(c.solution_deg)) t.solution_deg = c.solution_deg;
-      if (Number.isFinite(c.declared_at_s)) t.declared_at_s = c.declared_at_s;
+      if (!FINAL.has(t.status)) {
+        if (c.converged || f.converged) t.converged = true;
+        if (Number.isFinite(c.solution_deg)) t.solution_deg = c.solution_deg;
+        if (Number.isFinite(c.declared_at_s)) t.declared_at_s = c.declared_at_s;
+      }
       // between trials t_s is the loop clock: a row far past the trial's own time is not ours
       const idleRow = Number.isFinite(tr.t_s) && f.t_s > tr.t_s + 5;
       if (t.status === "running" && Number.isFinite(f.t_s) && !idleRow) this.pushSample(f);
@@ -769,15 +821,9 @@ export class LiveView {
     this.elTrialId.textContent = `#${t.id}${t.weights ? ` · W_m ${weightsText(t.weights)}` : ""}`;
     this.elTime.replaceChildren(fmt(t.t_s ?? t.duration_s, 1), h("small", {}, " s"));
     this.elTheta.replaceChildren(fmt(t.theta_hat, 1), h("small", {}, "°"));
-    if (t.converged) {
-      this.elConv.replaceChildren(h("b", {}, "Converged"),
-        Number.isFinite(t.declared_at_s) ? h("span", {}, `at ${t.declared_at_s.toFixed(1)} s`) : null);
-      this.elConv.className = "conv ok";
-    } else {
-      this.elConv.replaceChildren(h("b", {}, status === "running" ? "Searching…" : "Not converged"),
-        h("span", {}, status === "running" ? "±10° for 10 s" : ""));
-      this.elConv.className = "conv";
-    }
+    const [convKids, convCls] = convergenceCell(t, status);
+    this.elConv.replaceChildren(...convKids);
+    this.elConv.className = convCls;
     this.elSolution.replaceChildren(...(Number.isFinite(t.solution_deg)
       ? [t.solution_deg.toFixed(1), h("small", {}, "°")] : ["—"]));
     let rms = NaN;
@@ -803,19 +849,42 @@ export class LiveView {
     } else if (Number.isFinite(t.theta_hat) && Number.isFinite(t.t_s)) {
       o.bands.push({ t0: t.t_s - HOLD_S, t1: t.t_s, y0: t.theta_hat - BAND_DEG, y1: t.theta_hat + BAND_DEG, fill: "rgba(11,92,173,.12)", stroke: "rgba(11,92,173,.45)" });
     }
+    const est = estimateOverlays(t);
+    o.bands.push(...est.bands);
+    o.hlines.push(...est.hlines);
     this.thetaChart.setOverlays(o);
     this.jChart.setOverlays({ vlines });
+  }
+
+  /** The active protocol run: which run, its step, and a link to it (hidden when none). */
+  renderRun(run) {
+    this.runNote.hidden = !run;
+    if (run) {
+      const paused = run.status === "paused";
+      this.runNote.className = `run-note live-run${paused ? " warn" : ""}`;
+      this.runNote.replaceChildren(
+        h("b", {}, `Study run #${run.id} (${run.protocol}) ${paused ? "paused" : "in progress"}`),
+        ` · ${runStepText(run)}`,
+        paused && run.pause_reason ? ` · ${run.pause_reason}` : "",
+        " · ", h("a", { href: `#/runs/${run.id}` }, "open the run"));
+    }
+    this.renderControls();
   }
 
   renderControls() {
     const running = !!this.trial && (this.trial.status === "running" || this.trial.status === "ending");
     const latched = this.app.estop.latched;
     const can = this.app.canControl;
-    this.startBtn.disabled = running || latched || !can;
+    const run = this.app.activeRun;
+    this.startBtn.disabled = running || latched || !can || !!run;
     this.stopBtn.disabled = !running || !can;
     this.startHint.textContent = !can ? "Observers cannot start trials."
       : latched ? "E-stop latched: reset it before starting a trial."
-        : running ? "A trial is running. Stop it before starting another." : "Esc at any time triggers the e-stop.";
+        : run ? `Study run #${run.id} is ${run.status}: it starts its own trials. Pause or abort it on the Studies page to run one here.`
+          : running ? "A trial is running. Stop it before starting another."
+            : !this.form.subject_id ? "No subject selected: this is a test run, stored without a subject. Esc triggers the e-stop."
+              : "Esc at any time triggers the e-stop.";
+    this.startHint.dataset.reason = run ? "run" : running ? "trial" : latched ? "estop" : "";
     const w = this.weights();
     const differs = running && this.trial.weights && w.every(Number.isFinite)
       && w.some((x, i) => Math.abs(x - this.trial.weights[i]) > 1e-9);

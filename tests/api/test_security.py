@@ -78,6 +78,7 @@ AUDITED: list[tuple[str, str, str, Any, Any, str]] = [
     ("PATCH", "/api/users/{user_id}", "/api/users/2", {"role": "observer"}, None, "user.update"),
     ("POST", "/api/tokens", "/api/tokens", {"name": "t"}, None, "token.create"),
     ("DELETE", "/api/tokens/{token_id}", "/api/tokens/1", None, None, "token.revoke"),
+    ("POST", "/api/display/link", "/api/display/link", {}, None, "token.create"),
     ("POST", "/api/subjects", "/api/subjects", {"code": "S001"}, None, "subject.create"),
     ("PATCH", "/api/subjects/{subject_id}", "/api/subjects/1", {"notes": "n"}, None, "subject.update"),
     ("POST", "/api/sessions", "/api/sessions", {"subject_id": 1}, None, "session.create"),
@@ -108,7 +109,10 @@ def test_every_state_changing_route_is_audited(server: Server) -> None:
     for method, _tpl, path, body, form, action in AUDITED:
         r = server.client.request(method, path, json=body, data=form, headers=h)
         assert 200 <= r.status_code < 300, f"{method} {path}: {r.status_code} {r.text}"
-        last = server.client.get("/api/audit?limit=1", headers=h).json()["items"][0]
+        server.live.pump_once()  # the e-stop's audit entry is stored by the pump, after delivery
+        items = server.client.get("/api/audit?limit=5", headers=h).json()["items"]
+        # the newest entry by a person (the RT's own consequences, e.g. rt.estop, may follow)
+        last = next(e for e in items if e["username"] not in ("rt", "server"))
         assert last["action"] == action, f"{method} {path} audited as {last['action']}"
         assert last["username"] == "admin"
         assert "password" not in str(last["details"]).replace("'password': 'changed'", "")

@@ -16,7 +16,8 @@ from sqlalchemy import func, select
 from backend.api.deps import ClientIp, Controller, CurrentUser, DbSession, Live
 from backend.api.live import LiveService, NotFound
 from backend.api.schemas import Page, TrialCreate, TrialPublic, TrialStatus, WeightsUpdate
-from backend.control.constants import EMG_RATE_HZ, MUSCLES
+from backend.columns import EXPORT_FIELDS, field_columns
+from backend.control.constants import EMG_RATE_HZ
 from backend.db.models import Trial
 from backend.db.recorder import CHUNK_SLICES, iter_trial_samples
 
@@ -82,35 +83,24 @@ def stop_trial(trial_id: int, live: Live, who: Controller, ip: ClientIp) -> Tria
 
 
 # ------------------------------------------------------------------------------- export
+#: printf format of each exported field's columns (SI units: backend.columns)
+_EXPORT_FORMAT = {"t_s": "%.4f", "theta_rad": "%.7f", "theta_hat_rad": "%.7f", "J": "%.6g",
+                  "J_f": "%.6g", "act_v": "%.6g", "p_m": "%.5f", "p_des_m": "%.5f", "emg_v": "%.6g",
+                  "flags": "%d", "converged": "%d", "weights": "%g"}
+
+
 def export_columns() -> list[tuple[str, str]]:
-    """(header, printf format) of every exported column, in order."""
-    cols = [("t_s", "%.4f"), ("theta_deg", "%.4f"), ("theta_hat_deg", "%.4f"), ("J", "%.6g"),
-            ("J_f", "%.6g")]
-    cols += [(f"act_{m}", "%.6g") for m in MUSCLES]
-    cols += [("p_u_m", "%.5f"), ("p_v_m", "%.5f"), ("p_des_u_m", "%.5f"), ("p_des_v_m", "%.5f")]
-    cols += [(f"emg_{m}_v", "%.6g") for m in MUSCLES]
-    cols += [("flags", "%d"), ("converged", "%d")]
-    cols += [(f"w_{m}", "%g") for m in MUSCLES]
-    return cols
+    """(header, printf format) of every exported column, in order: the shared vocabulary of
+    :mod:`backend.columns` (the same names as ``myoseek simulate --out``), SI units."""
+    return [(c, _EXPORT_FORMAT[f]) for f in EXPORT_FIELDS for c in field_columns(f)]
 
 
 def export_matrix(chunk: np.ndarray) -> np.ndarray:
     """Decoded chunk -> exported columns (same order as :func:`export_columns`)."""
     c = CHUNK_SLICES
     return np.column_stack([
-        chunk[:, c["t_s"]],
-        np.degrees(chunk[:, c["theta_rad"]]),
-        np.degrees(chunk[:, c["theta_hat_rad"]]),
-        chunk[:, c["J"]],
-        chunk[:, c["J_f"]],
-        chunk[:, c["act_v"]],
-        chunk[:, c["p_m"]],
-        chunk[:, c["p_des_m"]],
-        chunk[:, c["emg_v"]],
-        np.nan_to_num(chunk[:, c["flags"]]),
-        np.nan_to_num(chunk[:, c["converged"]]),
-        chunk[:, c["weights"]],
-    ])
+        np.nan_to_num(chunk[:, c[f]]) if f in ("flags", "converged") else chunk[:, c[f]]
+        for f in EXPORT_FIELDS])
 
 
 _NONFINITE = re.compile(r"(?<![\w.])-?(?:nan|inf)(?![\w.])")
@@ -148,12 +138,25 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
             step: Annotated[int, Query(ge=1, le=10_000, description="keep every step-th sample")] = 1,
             ) -> Response:
     """The trial's signals, one row per sample at the EMG rate (2 kHz; every ``step``-th with
-    ``step`` > 1): t_s, θ and θ̂ (deg), J, J_f, the four activations, P and P_des (m, display
-    plane), raw EMG (V), safety flags, converged, W_m. CSV and JSON are streamed; ``mat`` is a
-    MATLAB 5 file with one column vector per signal, plus ``fs_hz`` and ``columns``."""
+    ``step`` > 1), in SI units with the unit in the column name (docs/units-and-columns.md):
+    ``t_s``, ``theta_rad``, ``theta_hat_rad``, ``J``, ``J_f``, ``act_<muscle>`` (V, or fraction
+    of MVC when the trial's ``objective_units`` is ``mvc``), ``p_u_m`` … ``p_des_v_m`` (display
+    plane), ``emg_<muscle>_v``, ``flags``, ``converged``, ``w_<muscle>``. CSV and JSON are
+    streamed; ``mat`` is a MATLAB 5 file with one column vector per signal, plus ``fs_hz`` and
+    ``columns``."""
     _check_trial(live, trial_id)
     cols = export_columns()
     header = [c[0] for c in cols]
+    live.exports.acquire()  # 429 beyond the concurrent-export limit; released by the stream
+    try:
+        return _samples_response(live, trial_id, step, format, cols, header)
+    except BaseException:
+        live.exports.release()
+        raise
+
+
+def _samples_response(live: LiveService, trial_id: int, step: int, format: str,
+                      cols: list[tuple[str, str]], header: list[str]) -> Response:
     if format == "mat":
         return _mat_response(live, trial_id, step, header)
     if format == "csv":
@@ -164,14 +167,16 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
             for lines in _rows(live, trial_id, step, fmt):
                 yield "\n".join(lines) + "\n"
 
-        return StreamingResponse(gen_csv(), media_type="text/csv", headers={
+        return StreamingResponse(live.exports.stream(gen_csv()), media_type="text/csv", headers={
             "Content-Disposition": f'attachment; filename="trial-{trial_id}.csv"'})
 
     fmt = "[" + ",".join(c[1] for c in cols) + "]"
 
+    verdict = _verdict_json(live, trial_id) + _exercise_json(live, trial_id)
+
     def gen_json() -> Iterator[str]:
         columns = ",".join(f'"{h}"' for h in header)
-        yield (f'{{"trial_id":{trial_id},"fs_hz":{_num(EMG_RATE_HZ / step)},"step":{step},'
+        yield (f'{{"trial_id":{trial_id},"fs_hz":{_num(EMG_RATE_HZ / step)},"step":{step},{verdict}'
                f'"columns":[{columns}],"rows":[')
         first = True
         for lines in _rows(live, trial_id, step, fmt):
@@ -182,25 +187,52 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
             first = False
         yield "]}"
 
-    return StreamingResponse(gen_json(), media_type="application/json", headers={
+    return StreamingResponse(live.exports.stream(gen_json()), media_type="application/json", headers={
         "Content-Disposition": f'attachment; filename="trial-{trial_id}.json"'})
 
 
 def _mat_response(live: LiveService, trial_id: int, step: int, header: list[str]) -> Response:
-    import io
+    """The .mat export, streamed with bounded memory (see :mod:`backend.api.exports`)."""
+    from backend.api.exports import mat5_stream
+    from backend.db.models import TrialChunk
 
-    from scipy.io import savemat
-
-    parts = list(_export_chunks(live, trial_id, step))
-    data = np.vstack(parts) if parts else np.zeros((0, len(header)))
-    mdict: dict[str, object] = {h: data[:, i] for i, h in enumerate(header)}
-    mdict["fs_hz"] = EMG_RATE_HZ / step
-    mdict["trial_id"] = trial_id
-    mdict["columns"] = np.array(header, dtype=object)
-    buf = io.BytesIO()
-    savemat(buf, mdict, do_compression=True, oned_as="column")
-    return Response(buf.getvalue(), media_type="application/x-matlab-data", headers={
+    with live.db.sessionmaker() as s:
+        total = int(s.scalar(select(func.coalesce(func.sum(TrialChunk.n_rows), 0))
+                             .where(TrialChunk.trial_id == trial_id)) or 0)
+    n_rows = -(-total // step)
+    meta: dict[str, float | str] = {"fs_hz": EMG_RATE_HZ / step, "trial_id": trial_id}
+    pub = live.get_trial(trial_id)
+    ev = pub.evidence or {}
+    ex = pub.exercise or {}
+    meta["seeker"] = pub.seeker or ""
+    meta["exercise"] = str(ex.get("name", ""))
+    for key in ("semi_major_m", "semi_minor_m", "period_s", "damping_n_s_m", "stiffness_n_m", "force_cap_n"):
+        meta[f"exercise_{key}"] = math.nan if ex.get(key) is None else float(ex[key])
+    meta["exercise_interaction"] = str(ex.get("interaction", ""))
+    meta["verdict"] = str(ev.get("label", ""))
+    meta["evidence_significant"] = float(bool(ev.get("significant")))
+    for key in ("gain_pct", "travel_deg", "p_value"):
+        meta[f"evidence_{key}"] = math.nan if ev.get(key) is None else float(ev[key])
+    body = mat5_stream(header, n_rows, _export_chunks(live, trial_id, step), meta)
+    return StreamingResponse(live.exports.stream(body), media_type="application/x-matlab-data", headers={
         "Content-Disposition": f'attachment; filename="trial-{trial_id}.mat"'})
+
+
+def _verdict_json(live: LiveService, trial_id: int) -> str:
+    """``"seeker":...,"evidence":{...},`` for the JSON export header (the trial's verdict)."""
+    import json
+
+    pub = live.get_trial(trial_id)
+    return f'"seeker":{json.dumps(pub.seeker)},"evidence":{json.dumps(pub.evidence, allow_nan=False, default=str)},'
+
+
+def _exercise_json(live: LiveService, trial_id: int) -> str:
+    """``"exercise":{...},"mode":...,"probe":{...},`` for the JSON export header."""
+    import json
+
+    pub = live.get_trial(trial_id)
+    return (f'"exercise":{json.dumps(pub.exercise, allow_nan=False, default=str)},"mode":{json.dumps(pub.mode)},'
+            f'"probe":{json.dumps(pub.probe, allow_nan=False, default=str)},')
 
 
 def _num(x: float) -> str:
