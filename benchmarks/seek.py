@@ -25,7 +25,13 @@ For each subject × weight vector × exercise preset:
 Prints a table and writes ``--json`` / ``--plot``. ``--quick`` runs a reduced study (the default
 subject, one weight vector, fewer revolutions and seeds) for a slow machine.
 
-Usage: ``python benchmarks/seek.py [--quick] [--json out.json] [--plot out.png]``
+The trials of each case run as Dask tasks (``backend.sweep.dask_map``): on a local cluster of
+``--workers`` processes (default one per core, one thread each), or on an existing cluster with
+``--scheduler tcp://HOST:8786``; every trial is seeded, so the report does not depend on where
+its trials ran. A trial that fails is reported as a failure with its error, not a dead study.
+
+Usage: ``python benchmarks/seek.py [--quick] [--workers N | --scheduler ADDR] [--json out.json]
+[--plot out.png]``
 """
 
 from __future__ import annotations
@@ -204,6 +210,19 @@ def one_trial(method: str, subject: str, weights: tuple[float, ...], exercise: s
     return out
 
 
+def trial_job(job: dict[str, Any]) -> dict[str, Any]:
+    """One Dask task: :func:`one_trial` on a job's keyword arguments."""
+    warnings.simplefilter("ignore")
+    return one_trial(**job)
+
+
+def _failed_trial(job: dict[str, Any], exc: BaseException) -> dict[str, Any]:
+    return {"method": job["method"], "theta0_deg": job["theta0_deg"], "seed": job["seed"],
+            "time_s": None, "success": False, "criterion_s": None, "converged": False,
+            "final_theta_deg": math.nan, "evidence": None, "seeker": None,
+            "error": f"{type(exc).__name__}: {exc}"}
+
+
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [t["time_s"] for t in trials if t["success"]]
     n = len(trials)
@@ -235,6 +254,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ref-cache", default=None, help="JSON file to keep/reuse reference landscapes")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
+    ap.add_argument("--workers", type=int, default=None,
+                    help="local Dask cluster size (default: one worker per core)")
+    ap.add_argument("--scheduler", default=None, help="run the trials on this Dask scheduler")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     from hardware.sim.profiles import list_profiles
@@ -254,7 +276,25 @@ def main(argv: list[str] | None = None) -> int:
                                          "seeds": seeds, "ref_revs": ref_revs, "duration_s": duration,
                                          "offsets": offsets, "methods": methods, "quick": quick},
                               "cases": []}
+    from backend.sweep import dask_map, open_client
+
+    client, cluster = open_client(a.scheduler, a.workers)
     t_wall = time.time()
+    try:
+        _run_cases(a, client, dask_map, subjects, weights_list, presets, offsets, seeds, methods,
+                   ref_revs, duration, report)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    report["wall_s"] = time.time() - t_wall
+    _report(a, report)
+    return 0
+
+
+def _run_cases(a: argparse.Namespace, client: Any, dask_map: Any, subjects: list[str],
+               weights_list: Any, presets: list[str], offsets: list[str], seeds: int,
+               methods: list[str], ref_revs: int, duration: float, report: dict[str, Any]) -> None:
     for subject in subjects:
         for w in weights_list:
             for preset in presets:
@@ -264,26 +304,37 @@ def main(argv: list[str] | None = None) -> int:
                       f"landscape {ref['peak_to_peak_pct']:.1f} % p-p (p = {ref['p_value']:.2g})", flush=True)
                 case: dict[str, Any] = {"subject": subject, "weights": list(w), "preset": preset,
                                         "reference": ref, "trials": {m: [] for m in methods}}
+                jobs = []
                 for off in offsets:
                     th0 = 0.0 if off == "zero" else _wrap_deg(ref["optimum_deg"] + float(off))
                     for seed in range(seeds):
                         for m in methods:
                             pair = m == "model" and not a.no_fatigue_pair and off == offsets[0]
-                            tr = one_trial(m, subject, w, preset, th0, seed + a.first_seed, duration, ref,
-                                           second=pair)
-                            case["trials"][m].append(tr)
-                            ev = tr["evidence"] or {}
-                            ts = "-" if tr["time_s"] is None else f"{tr['time_s']:.1f} s"
-                            print(f"  {m:14s} θ0 {th0:6.1f}  seed {seed + a.first_seed}  success {ts:>8s}  "
-                                  f"criterion {tr['criterion_s'] or '-'}  final {tr['final_theta_deg']:.1f}  "
-                                  f"{ev.get('verdict')} p={ev.get('p_value')}", flush=True)
+                            jobs.append({"method": m, "subject": subject, "weights": w,
+                                         "exercise": preset, "theta0_deg": th0,
+                                         "seed": seed + a.first_seed, "duration_s": duration,
+                                         "ref": ref, "second": pair})
+                done: dict[int, dict[str, Any]] = {}
+                index = {id(j): i for i, j in enumerate(jobs)}
+                for job, tr, _worker in dask_map(trial_job, jobs, client, on_error=_failed_trial):
+                    done[index[id(job)]] = tr
+                    ev = tr["evidence"] or {}
+                    ts = "-" if tr["time_s"] is None else f"{tr['time_s']:.1f} s"
+                    print(f"  {tr['method']:14s} θ0 {job['theta0_deg']:6.1f}  seed {job['seed']}  "
+                          f"success {ts:>8s}  criterion {tr['criterion_s'] or '-'}  final "
+                          f"{tr['final_theta_deg']:.1f}  {ev.get('verdict')} p={ev.get('p_value')}"
+                          f"{'  ' + tr['error'] if tr.get('error') else ''}", flush=True)
+                for i in range(len(jobs)):  # in grid order, wherever and whenever each one ran
+                    case["trials"][jobs[i]["method"]].append(done[i])
                 case["summary"] = {m: summarize(case["trials"][m]) for m in methods}
                 pairs = [t for t in case["trials"].get("model", []) if "time2_s" in t
                          and t["time_s"] and t["time2_s"]]
                 case["fatigue_ratio"] = (float(np.median([t["time2_s"] / t["time_s"] for t in pairs]))
                                          if pairs else None)
                 report["cases"].append(case)
-    report["wall_s"] = time.time() - t_wall
+
+
+def _report(a: argparse.Namespace, report: dict[str, Any]) -> None:
     print()
     print(f"{'subject':10s} {'W':14s} {'preset':8s} {'method':14s} {'success':>8s} {'median':>8s} "
           f"{'p90':>8s} {'signif.':>8s}")
@@ -300,7 +351,6 @@ def main(argv: list[str] | None = None) -> int:
         Path(a.json).write_text(json.dumps(report, indent=1, default=float))
     if a.plot:
         _plot(report, Path(a.plot))
-    return 0
 
 
 def _plot(report: dict[str, Any], path: Path) -> None:
