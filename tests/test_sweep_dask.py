@@ -12,8 +12,16 @@ import pytest
 pytest.importorskip("distributed")
 pq = pytest.importorskip("pyarrow.parquet")
 
+from backend.sweep import (  # noqa: E402
+    build_grid,
+    build_parser,
+    join_negative_values,
+    open_client,
+    row_key,
+    run_grid,
+    run_one,
+)
 from backend.sweep import main as sweep_main  # noqa: E402
-from backend.sweep import open_client, row_key, run_grid, run_one  # noqa: E402
 
 #: columns that depend on where and how fast a trial ran, not on what it computed
 _RUN_COLUMNS = ("wall_s", "worker")
@@ -55,9 +63,8 @@ def test_sweep_on_a_local_cluster_streams_rows_with_their_worker(sweep_dir: Path
         assert by_seed[int(r["seed"])]["worker"] == r["worker"]
         assert math.isclose(by_seed[int(r["seed"])]["mean_J"], float(r["mean_J"]))
     # the same seeds give the same rows as a trial run here, without Dask
-    job = {"subject": "default", "seed": 1, "theta0_deg": -30.0, "weights": [1.0, 5.0, 3.0, 5.0],
-           "esc": {k: float(rows[0][f"esc_{k}"]) for k in ("a", "omega", "omega_l", "omega_h", "k", "phase")},
-           "max_duration_s": 2.5}
+    grid = build_grid(build_parser().parse_args(join_negative_values(_ARGS)))
+    job = next(j for j in grid if j["seed"] == 1)
     here = run_one(job)
     there = next(r for r in rows if r["seed"] == "1")
     assert there["mean_J"] not in ("", None)
