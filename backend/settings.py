@@ -115,6 +115,12 @@ class Settings(BaseSettings):
         # docker-compose passes unset variables as empty strings: an empty password is no password
         return None if isinstance(v, str) and not v.strip() else v
 
+    @field_validator("rt_block", mode="before")
+    @classmethod
+    def _block_from_env(cls, v: object) -> object:
+        # MYOSEEK_RT_BLOCK=4 arrives as the string "4", which a Literal of ints does not take
+        return int(v) if isinstance(v, str) and v.strip().isdigit() else v
+
     @model_validator(mode="after")
     def _default_data_dir(self) -> Settings:
         if "data_dir" not in self.model_fields_set:

@@ -37,7 +37,12 @@ band, height and strength terciles; "success" is the benchmark's — the success
 Prints a table and writes ``--json`` / ``--plot``. ``--quick`` runs a reduced study (``default``
 and ``myoarm``, one weight vector, fewer revolutions and seeds) for a slow machine.
 
-Usage: ``python benchmarks/seek.py [--quick] [--population N --population-seed S] [--json out.json]
+The trials of each case run as Dask tasks (``backend.sweep.dask_map``): on a local cluster of
+``--workers`` processes (default one per core, one thread each), or on an existing cluster with
+``--scheduler tcp://HOST:8786``; every trial is seeded, so the report does not depend on where
+its trials ran. A trial that fails is reported as a failure with its error, not a dead study.
+
+Usage: ``python benchmarks/seek.py [--quick] [--population N --population-seed S] [--workers N | --scheduler ADDR] [--json out.json]
 [--plot out.png]``
 """
 
@@ -219,6 +224,19 @@ def one_trial(method: str, subject: str, weights: tuple[float, ...], exercise: s
     return out
 
 
+def trial_job(job: dict[str, Any]) -> dict[str, Any]:
+    """One Dask task: :func:`one_trial` on a job's keyword arguments."""
+    warnings.simplefilter("ignore")
+    return one_trial(**job)
+
+
+def _failed_trial(job: dict[str, Any], exc: BaseException) -> dict[str, Any]:
+    return {"method": job["method"], "theta0_deg": job["theta0_deg"], "seed": job["seed"],
+            "time_s": None, "success": False, "criterion_s": None, "converged": False,
+            "final_theta_deg": math.nan, "evidence": None, "seeker": None,
+            "error": f"{type(exc).__name__}: {exc}"}
+
+
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [t["time_s"] for t in trials if t["success"]]
     n = len(trials)
@@ -317,6 +335,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--population-seed", type=int, default=0, metavar="S")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
+    ap.add_argument("--workers", type=int, default=None,
+                    help="local Dask cluster size (default: one worker per core)")
+    ap.add_argument("--scheduler", default=None, help="run the trials on this Dask scheduler")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
 
@@ -354,40 +375,69 @@ def main(argv: list[str] | None = None) -> int:
                                          "seeds": seeds, "ref_revs": ref_revs, "duration_s": duration,
                                          "offsets": offsets, "methods": methods, "quick": quick},
                               "cases": []}
+    from backend.sweep import dask_map, open_client
+
     if a.population is not None:
         report["population"] = {"n": a.population, "seed": a.population_seed}
+    client, cluster = open_client(a.scheduler, a.workers)
     t_wall = time.time()
-    for spec in build_cases(subjects, weights_list, presets, params):
+    try:
+        _run_cases(a, client, dask_map, build_cases(subjects, weights_list, presets, params),
+                   offsets, seeds, methods, ref_revs, duration, report)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    report["wall_s"] = time.time() - t_wall
+    if params:
+        report["subgroups"] = subgroup_summary(report["cases"])
+    _report(a, report)
+    return 0
+
+
+def _run_cases(a: argparse.Namespace, client: Any, dask_map: Any, specs: list[dict[str, Any]],
+               offsets: list[str], seeds: int, methods: list[str], ref_revs: int, duration: float,
+               report: dict[str, Any]) -> None:
+    for spec in specs:
         subject, w, preset = spec["subject"], tuple(spec["weights"]), spec["preset"]
         ref = reference(subject, w, preset, 0, ref_revs, a.ref_step_deg,
                         Path(a.ref_cache) if a.ref_cache else None)
         print(f"# {subject} W={list(w)} {preset}: θ_ref* = {ref['optimum_deg']:.1f}°, "
               f"landscape {ref['peak_to_peak_pct']:.1f} % p-p (p = {ref['p_value']:.2g})", flush=True)
         case: dict[str, Any] = {**spec, "reference": ref, "trials": {m: [] for m in methods}}
+        jobs = []
         for off in offsets:
             th0 = 0.0 if off == "zero" else _wrap_deg(ref["optimum_deg"] + float(off))
             for seed in range(seeds):
                 for m in methods:
                     pair = m == "model" and not a.no_fatigue_pair and off == offsets[0]
-                    tr = one_trial(m, subject, w, preset, th0, seed + a.first_seed, duration, ref,
-                                   second=pair)
-                    if "subject_params" in spec:
-                        tr["subject_params"] = spec["subject_params"]
-                    case["trials"][m].append(tr)
-                    ev = tr["evidence"] or {}
-                    ts = "-" if tr["time_s"] is None else f"{tr['time_s']:.1f} s"
-                    print(f"  {m:14s} θ0 {th0:6.1f}  seed {seed + a.first_seed}  success {ts:>8s}  "
-                          f"criterion {tr['criterion_s'] or '-'}  final {tr['final_theta_deg']:.1f}  "
-                          f"{ev.get('verdict')} p={ev.get('p_value')}", flush=True)
+                    jobs.append({"method": m, "subject": subject, "weights": w,
+                                 "exercise": preset, "theta0_deg": th0,
+                                 "seed": seed + a.first_seed, "duration_s": duration,
+                                 "ref": ref, "second": pair})
+        done: dict[int, dict[str, Any]] = {}
+        index = {id(j): i for i, j in enumerate(jobs)}
+        for job, tr, _worker in dask_map(trial_job, jobs, client, on_error=_failed_trial):
+            done[index[id(job)]] = tr
+            ev = tr["evidence"] or {}
+            ts = "-" if tr["time_s"] is None else f"{tr['time_s']:.1f} s"
+            print(f"  {tr['method']:14s} θ0 {job['theta0_deg']:6.1f}  seed {job['seed']}  "
+                  f"success {ts:>8s}  criterion {tr['criterion_s'] or '-'}  final "
+                  f"{tr['final_theta_deg']:.1f}  {ev.get('verdict')} p={ev.get('p_value')}"
+                  f"{'  ' + tr['error'] if tr.get('error') else ''}", flush=True)
+        for i in range(len(jobs)):  # in grid order, wherever and whenever each one ran
+            if "subject_params" in spec:
+                done[i]["subject_params"] = spec["subject_params"]
+            case["trials"][jobs[i]["method"]].append(done[i])
         case["summary"] = {m: summarize(case["trials"][m]) for m in methods}
         pairs = [t for t in case["trials"].get("model", []) if "time2_s" in t
                  and t["time_s"] and t["time2_s"]]
         case["fatigue_ratio"] = (float(np.median([t["time2_s"] / t["time_s"] for t in pairs]))
                                  if pairs else None)
         report["cases"].append(case)
-    report["wall_s"] = time.time() - t_wall
-    if params:
-        report["subgroups"] = subgroup_summary(report["cases"])
+
+
+def _report(a: argparse.Namespace, report: dict[str, Any]) -> None:
     print()
     print(f"{'subject':10s} {'W':14s} {'preset':8s} {'method':14s} {'success':>8s} {'median':>8s} "
           f"{'p90':>8s} {'signif.':>8s}")
@@ -411,7 +461,6 @@ def main(argv: list[str] | None = None) -> int:
         Path(a.json).write_text(json.dumps(report, indent=1, default=float))
     if a.plot:
         _plot(report, Path(a.plot))
-    return 0
 
 
 def _plot(report: dict[str, Any], path: Path) -> None:
