@@ -390,8 +390,12 @@ def _reconciliation_closes(server: Server) -> None:
     server.advance(1.0)
     server.live.reconcile_grace_s = 0.0
     server.fake.trial = None  # the RT forgot the trial and said nothing (a lost event)
-    server.advance(1.0)
-    t = _trial(server, 1)
+    # a few pumps: the status the comparison reads is refreshed on the pump's own (wall) interval
+    for _ in range(20):
+        server.advance(0.5)
+        t = _trial(server, 1)
+        if t.status != "running":
+            break
     assert t.status == "aborted" and "no longer runs" in (t.fault or "")
     assert [e.target for e in _audit(server, "trial.reconciled")] == ["trial:1"]
     assert server.client.post("/api/trials", json={"weights": [1, 1, 1, 1]}, headers=h).status_code == 201
