@@ -24,7 +24,6 @@ import json
 import os
 import random
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -35,15 +34,11 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _server import free_port  # noqa: E402
 
 FS_HZ = 2000.0
 PASSWORD = "soak-admin-password"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _http(method: str, url: str, token: str | None = None, json_body: Any = None,
@@ -99,7 +94,7 @@ class Server:
     """One ``myoseek serve`` subprocess."""
 
     def __init__(self, workdir: Path, db_url: str) -> None:
-        self.port = _free_port()
+        self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         env = dict(os.environ, MYOSEEK_DATABASE_URL=db_url, MYOSEEK_ADMIN_PASSWORD=PASSWORD,
                    MYOSEEK_DATA_DIR=str(workdir), MYOSEEK_VISER_PORT="0",

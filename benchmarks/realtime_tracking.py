@@ -23,34 +23,17 @@ import argparse
 import json
 import math
 import os
-import secrets
-import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _server import SimServer  # noqa: E402
+
 WEIGHTS = [3.0, 5.0, 1.0, 1.0]
 TARGET_RATIO = 1.2
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _find_timing(obj: Any) -> dict[str, Any] | None:
-    if isinstance(obj, dict):
-        if "lateness_p99_us" in obj and "ticks" in obj:
-            return obj
-        for v in obj.values():
-            found = _find_timing(v)
-            if found is not None:
-                return found
-    return None
 
 
 def start_load(n: int) -> list[subprocess.Popen[bytes]]:
@@ -69,33 +52,10 @@ def stop_procs(procs: list[subprocess.Popen[bytes]]) -> None:
 
 
 def run_server_trials(n: int, duration_s: float, label: str) -> dict[str, Any]:
-    import httpx
-
-    port, viser_port = _free_port(), _free_port()
-    password = secrets.token_urlsafe(16)
-    tmp = tempfile.mkdtemp(prefix="myoseek_rttrack_")
-    env = dict(os.environ, MYOSEEK_DATABASE_URL=f"sqlite:///{tmp}/bench.db", MYOSEEK_ADMIN_PASSWORD=password)
-    cmd = [sys.executable, "-m", "backend.cli", "serve", "--rig", "sim", "--host", "127.0.0.1",
-           "--port", str(port), "--viser-port", str(viser_port), "--time-scale", "1"]
-    log = Path(tmp, "server.log")
-    server = subprocess.Popen(cmd, env=env, cwd=tmp, stdout=subprocess.DEVNULL,
-                              stderr=log.open("w"))
-    out: dict[str, Any] = {"condition": label, "trials": [], "server_log": str(log)}
-    try:
-        http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=20.0)
-        deadline = time.monotonic() + 180.0
-        while True:
-            try:
-                if http.get("/api/health").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if server.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"server did not come up; see {log}")
-            time.sleep(0.2)
-        tok = http.post("/api/auth/token", data={"username": "admin", "password": password})
-        tok.raise_for_status()
-        auth = {"Authorization": f"Bearer {tok.json()['access_token']}"}
+    with SimServer(prefix="myoseek_rttrack_", extra_args=["--time-scale", "1"],
+                   up_timeout_s=180.0) as srv:
+        http, auth = srv.http, srv.auth
+        out: dict[str, Any] = {"condition": label, "trials": [], "server_log": srv.server_log}
         for _ in range(n):
             r = http.post("/api/trials", headers=auth, json={
                 "weights": WEIGHTS, "theta0_deg": 0.0, "max_duration_s": duration_s,
@@ -118,13 +78,7 @@ def run_server_trials(n: int, duration_s: float, label: str) -> dict[str, Any]:
             if tr["status"] != "completed":
                 http.post("/api/estop/reset", headers=auth)
                 time.sleep(1.0)
-        out["timing"] = _find_timing(http.get("/api/status", headers=auth).json())
-    finally:
-        server.terminate()
-        try:
-            server.wait(20)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        out["timing"] = srv.timing()
     return out
 
 

@@ -24,12 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import secrets
-import socket
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -38,6 +33,9 @@ from typing import Any
 import numpy as np
 
 from backend.rt.telemetry import FIELDS, ROW_WIDTH
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _server import SimServer  # noqa: E402
 
 TARGET_MISS_RATE = 1e-4
 TARGET_P99_LATENESS_US = 100.0
@@ -142,26 +140,8 @@ def run_client(args: argparse.Namespace) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- server run
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _find_timing(obj: Any) -> dict[str, Any] | None:
-    if isinstance(obj, dict):
-        if "lateness_p99_us" in obj and "ticks" in obj:
-            return obj
-        for v in obj.values():
-            found = _find_timing(v)
-            if found is not None:
-                return found
-    return None
-
-
 def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
     try:
-        import httpx
         from websockets.sync.client import connect
 
         import backend.api.app  # noqa: F401
@@ -169,70 +149,40 @@ def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
     except Exception as exc:  # noqa: BLE001
         print(f"note: server not importable ({exc!r}); measuring the RT loop alone", file=sys.stderr)
         return None
-    port, viser_port = _free_port(), _free_port()
-    password = secrets.token_urlsafe(16)
-    tmp = tempfile.mkdtemp(prefix="myoseek_bench_")
-    env = dict(os.environ, MYOSEEK_DATABASE_URL=f"sqlite:///{tmp}/bench.db",
-               MYOSEEK_ADMIN_PASSWORD=password, MYOSEEK_RT_BLOCK=str(args.block))
-    cmd = [sys.executable, "-m", "backend.cli", "serve", "--rig", "sim", "--host", "127.0.0.1",
-           "--port", str(port), "--viser-port", str(viser_port)]
-    server = subprocess.Popen(cmd, env=env, cwd=tmp, stdout=subprocess.DEVNULL,
-                              stderr=open(Path(tmp, "server.log"), "w"))  # noqa: SIM115
-    base = f"http://127.0.0.1:{port}"
-    out: dict[str, Any] = {"mode": "server", "notes": [], "server_log": str(Path(tmp, "server.log"))}
     frames = [0]
     lock = threading.Lock()
     stop = threading.Event()
-    try:
-        http = httpx.Client(base_url=base, timeout=10.0)
-        deadline = time.monotonic() + 90.0
-        while True:
-            try:
-                if http.get("/api/health").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if server.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"server did not come up; see {out['server_log']}")
-            time.sleep(0.2)
-        tok = http.post("/api/auth/token", data={"username": "admin", "password": password})
-        tok.raise_for_status()
-        token = tok.json()["access_token"]
-        auth = {"Authorization": f"Bearer {token}"}
-
-        def reader() -> None:
-            with connect(f"ws://127.0.0.1:{port}/ws/live?token={token}") as ws:
-                while not stop.is_set():
-                    try:
-                        ws.recv(timeout=1.0)
-                        with lock:
-                            frames[0] += 1
-                    except TimeoutError:
-                        continue
-
-        for _ in range(max(1, args.ws_clients)):
-            threading.Thread(target=reader, daemon=True).start()
-        r = http.post("/api/trials", headers=auth, json={
-            "weights": [1, 5, 3, 5], "max_duration_s": args.duration_s + 30,
-            "stop_on_convergence": False})
-        out["trial_started"] = r.status_code == 201
-        if r.status_code != 201:
-            out["notes"].append(f"POST /api/trials -> {r.status_code}: {r.text[:200]}")
-        time.sleep(args.duration_s)
-        status = http.get("/api/status", headers=auth).json()
-        out["timing"] = _find_timing(status)
-        if out["timing"] is None:
-            out["notes"].append("GET /api/status carries no RT timing figures")
-        out["ws_clients"] = max(1, args.ws_clients)
-        out["ws_frames"] = frames[0]
-        out["ws_frame_rate_hz"] = frames[0] / args.duration_s / out["ws_clients"]
-    finally:
-        stop.set()
-        server.terminate()
+    with SimServer(extra_env={"MYOSEEK_RT_BLOCK": str(args.block)}, up_timeout_s=90.0,
+                   http_timeout_s=10.0) as srv:
+        out: dict[str, Any] = {"mode": "server", "notes": [], "server_log": srv.server_log}
         try:
-            server.wait(15)
-        except subprocess.TimeoutExpired:
-            server.kill()
+            def reader() -> None:
+                with connect(f"ws://127.0.0.1:{srv.port}/ws/live?token={srv.token}") as ws:
+                    while not stop.is_set():
+                        try:
+                            ws.recv(timeout=1.0)
+                            with lock:
+                                frames[0] += 1
+                        except TimeoutError:
+                            continue
+
+            for _ in range(max(1, args.ws_clients)):
+                threading.Thread(target=reader, daemon=True).start()
+            r = srv.http.post("/api/trials", headers=srv.auth, json={
+                "weights": [1, 5, 3, 5], "max_duration_s": args.duration_s + 30,
+                "stop_on_convergence": False})
+            out["trial_started"] = r.status_code == 201
+            if r.status_code != 201:
+                out["notes"].append(f"POST /api/trials -> {r.status_code}: {r.text[:200]}")
+            time.sleep(args.duration_s)
+            out["timing"] = srv.timing()
+            if out["timing"] is None:
+                out["notes"].append("GET /api/status carries no RT timing figures")
+            out["ws_clients"] = max(1, args.ws_clients)
+            out["ws_frames"] = frames[0]
+            out["ws_frame_rate_hz"] = frames[0] / args.duration_s / out["ws_clients"]
+        finally:
+            stop.set()
     return out
 
 

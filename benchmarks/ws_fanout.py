@@ -25,7 +25,6 @@ import argparse
 import asyncio
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,14 +36,11 @@ from typing import Any
 import httpx
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _server import free_port  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 PASSWORD = "bench-admin-password"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _real_rt_importable() -> bool:
@@ -163,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-viser", action="store_true", help="do not run the subject display")
     args = ap.parse_args(argv)
     fake = args.fake or not _real_rt_importable()
-    port, viser_port = _free_port(), (0 if args.no_viser else _free_port())
+    port, viser_port = free_port(), (0 if args.no_viser else free_port())
     base = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory(prefix="myoseek-ws-bench-") as tmp:
         workdir = Path(tmp)
