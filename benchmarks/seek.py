@@ -15,9 +15,9 @@ For each subject × weight vector × exercise preset:
      time constant (``suggested_k``); the probe's time is counted;
    * ``model`` — the model-based seeker with its defaults (no probe).
 
-   Success: θ̂ enters the success set and stays there ≥ 10 s (or to the end of the trial, if the
-   trial ends less than 10 s later... no: it must stay 10 s, so trials run ``--duration-s`` past
-   the entry). Time to success = the entry time, counted from the start of the first trial of the
+   Success: θ̂ enters the success set and stays there ≥ 10 s (an entry less than 10 s before the
+   end of a trial does not count, so trials run ``--duration-s`` long enough past the entry;
+   the same rule as :func:`backend.control.seekers.synthetic.first_stay`). Time to success = the entry time, counted from the start of the first trial of the
    method (probe and warm-up included).
 3. **Fatigue**: for the model seeker, the paper's two back-to-back trials from the same θ0 on the
    same (fatiguing) subject; the ratio of the second trial's time to success to the first's.
@@ -66,6 +66,7 @@ from backend.control.landscape_fit import (  # noqa: E402
     fit_landscape,
     probe_orientations,
 )
+from backend.control.seekers.synthetic import first_stay  # noqa: E402
 from backend.rt.runner import HeadlessSession  # noqa: E402
 from backend.rt.telemetry import FIELDS  # noqa: E402
 from backend.rt.tick import PAPER_ESC  # noqa: E402
@@ -150,19 +151,6 @@ def _in_set(ref: dict[str, Any], theta_rad: np.ndarray) -> np.ndarray:
     return j >= ref["j_min"] + 0.8 * (ref["j_max"] - ref["j_min"])
 
 
-def _entry_time(t: np.ndarray, good: np.ndarray, hold_s: float) -> float | None:
-    start = None
-    for ti, g in zip(t.tolist(), good.tolist(), strict=True):
-        if g:
-            if start is None:
-                start = ti
-            if ti - start >= hold_s:
-                return start
-        else:
-            start = None
-    return None
-
-
 def _probe(sess: HeadlessSession, weights: tuple[float, ...], exercise: str) -> tuple[dict[str, Any], float]:
     """The tick's probe mode: 6 orientations × 3 revolutions; returns (fit dict, duration)."""
     ths = probe_orientations(6, 3)
@@ -209,7 +197,7 @@ def one_trial(method: str, subject: str, weights: tuple[float, ...], exercise: s
         assert r.rows is not None
         t = r.rows[:, _T]
         good = _in_set(ref, r.rows[:, _TH])
-        e = _entry_time(t, good, HOLD_S)
+        e = first_stay(t, good, HOLD_S)
         times.append(None if e is None else e + offset)
     r0 = runs[0]
     s0 = r0.summary()

@@ -117,8 +117,8 @@ def time_to_success(run: SyntheticRun, land: Landscape, frac: float = 0.8, hold_
 
 
 def first_stay(t: np.ndarray, good: np.ndarray, hold_s: float) -> float | None:
-    """First time ``good`` becomes True and stays True for ``hold_s`` (or until the end, if the
-    series ends at least ``hold_s`` later)."""
+    """First time ``good`` becomes True and then stays True for at least ``hold_s``; None if it
+    never does (an entry less than ``hold_s`` before the end of the series does not count)."""
     start = None
     for ti, g in zip(t.tolist(), good.tolist(), strict=True):
         if g:
