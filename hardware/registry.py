@@ -4,7 +4,10 @@ Accepted forms:
 
 * ``sim`` or ``sim:subject=NAME,seed=N[,emg_rate_hz=F][,robot_rate_hz=F][,tool_offset_m=F]`` —
   the simulated rig (:func:`hardware.sim.rig.make_sim_rig`); NAME is a built-in subject or a
-  YAML path.
+  YAML path. Any registered EMG source's keys (:mod:`hardware.emg_sources`), e.g.
+  ``sim:lsl=MyAmplifierEMG``, put that source in place of the simulated subject's EMG (the
+  simulated arm and subject still move; the tick reads the device): a bench test of an
+  amplifier through the whole loop, and how tests run a throwaway source.
 * ``wam-sim`` or ``wam-sim:subject=NAME,seed=N`` — the real WAM driver talking to a simulated
   puck network (``hardware.wam.puck_sim.make_wam_sim_rig(subject, seed, clock)``).
 * ``wam:can=socketcan/can0,trigno=HOST`` or a rig file ``PATH.yaml`` / ``PATH.yml`` — real
@@ -77,8 +80,10 @@ def parse_rig_spec(spec: str) -> tuple[str, dict[str, Any]]:
     if kind not in ("sim", "wam-sim"):
         raise RigSpecError(f"unknown rig {spec!r}; accepted: {_accepted()}")
     options: dict[str, Any] = {}
+    emg_opts: dict[str, str] = {}
     if sep and tail.strip():
         allowed = _SIM_OPTION_TYPES if kind == "sim" else {k: _SIM_OPTION_TYPES[k] for k in _WAM_SIM_OPTIONS}
+        emg_keys = _emg_string_keys() if kind == "sim" else ()
         for item in tail.split(","):
             key, eq, value = item.partition("=")
             key, value = key.strip(), value.strip()
@@ -86,9 +91,13 @@ def parse_rig_spec(spec: str) -> tuple[str, dict[str, Any]]:
                 raise RigSpecError(
                     f"rig option {item!r} in {spec!r} must be KEY=VALUE; keys: {sorted(allowed)}"
                 )
+            if key in emg_keys:
+                emg_opts[key] = value
+                continue
             if key not in allowed:
                 raise RigSpecError(
                     f"unknown option {key!r} for rig {kind!r}; accepted keys: {sorted(allowed)}"
+                    + (" or an EMG source's keys " + str(list(emg_keys)) if emg_keys else "")
                 )
             typ = allowed[key]
             try:
@@ -97,7 +106,20 @@ def parse_rig_spec(spec: str) -> tuple[str, dict[str, Any]]:
                 raise RigSpecError(
                     f"rig option {key}={value!r} must be {typ.__name__}"
                 ) from None
+    if emg_opts:
+        from hardware import emg_sources
+
+        try:
+            options["emg"] = emg_sources.from_string_options(emg_opts)
+        except ValueError as exc:
+            raise RigSpecError(f"rig {spec!r}: {exc}") from exc
     return kind, options
+
+
+def _emg_string_keys() -> tuple[str, ...]:
+    from hardware import emg_sources
+
+    return emg_sources.string_keys()
 
 
 def _factory(kind: str) -> Any:
@@ -124,7 +146,17 @@ def make_rig(spec: str, clock: Any = None, **overrides: Any) -> Rig:
             raise RigSpecError(
                 f"unknown override(s) {sorted(unknown)} for rig 'sim'; accepted: {sorted(accepted)}"
             )
+        emg = options.pop("emg", None)
         options.update(overrides)
+        if emg is not None and "emg_source" not in overrides:
+            from hardware import emg_sources
+
+            source_spec, settings = emg
+            ctx = emg_sources.EmgBuildContext(rate_hz=float(options.get("emg_rate_hz", 2000.0)), clock=clock)
+            try:
+                options["emg_source"] = emg_sources.build_source(source_spec, settings, ctx)
+            except ValueError as exc:
+                raise RigSpecError(f"rig {spec!r}: {exc}") from exc
         rig: Rig = factory(clock=clock, **options)
         return rig
     if kind == "wam-sim":

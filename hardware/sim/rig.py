@@ -522,6 +522,7 @@ def make_sim_rig(
     armature: bool = True,
     q0_rad: np.ndarray | None = None,
     emg_buffer_s: float = 10.0,
+    emg_source: EmgSource | None = None,
 ) -> Rig:
     """Build the simulated rig.
 
@@ -533,6 +534,9 @@ def make_sim_rig(
     (default: centred on the end-effector at NOMINAL_Q, u = +y, v = +z). ``faults``:
     :class:`SimFaults`. ``tool_offset_m``, ``armature``: passed to the WamModel. ``q0_rad``:
     starting joint angles (default NOMINAL_Q). ``emg_buffer_s``: EMG ring length (s).
+    ``emg_source``: an EMG device (any :class:`~hardware.interfaces.EmgSource` with 4 channels,
+    e.g. built from :mod:`hardware.emg_sources`) that becomes ``rig.emg`` in place of the
+    subject's simulated EMG; the subject still moves the arm (``rig.info["emg"]`` names it).
 
     ``rig.info`` holds ``wam_model``, ``sim_wam``, ``display_plane``, ``q_des`` (NOMINAL_Q, the
     pose the PD holds), ``subject``, ``subject_name``, ``seed``, ``clock``, ``self_paced``,
@@ -576,6 +580,8 @@ def make_sim_rig(
             emg_fs_hz=emg_rate_hz,
         )
     _check_subject(subject_model)
+    if emg_source is not None and (not isinstance(emg_source, EmgSource) or emg_source.n_channels != 4):
+        raise SimRigError(f"emg_source must be an EmgSource with 4 channels, got {emg_source!r}")
     emg = SimEmg(clock, emg_rate_hz, 4, faults, emg_buffer_s)
     robot = SimRobot(
         model, sim, subject_model, emg, clock, robot_rate_hz, faults, self_paced, q0_rad, seed
@@ -595,5 +601,7 @@ def make_sim_rig(
         "faults": faults or SimFaults(),
         "emg_rate_hz": emg_rate_hz,
         "robot_rate_hz": robot_rate_hz,
+        "emg": {"source": "sim"} if emg_source is None else {"source": type(emg_source).__name__},
     }
-    return Rig(name=name, robot=robot, emg=emg, display=display, simulated=True, info=info)
+    return Rig(name=name, robot=robot, emg=emg if emg_source is None else emg_source, display=display,
+               simulated=True, info=info)
