@@ -4,6 +4,8 @@ Two modes, both on synthetic 4-channel EMG (Gaussian noise, 0.1 mV):
 
 * per-sample: ``EmgChain.step`` + ``Objective.step`` + ``ExtremumSeeker.step`` +
   ``EllipseTrajectory.step`` for every sample;
+* each registered objective (:mod:`backend.control.objectives`) alone, ``step`` on 4 floats as
+  the tick calls it;
 * blocks of 27 samples (one Trigno frame): ``EmgChain.process`` + ``Objective.process`` on the
   block, then ``ExtremumSeeker.step`` + ``EllipseTrajectory.step`` per sample of the block.
 
@@ -189,6 +191,28 @@ def bench_seekers(n: int) -> dict[str, Any]:
     return out
 
 
+def bench_objectives(n: int) -> dict[str, Any]:
+    """Every registered objective's ``step(act)`` alone, as the tick calls it (4 floats from the
+    registry's build), per sample (µs): median and p99."""
+    from backend.control.objectives import ObjectiveContext, build_objective, objective_names
+
+    rng = np.random.default_rng(1)
+    acts = (1e-4 * np.abs(rng.standard_normal((n, 4)))).tolist()
+    clock = time.perf_counter_ns
+    out: dict[str, Any] = {}
+    for name in objective_names():
+        obj = build_objective(name, ObjectiveContext((1.0, 5.0, 3.0, 5.0), FS_HZ, 2.0, 1.0))
+        t = np.empty(n)
+        for i in range(n):
+            a = acts[i]
+            t0 = clock()
+            obj.step(a)
+            t[i] = clock() - t0
+        us = t / 1e3
+        out[name] = {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99))}
+    return out
+
+
 def run(seconds: float, repeats: int) -> dict[str, Any]:
     esc_factory, esc_error = _load_esc()
     rng = np.random.default_rng(0)
@@ -203,6 +227,8 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
             results.append((bench_per_sample(emg, esc_factory), bench_blocks(emg, esc_factory)))
     # The repeat with the lowest median stands for the machine when it is least disturbed.
         seekers = min((bench_seekers(n) for _ in range(repeats)), key=lambda r: r["model"]["median_us"])
+        objectives = min((bench_objectives(n) for _ in range(repeats)),
+                         key=lambda r: r["weighted"]["median_us"])
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -216,6 +242,7 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
         "block27_emg_objective_us_per_block": blk["block27_emg_objective_us_per_block"],
         "components_us": per["components_us"],
         "seekers_us": seekers,
+        "objectives_us": objectives,
         "esc": "ok" if esc_factory is not None else "missing",
         "esc_error": esc_error,
         "targets_us": {"per_sample": TARGET_PER_SAMPLE_US, "block27_per_sample": TARGET_BLOCK_US},
@@ -297,6 +324,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, v in res["seekers_us"].items():
         end = v["revolution_end_median_us"]
         print(f"    {name:<34} {v['median_us']:8.2f} {v['p99_us']:8.2f} {v['mean_us']:8.2f} {_fmt(end)}")
+    print("  objectives alone, step(act) per sample (us):  median      p99")
+    for name, v in res["objectives_us"].items():
+        print(f"    {name:<34} {v['median_us']:8.2f} {v['p99_us']:8.2f}")
     print(f"  meets targets: {res['meets_targets']}")
     if "reference" in res:
         ref, rat = res["reference"], res["reference_vs_kernel"]

@@ -29,7 +29,10 @@ from backend.control.emg import EmgChain, EmgChainConfig, Normalization
 from backend.control.esc import EscParams
 from backend.control.evidence import RevolutionLog, trial_evidence
 from backend.control.exercise import Exercise, ExerciseError, resolve_exercise
-from backend.control.objective import Objective, validate_weights
+from backend.control.objective import validate_weights
+from backend.control.objectives import DEFAULT_OBJECTIVE, ObjectiveContext, ObjectiveParamError, TrialObjective, \
+    build_objective
+from backend.control.objectives import validate_params as validate_objective_params
 from backend.control.robot import InteractionLaw, PdGravityController
 from backend.control.seekers import (
     DEFAULT_SEEKER,
@@ -111,6 +114,10 @@ class TrialConfig:
     seeker: str = DEFAULT_SEEKER
     seeker_params: dict[str, Any] = field(default_factory=dict)
     seeker_seed: dict[str, Any] | None = None
+    #: What the seeker maximises (registry backend.control.objectives; default the paper's J)
+    #: and its settings.
+    objective: str = DEFAULT_OBJECTIVE
+    objective_params: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrialConfig:
@@ -165,6 +172,10 @@ class TrialConfig:
         try:
             self.seeker_params = validate_params(self.seeker, self.seeker_params)
         except SeekerParamError as exc:
+            raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
+        try:
+            self.objective_params = validate_objective_params(self.objective, self.objective_params)
+        except ObjectiveParamError as exc:
             raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
 
     def _validate_probe(self) -> None:
@@ -236,6 +247,8 @@ class TrialConfig:
             "seeker": self.seeker,
             "seeker_params": dict(self.seeker_params),
             "seeker_seed": self.seeker_seed,
+            "objective": self.objective,
+            "objective_params": dict(self.objective_params),
         }
 
 
@@ -381,7 +394,7 @@ class Tick:
 
         # trial state
         self.trial: TrialConfig | None = None
-        self.objective: Objective | None = None
+        self.objective: TrialObjective | None = None
         self.esc: Any = None  # the running seeker (backend.control.seekers.Seeker)
         self._seek_raw = False  # the seeker takes the unfiltered revolution mean J
         self._revlog: RevolutionLog | None = None
@@ -817,9 +830,8 @@ class Tick:
         s = self.settings
         self.trial = cfg
         self.chain.set_normalization(cfg.emg_normalization())
-        self.objective = Objective(
-            cfg.weights, fs_hz=s.emg_rate_hz, t_rev_s=cfg.t_rev_s, output_cutoff_hz=s.output_cutoff_hz
-        )
+        self.objective = build_objective(cfg.objective, ObjectiveContext(
+            cfg.weights, s.emg_rate_hz, cfg.t_rev_s, s.output_cutoff_hz, cfg.objective_units), cfg.objective_params)
         self.esc = None
         self._esc_pending = cfg.mode == "esc"
         self._esc_start_s = cfg.t_rev_s * self.settings.esc_start_revolutions
@@ -894,6 +906,7 @@ class Tick:
             "duration_s": self.t_trial,
             "samples": self._samples,
             "esc_hold_samples": self._emg_flagged,
+            "objective": cfg.objective,
         }
         if self._revlog is not None:
             result["seeker"] = cfg.seeker
