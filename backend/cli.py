@@ -76,6 +76,54 @@ def _add_seeker_args(p: argparse.ArgumentParser) -> None:
                    help="a setting of the seeker, e.g. probe_max_deg=20 (repeatable)")
 
 
+def _add_objective_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--objective", default=None,
+                   help="what the seeker maximises: weighted (default, the paper's J) | cocontraction | "
+                   "any registered name (myoseek objectives)")
+    p.add_argument("--objective-param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the objective, e.g. lambda=2 (repeatable)")
+
+
+def _objective(args: argparse.Namespace) -> dict[str, Any]:
+    """``objective`` and ``objective_params`` for a trial config."""
+    from backend.control.objectives import DEFAULT_OBJECTIVE, ObjectiveParamError, validate_params
+
+    name = args.objective or DEFAULT_OBJECTIVE
+    params: dict[str, Any] = {}
+    for item in args.objective_param:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            _fail(f"--objective-param: expected KEY=VALUE, got {item!r}")
+        try:
+            params[key.strip()] = float(value)
+        except ValueError:
+            _fail(f"--objective-param {key.strip()}: expected a number, got {value!r}")
+    try:
+        validate_params(name, params)
+    except ObjectiveParamError as exc:
+        flag = "--objective" if exc.field == "objective" else f"--objective-param {exc.field.split('.', 1)[-1]}"
+        _fail(f"{flag}: {exc}")
+    return {"objective": name, "objective_params": params}
+
+
+def cmd_objectives(args: argparse.Namespace) -> int:
+    from backend.control.objectives import DEFAULT_OBJECTIVE, get_spec, objective_names
+
+    specs = [get_spec(n).describe() for n in objective_names()]
+    if args.json:
+        print(json.dumps({"default": DEFAULT_OBJECTIVE, "objectives": specs}))
+        return 0
+    for d in specs:
+        mark = " (default)" if d["name"] == DEFAULT_OBJECTIVE else ""
+        print(f"{d['name']:<15}{d['description']}{mark}")
+        if d["formula"]:
+            print(f"{'':<15}{d['formula']}")
+        for prm in d["params"]:
+            print(f"{'':<15}{prm['name']} = {prm['default']:g} in [{prm['min']:g}, {prm['max']:g}] {prm['unit']}".rstrip()
+                  + (f": {prm['description']}" if prm["description"] else ""))
+    return 0
+
+
 def _seeker(args: argparse.Namespace) -> dict[str, Any]:
     """``seeker`` and ``seeker_params`` for a trial config (validated by TrialConfig)."""
     from backend.control.seekers import DEFAULT_SEEKER, SeekerParamError, validate_params
@@ -195,6 +243,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "esc": _esc(args),
             "exercise": _exercise(args, args.t_rev_s).to_dict(),
             **_seeker(args),
+            **_objective(args),
         })
     except TrialConfigError as exc:
         _fail(f"--{exc.field.replace('_', '-').replace('.', '-')}: {exc}")
@@ -503,6 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_exercise_args(s)
     _add_esc_args(s)
     _add_seeker_args(s)
+    _add_objective_args(s)
     s.add_argument("--json", action="store_true")
     s.add_argument("--out", help="write every sample to FILE.csv or FILE.npz")
     s.add_argument("--plot", help="draw θ(t), J(t) and the activations to FILE.png")
@@ -526,6 +576,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
 
     s = sub.add_parser("exercises", help="list the exercise presets")
+    s.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("objectives", help="list the objectives a trial can maximise")
     s.add_argument("--json", action="store_true")
 
     s = sub.add_parser("protocol", help="validate or run a protocol file")
@@ -592,6 +645,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "landscape": cmd_landscape,
             "probe": cmd_probe,
             "exercises": cmd_exercises,
+            "objectives": cmd_objectives,
             "protocol": cmd_protocol,
             "subjects": cmd_subjects,
             "serve": cmd_serve,

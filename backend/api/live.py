@@ -869,6 +869,7 @@ class LiveService:
                 "exercise": body.exercise,
                 "seeker": body.seeker,
                 "seeker_params": dict(body.seeker_params),
+                "objective": body.objective, "objective_params": dict(body.objective_params),
             }
             if body.mode == "probe":  # hold N orientations, fit the landscape (backend.probe)
                 from backend.probe import probe_trial_config

@@ -347,6 +347,9 @@ class TrialCreate(_WeightsChoice):
     seeker: str = Field(default="model", description="seeker that turns the ellipse: 'model' (default: "
                         "model-based, scale-free) or 'classic' (the paper's ESC with the esc settings)")
     seeker_params: dict[str, float] = Field(default_factory=dict, description="the seeker's own settings")
+    objective: str = Field(default="weighted", description="what the seeker maximises: 'weighted' (default: the "
+                           "paper's W·M) or 'cocontraction' (minus λ·antagonist co-activation); GET /api/objectives")
+    objective_params: dict[str, float] = Field(default_factory=dict, description="the objective's own settings")
     subject_id: int | None = None
     session_id: int | None = None
     objective_units: Literal["volts", "mvc"] = Field(
@@ -397,6 +400,16 @@ class TrialCreate(_WeightsChoice):
         try:
             validate_params(self.seeker, self.seeker_params)
         except SeekerParamError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    @model_validator(mode="after")
+    def _objective_ok(self) -> TrialCreate:
+        from backend.control.objectives import ObjectiveParamError, validate_params
+
+        try:
+            validate_params(self.objective, self.objective_params)
+        except ObjectiveParamError as exc:
             raise ValueError(str(exc)) from None
         return self
 

@@ -111,6 +111,8 @@ def run_protocol_headless(
                             "esc": item["esc"],
                             "seeker": item.get("seeker", "model"),
                             "seeker_params": item.get("seeker_params") or {},
+                            "objective": item.get("objective", "weighted"),
+                            "objective_params": item.get("objective_params") or {},
                         },
                         record=False,
                     )

@@ -12,6 +12,8 @@ A protocol is a YAML document::
       esc: {a: 0.1, omega: 1.0, omega_l: 0.1, omega_h: 0.5, k: 1000, phase: 0}
       seeker: model                  # or classic (the paper's ESC with the esc settings)
       seeker_params: {}              # the seeker's own settings (see backend.control.seekers)
+      objective: weighted            # or cocontraction (myoseek objectives; docs/objectives.md)
+      objective_params: {}           # the objective's own settings, e.g. {lambda: 1.0}
       exercise: resist               # preset name or {preset: NAME, field: value} (myoseek exercises);
                                      # omitted: the default preset; its period wins unless t_rev_s is given
     steps:                           # run in order; each item has exactly one key
@@ -148,6 +150,17 @@ def _check_seeker(name: str | None, params: dict[str, Any] | None) -> None:
         raise ValueError(str(exc)) from None
 
 
+def _check_objective(name: str | None, params: dict[str, Any] | None) -> None:
+    from backend.control.objectives import DEFAULT_OBJECTIVE, ObjectiveParamError, validate_params
+
+    if name is None and not params:
+        return
+    try:
+        validate_params(name or DEFAULT_OBJECTIVE, params or {})
+    except ObjectiveParamError as exc:
+        raise ValueError(str(exc)) from None
+
+
 def _check_exercise(spec: Any) -> None:
     if spec is None:
         return
@@ -184,12 +197,16 @@ class TrialDefaults(_Strict):
     #: seeker name (backend.control.seekers; ``classic`` uses ``esc``) and its settings
     seeker: str = "model"
     seeker_params: dict[str, float] = Field(default_factory=dict)
+    #: objective name (backend.control.objectives) and its settings
+    objective: str = "weighted"
+    objective_params: dict[str, float] = Field(default_factory=dict)
     #: exercise preset name or {preset: NAME, field: value, ...}; None = the default preset
     exercise: str | dict[str, Any] | None = None
 
     @model_validator(mode="after")
     def _seeker_ok(self) -> TrialDefaults:
         _check_seeker(self.seeker, self.seeker_params)
+        _check_objective(self.objective, self.objective_params)
         _check_exercise(self.exercise)
         return self
 
@@ -221,6 +238,8 @@ class SetStep(_Strict):
     esc: EscSettings | None = None
     seeker: str | None = None
     seeker_params: dict[str, float] | None = None
+    objective: str | None = None
+    objective_params: dict[str, float] | None = None
     exercise: str | dict[str, Any] | None = None
     #: a landscape probe before the set's trials (true = default settings)
     probe: bool | ProbeSettings | None = None
@@ -228,6 +247,7 @@ class SetStep(_Strict):
     @model_validator(mode="after")
     def _seeker_ok(self) -> SetStep:
         _check_seeker(self.seeker, self.seeker_params)
+        _check_objective(self.objective, self.objective_params)
         _check_exercise(self.exercise)
         return self
 
@@ -357,6 +377,9 @@ class Protocol(_Strict):
                         "esc": esc,
                         "seeker": s.seeker or d.seeker,
                         "seeker_params": dict(d.seeker_params if s.seeker_params is None else s.seeker_params),
+                        "objective": s.objective or d.objective,
+                        "objective_params": dict(d.objective_params if s.objective_params is None
+                                                 else s.objective_params),
                         "rest_after_s": s.rest_between_trials_s if k + 1 < s.trials else 0.0,
                     }
                 )

@@ -312,6 +312,7 @@ def plan_steps(protocol: Protocol) -> list[PlannedStep]:
                     "t_rev_s": item["t_rev_s"], "max_duration_s": item["max_duration_s"],
                     "stop_on_convergence": item["stop_on_convergence"], "esc": item["esc"],
                     "seeker": item.get("seeker", "model"), "seeker_params": item.get("seeker_params") or {},
+                    "objective": item.get("objective", "weighted"), "objective_params": item.get("objective_params") or {},
                     "exercise": item.get("exercise")}))
                 if item["rest_after_s"] > 0:
                     out.append(PlannedStep("rest", "Rest", {
@@ -328,6 +329,7 @@ def trial_create(spec: dict[str, Any], subject_id: int | None, session_id: int |
         "max_duration_s": spec["max_duration_s"], "stop_on_convergence": spec["stop_on_convergence"],
         "t_rev_s": spec["t_rev_s"], "esc": dict(spec["esc"]), "subject_id": subject_id,
         "seeker": spec.get("seeker", "model"), "seeker_params": dict(spec.get("seeker_params") or {}),
+        "objective": spec.get("objective", "weighted"), "objective_params": dict(spec.get("objective_params") or {}),
         "session_id": session_id, "objective_units": objective_units,
         "exercise": spec.get("exercise"), "mode": spec.get("mode", "esc"),
         "probe_orientations": spec.get("probe_orientations", 6), "probe_revolutions": spec.get("probe_revolutions", 3),
