@@ -338,3 +338,18 @@ def test_objective_defaults_and_unknown_names() -> None:
     assert info.value.field == "objective_params.lambda"
     outs = objectives.get_spec("cocontraction").declared_outputs("mvc")
     assert [(o["name"], o["unit"]) for o in outs] == [("J", "MVC"), ("J_f", "MVC"), ("cocontraction", "MVC")]
+
+
+# ------------------------------------------------------------------ the objective in protocol files
+def test_protocol_files_name_the_objective_for_defaults_and_sets() -> None:
+    from backend.protocols.schema import ProtocolError, parse_protocol
+
+    doc = {"name": "cc", "defaults": {"objective": "cocontraction", "objective_params": {"lambda": 2}},
+           "steps": [{"set": {"weights": [1, 5, 3, 5], "trials": 1}},
+                     {"set": {"weights": [1, 5, 3, 5], "trials": 1, "objective": "weighted", "objective_params": {}}}]}
+    plan = parse_protocol(doc).trial_plan()
+    assert [(p["objective"], p["objective_params"]) for p in plan] == [
+        ("cocontraction", {"lambda": 2.0}), ("weighted", {})]
+    doc["steps"][0]["set"]["objective_params"] = {"lambda": 12}
+    with pytest.raises(ProtocolError, match=r"steps\[0\]\.set\.objective_params\.lambda: 12\.0 out of range"):
+        parse_protocol(doc)

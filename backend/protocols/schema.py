@@ -247,9 +247,18 @@ class SetStep(_Strict):
     @model_validator(mode="after")
     def _seeker_ok(self) -> SetStep:
         _check_seeker(self.seeker, self.seeker_params)
-        _check_objective(self.objective, self.objective_params)
+        if self.objective is not None:  # settings alone are checked with the defaults' objective
+            _check_objective(self.objective, self.objective_params)
         _check_exercise(self.exercise)
         return self
+
+    def resolved_objective(self, d: TrialDefaults) -> tuple[str, dict[str, float]]:
+        """The set's objective and settings: its own, else the defaults' (whose settings carry
+        over only to the same objective)."""
+        name = self.objective or d.objective
+        if self.objective_params is not None:
+            return name, dict(self.objective_params)
+        return name, dict(d.objective_params) if name == d.objective else {}
 
     @field_validator("weights")
     @classmethod
@@ -348,6 +357,17 @@ class Protocol(_Strict):
     defaults: TrialDefaults = Field(default_factory=TrialDefaults)
     steps: Annotated[list[Step], Field(min_length=1, max_length=MAX_STEPS)]
 
+    @model_validator(mode="after")
+    def _objectives_ok(self) -> Protocol:
+        # a set's objective settings without its own objective belong to the defaults' objective
+        for i, step in enumerate(self.steps):
+            if step.set is not None and step.set.objective is None and step.set.objective_params:
+                try:
+                    _check_objective(*step.set.resolved_objective(self.defaults))
+                except ValueError as exc:
+                    raise ValueError(f"steps[{i}].set.{exc}") from None
+        return self
+
     def trial_plan(self) -> list[dict[str, Any]]:
         """Every trial of the protocol in order, with its resolved configuration."""
         plan: list[dict[str, Any]] = []
@@ -377,9 +397,8 @@ class Protocol(_Strict):
                         "esc": esc,
                         "seeker": s.seeker or d.seeker,
                         "seeker_params": dict(d.seeker_params if s.seeker_params is None else s.seeker_params),
-                        "objective": s.objective or d.objective,
-                        "objective_params": dict(d.objective_params if s.objective_params is None
-                                                 else s.objective_params),
+                        "objective": s.resolved_objective(d)[0],
+                        "objective_params": s.resolved_objective(d)[1],
                         "rest_after_s": s.rest_between_trials_s if k + 1 < s.trials else 0.0,
                     }
                 )
