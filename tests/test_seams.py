@@ -353,3 +353,15 @@ def test_protocol_files_name_the_objective_for_defaults_and_sets() -> None:
     doc["steps"][0]["set"]["objective_params"] = {"lambda": 12}
     with pytest.raises(ProtocolError, match=r"steps\[0\]\.set\.objective_params\.lambda: 12\.0 out of range"):
         parse_protocol(doc)
+
+
+def test_the_trial_result_carries_the_objectives_extra_outputs(sine_source: None) -> None:
+    sess = _session()
+    try:
+        run = _trial(sess, objective="cocontraction", objective_params={"lambda": 0.0}, max_duration_s=4.0)
+    finally:
+        sess.close()
+    ld, pm = ENV[MUSCLES.index("lateral_deltoid")], ENV[MUSCLES.index("pectoralis_major")]
+    assert run.result["objective_outputs"]["cocontraction"] == pytest.approx(min(ld, pm), rel=0.01)
+    assert run.summary()["objective"] == "cocontraction"
+    assert run.summary()["objective_outputs"] == run.result["objective_outputs"]

@@ -64,6 +64,8 @@ class TrialRun:
             "evidence": r.get("evidence"),
             "sim_speed_factor": round(self.sim_speed_factor, 2),
             "exercise": self.config.get("exercise"),
+            "objective": self.config.get("objective"),
+            **({"objective_outputs": r["objective_outputs"]} if "objective_outputs" in r else {}),
         }
 
 

@@ -33,6 +33,7 @@ from backend.control.objective import validate_weights
 from backend.control.objectives import DEFAULT_OBJECTIVE, ObjectiveContext, ObjectiveParamError, TrialObjective, \
     build_objective
 from backend.control.objectives import validate_params as validate_objective_params
+from backend.control.objectives import get_spec as get_objective_spec
 from backend.control.robot import InteractionLaw, PdGravityController
 from backend.control.seekers import (
     DEFAULT_SEEKER,
@@ -908,6 +909,9 @@ class Tick:
             "esc_hold_samples": self._emg_flagged,
             "objective": cfg.objective,
         }
+        extra = get_objective_spec(cfg.objective).outputs[2:]  # outputs beyond J, J_f: last values
+        if extra and self.objective is not None:
+            result["objective_outputs"] = {o.name: float(getattr(self.objective, o.name, math.nan)) for o in extra}
         if self._revlog is not None:
             result["seeker"] = cfg.seeker
             result["evidence"] = trial_evidence(self._revlog, cfg.theta0_rad, result["solution_rad"],

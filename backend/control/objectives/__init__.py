@@ -31,6 +31,7 @@ from typing import Any, Protocol, runtime_checkable
 __all__ = [
     "BUILTIN_MODULES",
     "DEFAULT_OBJECTIVE",
+    "J_OUTPUTS",
     "ObjectiveContext",
     "ObjectiveOutput",
     "ObjectiveParam",
