@@ -132,7 +132,71 @@ def test_emg_source_seam_the_source_parses_through_the_rig_string_and_rig_file(s
 
 
 def test_emg_sources_unregistered_after_the_seam_test() -> None:
-    assert emg_sources.source_names() == ["trigno", "lsl"]
+    assert emg_sources.source_names() == ["trigno", "lsl", "replay"]
+
+
+# ------------------------------------------------------------------ the replay source (a built-in)
+def _recording(tmp_path: Any, seconds: float = 1.0, fs: float = FS) -> str:
+    t = np.arange(int(round(seconds * fs))) / fs  # 200 whole periods of 200 Hz: the loop is seamless
+    path = tmp_path / "rec.npz"
+    np.savez(path, emg_v=np.sin(2.0 * math.pi * SINE_HZ * t)[:, None] * np.asarray(AMPS)[None, :], fs_hz=fs)
+    return str(path)
+
+
+def test_replay_source_drives_a_headless_trial_with_the_recording(tmp_path: Any) -> None:
+    from hardware.emg_sources.replay import ReplayEmg
+
+    sess = HeadlessSession(rig=f"sim:replay={_recording(tmp_path)}", fatigue=False, settle_s=1.0)
+    try:
+        assert isinstance(sess.rig.emg, ReplayEmg) and sess.rig.emg.loop
+        run = _trial(sess)
+    finally:
+        sess.close()
+    late = run.rows[:, FIELDS["t_s"].start] > 3.0
+    np.testing.assert_allclose(run.rows[late][:, FIELDS["act_v"]].mean(axis=0), ENV, rtol=0.01)
+    # the raw EMG column is the recording, looped: 200 Hz sampled at 2 kHz lands on multiples of
+    # 36°, so its peak is A·sin(72°)
+    raw = run.rows[:, FIELDS["emg_v"]]
+    assert np.max(np.abs(raw), axis=0) == pytest.approx(np.asarray(AMPS) * math.sin(math.radians(72.0)), rel=1e-9)
+
+
+def test_replay_source_without_loop_reports_the_end(tmp_path: Any) -> None:
+    from hardware.emg_sources.replay import ReplayEmg
+
+    now = [0.0]
+    src = ReplayEmg(np.arange(12.0).reshape(3, 4), 1000.0, lambda: now[0], loop=False)
+    src.start()
+    st, x = src.read()
+    assert st is IoStatus.OK and x.tolist() == [[0.0, 1.0, 2.0, 3.0]]
+    now[0] = 0.0105  # 10 more samples are due, 2 are left
+    st, x = src.read()
+    assert st is IoStatus.OK and x[:, 0].tolist() == [4.0, 8.0]
+    st, x = src.read()
+    assert st is IoStatus.ERROR and x.shape == (0, 4)
+    assert src.fault_reason() == "the replayed recording ended after 3 samples"
+
+
+def test_replay_source_errors_name_the_field(tmp_path: Any) -> None:
+    from hardware.registry import RigSpecError, make_rig
+    from hardware.wam.rigfile import RigFileError, parse_rig_mapping, parse_rig_string
+
+    with pytest.raises(RigFileError, match="replay: no such file"):
+        parse_rig_string(f"wam:can=socketcan/can0,replay={tmp_path / 'none.npz'}")
+    rec = _recording(tmp_path)
+    with pytest.raises(RigFileError, match="replay_loop must be true or false, got 'maybe'"):
+        parse_rig_string(f"wam:can=socketcan/can0,replay={rec},replay_loop=maybe")
+    rs = parse_rig_mapping({"can": {"interface": "socketcan", "channel": "can0"},
+                            "emg": {"source": "replay", "path": rec, "loop": False}})
+    assert (rs.emg_source, rs.emg.loop) == ("replay", False)
+    with pytest.raises(RigFileError, match="emg.path must be a .npz recording"):
+        parse_rig_mapping({"can": {"interface": "socketcan", "channel": "can0"},
+                           "emg": {"source": "replay", "path": "rec.csv"}})
+    with pytest.raises(RigSpecError, match="sampled at 2000 Hz but the rig's EMG rate is 1000 Hz"):
+        make_rig(f"sim:replay={rec},emg_rate_hz=1000")
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, emg_v=np.zeros((10, 3)), fs_hz=2000.0)
+    with pytest.raises(RigSpecError, match=r"emg_v must have shape \(n_samples, 4\)"):
+        make_rig(f"sim:replay={bad}")
 
 
 # ------------------------------------------------------------------ the objective seam

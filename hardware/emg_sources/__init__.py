@@ -44,6 +44,7 @@ __all__ = [
 BUILTIN_MODULES = (
     "hardware.emg_sources.trigno",
     "hardware.emg_sources.lsl",
+    "hardware.emg_sources.replay",
 )
 
 

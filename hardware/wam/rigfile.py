@@ -9,7 +9,9 @@ Keys: ``can=INTERFACE/CHANNEL`` (required; any python-can interface), ``bitrate`
 the WAM bus rate; nothing else is accepted), ``trigno=HOST`` with ``slots=a:b:c:d`` (Trigno
 sensor slot 1..16 per muscle, in ``MUSCLES`` order; default 1:2:3:4), ``command_port``,
 ``emg_port``, or ``lsl=STREAM_NAME`` with ``lsl_type`` (default EMG) and ``lsl_channels``
-(``:``-separated indices or labels); ``emg_rate_hz`` (2000); ``tool_offset_m`` (0.35).
+(``:``-separated indices or labels), or ``replay=PATH.npz`` with ``replay_loop`` (a recording
+replayed as a device, :mod:`hardware.emg_sources.replay`); ``emg_rate_hz`` (2000);
+``tool_offset_m`` (0.35).
 Exactly one EMG source: ``trigno``, ``lsl`` or any other registered in :mod:`hardware.emg_sources`
 (its name is the selector key; its module declares its further keys and its rig-file section).
 
