@@ -30,10 +30,15 @@ from backend.control.esc import EscParams
 from backend.control.evidence import RevolutionLog, trial_evidence
 from backend.control.exercise import Exercise, ExerciseError, resolve_exercise
 from backend.control.objective import validate_weights
-from backend.control.objectives import DEFAULT_OBJECTIVE, ObjectiveContext, ObjectiveParamError, TrialObjective, \
-    build_objective
-from backend.control.objectives import validate_params as validate_objective_params
+from backend.control.objectives import (
+    DEFAULT_OBJECTIVE,
+    ObjectiveContext,
+    ObjectiveParamError,
+    TrialObjective,
+    build_objective,
+)
 from backend.control.objectives import get_spec as get_objective_spec
+from backend.control.objectives import validate_params as validate_objective_params
 from backend.control.robot import InteractionLaw, PdGravityController
 from backend.control.seekers import (
     DEFAULT_SEEKER,
@@ -897,7 +902,7 @@ class Tick:
             return
         det = self.detector
         converged = bool(det is not None and det.converged)
-        result = {
+        result: dict[str, Any] = {
             "solution_rad": det.solution_rad if converged and det is not None else None,
             "convergence_time_s": det.declared_at_s if converged and det is not None else None,
             "converged": converged,
