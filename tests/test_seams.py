@@ -300,7 +300,7 @@ def stepper_seeker() -> Iterator[None]:
     seekers.register(SeekerSpec("stepper", lambda ctx, p: Stepper(ctx.theta0_rad, STEP_RAD,
                                                                   round(ctx.t_rev_s / ctx.dt_s))))
     yield
-    seekers._REGISTRY.pop("stepper", None)
+    seekers.unregister("stepper")
 
 
 def test_seeker_seam_a_registered_seeker_turns_the_ellipse_in_a_headless_trial(stepper_seeker: None) -> None:

@@ -124,6 +124,11 @@ def register(spec: SeekerSpec) -> SeekerSpec:
     return spec
 
 
+def unregister(name: str) -> None:
+    """Remove a method (tests that registered a throwaway one)."""
+    _REGISTRY.pop(name, None)
+
+
 def _load_builtins() -> None:
     global _loaded
     if not _loaded:
