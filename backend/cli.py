@@ -367,7 +367,7 @@ def cmd_protocol(args: argparse.Namespace) -> int:
     if args.action == "validate":
         print(f"{proto.name}: valid, {len(proto.steps)} steps, {len(proto.trial_plan())} trials")
         return 0
-    from backend.protocols.runner import run_protocol_headless
+    from backend.protocols.headless import run_protocol
 
     subject = _check_subject(args.subject)
 
@@ -378,10 +378,10 @@ def cmd_protocol(args: argparse.Namespace) -> int:
             else:
                 print(f"  {kind} done", file=sys.stderr)
 
-    out = run_protocol_headless(proto, subject=subject, seed=args.seed, on_step=progress)
+    out = run_protocol(proto, subject=subject, seed=args.seed, on_step=progress)
     rows = out["trials"]
     if out.get("aborted"):
-        print(f"myoseek: protocol stopped by a safety fault: {out['aborted']}", file=sys.stderr)
+        print(f"myoseek: protocol stopped: {out['aborted']}", file=sys.stderr)
     keys = ("weights", "trial", "solution_deg", "convergence_time_s", "converged",
             "rms_tracking_error_cm", "mean_J", "seeker", "evidence")
     status = 1 if out.get("aborted") else 0

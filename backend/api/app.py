@@ -24,34 +24,36 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import Depends, FastAPI, HTTPException, Request
-from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import (
     get_redoc_html,
     get_swagger_ui_html,
     get_swagger_ui_oauth2_redirect_html,
 )
-from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
-from sqlalchemy.exc import DataError, DBAPIError, OperationalError
 from starlette.requests import HTTPConnection
 
 from backend.api import users_cli as users_cli  # re-exported for backend.cli
-from backend.api.auth import HashBusy, Passwords, TokenSigner
-from backend.api.live import ApiError, FieldError, LiveService
+from backend.api.auth import Passwords, TokenSigner
+from backend.api.errors import DB_INT_MAX, DB_INT_MIN, install_error_handlers
+from backend.api.live import LiveService
 from backend.api.routes import (
     audit,
     auth,
+    calibration,
     control,
     display_link,
     exercises,
     health,
+    protocol_runs,
     sessions,
     subjects,
     tokens,
     trials,
     users,
 )
+from backend.api.run_manager import ProtocolRunManager
 from backend.api.viser_scene import SceneSample, SubjectScene
 from backend.api.ws import Broadcaster
 from backend.api.ws import router as ws_router
@@ -164,10 +166,6 @@ class BodyLimitMiddleware:
 
 
 # ------------------------------------------------------------------------------ integer range
-#: Integers the database stores (ids and counts are 32-bit INTEGER columns on PostgreSQL).
-DB_INT_MIN, DB_INT_MAX = -(2**31), 2**31 - 1
-
-
 def _int_or_none(text: str) -> int | None:
     t = text.strip()
     if not t or len(t) > 400 or not (t.lstrip("+-").isdigit()):
@@ -208,15 +206,6 @@ def _bound_integer_params(schema: dict[str, Any]) -> dict[str, Any]:
                         v.setdefault("maximum", DB_INT_MAX)
                         v.setdefault("minimum", DB_INT_MIN)
     return schema
-
-
-def _is_db_range_error(exc: BaseException) -> bool:
-    """An integer the database cannot hold (SQLite: OverflowError on bind; PostgreSQL:
-    NumericValueOutOfRange)."""
-    if isinstance(exc, OverflowError):
-        return True
-    orig = getattr(exc, "orig", None)
-    return isinstance(exc, DataError) and ("out of range" in str(orig) or isinstance(orig, OverflowError))
 
 
 # ------------------------------------------------------------------------------ bootstrap
@@ -409,6 +398,13 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
 
         tasks = [asyncio.create_task(pump_loop(), name="myoseek-pump"),
                  asyncio.create_task(broadcaster.run(), name="myoseek-broadcaster")]
+        # study automation: the protocol run manager (runs left active become interrupted)
+        runs = ProtocolRunManager(live)
+        stale = await asyncio.to_thread(runs.mark_interrupted)
+        if stale:
+            log.warning("protocol runs %s were active when the server stopped: marked interrupted", stale)
+        app.state.protocol_runs = runs
+        tasks.append(asyncio.create_task(runs.run(), name="myoseek-protocol-runs"))
         host = "localhost" if settings.host in ("0.0.0.0", "::") else settings.host
         print(f"MyoSeek server on rig {settings.rig!r}: console http://{host}:{settings.port}/ - "
               "subject display: in the console, Live page, 'Subject display' (a link and a QR "
@@ -423,6 +419,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
             for t in tasks:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
+            await asyncio.to_thread(runs.shutdown)
             if scene is not None:
                 await asyncio.to_thread(scene.stop)
             live.stopping = True
@@ -444,51 +441,13 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
     )
     app.state.settings = settings
 
-    @app.exception_handler(ApiError)
-    async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
-        if isinstance(exc, FieldError) and exc.field:
-            loc = ["body", *exc.field.split(".")]
-            return JSONResponse({"detail": [{"loc": loc, "msg": exc.message, "type": "value_error"}]},
-                                status_code=exc.status)
-        return JSONResponse({"detail": exc.message}, status_code=exc.status)
-
-    @app.exception_handler(OverflowError)
-    @app.exception_handler(DataError)
-    async def _out_of_range(_: Request, exc: Exception) -> JSONResponse:
-        if not _is_db_range_error(exc):
-            log.error("database refused a value: %s", exc)
-            return JSONResponse({"detail": "the database refused a value of this request"}, status_code=422)
-        return JSONResponse({"detail": f"a number in this request is beyond the database's integer "
-                             f"range ({DB_INT_MIN} to {DB_INT_MAX})"}, status_code=422)
-
-    @app.exception_handler(HashBusy)
-    async def _hash_busy(_: Request, exc: HashBusy) -> JSONResponse:
-        # every route that hashes a password (user create/update, login) shares the cap
-        return JSONResponse({"detail": str(exc)}, status_code=503,
-                            headers={"Retry-After": str(HashBusy.retry_after_s)})
-
-    @app.exception_handler(OperationalError)
-    async def _db_down(_: Request, exc: DBAPIError) -> JSONResponse:
-        log.warning("database unavailable: %s", str(exc).splitlines()[0][:200])
-        return JSONResponse({"detail": "the database is unavailable; the e-stop still works, "
-                             "retry the rest shortly"}, status_code=503, headers={"Retry-After": "2"})
-
-    @app.exception_handler(RequestValidationError)
-    async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
-        # loc/msg/type only: the echoed input may hold a password or a non-JSON NaN.
-        detail = [{"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")),
-                   "type": str(e.get("type", "value_error"))} for e in exc.errors()]
-        return JSONResponse({"detail": detail}, status_code=422)
+    install_error_handlers(app)
 
     for r in (health.router, auth.router, users.router, tokens.router, subjects.router,
               sessions.router, trials.router, control.router, display_link.router, audit.router,
-              exercises.router):
+              exercises.router, protocol_runs.router, calibration.router):
         app.include_router(r, prefix="/api")
     app.include_router(ws_router)
-    # study automation: /api/protocol-runs, session calibration and report, the run manager
-    from backend.protocols.service import install as install_study
-
-    install_study(app)
     install_docs(app)
     frontend = settings.resolved_frontend_dir()
     if frontend is not None:

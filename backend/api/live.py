@@ -53,6 +53,7 @@ from backend.db.recorder import TrialRecorder
 from backend.db.session import Database
 from backend.rt.telemetry import FIELDS, SafetyFlag
 from backend.settings import Settings
+from core.errors import DeviceError, InputError, MyoSeekError
 
 log = logging.getLogger(__name__)
 
@@ -72,8 +73,9 @@ MAX_PENDING = 10_000
 
 
 # ------------------------------------------------------------------------------------ errors
-class ApiError(Exception):
-    """A request that cannot be served; ``status`` is its HTTP code, ``field`` the bad input."""
+class ApiError(MyoSeekError):
+    """A request that cannot be served; ``status`` is its HTTP code, ``field`` the bad input.
+    The app's error edge (:mod:`backend.api.errors`) answers it with that code."""
 
     status = 400
 
@@ -83,7 +85,9 @@ class ApiError(Exception):
         self.field = field
 
 
-class NotFound(ApiError):
+class NotFound(ApiError, InputError):
+    """An id given by the client names nothing: 404."""
+
     status = 404
 
 
@@ -92,14 +96,18 @@ class Forbidden(ApiError):
 
 
 class Conflict(ApiError):
+    """The request is valid but the state of the rig or a run does not allow it now: 409."""
+
     status = 409
 
 
-class Unavailable(ApiError):
+class Unavailable(ApiError, DeviceError):
+    """The real-time process (the rig) is not there or does not answer: 503."""
+
     status = 503
 
 
-class FieldError(ApiError):
+class FieldError(ApiError, InputError):
     """Input that passed the schema but is wrong in context (unknown subject...): 422."""
 
     status = 422
@@ -147,18 +155,10 @@ def _finite(x: Any) -> float | None:
 
 def _probe_report(result: dict[str, Any], status: str = "completed",
                   fault: str | None = None) -> dict[str, Any]:
-    """The probe's fitted landscape for the trial's config JSON (an error text if it cannot fit;
-    a probe that ended early says how it ended, since that is why it has too few revolutions)."""
-    from backend.control.landscape_fit import LandscapeFitError
-    from backend.probe import analyse_probe
+    """The probe's fitted landscape for the trial's config JSON (:func:`backend.protocols.engine.probe_report`)."""
+    from backend.protocols.engine import probe_report
 
-    try:
-        return analyse_probe(result)
-    except LandscapeFitError as exc:
-        why = str(exc)
-        if status != "completed":
-            why = f"the probe trial was {status}" + (f" ({fault})" if fault else "") + f": {why}"
-        return {"error": why, "J": (result.get("probe") or {}).get("J", [])}
+    return probe_report(result, status, fault)
 
 
 def _deg(x_rad: Any) -> float | None:
@@ -796,7 +796,7 @@ class LiveService:
     def _mvc_config(self, rt_config: dict[str, Any], session_id: int | None, trial_id: int) -> dict[str, Any]:
         """The start_trial config on %MVC activations from the session's latest calibration;
         the trial row gets the normalisation and the rescaled gain it ran with."""
-        from backend.protocols.service import mvc_trial_payload
+        from backend.protocols.engine import mvc_trial_payload
 
         with self.db.session() as s:
             cal = None

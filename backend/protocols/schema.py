@@ -41,6 +41,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from backend.control.objective import validate_weights, weights_from_priorities
+from core.errors import InputError
 
 PROTOCOL_DIR = Path(__file__).resolve().parents[2] / "protocols"
 
@@ -102,7 +103,7 @@ def load_yaml(text: str) -> Any:
         raise ProtocolError(f"not valid YAML ({msg})") from None
 
 
-class ProtocolError(ValueError):
+class ProtocolError(InputError, ValueError):
     """A protocol file is invalid; the message names the field path and what is accepted.
 
     ``errors`` lists every problem found as ``(path, message)`` (the first is ``path`` and

@@ -100,10 +100,14 @@ class HeadlessSession:
     def subject(self) -> Any:
         return self.rig.info.get("subject")
 
-    def _advance(self) -> None:
+    def advance(self) -> None:
+        """One robot cycle: the virtual clock moves by one block of EMG samples and the tick
+        steps once (its rows are then ``tick.rows``, its events in ``tick.events``)."""
         tick = self.tick
         self.clock.advance(tick.block * tick.dt)
         tick.step()
+
+    _advance = advance  # the name tests drive it by
 
     def idle(self, seconds: float) -> None:
         """Run the loop with no trial (the subject holds the handle and rests)."""

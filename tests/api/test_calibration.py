@@ -179,7 +179,7 @@ def test_aborting_a_capture_releases_the_effort(effort_study: StudyServer) -> No
 def test_mvc_gain_keeps_the_gradient_seen_by_the_esc() -> None:
     """J_mvc = Σ w (env − r)/(M − r). With one span S for every channel, dJ_mvc/dθ = dJ_volts/dθ / S,
     so k_mvc = k·S gives the same dθ̂/dt = k·ξ (ξ ∝ gradient)."""
-    from backend.protocols.service import esc_gain_for_mvc
+    from backend.protocols.engine import esc_gain_for_mvc
 
     rng = np.random.default_rng(1)
     w = np.array([1.0, 5.0, 3.0, 5.0])
@@ -213,7 +213,7 @@ def test_mvc_gain_keeps_the_gradient_seen_by_the_esc() -> None:
 
 
 def test_mvc_trial_payload_carries_the_normalisation_in_muscle_order() -> None:
-    from backend.protocols.service import mvc_trial_payload
+    from backend.protocols.engine import mvc_trial_payload
 
     rest = {m: 1e-5 * (i + 1) for i, m in enumerate(MUSCLES)}
     mvc = {m: 1e-4 * (i + 1) for i, m in enumerate(reversed(MUSCLES))}

@@ -126,14 +126,11 @@ def study_server(db_url: str, fake: FakeRtClient | None = None, clock: VirtualCl
                  **overrides: Any) -> Iterator[StudyServer]:
     """The app on a fake RT with a virtual clock, with the study routes and run manager."""
     from backend.api.app import create_app
-    from backend.protocols.service import install
 
     if fake is None:
         clock = clock or VirtualClock()
         fake = FakeRtClient(clock=clock)
     app = create_app(settings_for(db_url, **overrides), rt_client=fake)
-    if not any(getattr(r, "path", None) == "/api/protocol-runs" for r in app.routes):
-        install(app)
     with TestClient(app) as client:
         yield StudyServer(client, fake, clock)
 
@@ -497,7 +494,7 @@ def _seed_active_run(db: Any, status: str = "running") -> int:
 def test_restart_marks_active_runs_interrupted_keeping_finished_steps(db_url: str) -> None:
     from backend.db.session import Database, upgrade
     from backend.db.study_models import CalibrationCapture, ProtocolRun, ProtocolStep
-    from backend.protocols.service import mark_interrupted_runs
+    from backend.protocols.store import mark_interrupted_runs
 
     upgrade(db_url)
     db = Database(db_url)

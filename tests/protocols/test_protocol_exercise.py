@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 
+from backend.api.run_manager import trial_create
 from backend.control.exercise import DEFAULT_EXERCISE, PRESETS
+from backend.protocols.engine import plan_steps
 from backend.protocols.schema import ProtocolError, load_protocol, parse_protocol
-from backend.protocols.service import plan_steps, trial_create
 
 
 def _proto(**defaults):

@@ -9,13 +9,9 @@ from fastapi.responses import Response
 
 from backend.api.deps import ClientIp, Controller, CurrentUser, DbSession, Live
 from backend.api.live import NotFound
-from backend.api.routes.protocol_runs import Manager, as_validation_error
+from backend.api.protocol_schemas import CalibrationCaptureCreate, SessionCalibrationPublic
+from backend.api.routes.protocol_runs import Manager
 from backend.db.models import TrainingSession
-from backend.protocols.service import (
-    CalibrationCaptureCreate,
-    InvalidInput,
-    SessionCalibrationPublic,
-)
 
 router = APIRouter(tags=["calibration", "reports"])
 
@@ -28,10 +24,7 @@ def start_capture(session_id: int, mgr: Manager, who: Controller, ip: ClientIp,
     ``repetitions`` maximal isometric efforts of ``contraction_s`` with ``rest_between_s`` rests
     (MVC = max ``window_s`` moving average). It runs as a one-step protocol run (follow or abort
     it under ``/api/protocol-runs/{capture.run_id}``). 409 while a run or a trial is active."""
-    try:
-        return mgr.create_capture(who, session_id, body or CalibrationCaptureCreate(), ip)
-    except InvalidInput as exc:
-        raise as_validation_error(exc) from None
+    return mgr.create_capture(who, session_id, body or CalibrationCaptureCreate(), ip)
 
 
 @router.get("/sessions/{session_id}/calibration", response_model=SessionCalibrationPublic)

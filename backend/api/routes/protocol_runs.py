@@ -1,6 +1,9 @@
 """Protocol runs (study automation): start, follow, pause, resume, abort; the built-in protocols.
 
-The run manager is :class:`backend.protocols.service.ProtocolRunManager` (``app.state.protocol_runs``).
+The run manager is :class:`backend.api.run_manager.ProtocolRunManager` (``app.state.protocol_runs``,
+started and stopped by the app's lifespan); its errors become HTTP answers in
+:mod:`backend.api.errors` (an :class:`~backend.api.run_manager.InvalidInput` is a 422 naming the
+field path under the body).
 Starting and controlling runs needs the therapist or admin role; observers read.
 """
 
@@ -9,22 +12,19 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, status
-from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.deps import ClientIp, Controller, CurrentUser
 from backend.api.live import NotFound, Unavailable
-from backend.api.schemas import Page
-from backend.protocols.schema import PROTOCOL_DIR, ProtocolError, list_protocols, load_protocol
-from backend.protocols.service import (
-    MAX_PROTOCOL_YAML_CHARS,
-    InvalidInput,
+from backend.api.protocol_schemas import (
     ProtocolRunCreate,
-    ProtocolRunManager,
     ProtocolRunPublic,
     ProtocolRunSummary,
-    plan_steps,
+    ProtocolValidate,
 )
+from backend.api.run_manager import ProtocolRunManager
+from backend.api.schemas import Page
+from backend.protocols.engine import plan_steps
+from backend.protocols.schema import PROTOCOL_DIR, ProtocolError, list_protocols, load_protocol
 
 router = APIRouter(tags=["protocol runs"])
 
@@ -42,29 +42,13 @@ def get_manager(request: Request) -> ProtocolRunManager:
 Manager = Annotated[ProtocolRunManager, Depends(get_manager)]
 
 
-def as_validation_error(exc: InvalidInput) -> RequestValidationError:
-    """422 whose ``loc`` is ``["body", *exc.loc]`` (e.g. ``["body", "protocol_yaml", "steps[2].set.weights"]``),
-    one entry per problem found (every one, not only the first)."""
-    return RequestValidationError([{"loc": ("body", *loc), "msg": msg, "type": "value_error"}
-                                   for loc, msg in exc.problems])
-
-
 @router.post("/protocol-runs", response_model=ProtocolRunPublic, status_code=status.HTTP_201_CREATED)
 def start_run(body: ProtocolRunCreate, mgr: Manager, who: Controller, ip: ClientIp) -> ProtocolRunPublic:
     """Start a protocol for a subject (a session is created) or a session: ``{"protocol":
     "paper-2021"}`` (a file of ``protocols/``) or ``{"protocol_yaml": "..."}`` (validated like
     ``myoseek protocol``; 422 names the field path). Rig time runs at the server's time scale.
     409 while another run or a trial is active or the e-stop is latched."""
-    try:
-        return mgr.create_run(who, body, ip)
-    except InvalidInput as exc:
-        raise as_validation_error(exc) from None
-
-
-class ProtocolValidate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    protocol_yaml: str = Field(max_length=MAX_PROTOCOL_YAML_CHARS,
-                               description="the protocol file's text (YAML), as for POST /api/protocol-runs")
+    return mgr.create_run(who, body, ip)
 
 
 @router.post("/protocols/validate", response_model=dict[str, Any])
@@ -73,10 +57,7 @@ def validate_protocol(body: ProtocolValidate, mgr: Manager, _: Controller) -> di
     not audited; the roles that start runs may call it): 200 with its
     name, description and planned steps, or 422 naming the field path (``["body",
     "protocol_yaml", "steps[1].set.weights"]``)."""
-    try:
-        return mgr.validate_upload(body.protocol_yaml)
-    except InvalidInput as exc:
-        raise as_validation_error(exc) from None
+    return mgr.validate_upload(body.protocol_yaml)
 
 
 @router.get("/protocol-runs", response_model=Page[ProtocolRunSummary])
