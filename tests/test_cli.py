@@ -81,3 +81,29 @@ def test_simulate_is_deterministic_for_a_seed(capsys) -> None:
     for key in ("solution_deg", "convergence_time_s", "converged", "final_theta_deg",
                 "rms_tracking_error_cm", "mean_J"):
         assert key in a
+
+
+def test_protocol_run_uses_the_engine_and_prints_the_trial_rows(capsys, tmp_path) -> None:
+    """``protocol run --json``: one row per set trial with the keys scripts read; the steps run
+    in the order of the file (warm-up, calibration, trials), as the server runs them."""
+    doc = tmp_path / "tiny.yaml"
+    doc.write_text(
+        "name: tiny\n"
+        "defaults: {max_duration_s: 4, seeker: classic, exercise: paper}\n"
+        "steps:\n"
+        "  - warmup: {duration_s: 1, theta_deg: 0}\n"
+        "  - calibration: {rest_s: 1, repetitions: 1, contraction_s: 1, rest_between_s: 0}\n"
+        "  - set: {name: A, weights: [1, 5, 3, 5], trials: 2}\n")
+    code, out, err = run(capsys, "protocol", "run", str(doc), "--json")
+    assert code == 0, err
+    rows = json.loads(out)
+    assert [r["trial"] for r in rows] == [1, 2]
+    keys = {"weights", "trial", "solution_deg", "convergence_time_s", "converged",
+            "rms_tracking_error_cm", "mean_J", "seeker", "evidence"}
+    for r in rows:
+        assert set(r) == keys
+        assert r["weights"] == [1.0, 5.0, 3.0, 5.0] and r["seeker"] == "classic"
+        assert r["converged"] is False and r["solution_deg"] is None  # 4 s cannot converge (10 s hold)
+    code, _, err = run(capsys, "protocol", "run", str(doc))
+    assert code == 0
+    assert err.splitlines()[:2] == ["  warmup done", "  calibration done"], err
