@@ -150,8 +150,6 @@ class LoopPort(Protocol):
 class RunStore(Protocol):
     """Where a run keeps its state: steps, captures, calibrations (:mod:`backend.protocols.store`)."""
 
-    has_session: bool
-
     def run_status(self, run_id: int) -> str: ...
 
     def step_started(self, run_id: int, index: int, trial_id: int | None) -> None: ...
@@ -549,7 +547,7 @@ class _CalibrationRunner(_Runner):
 
     # -- setup
     def start(self, st: dict[str, Any]) -> None:
-        if not self.ctx.store.has_session:
+        if self.ctx.session_id is None:
             raise RunAbort("a calibration needs a session")
         tr = st.get("trial")
         if tr is not None:

@@ -193,7 +193,8 @@ def run_protocol(protocol: Protocol, subject: str = "default", seed: int = 0,
     sess = session or HeadlessSession(subject=subject, seed=seed)
     port = HeadlessPort(sess)
     store = MemoryRunStore(steps)
-    engine = RunEngine(RunContext(port, store, 0, None, None, None, objective_units), steps)
+    # one run (id 0) of one session (id 0): the headless session, kept in memory
+    engine = RunEngine(RunContext(port, store, 0, None, None, 0, objective_units), steps)
     trials: list[dict[str, Any]] = []
     probes: list[dict[str, Any]] = []
     calibration: dict[str, Any] | None = None

@@ -41,8 +41,6 @@ def _user_id(who: Any) -> int | None:
 class DbRunStore:
     """The engine's records in the database (one instance serves every run)."""
 
-    has_session = True
-
     def __init__(self, db: Database) -> None:
         self.db = db
 
@@ -214,7 +212,6 @@ class MemoryRunStore:
     records: list[dict[str, Any]] = field(default_factory=list)
     captures: list[dict[str, Any]] = field(default_factory=list)
     calibrations: list[dict[str, Any]] = field(default_factory=list)
-    has_session: bool = True
 
     def __post_init__(self) -> None:
         self.records = [{"index": i, "kind": st.kind, "label": st.label, "spec": st.spec,
