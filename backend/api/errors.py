@@ -54,7 +54,8 @@ def http_status(exc: MyoSeekError) -> int:
 
 def error_body(exc: MyoSeekError) -> dict[str, Any]:
     """The JSON body of a domain error (module docstring)."""
-    message = str(getattr(exc, "message", None) or exc)
+    # an ApiError's message is the answer; any other error's text is (it names its field)
+    message = exc.message if isinstance(exc, ApiError) else str(exc)
     problems = getattr(exc, "problems", None)
     if problems:
         return {"detail": [{"loc": ["body", *loc], "msg": msg, "type": "value_error"}
