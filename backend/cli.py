@@ -58,10 +58,10 @@ def _weights(args: argparse.Namespace) -> list[float]:
 
 
 def _esc(args: argparse.Namespace) -> dict[str, float]:
-    from backend.rt.tick import PAPER_ESC
+    from backend.control.settings import ESC_NAMES, esc_defaults
 
-    esc = dict(PAPER_ESC)
-    for k in ("a", "omega", "omega_l", "omega_h", "k", "phase"):
+    esc = esc_defaults()
+    for k in ESC_NAMES:
         v = getattr(args, f"esc_{k}", None)
         if v is not None:
             esc[k] = v
@@ -169,10 +169,26 @@ def _exercise(args: argparse.Namespace, period_override: float | None = None) ->
         _fail(f"{flag}: {str(exc).split(': ', 1)[-1]}")
 
 
+def _setting_help(name: str) -> str:
+    """A flag's help from the settings model: description, accepted range and default."""
+    from backend.control.settings import setting
+
+    st = setting(name)
+    return f"{st.description}; {st.accepted()} (default {st.default:g})"
+
+
+def _default(name: str) -> Any:
+    from backend.control.settings import setting
+
+    return setting(name).default
+
+
 def _add_esc_args(p: argparse.ArgumentParser) -> None:
-    for k, unit in (("a", "rad"), ("omega", "rad/s"), ("omega-l", "rad/s"), ("omega-h", "rad/s"),
-                    ("k", ""), ("phase", "rad")):
-        p.add_argument(f"--esc-{k}", type=float, default=None, help=f"ESC {k} ({unit})" if unit else f"ESC {k}")
+    from backend.control.settings import ESC
+
+    for st in ESC:
+        p.add_argument(f"--esc-{st.name.replace('_', '-')}", dest=f"esc_{st.name}", type=float, default=None,
+                       help=f"ESC: {_setting_help('esc.' + st.name)}")
 
 
 # ---------------------------------------------------------------------------- commands
@@ -182,10 +198,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     subject = _check_subject(args.subject)
     weights = _weights(args)
-    if not (-90.0 < args.theta0_deg <= 90.0):
-        _fail(f"--theta0-deg: must be in (-90, 90], got {args.theta0_deg}")
-    if not (0 < args.max_duration_s <= 3600):
-        _fail(f"--max-duration-s: must be in (0, 3600], got {args.max_duration_s}")
+    from backend.control.settings import SettingError, setting
+
+    for name in ("theta0_deg", "max_duration_s"):
+        try:
+            setting(name).check(getattr(args, name))
+        except SettingError as exc:
+            _fail(f"--{name.replace('_', '-')}: {exc.message}")
     try:
         cfg = TrialConfig.from_dict({
             "weights": weights,
@@ -496,8 +515,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="run one trial headless on the simulated rig")
     _add_trial_args(s)
-    s.add_argument("--theta0-deg", type=float, default=0.0)
-    s.add_argument("--max-duration-s", type=float, default=120.0)
+    s.add_argument("--theta0-deg", type=float, default=_default("theta0_deg"), help=_setting_help("theta0_deg"))
+    s.add_argument("--max-duration-s", type=float, default=_default("max_duration_s"),
+                   help=_setting_help("max_duration_s"))
     s.add_argument("--no-stop-on-convergence", action="store_true")
     s.add_argument("--t-rev-s", type=float, default=None, help="revolution period (s); overrides the exercise's")
     _add_exercise_args(s)

@@ -27,7 +27,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-ESC_KEYS = ("a", "omega", "omega_l", "omega_h", "k", "phase")
+ESC_KEYS = ("a", "omega", "omega_l", "omega_h", "k", "phase")  # == backend.control.settings.ESC_NAMES (the CSV columns)
 RESULT_COLUMNS = (
     "subject", "seed", "theta0_deg", "weights", "esc_a", "esc_omega", "esc_omega_l", "esc_omega_h",
     "esc_k", "esc_phase", "status", "converged", "solution_deg", "convergence_time_s",
@@ -102,6 +102,7 @@ def parse_floats(text: str, name: str, lo: float | None = None, hi: float | None
 
 def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
     from backend.control.objective import validate_weights
+    from backend.control.settings import setting
     from backend.rt.tick import PAPER_ESC, TrialConfig, TrialConfigError
     from hardware.sim.profiles import ProfileError, load_profile
     from hardware.sim.profiles import list_profiles as list_subjects
@@ -119,7 +120,8 @@ def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
         elif s not in list_subjects():
             _fail(f"--subjects: unknown subject {s!r}; available: {', '.join(list_subjects())} or PATH.yaml")
     seeds = parse_int_range(args.seeds, "--seeds")
-    thetas = parse_floats(args.theta0_deg, "--theta0-deg", -90.0, 90.0, lo_open=True)
+    th0 = setting("theta0_deg")
+    thetas = parse_floats(args.theta0_deg, "--theta0-deg", th0.lo, th0.hi, lo_open=th0.lo_open)
     weight_sets = []
     for w in args.weights.split(";"):
         vals = parse_floats(w, "--weights")
@@ -130,9 +132,9 @@ def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
     esc_axes: dict[str, list[float]] = {}
     for k in ESC_KEYS:
         text = getattr(args, f"esc_{k}")
+        st = setting(f"esc.{k}")  # bounds from the settings model (backend.control.settings)
         esc_axes[k] = [PAPER_ESC[k]] if text is None else parse_floats(
-            text, f"--esc-{k.replace('_', '-')}", 0.0 if k != "phase" else -math.pi,
-            None if k != "phase" else math.pi, lo_open=(k != "phase"))
+            text, f"--esc-{k.replace('_', '-')}", st.lo, st.hi, lo_open=st.lo_open)
     from backend.control.exercise import ExerciseError, resolve_exercise
 
     try:
@@ -565,11 +567,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="myoseek sweep", description=__doc__)
     p.add_argument("--subjects", default="default", help="comma-separated names or PATH.yaml")
     p.add_argument("--seeds", default="0", help="e.g. 0-9 or 0,3,5")
-    p.add_argument("--theta0-deg", default="0", help="comma-separated, each in (-90, 90]")
+    from backend.control.settings import setting
+
+    p.add_argument("--theta0-deg", default="0",
+                   help=f"comma-separated, each {setting('theta0_deg').accepted()}")
     p.add_argument("--weights", default="1,5,3,5", help="W_m; several sets separated by ';'")
     for k in ESC_KEYS:
+        st = setting(f"esc.{k}")
         p.add_argument(f"--esc-{k.replace('_', '-')}", dest=f"esc_{k}", default=None,
-                       help=f"comma-separated values of ESC {k}")
+                       help=f"comma-separated values of the ESC {st.description}, each {st.accepted()} "
+                       f"(default {st.default:g})")
     p.add_argument("--population", type=int, default=None, metavar="N",
                    help="run every grid point on each of N sampled subjects (docs/cohort.md) "
                    "instead of --subjects; results carry each subject's key parameters")

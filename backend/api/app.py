@@ -47,6 +47,7 @@ from backend.api.routes import (
     exercises,
     health,
     sessions,
+    settings_schema,
     subjects,
     tokens,
     trials,
@@ -482,7 +483,7 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
 
     for r in (health.router, auth.router, users.router, tokens.router, subjects.router,
               sessions.router, trials.router, control.router, display_link.router, audit.router,
-              exercises.router):
+              exercises.router, settings_schema.router):
         app.include_router(r, prefix="/api")
     app.include_router(ws_router)
     # study automation: /api/protocol-runs, session calibration and report, the run manager

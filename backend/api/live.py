@@ -38,6 +38,7 @@ from backend.api.schemas import (
     WeightChange,
     WeightsUpdate,
 )
+from backend.control.settings import rt_trial_config
 from backend.db.models import (
     TRIAL_FINAL_STATUSES,
     ApiToken,
@@ -858,18 +859,8 @@ class LiveService:
                 s.add(trial)
                 s.flush()
                 trial_id = trial.id
-            rt_config = {
-                "trial_id": trial_id,
-                "weights": weights,
-                "theta0_rad": math.radians(body.theta0_deg),
-                "max_duration_s": body.max_duration_s,
-                "stop_on_convergence": body.stop_on_convergence,
-                "t_rev_s": body.t_rev_s,
-                "esc": esc,
-                "exercise": body.exercise,
-                "seeker": body.seeker,
-                "seeker_params": dict(body.seeker_params),
-            }
+            rt_config = rt_trial_config(trial_id, weights, body.model_dump(), esc, exercise=body.exercise,
+                                        seeker=body.seeker, seeker_params=body.seeker_params)
             if body.mode == "probe":  # hold N orientations, fit the landscape (backend.probe)
                 from backend.probe import probe_trial_config
 

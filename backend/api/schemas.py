@@ -7,8 +7,6 @@ per unit of J. Weights are W_m in muscle order (:data:`backend.control.constants
 
 from __future__ import annotations
 
-import math
-import re
 from datetime import datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
@@ -21,7 +19,14 @@ from pydantic import (
     model_validator,
 )
 
-from backend.control.constants import EMG_RATE_HZ, MUSCLES, T_REV_S
+from backend.control.constants import MUSCLES
+from backend.control.settings import (
+    SettingError,
+    check_esc_rules,
+    check_probe_size,
+    esc_defaults,
+    setting,
+)
 
 T = TypeVar("T")
 
@@ -37,11 +42,8 @@ Password = Annotated[str, StringConstraints(min_length=8, max_length=256)]
 Notes = Annotated[str, StringConstraints(max_length=4000)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
-#: Paper defaults of the ESC (REFERENCE.md §1)
-ESC_DEFAULTS: dict[str, float] = {
-    "a": 0.1, "omega": 1.0, "omega_l": 0.1, "omega_h": 0.5, "k": 1000.0, "phase": 0.0,
-}
-_ESC_FIELD_RE = re.compile(r"EscParams\.(\w+)")
+#: Paper defaults of the ESC (from the settings model, backend.control.settings)
+ESC_DEFAULTS: dict[str, float] = esc_defaults()
 
 
 class Strict(BaseModel):
@@ -314,46 +316,43 @@ class _WeightsChoice(Strict):
         return check_priorities(self.priorities)
 
 
-class EscIn(Strict):
-    """Classic perturbation ESC parameters (paper defaults)."""
+def _setting(name: str, **kw: Any) -> Any:
+    """A ``Field`` with the default, bounds and description of a setting of the one settings
+    model (:mod:`backend.control.settings`)."""
+    return Field(**setting(name).field_kwargs(**kw))
 
-    a: FiniteFloat = Field(default=ESC_DEFAULTS["a"], gt=0, le=0.5, description="dither amplitude, rad")
-    omega: FiniteFloat = Field(default=ESC_DEFAULTS["omega"], gt=0, le=20, description="dither frequency, rad/s")
-    omega_l: FiniteFloat = Field(default=ESC_DEFAULTS["omega_l"], gt=0, le=20, description="demodulation low-pass corner, rad/s")
-    omega_h: FiniteFloat = Field(default=ESC_DEFAULTS["omega_h"], gt=0, le=20, description="high-pass corner on J, rad/s")
-    k: FiniteFloat = Field(default=ESC_DEFAULTS["k"], gt=0, le=1e6, description="integrator gain, rad/s per unit of J")
-    phase: FiniteFloat = Field(default=ESC_DEFAULTS["phase"], ge=-math.pi, le=math.pi, description="demodulation phase, rad")
+
+class EscIn(Strict):
+    """Classic perturbation ESC parameters (paper defaults; :data:`backend.control.settings.ESC`)."""
+
+    a: FiniteFloat = _setting("esc.a")
+    omega: FiniteFloat = _setting("esc.omega")
+    omega_l: FiniteFloat = _setting("esc.omega_l")
+    omega_h: FiniteFloat = _setting("esc.omega_h")
+    k: FiniteFloat = _setting("esc.k")
+    phase: FiniteFloat = _setting("esc.phase")
 
     @model_validator(mode="after")
-    def _esc_params(self) -> EscIn:
-        from backend.control.esc import EscParams
-
+    def _esc_rules(self) -> EscIn:
         try:
-            EscParams(a=self.a, omega=self.omega, omega_l=self.omega_l, omega_h=self.omega_h,
-                      k=self.k, dt=1.0 / EMG_RATE_HZ, phase=self.phase)
-        except ValueError as exc:
-            m = _ESC_FIELD_RE.search(str(exc))
-            text = str(exc) if m else f"esc: {exc}"
-            raise ValueError(text) from exc
+            check_esc_rules(self.model_dump(), prefix="")
+        except SettingError as exc:
+            raise ValueError(str(exc)) from None
         return self
 
 
 class TrialCreate(_WeightsChoice):
-    theta0_deg: FiniteFloat = Field(default=0.0, gt=-90, le=90, description="initial orientation, deg")
-    max_duration_s: FiniteFloat = Field(default=120.0, gt=0, le=3600, description="trial length limit, s")
-    stop_on_convergence: bool = True
-    t_rev_s: FiniteFloat = Field(default=T_REV_S, ge=0.5, le=10, description="revolution period, s")
+    theta0_deg: FiniteFloat = _setting("theta0_deg")
+    max_duration_s: FiniteFloat = _setting("max_duration_s")
+    stop_on_convergence: bool = _setting("stop_on_convergence")
+    t_rev_s: FiniteFloat = _setting("t_rev_s")
     esc: EscIn = Field(default_factory=EscIn)
     seeker: str = Field(default="model", description="seeker that turns the ellipse: 'model' (default: "
                         "model-based, scale-free) or 'classic' (the paper's ESC with the esc settings)")
     seeker_params: dict[str, float] = Field(default_factory=dict, description="the seeker's own settings")
     subject_id: int | None = None
     session_id: int | None = None
-    objective_units: Literal["volts", "mvc"] = Field(
-        default="volts",
-        description="J from envelopes in volts (the paper) or from activations normalised by the "
-        "session's latest calibration (%MVC; the ESC gain k is rescaled to adapt at the same speed)",
-    )
+    objective_units: Literal["volts", "mvc"] = _setting("objective_units")
     exercise: str | dict[str, Any] | None = Field(
         default=None,
         description="exercise preset name, or {'preset': NAME, field: value, ...} (see GET "
@@ -361,8 +360,8 @@ class TrialCreate(_WeightsChoice):
     )
     mode: Literal["esc", "probe"] = Field(
         default="esc", description="'esc' seeks the orientation; 'probe' measures the landscape")
-    probe_orientations: int = Field(default=6, ge=5, le=36, description="probe: orientations over the half-turn")
-    probe_revolutions: int = Field(default=3, ge=1, le=50, description="probe: measured revolutions per orientation")
+    probe_orientations: int = _setting("probe.orientations")
+    probe_revolutions: int = _setting("probe.revolutions")
 
     @model_validator(mode="after")
     def _exercise_ok(self) -> TrialCreate:
@@ -374,9 +373,14 @@ class TrialCreate(_WeightsChoice):
             raise ValueError(str(exc)) from None
         self.__dict__["exercise"] = ex.to_dict()
         self.__dict__["t_rev_s"] = ex.period_s
-        if self.mode == "probe" and self.probe_orientations * self.probe_revolutions < 8:
-            raise ValueError("probe_revolutions: probe_orientations × probe_revolutions must be at least 8 "
-                             "(the landscape fit has 6 parameters)")
+        try:
+            check_esc_rules(self.esc.model_dump(), ex.period_s)
+            if self.mode == "probe":
+                check_probe_size(self.probe_orientations, self.probe_revolutions)
+        except SettingError as exc:
+            if exc.field == "probe.revolutions":
+                raise ValueError(f"probe_revolutions: {exc.message}") from None
+            raise ValueError(str(exc)) from None
         return self
 
     @field_validator("seeker")

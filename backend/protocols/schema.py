@@ -33,7 +33,6 @@ and what is accepted.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -41,6 +40,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from backend.control.objective import validate_weights, weights_from_priorities
+from backend.control.settings import SettingError, check_esc_rules, check_probe_size, setting
 
 PROTOCOL_DIR = Path(__file__).resolve().parents[2] / "protocols"
 
@@ -122,18 +122,31 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+def _setting(name: str, **kw: Any) -> Any:
+    """A ``Field`` with the default, bounds and description of a setting of the one settings
+    model (:mod:`backend.control.settings`); ``default=None`` for a set's override."""
+    return Field(**setting(name).field_kwargs(**kw))
+
+
 class EscSettings(_Strict):
-    a: Annotated[float, Field(gt=0, le=1.0, description="dither amplitude (rad)")] = 0.1
-    omega: Annotated[float, Field(gt=0, le=100.0, description="dither frequency (rad/s)")] = 1.0
-    omega_l: Annotated[float, Field(gt=0, le=100.0, description="low-pass corner (rad/s)")] = 0.1
-    omega_h: Annotated[float, Field(gt=0, le=100.0, description="high-pass corner (rad/s)")] = 0.5
-    k: Annotated[float, Field(gt=0, le=1e7, description="integrator gain")] = 1000.0
-    phase: Annotated[float, Field(ge=-math.pi, le=math.pi, description="demodulation phase (rad)")] = 0.0
+    """The classic ESC's parameters (:data:`backend.control.settings.ESC`)."""
+
+    a: FiniteFloat = _setting("esc.a")
+    omega: FiniteFloat = _setting("esc.omega")
+    omega_l: FiniteFloat = _setting("esc.omega_l")
+    omega_h: FiniteFloat = _setting("esc.omega_h")
+    k: FiniteFloat = _setting("esc.k")
+    phase: FiniteFloat = _setting("esc.phase")
 
     @model_validator(mode="after")
-    def _dither_above_lpf(self) -> EscSettings:
-        if self.omega <= self.omega_l:
-            raise ValueError(f"omega ({self.omega}) must be above omega_l ({self.omega_l})")
+    def _esc_rules(self) -> EscSettings:
+        try:
+            check_esc_rules(self.model_dump(), prefix="")
+        except SettingError as exc:
+            raise ValueError(str(exc)) from None
         return self
 
 
@@ -160,8 +173,8 @@ def _check_exercise(spec: Any) -> None:
 
 
 class ProbeSettings(_Strict):
-    orientations: Annotated[int, Field(ge=5, le=36)] = 6
-    revolutions: Annotated[int, Field(ge=1, le=50)] = 3
+    orientations: int = _setting("probe.orientations")
+    revolutions: int = _setting("probe.revolutions")
 
     @model_validator(mode="after")
     def _enough(self) -> ProbeSettings:
@@ -170,16 +183,17 @@ class ProbeSettings(_Strict):
 
 
 def _check_probe_size(orientations: int, revolutions: int) -> None:
-    if orientations * revolutions < 8:
-        raise ValueError(f"orientations × revolutions must be at least 8 (the landscape fit has 6 "
-                         f"parameters), got {orientations} × {revolutions}")
+    try:
+        check_probe_size(orientations, revolutions)
+    except SettingError as exc:
+        raise ValueError(exc.message) from None
 
 
 class TrialDefaults(_Strict):
-    t_rev_s: Annotated[float, Field(ge=0.5, le=10.0)] = 2.0
-    max_duration_s: Annotated[float, Field(gt=0, le=3600)] = 120.0
-    stop_on_convergence: bool = True
-    theta0_deg: Annotated[float, Field(gt=-90.0, le=90.0)] = 0.0
+    t_rev_s: FiniteFloat = _setting("t_rev_s")
+    max_duration_s: FiniteFloat = _setting("max_duration_s")
+    stop_on_convergence: bool = _setting("stop_on_convergence")
+    theta0_deg: FiniteFloat = _setting("theta0_deg")
     esc: EscSettings = Field(default_factory=EscSettings)
     #: seeker name (backend.control.seekers; ``classic`` uses ``esc``) and its settings
     seeker: str = "model"
@@ -214,10 +228,10 @@ class SetStep(_Strict):
     priorities: dict[str, str | float] | None = None
     trials: Annotated[int, Field(ge=1, le=20)] = 2
     rest_between_trials_s: Annotated[float, Field(ge=0, le=3600)] = 0.0
-    t_rev_s: Annotated[float, Field(ge=0.5, le=10.0)] | None = None
-    max_duration_s: Annotated[float, Field(gt=0, le=3600)] | None = None
+    t_rev_s: FiniteFloat | None = _setting("t_rev_s", default=None)
+    max_duration_s: FiniteFloat | None = _setting("max_duration_s", default=None)
     stop_on_convergence: bool | None = None
-    theta0_deg: Annotated[float, Field(gt=-90.0, le=90.0)] | None = None
+    theta0_deg: FiniteFloat | None = _setting("theta0_deg", default=None)
     esc: EscSettings | None = None
     seeker: str | None = None
     seeker_params: dict[str, float] | None = None
@@ -263,8 +277,8 @@ class ProbeStep(_Strict):
     weights: list[float] | None = None
     priorities: dict[str, str | float] | None = None
     exercise: str | dict[str, Any] | None = None
-    orientations: Annotated[int, Field(ge=5, le=36)] = 6
-    revolutions: Annotated[int, Field(ge=1, le=50)] = 3
+    orientations: int = _setting("probe.orientations")
+    revolutions: int = _setting("probe.revolutions")
 
     @field_validator("weights")
     @classmethod

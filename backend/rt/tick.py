@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.control import settings as trial_settings
 from backend.control.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
 from backend.control.convergence import ConvergenceDetector
 from backend.control.emg import EmgChain, EmgChainConfig, Normalization
@@ -61,16 +62,10 @@ assert all(FIELDS[a].stop == FIELDS[b].start for a, b in zip(_ROW_ORDER, _ROW_OR
 assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop - FIELDS["p_m"].start == 2
 
 #: Paper's ESC parameters (a, ω1, ω_l, ω_h, k); the demodulation phase is ours (paper: none).
-PAPER_ESC: dict[str, float] = {
-    "a": 0.1,
-    "omega": 1.0,
-    "omega_l": 0.1,
-    "omega_h": 0.5,
-    "k": 1000.0,
-    "phase": 0.0,
-}
+#: Declared, with their bounds, in the settings model (backend.control.settings).
+PAPER_ESC: dict[str, float] = trial_settings.esc_defaults()
 
-ESC_FIELDS = ("a", "omega", "omega_l", "omega_h", "k", "phase")
+ESC_FIELDS = trial_settings.ESC_NAMES
 
 
 class TrialConfigError(ValueError):
@@ -121,13 +116,11 @@ class TrialConfig:
                 sorted(unknown)[0], f"unknown field; accepted: {', '.join(sorted(known))}"
             )
         cfg = cls(**{k: v for k, v in d.items() if k != "esc"})
-        esc = dict(PAPER_ESC)
-        for k, v in (d.get("esc") or {}).items():
+        esc = dict(d.get("esc") or {})
+        for k in esc:
             if k not in ESC_FIELDS:
                 raise TrialConfigError(f"esc.{k}", f"unknown ESC field; accepted: {', '.join(ESC_FIELDS)}")
-            if v is not None:
-                esc[k] = float(v)
-        cfg.esc = esc
+        cfg.esc = esc  # defaults filled in and checked by validate (the settings model)
         cfg.validate()
         return cfg
 
@@ -136,12 +129,11 @@ class TrialConfig:
             self.weights = tuple(float(w) for w in validate_weights(self.weights))
         except ValueError as exc:
             raise TrialConfigError("weights", str(exc)) from exc
-        if not (math.isfinite(self.theta0_rad) and -HALF_PI < self.theta0_rad <= HALF_PI):
-            raise TrialConfigError("theta0_rad", f"must be in (-pi/2, pi/2], got {self.theta0_rad!r}")
-        if not (math.isfinite(self.max_duration_s) and 0 < self.max_duration_s <= 3600):
-            raise TrialConfigError(
-                "max_duration_s", f"must be in (0, 3600] s, got {self.max_duration_s!r}"
-            )
+        try:
+            trial_settings.setting("theta0_deg").check(self.theta0_rad, rt=True)
+            trial_settings.setting("max_duration_s").check(self.max_duration_s)
+        except trial_settings.SettingError as exc:
+            raise TrialConfigError(exc.field, exc.message) from exc
         if self.objective_units not in ("volts", "mvc"):
             raise TrialConfigError(
                 "objective_units", f"must be 'volts' or 'mvc', got {self.objective_units!r}"
@@ -159,13 +151,24 @@ class TrialConfig:
             self.t_rev_s = ex.period_s
         if self.mode == "probe":
             self._validate_probe()
-        if not (math.isfinite(self.t_rev_s) and 0.5 <= self.t_rev_s <= 10.0):
-            raise TrialConfigError("t_rev_s", f"must be in [0.5, 10] s, got {self.t_rev_s!r}")
+        try:
+            trial_settings.setting("t_rev_s").check(self.t_rev_s)
+            self.esc = trial_settings.check_esc(self.esc, self.t_rev_s, k_scale=self._k_scale())
+        except trial_settings.SettingError as exc:
+            raise TrialConfigError(exc.field, exc.message) from exc
         self.esc_params(1.0 / EMG_RATE_HZ)  # raises on invalid ESC parameters
         try:
             self.seeker_params = validate_params(self.seeker, self.seeker_params)
         except SeekerParamError as exc:
             raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
+
+    def _k_scale(self) -> float:
+        """S of a %MVC trial (its k is k_volts · S, S = Σw(mvc − rest)/Σw), 1 for volts."""
+        n = self.emg_normalization()
+        if n is None:
+            return 1.0
+        w = np.asarray(self.weights, dtype=float)
+        return float(w @ (np.asarray(n.mvc_v, dtype=float) - np.asarray(n.rest_v, dtype=float)) / w.sum())
 
     def _validate_probe(self) -> None:
         p = self.probe
@@ -251,7 +254,7 @@ class TickSettings:
     #: The cursor's speed ramps up (trial start) and down (trial end) smoothly over this time (s).
     cursor_ramp_s: float = 1.0
     #: Bound on how fast the subject sees θ change (DESIGN default 30°/s).
-    theta_rate_limit_rad_s: float = math.radians(30.0)
+    theta_rate_limit_rad_s: float = trial_settings.THETA_RATE_LIMIT_RAD_S
     #: ESC warm-up: the seeker starts after this many revolutions at θ0 (the objective's window
     #: must hold whole revolutions of motion before J means anything).
     esc_start_revolutions: float = 1.0

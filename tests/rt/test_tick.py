@@ -187,7 +187,7 @@ def test_weights_change_mid_trial_takes_effect_immediately() -> None:
 def test_invalid_start_names_the_field_and_nothing_starts() -> None:
     tick, _, _ = make_tick()
     for cfg, field in (({"weights": [0, 0, 0, 0]}, "weights"), ({"theta0_rad": 2.0}, "theta0_rad"),
-                       ({"esc": {"omega": 0.05}}, "esc"), ({"esc": {"bogus": 1}}, "esc.bogus"),
+                       ({"esc": {"omega": 0.05}}, "esc.omega"), ({"esc": {"bogus": 1}}, "esc.bogus"),
                        ({"colour": 1}, "colour")):
         ack = start(tick, **cfg)
         assert not ack["ok"] and ack["field"] == field, ack

@@ -110,6 +110,9 @@ class SeekerSpec:
     #: Time (s) after the seeker starts before the paper's criterion may watch θ̂, from the
     #: trial's ``esc`` block and the seeker's settings (the classic: one low-pass time constant 1/ω_l).
     arm_delay_s: Callable[[Mapping[str, float], Mapping[str, Any]], float] = lambda esc, params: 0.0
+    #: The settings ``validate`` accepts, as :class:`backend.control.settings.Setting` declarations
+    #: (default, bounds, unit, description): what the settings schema serves to the console.
+    settings: tuple[Any, ...] = ()
 
 
 _REGISTRY: dict[str, SeekerSpec] = {}

@@ -104,6 +104,31 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "slope_z": (0.0, 10.0, "standard deviations"),
 }
 
+#: What each setting does (served with its default and range by the settings schema).
+DESCRIPTIONS: dict[str, str] = {
+    "horizon_revs": "forgetting horizon of the landscape fit",
+    "probe_min_deg": "smallest probing excursion",
+    "probe_max_deg": "largest probing excursion",
+    "probe_gain": "excursion amplitude per SD of the optimum",
+    "probe_period_revs": "period of the probing excursion",
+    "max_rate_deg_s": "largest slew rate of θ̂ toward the optimum",
+    "move_sd_deg": "SD of the optimum below which θ̂ moves to it",
+    "trust_deg": "half-width of the window around θ̂ searched for a local target, and of the band where the probe shrinks",
+    "sweep_deg": "opening sweep (the half-turn: 180°)",
+    "sweep_rate_deg_s": "rate of the opening sweep",
+    "step_deg": "uphill step when only the slope is significant",
+    "gain_z": "significance (SDs) of the predicted gain before moving to the local target",
+    "slope_z": "significance (SDs) of the slope before stepping",
+}
+
+
+def _settings() -> tuple[Any, ...]:
+    from backend.control.settings import Setting
+
+    return tuple(Setting(k, d, RANGES[k][2], DESCRIPTIONS[k], lo=RANGES[k][0], hi=RANGES[k][1])
+                 for k, d in DEFAULTS.items())
+
+
 #: Prior (dimensionless, J / s): mean and SD of [1, c2, s2, c4, s4, drift per minute].
 _PRIOR_MEAN = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _PRIOR_SD = (1.0, 0.3, 0.3, 0.01, 0.01, 0.1)
@@ -442,6 +467,6 @@ def _arm_delay_s(esc: Mapping[str, float], params: Mapping[str, Any]) -> float:
 
 
 register(SeekerSpec("model", lambda ctx, p: ModelSeeker(ctx, p), validate, arm_delay_s=_arm_delay_s,
-                    description=
+                    settings=_settings(), description=
                     "forgetting least squares of J's 2θ/4θ harmonics with drift; an opening "
                     "sweep, then probing scaled to the uncertainty of θ* (default)"))
