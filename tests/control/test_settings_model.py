@@ -20,7 +20,7 @@ def test_paper_values_are_the_defaults() -> None:
     # Pozzi et al.: a = 0.1 rad, ω = 1 rad/s, ω_l = 0.1 rad/s, ω_h = 0.5 rad/s, k = 1000
     paper = {"a": 0.1, "omega": 1.0, "omega_l": 0.1, "omega_h": 0.5, "k": 1000.0, "phase": 0.0}
     assert S.esc_defaults() == paper
-    assert PAPER_ESC == paper
+    assert paper == PAPER_ESC
     assert EscIn().model_dump() == paper
     assert EscSettings().model_dump() == paper
     assert TrialConfig.from_dict({}).esc == paper
@@ -97,7 +97,8 @@ def test_esc_bounds_agree_everywhere(name: str, value: float, declared_ok: bool)
 def test_omega_max_is_the_shortest_revolution() -> None:
     # the declared end of ω is the one the revolution rule gives at the shortest revolution
     assert S.OMEGA_MAX_RAD_S == pytest.approx(4 * math.pi)
-    assert S.setting("t_rev_s").lo == S.T_REV_MIN_S == 0.5
+    assert S.setting("t_rev_s").lo == 0.5
+    assert S.T_REV_MIN_S == 0.5
 
 
 TRIAL_CASES = [(st.name, v, ok) for st in S.TRIAL if st.kind == "float" for v, ok in _setting_values(st)]
@@ -107,10 +108,7 @@ TRIAL_CASES = [(st.name, v, ok) for st in S.TRIAL if st.kind == "float" for v, o
 def test_trial_bounds_agree_everywhere(name: str, value: float, declared_ok: bool) -> None:
     rest = _accepts(lambda: TrialCreate(weights=[1, 5, 3, 5], **{name: value}))
     proto = _accepts(lambda: TrialDefaults(**{name: value}))
-    if name == "theta0_deg":
-        rt = {"theta0_rad": math.radians(value)}
-    else:
-        rt = {name: value}
+    rt: dict = {"theta0_rad": math.radians(value)} if name == "theta0_deg" else {name: value}
     if name == "t_rev_s":  # the REST body takes its period from the exercise; the tick from t_rev_s
         rest = proto
         rt["esc"] = {"omega": 0.5, "omega_l": 0.1}
