@@ -96,7 +96,7 @@ def test_esc_bounds_agree_everywhere(name: str, value: float, declared_ok: bool)
 
 def test_omega_max_is_the_shortest_revolution() -> None:
     # the declared end of ω is the one the revolution rule gives at the shortest revolution
-    assert S.OMEGA_MAX_RAD_S == pytest.approx(4 * math.pi)
+    assert pytest.approx(4 * math.pi) == S.OMEGA_MAX_RAD_S
     assert S.setting("t_rev_s").lo == 0.5
     assert S.T_REV_MIN_S == 0.5
 
