@@ -11,14 +11,15 @@ export const MUSCLES = [
 /** Therapist priorities and their gains in W_m (paper: 1 / 3 / 5). */
 export const PRIORITY_GAINS = { low: 1, medium: 3, high: 5 };
 
-/** Paper defaults of the ESC, with units (REFERENCE.md §1). */
+/** The ESC block's fields as the console labels them. Their defaults (the paper's), bounds and
+ *  units come from the server (GET /api/settings/schema, settings.js), not from here. */
 export const ESC_FIELDS = [
-  { key: "a", label: "Dither amplitude a", unit: "rad", def: 0.1, step: "0.01" },
-  { key: "omega", label: "Dither frequency ω", unit: "rad/s", def: 1.0, step: "0.1" },
-  { key: "omega_l", label: "Low-pass corner ω_l", unit: "rad/s", def: 0.1, step: "0.01" },
-  { key: "omega_h", label: "High-pass corner ω_h", unit: "rad/s", def: 0.5, step: "0.01" },
-  { key: "k", label: "Integrator gain k", unit: "rad/s per unit J", def: 1000, step: "10" },
-  { key: "phase", label: "Demodulation phase", unit: "rad", def: 0.0, step: "0.01" },
+  { key: "a", label: "Dither amplitude a", sym: "a", step: "0.01" },
+  { key: "omega", label: "Dither frequency ω", sym: "ω", step: "0.1" },
+  { key: "omega_l", label: "Low-pass corner ω_l", sym: "ω_l", step: "0.01" },
+  { key: "omega_h", label: "High-pass corner ω_h", sym: "ω_h", step: "0.01" },
+  { key: "k", label: "Integrator gain k", sym: "k", step: "10" },
+  { key: "phase", label: "Demodulation phase", sym: "phase", step: "0.01" },
 ];
 
 /** Create an element: attrs may hold class, text, html-free children, on<Event> handlers,

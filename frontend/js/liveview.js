@@ -26,6 +26,7 @@ import { Chart, siTick } from "./plot.js";
 import { ExercisePicker } from "./exercise.js";
 import { ProbePanel } from "./probe.js";
 import { convergenceCell, estimateOverlays, seekerField } from "./seeker.js";
+import { applyBounds, byName, defaultsLine, settingsSchema } from "./settings.js";
 import { SubjectView } from "./subjectview.js";
 
 const WINDOW_S = 60;
@@ -41,11 +42,12 @@ const DEFAULT_FORM = {
   subject_id: "",
   session_id: "new",
   prio: Object.fromEntries(MUSCLES.map((m) => [m.key, { level: "medium", custom: "" }])),
-  theta0_deg: "0",
-  max_duration_s: "120",
+  // the defaults of θ0, the duration and the ESC block come from GET /api/settings/schema
+  // (loadSettings); "" = not set yet
+  theta0_deg: "",
+  max_duration_s: "",
   stop_on_convergence: true,
-  t_rev_s: "2",
-  esc: Object.fromEntries(ESC_FIELDS.map((f) => [f.key, String(f.def)])),
+  esc: Object.fromEntries(ESC_FIELDS.map((f) => [f.key, ""])),
   advOpen: false,
   act_mvc: false,
 };
@@ -85,6 +87,7 @@ export class LiveView {
     this.weightMarks = [];
     this.subjects = [];
     this.build();
+    this.loadSettings();
     app.loop.add(this);
     app.on((kind, data) => this.onAppEvent(kind, data));
     if (!app.bench) this.loadSubjects();
@@ -177,7 +180,8 @@ export class LiveView {
         this.persist();
       });
       return h("div", { class: "field", "data-field": key, "data-label": label },
-        h("label", { for: id }, label, " ", h("span", { class: "unit" }, `(${unit})`)), input, h("span", { class: "err" }));
+        h("label", { for: id }, label, " ", h("span", { class: "unit", "data-testid": `${id}-unit` }, unit ? `(${unit})` : "")),
+        input, h("span", { class: "err" }));
     };
     this.stopOnConv = h("input", { type: "checkbox", id: "trial-stop-on-convergence", "data-testid": "trial-stop-on-convergence" });
     this.stopOnConv.checked = !!f.stop_on_convergence;
@@ -186,14 +190,15 @@ export class LiveView {
       this.persist();
     });
     this.escInputs = h("div", { class: "fields" },
-      ESC_FIELDS.map((e) => numField(`esc.${e.key}`, e.label, e.unit, f.esc[e.key], { step: e.step })));
+      ESC_FIELDS.map((e) => numField(`esc.${e.key}`, e.label, "", f.esc[e.key], { step: e.step })));
+    this.escHint = h("p", { class: "muted", style: "font-size:.85rem", "data-testid": "trial-esc-defaults" }, "Loading the paper defaults…");
     // the exercise (ellipse, period, robot interaction): its period is the revolution period
     this.exercisePicker = new ExercisePicker(f.exercise, (st) => { this.form.exercise = st; this.persist(); });
     const adv = h("details", { class: "adv", "data-testid": "trial-advanced" },
       h("summary", {}, "Advanced: extremum seeking parameters"),
       h("div", { class: "adv-body" },
         seekerField(f.seeker, (v) => { this.form.seeker = v; this.persist(); }),
-        h("p", { class: "muted", style: "font-size:.85rem" }, "Paper defaults: a = 0.1 rad, ω = 1 rad/s, ω_l = 0.1 rad/s, ω_h = 0.5 rad/s, k = 1000, phase 0."),
+        this.escHint,
         this.escInputs,
         h("div", { class: "row", style: "margin-top:10px" },
           h("button", { type: "button", class: "btn-sm", onclick: () => this.restoreEscDefaults() }, "Restore paper defaults"))));
@@ -209,8 +214,8 @@ export class LiveView {
       h("div", { class: "card-b" },
         h("div", { class: "form-err", role: "alert", "data-testid": "trial-form-error" }),
         h("div", { class: "fields" },
-          numField("theta0_deg", "Initial orientation θ0", "deg", f.theta0_deg, { step: "1", min: "-89", max: "90" }),
-          numField("max_duration_s", "Maximum duration", "s", f.max_duration_s, { step: "10", min: "1" }),
+          numField("theta0_deg", "Initial orientation θ0", "", f.theta0_deg, { step: "1" }),
+          numField("max_duration_s", "Maximum duration", "", f.max_duration_s, { step: "10" }),
           this.exercisePicker.el,
           h("div", { class: "field full" }, h("label", { class: "check" }, this.stopOnConv, "Stop when converged (θ̂ within ±10° for 10 s)"))),
         adv),
@@ -334,10 +339,48 @@ export class LiveView {
     saveState("trialForm", this.form);
   }
 
+  /** Defaults, bounds and units of the trial form from the server's settings schema; a field
+   *  the user has not set takes its default. */
+  async loadSettings() {
+    let schema;
+    try {
+      schema = await settingsSchema();
+    } catch (e) {
+      this.escHint.textContent = `The server's settings are unavailable (${e.message}); empty fields are refused.`;
+      return;
+    }
+    const esc = byName(schema, "esc");
+    const trial = byName(schema, "trial");
+    this.escDefaults = Object.fromEntries(Object.values(esc).map((s) => [s.name, String(s.default)]));
+    for (const e of ESC_FIELDS) this.applySetting(`esc.${e.key}`, esc[e.key]);
+    for (const key of ["theta0_deg", "max_duration_s"]) this.applySetting(key, trial[key]);
+    const sym = Object.fromEntries(ESC_FIELDS.map((e) => [e.key, e.sym]));
+    this.escHint.textContent = `Paper defaults: ${defaultsLine(schema.esc, sym)}.`;
+    this.persist();
+  }
+
+  applySetting(key, s) {
+    if (!s) return;
+    const id = `trial-${key.replace(/\./g, "-")}`;
+    const input = this.root.querySelector(`#${id}`);
+    if (!input) return;
+    applyBounds(input, s);
+    const unit = this.root.querySelector(`[data-testid="${id}-unit"]`);
+    if (unit) unit.textContent = s.unit ? `(${s.unit})` : "";
+    const esc = key.startsWith("esc.");
+    const cur = esc ? this.form.esc[key.slice(4)] : this.form[key];
+    if (cur === "" || cur === undefined || cur === null) {
+      if (esc) this.form.esc[key.slice(4)] = String(s.default);
+      else this.form[key] = String(s.default);
+      input.value = String(s.default);
+    }
+  }
+
   restoreEscDefaults() {
+    if (!this.escDefaults) return;
     for (const e of ESC_FIELDS) {
-      this.form.esc[e.key] = String(e.def);
-      this.root.querySelector(`#trial-esc-${e.key}`).value = String(e.def);
+      this.form.esc[e.key] = this.escDefaults[e.key];
+      this.root.querySelector(`#trial-esc-${e.key}`).value = this.escDefaults[e.key];
     }
     this.persist();
   }

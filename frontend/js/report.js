@@ -4,6 +4,7 @@
 
 import { api, download } from "./api.js";
 import { ESC_FIELDS, fmt, fmtDate, fmtJ, h, levelOf, MUSCLES, statusPill, toast, weightsText } from "./dom.js";
+import { byName, settingsSchema } from "./settings.js";
 import { Chart, siTick } from "./plot.js";
 
 const BAND_DEG = 10;
@@ -104,11 +105,18 @@ export function mountReport(app, root, trialId) {
         subject = null;
       }
     }
-    render(trial, subject);
+    let escUnits = {};
+    try {
+      escUnits = Object.fromEntries(Object.values(byName(await settingsSchema(), "esc")).map((st) => [st.name, st.unit]));
+    } catch {
+      escUnits = {}; // the report still shows the values, without their units
+    }
+    if (!alive) return;
+    render(trial, subject, escUnits);
     loadSamples(trial);
   })();
 
-  function render(t, subject) {
+  function render(t, subject, escUnits) {
     const title = `Trial #${t.id}${subject ? ` — subject ${subject.code}` : ""}`;
     const tile = (k, v, unit, testid) => h("div", { class: "tile" }, h("div", { class: "k" }, k),
       h("div", { class: "big", "data-testid": testid }, v, unit ? h("small", {}, ` ${unit}`) : null));
@@ -121,7 +129,8 @@ export function mountReport(app, root, trialId) {
     const status = h("div", { class: "muted", id: "samples-state" }, "Loading samples…");
 
     const cfg = t.esc || {};
-    const escRows = ESC_FIELDS.map((e) => h("tr", {}, h("th", {}, e.label, " ", h("span", { class: "unit" }, `(${e.unit})`)), h("td", {}, cfg[e.key] ?? "—")));
+    const escRows = ESC_FIELDS.map((e) => h("tr", {}, h("th", {}, e.label, " ",
+      escUnits[e.key] ? h("span", { class: "unit" }, `(${escUnits[e.key]})`) : null), h("td", {}, cfg[e.key] ?? "—")));
     const initial = t.initial_weights || t.weights;
     const prioRows = MUSCLES.map((m, i) => {
       const w = Array.isArray(initial) ? initial[i] : null;
