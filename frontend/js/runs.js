@@ -6,109 +6,39 @@
 // What the run view shows comes from the server (GET /api/protocol-runs/{id}, polled while the
 // run is active), so a reload, a closed tab or a second console shows the same run; only the
 // start form is kept per user (localStorage, dom.js saveState).
+//
+// Three modules: runs_model.js (the view model: state and derived values, no DOM),
+// runs_render.js (elements from the model's values) and this one (the page: elements that live
+// as long as it, events, API calls and timers).
 
 import { api, download, items } from "./api.js";
 import {
   clear,
   clearFieldErrors,
-  fmt,
-  fmtDate,
   h,
   loadState,
   saveState,
   showFieldErrors,
-  statusPill,
   toast,
-  weightsText,
   sessionLabel,
 } from "./dom.js";
-
-const UPLOAD = "__upload__";
-const POLL_ACTIVE_MS = 1000;
-const POLL_LIST_MS = 5000;
-const TICK_MS = 250;
-const LIST_LIMIT = 25;
-const ACTIVE = new Set(["running", "paused"]);
-const STEP_DONE = new Set(["completed", "incomplete", "failed", "aborted", "skipped", "interrupted"]);
-const MAX_YAML_CHARS = 200000; // the server's limit on protocol_yaml
-const KIND_LABEL = { warmup: "Warm-up", calibration: "Calibration", rest: "Rest", trial: "Trial" };
-const N_MUSCLES = 4;
-const FIELD_LABELS = {
-  protocol: "Protocol",
-  protocol_yaml: "Protocol file",
-  subject_id: "Subject",
-  session_id: "Session",
-  objective_units: "Objective units",
-};
-
-/** "m:ss", rounded up like the subject display's countdown. */
-function countdown(s) {
-  const n = Math.max(0, Math.ceil(s - 1e-9));
-  return `${Math.floor(n / 60)}:${String(n % 60).padStart(2, "0")}`;
-}
-
-function clock(iso) {
-  if (!iso) return "—";
-  const d = new Date(iso);
-  if (Number.isNaN(d.getTime())) return String(iso);
-  return d.toLocaleTimeString(undefined, { hour: "2-digit", minute: "2-digit", second: "2-digit" });
-}
-
-/** Duration for people: "42 s", "3 min 05 s", "1 h 02 min". */
-function span(s) {
-  if (!Number.isFinite(s)) return "—";
-  if (s < 60) return `${s < 10 ? s.toFixed(1) : s.toFixed(0)} s`;
-  const m = Math.floor(s / 60);
-  if (m < 60) return `${m} min ${String(Math.round(s - m * 60)).padStart(2, "0")} s`;
-  return `${Math.floor(m / 60)} h ${String(m % 60).padStart(2, "0")} min`;
-}
-
-function wallSeconds(a, b) {
-  const t0 = a ? new Date(a).getTime() : NaN;
-  const t1 = b ? new Date(b).getTime() : Date.now();
-  return (t1 - t0) / 1000;
-}
-
-/** Planned rig time of a step (s); a trial counts its maximum duration. */
-function plannedSeconds(kind, spec) {
-  const sp = spec || {};
-  if (kind === "warmup" || kind === "rest") return Number(sp.duration_s) || 0;
-  if (kind === "trial") return Number(sp.max_duration_s) || 0;
-  if (kind === "calibration") {
-    const n = (sp.muscles ? sp.muscles.length : N_MUSCLES) * (Number(sp.repetitions) || 0);
-    return (Number(sp.rest_s) || 0) + n * (Number(sp.contraction_s) || 0) + Math.max(0, n - 1) * (Number(sp.rest_between_s) || 0);
-  }
-  return 0;
-}
-
-function deg(v) {
-  return Number.isFinite(Number(v)) && v !== null ? `${Number(v).toFixed(0)}°` : "—";
-}
-
-/** What a step is planned to do, in one line. */
-function planText(kind, sp) {
-  const s = sp || {};
-  if (kind === "warmup") return `${fmt(s.duration_s, 0, "s")} at θ = ${deg(s.theta_deg)}`;
-  if (kind === "rest") return `${fmt(s.duration_s, 0, "s")}${s.full_recovery ? " · full recovery" : ""}`;
-  if (kind === "calibration") {
-    return `rest ${fmt(s.rest_s, 0, "s")}, then ${s.repetitions} × ${fmt(s.contraction_s, 0, "s")} per muscle, ${fmt(s.rest_between_s, 0, "s")} rests`;
-  }
-  if (kind === "trial") {
-    return `W_m ${weightsText(s.weights)} · θ₀ = ${deg(s.theta0_deg)} · max ${fmt(s.max_duration_s, 0, "s")}`;
-  }
-  return "";
-}
-
-function kindTag(kind) {
-  return h("span", { class: `kind-tag ${kind}` }, KIND_LABEL[kind] || kind);
-}
-
-/** The step's own label when it says more than its kind ("Rest" next to "Rest" does not). */
-function extraLabel(st) {
-  const k = (KIND_LABEL[st.kind] || st.kind).toLowerCase();
-  const l = String(st.label || "").trim();
-  return l && l.toLowerCase() !== k ? l : "";
-}
+import {
+  abortText,
+  ACTIVE,
+  controlsState,
+  FIELD_LABELS,
+  LIST_LIMIT,
+  MAX_YAML_CHARS,
+  POLL_ACTIVE_MS,
+  POLL_LIST_MS,
+  RunViewModel,
+  runNotes,
+  startBody,
+  stepSignature,
+  TICK_MS,
+  UPLOAD,
+} from "./runs_model.js";
+import { renderBar, renderList, renderPlan, renderProgress, runMeta, stepRow } from "./runs_render.js";
 
 export function mountRuns(app, root, runId) {
   const form = {
@@ -118,13 +48,7 @@ export function mountRuns(app, root, runId) {
   const persist = () => saveState("runForm", form);
   let disposed = false;
   let subjects = new Map(); // id -> pseudonymous code
-  let run = null; // ProtocolRunPublic of the run shown
-  let fetchedAtMs = 0; // performance.now() of the answer in `run`
-  // the running step's countdown between answers: rig seconds per wall second, measured from the
-  // last two answers (rig time passes at the server's time scale, or slower on a busy machine)
-  let lastProgress = null; // {step, remaining_s, atMs}
-  let rigRate = 0;
-  let shown = null; // {step, remaining_s} last displayed: a countdown never goes up
+  const vm = new RunViewModel(runId); // the run shown (vm.run) and its countdown
   let pollTimer = null;
   let listTimer = null;
   let lastListKey = "";
@@ -249,7 +173,7 @@ export function mountRuns(app, root, runId) {
         clear(planBox);
         if (uploadCheck && uploadCheck.plan) {
           clearFieldErrors(formEl);
-          renderPlan({ ...uploadCheck.plan, yaml: up.text });
+          showPlan({ ...uploadCheck.plan, yaml: up.text });
         } else {
           if (uploadCheck && uploadCheck.error) showProtocolErrors(uploadCheck.error);
           else planBox.append(h("div", { class: "muted" }, "The file could not be checked just now; the server checks it again at Start."));
@@ -277,26 +201,12 @@ export function mountRuns(app, root, runId) {
       if (disposed || form.protocol !== name) return;
       clear(planBox);
     }
-    renderPlan(p);
+    showPlan(p);
     renderControls();
   }
 
-  function renderPlan(p) {
-    const steps = p.steps || [];
-    const rigS = steps.reduce((a, st) => a + plannedSeconds(st.kind, st.spec), 0);
-    const scale = (app.status && app.status.time_scale) || 1;
-    const trials = steps.filter((st) => st.kind === "trial").length;
-    planBox.append(
-      p.description ? h("p", { class: "plan-desc" }, p.description) : null,
-      h("div", { class: "plan-head" },
-        h("span", { class: "k" }, `Plan · ${steps.length} steps · ${trials} trials`),
-        h("span", { class: "muted", title: "Rig time; trials counted at their maximum duration" },
-          `≤ ${span(rigS)}${scale !== 1 ? ` (≈ ${span(rigS / scale)} at ×${scale})` : ""}`)),
-      h("ol", { class: "plan" }, steps.map((st) => h("li", {},
-        kindTag(st.kind),
-        h("span", { class: "plan-label" }, extraLabel(st) || planText(st.kind, st.spec)),
-        extraLabel(st) ? h("span", { class: "plan-spec" }, planText(st.kind, st.spec)) : null))),
-      p.yaml ? h("details", { class: "adv" }, h("summary", {}, "Protocol file"), h("pre", { class: "yaml" }, p.yaml)) : null);
+  function showPlan(p) {
+    renderPlan(planBox, p, (app.status && app.status.time_scale) || 1);
   }
 
   async function loadSubjects() {
@@ -355,22 +265,16 @@ export function mountRuns(app, root, runId) {
   }
 
   function renderControls() {
+    const run = vm.run;
+    const c = controlsState(run, { canControl: app.canControl, latched: app.estop.latched, activeRun: app.activeRun });
     statusEl.hidden = !run;
-    // a run that is over has nothing to control
-    for (const el of [pauseBtn, resumeBtn, abortBtn]) el.hidden = !run || !ACTIVE.has(run.status);
-    const can = app.canControl;
-    const latched = app.estop.latched;
-    // the run active on the server (any run, not only the one shown) blocks a second one
-    const active = app.activeRun || (run && ACTIVE.has(run.status) ? run : null);
-    startBtn.disabled = !can || latched || !!active;
-    startHint.textContent = !can ? "Observers cannot start runs."
-      : latched ? "E-stop latched: reset it before starting a run."
-        : active ? `Run #${active.id} is ${active.status}: a new run can start once it has ended.`
-          : "The run goes on in the server if this page is closed.";
+    for (const el of [pauseBtn, resumeBtn, abortBtn]) el.hidden = c.controlsHidden;
+    startBtn.disabled = c.startDisabled;
+    startHint.textContent = c.hint;
     if (!run) return;
-    pauseBtn.disabled = !can || run.status !== "running";
-    resumeBtn.disabled = !can || run.status !== "paused";
-    abortBtn.disabled = !can || !ACTIVE.has(run.status);
+    pauseBtn.disabled = c.pauseDisabled;
+    resumeBtn.disabled = c.resumeDisabled;
+    abortBtn.disabled = c.abortDisabled;
   }
 
   function showProtocolErrors(e) {
@@ -400,19 +304,7 @@ export function mountRuns(app, root, runId) {
 
   async function start() {
     clearFieldErrors(formEl);
-    const errors = {};
-    const body = { objective_units: form.objective_units || "volts" };
-    if (form.protocol === UPLOAD) {
-      if (!form.upload) errors.protocol_yaml = "choose a protocol file (YAML)";
-      else body.protocol_yaml = form.upload.text;
-    } else if (!form.protocol) {
-      errors.protocol = "choose a protocol";
-    } else {
-      body.protocol = form.protocol;
-    }
-    if (form.session_id && form.session_id !== "new") body.session_id = Number(form.session_id);
-    else if (form.subject_id) body.subject_id = Number(form.subject_id);
-    else errors.subject_id = "choose a subject: a run's trials and calibration belong to one of their sessions";
+    const { body, errors } = startBody(form);
     if (Object.keys(errors).length) {
       showFieldErrors(formEl, { fields: errors, message: "invalid input" }, FIELD_LABELS);
       return;
@@ -491,10 +383,10 @@ export function mountRuns(app, root, runId) {
   const abortErr = h("div", { class: "form-err", role: "alert" });
   const abortConfirm = h("button", { type: "button", class: "btn-danger-solid", "data-testid": "run-abort-confirm" }, "Abort run");
   const abortCancel = h("button", { type: "button", "data-testid": "run-abort-cancel" }, "Keep running");
-  const abortText = h("p", {});
+  const abortTextEl = h("p", {});
   const abortDlg = h("dialog", { id: "abort-dialog", "aria-labelledby": "abort-title" },
     h("div", { class: "card-h" }, h("h2", { id: "abort-title" }, "Abort this run?")),
-    h("div", { class: "card-b" }, abortErr, abortText,
+    h("div", { class: "card-b" }, abortErr, abortTextEl,
       h("p", { class: "muted" }, "Finished steps and their results are kept. An aborted run cannot be resumed; a new run starts from its first step."),
       h("p", { class: "muted" }, h("kbd", {}, "Esc"), " still triggers the e-stop.")),
     h("div", { class: "card-f row end" }, abortCancel, abortConfirm));
@@ -506,7 +398,7 @@ export function mountRuns(app, root, runId) {
     abortErr.textContent = "";
     abortConfirm.disabled = true;
     try {
-      const out = await api("POST", `/api/protocol-runs/${run.id}/abort`);
+      const out = await api("POST", `/api/protocol-runs/${vm.run.id}/abort`);
       abortDlg.close();
       applyRun(out);
       if (app.runWatch) app.runWatch.poll();
@@ -520,17 +412,15 @@ export function mountRuns(app, root, runId) {
   });
 
   function openAbort() {
-    if (!run) return;
-    const cur = run.steps.find((s) => s.status === "running");
-    abortText.textContent = cur
-      ? `Run #${run.id} (${run.protocol}) is at step ${cur.index + 1} of ${run.n_steps}: ${KIND_LABEL[cur.kind] || cur.kind}${extraLabel(cur) ? ` “${extraLabel(cur)}”` : ""}. ${cur.kind === "trial" ? "The running trial is stopped (stored as stopped). " : ""}The steps not started are skipped.`
-      : `Run #${run.id} (${run.protocol}) is ${run.status}. The steps not started are skipped.`;
+    if (!vm.run) return;
+    abortTextEl.textContent = abortText(vm.run);
     abortErr.textContent = "";
     abortDlg.showModal();
     abortCancel.focus();
   }
 
   async function control(action) {
+    const run = vm.run;
     if (!run) return;
     const btn = action === "pause" ? pauseBtn : resumeBtn;
     btn.disabled = true;
@@ -550,8 +440,8 @@ export function mountRuns(app, root, runId) {
   }
 
   async function openReport() {
-    if (!run || !run.session_id) return;
-    const sid = run.session_id;
+    if (!vm.run || !vm.run.session_id) return;
+    const sid = vm.run.session_id;
     // open the tab inside the click (popup blockers), fill it once the report is fetched: the
     // report needs the bearer token, which a plain link cannot send
     const w = window.open("", "_blank");
@@ -574,6 +464,7 @@ export function mountRuns(app, root, runId) {
   }
 
   async function downloadPdf() {
+    const run = vm.run;
     if (!run || !run.session_id) return;
     pdfBtn.disabled = true;
     try {
@@ -596,7 +487,7 @@ export function mountRuns(app, root, runId) {
       applyRun(await api("GET", `/api/protocol-runs/${runId}`));
     } catch (e) {
       if (e.status === 404) {
-        run = null;
+        vm.run = null;
         runTitle.textContent = `Run #${runId}`;
         runEmpty.textContent = `There is no run #${runId}.`;
         runEmpty.hidden = false;
@@ -609,34 +500,17 @@ export function mountRuns(app, root, runId) {
   }
 
   function applyRun(r) {
-    if (disposed || !r || r.id !== runId) return;
-    const before = run ? run.status : null;
-    run = r;
-    fetchedAtMs = performance.now();
-    const pr = r.progress;
-    if (pr && Number.isInteger(pr.step) && Number.isFinite(pr.remaining_s)) {
-      if (lastProgress && lastProgress.step === pr.step && fetchedAtMs - lastProgress.atMs > 200) {
-        rigRate = Math.max(0, (lastProgress.remaining_s - pr.remaining_s) / ((fetchedAtMs - lastProgress.atMs) / 1000));
-      } else if (!lastProgress || lastProgress.step !== pr.step) {
-        rigRate = 0;
-      }
-      lastProgress = { step: pr.step, remaining_s: pr.remaining_s, atMs: fetchedAtMs };
-    } else {
-      lastProgress = null;
-      rigRate = 0;
-    }
+    if (disposed) return;
+    const out = vm.apply(r, performance.now());
+    if (!out) return;
     renderRun();
-    if (before !== null && before !== r.status) loadList();
-    if (ACTIVE.has(r.status)) schedule(POLL_ACTIVE_MS);
+    if (out.statusChanged) loadList();
+    if (vm.active) schedule(POLL_ACTIVE_MS);
     else clearTimeout(pollTimer);
   }
 
-  function stepSignature(st) {
-    return JSON.stringify([st.status, st.started_at, st.ended_at, st.result, st.trial_id, st.label]);
-  }
-
   function renderRun() {
-    const r = run;
+    const r = vm.run;
     runEmpty.hidden = true;
     runBody.hidden = false;
     runTitle.textContent = `Run #${r.id} · ${r.protocol}`;
@@ -644,19 +518,11 @@ export function mountRuns(app, root, runId) {
       statusEl.textContent = r.status;
       statusEl.className = `pill lg ${r.status}`;
     }
-    const code = r.subject_id ? (subjects.get(r.subject_id) || `#${r.subject_id}`) : "—";
-    metaEl.replaceChildren(
-      meta("Subject", code), meta("Session", r.session_id ? `#${r.session_id}` : "—"),
-      meta("Source", r.source === "builtin" ? "built-in file" : r.source === "upload" ? "uploaded file" : r.source),
-      meta("Objective J", r.objective_units === "mvc" ? "%MVC" : "volts"),
-      meta("Started", fmtDate(r.created_at)), meta("Ended", r.ended_at ? fmtDate(r.ended_at) : "—"));
-    const notes = [];
-    if (r.status === "paused") notes.push(r.pause_reason ? `Paused: ${r.pause_reason}.` : "Paused.");
-    if (r.progress && r.progress.waiting && r.progress.waiting !== "paused") notes.push(`Waiting: ${r.progress.waiting}.`);
-    if (r.error) notes.push(r.status === "interrupted" ? `Interrupted: ${r.error}.` : `Ended: ${r.error}.`);
-    noteEl.textContent = notes.join(" ");
-    noteEl.hidden = !notes.length;
-    noteEl.className = `run-note ${r.status === "paused" ? "warn" : r.error ? "bad" : ""}`;
+    metaEl.replaceChildren(...runMeta(r, subjects));
+    const notes = runNotes(r);
+    noteEl.textContent = notes.text;
+    noteEl.hidden = notes.hidden;
+    noteEl.className = notes.cls;
 
     // steps
     const shown = new Set();
@@ -673,7 +539,7 @@ export function mountRuns(app, root, runId) {
     for (const tr of [...stepsBody.querySelectorAll("tr[data-step]")]) {
       if (!shown.has(Number(tr.dataset.step))) tr.remove();
     }
-    renderBar();
+    renderBar(barEl, r);
     const pre = yamlBox.querySelector("pre");
     if (pre.textContent !== r.protocol_yaml) pre.textContent = r.protocol_yaml || "";
     reportLink.href = r.session_id ? `/api/sessions/${r.session_id}/report?format=html` : "#";
@@ -684,142 +550,10 @@ export function mountRuns(app, root, runId) {
     tick();
   }
 
-  function meta(k, v) {
-    return h("div", { class: "cell" }, h("div", { class: "k" }, k), h("div", { class: "v" }, v));
-  }
-
-  function stepRow(st) {
-    const running = st.status === "running";
-    return h("tr", { "data-step": String(st.index), "data-kind": st.kind, "data-status": st.status, class: running ? "current" : "" },
-      h("td", { class: "num" }, String(st.index + 1)),
-      h("td", {}, h("div", { class: "step-name" }, kindTag(st.kind), extraLabel(st) ? h("span", {}, extraLabel(st)) : null)),
-      h("td", {}, statusPill(st.status, { "data-testid": `run-step-status-${st.index}` })),
-      h("td", { class: "timing" }, timing(st)),
-      h("td", { class: "result" }, result(st)),
-      h("td", { class: "nowrap" }, st.trial_id
-        ? h("a", { href: `#/trials/${st.trial_id}`, "data-testid": `run-trial-link-${st.trial_id}`, title: `Report of trial ${st.trial_id}` }, `#${st.trial_id} report`)
-        : h("span", { class: "muted" }, "—")));
-  }
-
-  function timing(st) {
-    if (!st.started_at) return h("span", { class: "muted" }, st.status === "skipped" ? "not run" : "—");
-    if (st.status === "running") {
-      return [h("span", { class: "mono" }, clock(st.started_at)), " · ",
-        h("span", { class: "mono", "data-live": "elapsed", "data-since": st.started_at }, span(wallSeconds(st.started_at)))];
-    }
-    return [h("span", { class: "mono" }, clock(st.started_at)), " · ",
-      h("span", { class: "mono", title: "wall-clock time" }, span(wallSeconds(st.started_at, st.ended_at)))];
-  }
-
-  function result(st) {
-    const r = st.result || {};
-    const sp = st.spec || {};
-    const parts = [];
-    const extra = [];
-    const running = st.status === "running";
-    if (st.kind === "trial") {
-      parts.push(h("span", { class: "mono" }, `W_m ${weightsText(r.weights || sp.weights)}`));
-      if (r.status) {
-        parts.push(h("span", {}, "solution ", h("b", { class: "mono" }, fmt(r.solution_deg, 1, "°"))));
-        parts.push(r.converged
-          ? h("span", { class: "ok" }, "converged at ", h("b", { class: "mono" }, fmt(r.convergence_time_s, 1, "s")))
-          : h("span", { class: "warn" }, `not converged (${r.status})`));
-        if (Number.isFinite(r.rms_tracking_error_cm)) parts.push(h("span", { class: "muted" }, `RMS ${fmt(r.rms_tracking_error_cm, 2, "cm")}`));
-      } else if (running) {
-        parts.push(h("span", {}, "≤ ", h("b", { class: "mono", "data-live": "remaining" }, "—"), " left"));
-      } else {
-        parts.push(h("span", { class: "muted" }, `max ${fmt(sp.max_duration_s, 0, "s")}`));
-      }
-    } else if (st.kind === "rest") {
-      if (running) {
-        parts.push(h("span", {}, h("b", { class: "mono countdown", "data-live": "remaining" }, "—"), " left of ", fmt(sp.duration_s, 0, "s")));
-      } else if (Number.isFinite(r.duration_s)) {
-        parts.push(h("span", {}, `rested ${fmt(r.duration_s, 1, "s")}`));
-        if (r.full_recovery) parts.push(h("span", {}, r.fatigue_cleared ? "full recovery" : "full recovery asked"));
-      } else {
-        parts.push(h("span", { class: "muted" }, planText("rest", sp)));
-      }
-      if (r.note) extra.push(r.note);
-    } else if (st.kind === "warmup") {
-      if (running) parts.push(h("span", {}, h("b", { class: "mono", "data-live": "remaining" }, "—"), " left"));
-      else if (Number.isFinite(r.rms_tracking_error_cm) || Number.isFinite(r.samples)) {
-        parts.push(h("span", {}, `${fmt(r.duration_s, 1, "s")}`));
-        parts.push(h("span", {}, "tracking RMS ", h("b", { class: "mono" }, fmt(r.rms_tracking_error_cm, 2, "cm"))));
-      } else parts.push(h("span", { class: "muted" }, planText("warmup", sp)));
-    } else if (st.kind === "calibration") {
-      if (running) {
-        parts.push(h("span", {}, h("span", { "data-live": "phase" }, "—"), " · ", h("b", { class: "mono", "data-live": "remaining" }, "—"), " left"));
-      } else if (st.result) {
-        parts.push(h("span", {}, r.rest_v ? "rest baseline captured" : "no rest baseline"));
-        parts.push(r.calibration_id
-          ? h("span", { class: "ok" }, `MVC captured · calibration #${r.calibration_id}`)
-          : h("span", { class: "warn" }, "no MVC"));
-      } else parts.push(h("span", { class: "muted" }, planText("calibration", sp)));
-    }
-    if (r.error) extra.push(r.error);
-    const out = [h("div", { class: "res" }, parts.flatMap((p, i) => (i ? [h("span", { class: "sep" }, "·"), p] : [p])))];
-    for (const e of extra) out.push(h("div", { class: "res-note", title: e }, e));
-    return out;
-  }
-
-  function renderBar() {
-    const r = run;
-    const n = r.steps.length;
-    const done = r.steps.filter((s) => STEP_DONE.has(s.status)).length;
-    barEl.setAttribute("aria-valuemax", String(n));
-    barEl.setAttribute("aria-valuenow", String(done));
-    barEl.setAttribute("aria-valuetext", `${done} of ${n} steps done`);
-    barEl.replaceChildren(...r.steps.map((s) => h("span", {
-      class: `seg ${s.status}`, "data-step": String(s.index),
-      title: `${s.index + 1}. ${KIND_LABEL[s.kind] || s.kind}${extraLabel(s) ? ` “${extraLabel(s)}”` : ""}: ${s.status}`,
-    }, h("i"))));
-  }
-
   /** Text that moves between polls: the running step's elapsed and remaining time. */
   function tick() {
-    if (!run) return;
-    const r = run;
-    const n = r.steps.length;
-    const done = r.steps.filter((s) => STEP_DONE.has(s.status)).length;
-    const cur = r.steps.find((s) => s.status === "running");
-    const pr = r.progress || {};
-    let remaining = null;
-    if (cur && Number.isFinite(pr.remaining_s) && pr.step === cur.index) {
-      remaining = Math.max(0, pr.remaining_s - ((performance.now() - fetchedAtMs) / 1000) * rigRate);
-      if (shown && shown.step === cur.index) remaining = Math.min(remaining, shown.remaining_s);
-      shown = { step: cur.index, remaining_s: remaining };
-    }
-    let text;
-    if (r.status === "completed") text = `Completed: ${n} of ${n} steps in ${span(wallSeconds(r.created_at, r.ended_at))}.`;
-    else if (!ACTIVE.has(r.status)) {
-      const ran = r.steps.filter((s) => ["completed", "incomplete", "failed"].includes(s.status)).length;
-      const at = r.steps.find((s) => s.status === "aborted" || s.status === "interrupted");
-      text = `${r.status[0].toUpperCase()}${r.status.slice(1)}${at ? ` during step ${at.index + 1} of ${n} (${KIND_LABEL[at.kind] || at.kind})` : ""}; ${ran} of ${n} steps finished.`;
-    }
-    else if (cur) {
-      text = `Step ${cur.index + 1} of ${n}: ${KIND_LABEL[cur.kind] || cur.kind}${extraLabel(cur) ? ` “${extraLabel(cur)}”` : ""}`
-        + `${pr.phase && pr.phase !== cur.kind && pr.phase !== "warm-up" ? ` · ${pr.phase}` : ""}`
-        + `${remaining !== null ? ` · ${cur.kind === "trial" ? "at most " : ""}${countdown(remaining)} left` : ""}`
-        + `${r.status === "paused" ? " · the run holds after this step" : ""}`;
-    } else {
-      const next = r.steps.find((s) => s.status === "pending");
-      text = r.status === "paused"
-        ? `Paused after ${done} of ${n} steps${next ? `; next: ${KIND_LABEL[next.kind] || next.kind}${extraLabel(next) ? ` “${extraLabel(next)}”` : ""}` : ""}.`
-        : `${done} of ${n} steps done${pr.waiting ? "; waiting" : "; starting the next step"}.`;
-    }
-    if (progressText.textContent !== text) progressText.textContent = text;
-    const resting = cur && cur.kind === "rest" && remaining !== null;
-    countdownEl.hidden = !resting;
-    if (resting) countdownEl.querySelector("[data-testid=run-countdown]").textContent = countdown(remaining);
-    const row = cur ? stepsBody.querySelector(`tr[data-step="${cur.index}"]`) : null;
-    if (row) {
-      for (const el of row.querySelectorAll("[data-live=remaining]")) el.textContent = remaining !== null ? countdown(remaining) : "—";
-      for (const el of row.querySelectorAll("[data-live=elapsed]")) el.textContent = span(wallSeconds(el.dataset.since));
-      for (const el of row.querySelectorAll("[data-live=phase]")) el.textContent = pr.phase || "—";
-      const seg = barEl.querySelector(`.seg[data-step="${cur.index}"] i`);
-      const total = plannedSeconds(cur.kind, cur.spec);
-      if (seg && remaining !== null && total > 0) seg.style.width = `${Math.min(100, Math.max(0, 100 * (1 - remaining / total))).toFixed(1)}%`;
-    }
+    if (!vm.run) return;
+    renderProgress({ progressText, countdownEl, stepsBody, barEl }, vm.progress(performance.now()));
   }
 
   // ------------------------------------------------------------------ past runs
@@ -849,22 +583,9 @@ export function mountRuns(app, root, runId) {
     const key = JSON.stringify([list, runId, [...subjects.keys()].length]);
     if (key === lastListKey) return;
     lastListKey = key;
-    clear(listBody);
-    if (!list.length) listBody.append(h("tr", {}, h("td", { colspan: "8", class: "empty" }, "No runs yet.")));
-    for (const x of list) {
-      const link = h("a", { href: `#/runs/${x.id}`, "data-testid": `run-link-${x.id}` }, `#${x.id}`);
-      const steps = x.current_step !== null && x.current_step !== undefined && ACTIVE.has(x.status)
-        ? `${x.current_step + 1} / ${x.n_steps}` : String(x.n_steps);
-      const tr = h("tr", { class: `clickable${x.id === runId ? " selected" : ""}`, "data-run-id": String(x.id) },
-        h("td", {}, h("b", {}, link)), h("td", {}, x.protocol, x.source === "upload" ? h("span", { class: "muted" }, " (uploaded)") : null),
-        h("td", {}, x.subject_id ? (subjects.get(x.subject_id) || `#${x.subject_id}`) : "—"),
-        h("td", {}, x.session_id ? `#${x.session_id}` : "—"), h("td", {}, statusPill(x.status)),
-        h("td", { class: "num" }, steps), h("td", {}, fmtDate(x.created_at)), h("td", {}, x.ended_at ? fmtDate(x.ended_at) : "—"));
-      tr.addEventListener("click", (ev) => {
-        if (ev.target.tagName !== "A") window.location.hash = `#/runs/${x.id}`;
-      });
-      listBody.append(tr);
-    }
+    renderList(listBody, list, runId, subjects, (id) => {
+      window.location.hash = `#/runs/${id}`;
+    });
     const total = answer && Number.isFinite(answer.total) ? answer.total : list.length;
     listCount.textContent = total > list.length ? `latest ${list.length} of ${total}` : `${total} run${total === 1 ? "" : "s"}`;
     if (!runId) followActive(list);
@@ -893,7 +614,7 @@ export function mountRuns(app, root, runId) {
   const ticker = setInterval(tick, TICK_MS);
   loadProtocols();
   loadSubjects().then(() => {
-    if (run) renderRun();
+    if (vm.run) renderRun();
     loadList();
   });
   loadRun();
