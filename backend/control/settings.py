@@ -71,9 +71,11 @@ __all__ = [
     "check_esc",
     "check_probe_size",
     "esc_defaults",
+    "mvc_k_scale",
     "rt_trial_config",
     "schema",
     "setting",
+    "trial_body",
 ]
 
 #: The tick's limit on the orientation's rate (rad/s): ``TickSettings.theta_rate_limit_rad_s``.
@@ -330,6 +332,49 @@ def rt_trial_config(trial_id: int, weights: Iterable[float], values: Mapping[str
     cfg["seeker"] = seeker or DEFAULT_SEEKER
     cfg["seeker_params"] = dict(seeker_params or {})
     return cfg
+
+
+#: Fields of a trial beside the declared settings, passed through by :func:`trial_body` (with
+#: their defaults when the spec has none): the choice of seeker and exercise, the mode.
+_TRIAL_EXTRA: dict[str, Any] = {"seeker": None, "seeker_params": None, "exercise": None, "mode": "esc"}
+
+
+def trial_body(spec: Mapping[str, Any], **extra: Any) -> dict[str, Any]:
+    """The ``POST /api/trials`` body (``backend.api.schemas.TrialCreate``) of a planned trial
+    (a protocol's trial spec: weights, the :data:`TRIAL` fields, ``esc``, seeker, exercise, mode
+    and probe size), plus ``extra`` (subject_id, session_id, objective_units). Every declared
+    setting the spec holds is carried over by its name, so a new setting needs no new line here;
+    fields the spec lacks take their declared defaults."""
+    from backend.control.seekers import DEFAULT_SEEKER
+
+    body: dict[str, Any] = {"weights": [float(w) for w in spec["weights"]]}
+    for st in TRIAL:
+        if st.name != "objective_units" and st.name in spec:
+            body[st.name] = spec[st.name]
+    body["esc"] = dict(spec.get("esc") or {})
+    for k, default in _TRIAL_EXTRA.items():
+        body[k] = spec.get(k) if spec.get(k) is not None else default
+    body["seeker"] = body["seeker"] or DEFAULT_SEEKER
+    body["seeker_params"] = dict(body["seeker_params"] or {})
+    for st in PROBE:
+        body[f"probe_{st.name}"] = spec.get(f"probe_{st.name}", st.default)
+    body.update(extra)
+    return body
+
+
+def mvc_k_scale(weights: Iterable[float], rest_v: Iterable[float], mvc_v: Iterable[float]) -> float:
+    """S of a %MVC trial, ``S = Σ w_i (mvc_v_i − rest_v_i) / Σ w_i`` (volts): its ESC gain is
+    ``k_mvc = k_volts · S`` (adapts like k_volts on volts), and ``k_mvc / S`` is what the k bound
+    applies to. :class:`SettingError` (``normalization`` or ``weights``) for unusable inputs."""
+    w = [float(x) for x in weights]
+    span = [float(m) - float(r) for r, m in zip(rest_v, mvc_v, strict=False)]
+    if len(span) != len(w) or not w:
+        raise SettingError("normalization", f"weights, rest_v and mvc_v need {len(w)} values each")
+    if not all(math.isfinite(x) and x > 0 for x in span):
+        raise SettingError("normalization", "mvc_v must be above rest_v for every muscle")
+    if not all(math.isfinite(x) and x >= 0 for x in w) or sum(w) <= 0:
+        raise SettingError("weights", "weights must be >= 0 and not all zero")
+    return sum(wi * si for wi, si in zip(w, span, strict=True)) / sum(w)
 
 
 # ---------------------------------------------------------------------------------- served schema

@@ -167,8 +167,7 @@ class TrialConfig:
         n = self.emg_normalization()
         if n is None:
             return 1.0
-        w = np.asarray(self.weights, dtype=float)
-        return float(w @ (np.asarray(n.mvc_v, dtype=float) - np.asarray(n.rest_v, dtype=float)) / w.sum())
+        return trial_settings.mvc_k_scale(self.weights, n.rest_v, n.mvc_v)
 
     def _validate_probe(self) -> None:
         p = self.probe

@@ -166,3 +166,33 @@ def test_schema_lists_every_setting_and_the_seekers() -> None:
     from backend.control.exercise import BOUNDS
 
     assert {s["name"]: (s["min"], s["max"]) for s in sch["exercise"]["settings"]} == BOUNDS
+
+
+def test_trial_body_is_the_protocol_engines_mapping() -> None:
+    # the one-function replacement of backend.protocols.service.trial_create's hand mapping
+    from backend.protocols.schema import load_protocol, parse_protocol
+    from backend.protocols.service import plan_steps, trial_create
+
+    doc = {"name": "mixed", "defaults": {"theta0_deg": 20, "esc": {"k": 800}, "seeker": "classic"},
+           "steps": [{"probe": {"weights": [1, 5, 3, 5], "orientations": 8, "revolutions": 2}},
+                     {"set": {"weights": [1, 2, 3, 4], "trials": 2, "max_duration_s": 45,
+                              "exercise": "resist-light"}}]}
+    specs = [st.spec for p in (load_protocol("paper-2021"), parse_protocol(doc))
+             for st in plan_steps(p) if st.kind == "trial"]
+    assert len(specs) >= 4
+    for spec in specs:
+        for units in ("volts", "mvc"):
+            ours = TrialCreate.model_validate(S.trial_body(spec, subject_id=3, session_id=None,
+                                                           objective_units=units))
+            assert ours == trial_create(spec, 3, None, units)
+
+
+def test_mvc_k_scale() -> None:
+    from backend.protocols.service import esc_gain_for_mvc
+
+    w, rest, mvc = [1, 5, 3, 5], [0.01, 0.02, 0.01, 0.03], [0.51, 1.02, 0.31, 0.53]
+    # S = (1·0.5 + 5·1.0 + 3·0.3 + 5·0.5) / 14 = 8.9 / 14
+    assert S.mvc_k_scale(w, rest, mvc) == pytest.approx(8.9 / 14)
+    assert 1000 * S.mvc_k_scale(w, rest, mvc) == pytest.approx(esc_gain_for_mvc(1000, w, rest, mvc))
+    with pytest.raises(S.SettingError, match="above rest_v"):
+        S.mvc_k_scale(w, rest, rest)
