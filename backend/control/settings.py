@@ -30,7 +30,7 @@ Bounds: one set, chosen as follows (where the four old copies disagreed, see bel
   adaptation time constant ``2/(k a |J''|)`` is 20 s at the paper's k = 1000 and 0.02 s at 1e6,
   already faster than one revolution: higher gains are meaningless, not merely aggressive. For
   a trial on %MVC activations the caller rescales k (``k_mvc = k · S``, S = Σw(mvc−rest)/Σw in
-  volts, ``backend.protocols.service.esc_gain_for_mvc``) and the tick checks ``k_mvc / S``.
+  volts, :func:`mvc_k_scale`) and the tick checks ``k_mvc / S``.
 * ``phase`` in [−π, π] rad (one period of the demodulation).
 
 Cross-field rules of the ESC (:func:`check_esc`):
@@ -378,6 +378,19 @@ def mvc_k_scale(weights: Iterable[float], rest_v: Iterable[float], mvc_v: Iterab
 
 
 # ---------------------------------------------------------------------------------- served schema
+#: What each exercise field is (its bounds and units: backend.control.exercise.BOUNDS, UNITS).
+_EXERCISE_DESCRIPTIONS = {
+    "semi_major_m": "ellipse semi-major axis",
+    "semi_minor_m": "ellipse semi-minor axis",
+    "period_s": "revolution period (the trial's t_rev_s)",
+    "damping_n_s_m": "resistance: viscous damping against the hand's velocity",
+    "stiffness_n_m": "assistance: spring toward the cursor",
+    "force_cap_n": "assistance force cap",
+    "fade_s": "assistance fade-in and fade-out time",
+    "far_m": "assistance fades out beyond this distance from the cursor",
+}
+
+
 def schema() -> dict[str, Any]:
     """Every trial and seeker setting with default, bounds, unit and description, plus the
     cross-field rules: what ``GET /api/settings/schema`` serves to the console."""
@@ -393,10 +406,13 @@ def schema() -> dict[str, Any]:
     )
     from backend.control.seekers import DEFAULT_SEEKER, get_spec, seeker_names
 
+    # the exercise's bounds and units are declared in backend.control.exercise (read here, not
+    # copied); the default is the default preset's value, ``base_default`` the Exercise field's
     ex_defaults = {f.name: f.default for f in dc_fields(Exercise)}
     exercise = [
-        Setting(name, PRESETS[DEFAULT_EXERCISE].to_dict()[name], UNITS[name], name.replace("_", " "),
-                lo=lo, hi=hi).to_json() | {"base_default": ex_defaults[name]}
+        Setting(name, PRESETS[DEFAULT_EXERCISE].to_dict()[name], UNITS[name],
+                _EXERCISE_DESCRIPTIONS.get(name, name.replace("_", " ")), lo=lo, hi=hi).to_json()
+        | {"base_default": ex_defaults[name]}
         for name, (lo, hi) in BOUNDS.items()
     ]
     seekers = []
