@@ -54,6 +54,7 @@ the rules above are added.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -165,9 +166,9 @@ class Setting:
             if value not in self.choices:
                 raise SettingError(field, f"{value!r} is not accepted; accepted: {accepted}")
             return value
-        if isinstance(value, bool) or not isinstance(value, int | float):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):  # numpy scalars are Real
             raise SettingError(field, f"{value!r} is not a number; accepted: {accepted}")
-        if self.kind == "int" and not (isinstance(value, int) or float(value).is_integer()):
+        if self.kind == "int" and not (isinstance(value, numbers.Integral) or float(value).is_integer()):
             raise SettingError(field, f"{value!r} is not an integer; accepted: {accepted}")
         x = float(value)
         if not self.inside(x, scale):
@@ -276,7 +277,7 @@ def check_esc(esc: Mapping[str, Any], t_rev_s: float | None = None, *,
         v = esc.get(s.name)
         if v is None:
             continue
-        if s.name == "k" and k_scale != 1.0 and isinstance(v, int | float) and not isinstance(v, bool):
+        if s.name == "k" and k_scale != 1.0 and isinstance(v, numbers.Real) and not isinstance(v, bool):
             s.check(float(v) / k_scale, f"{prefix}k")  # the rescaled gain, back in volts
             out["k"] = float(v)
         else:
