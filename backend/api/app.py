@@ -49,6 +49,7 @@ from backend.api.routes import (
     objectives,
     protocol_runs,
     sessions,
+    settings_schema,
     subjects,
     tokens,
     trials,
@@ -446,7 +447,8 @@ def create_app(settings: Settings | None = None, rt_client: Any = None) -> FastA
 
     for r in (health.router, auth.router, users.router, tokens.router, subjects.router,
               sessions.router, trials.router, control.router, display_link.router, audit.router,
-              exercises.router, objectives.router, protocol_runs.router, calibration.router):
+              exercises.router, objectives.router, protocol_runs.router, calibration.router,
+              settings_schema.router):
         app.include_router(r, prefix="/api")
     app.include_router(ws_router)
     install_docs(app)

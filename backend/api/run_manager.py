@@ -172,22 +172,16 @@ class LivePort:
 def trial_create(spec: dict[str, Any], subject_id: int | None, session_id: int | None,
                  objective_units: str = "volts") -> TrialCreate:
     """The ``POST /api/trials`` body of a trial step (raises pydantic ``ValidationError``)."""
-    return TrialCreate.model_validate({
-        "weights": list(spec["weights"]), "theta0_deg": spec["theta0_deg"],
-        "max_duration_s": spec["max_duration_s"], "stop_on_convergence": spec["stop_on_convergence"],
-        "t_rev_s": spec["t_rev_s"], "esc": dict(spec["esc"]), "subject_id": subject_id,
-        "seeker": spec.get("seeker", "model"), "seeker_params": dict(spec.get("seeker_params") or {}),
-        "objective": spec.get("objective", "weighted"),
-        "objective_params": dict(spec.get("objective_params") or {}),
-        "session_id": session_id, "objective_units": objective_units,
-        "exercise": spec.get("exercise"), "mode": spec.get("mode", "esc"),
-        "probe_orientations": spec.get("probe_orientations", 6), "probe_revolutions": spec.get("probe_revolutions", 3),
-    })
+    from backend.control.settings import trial_body
+
+    return TrialCreate.model_validate(trial_body(spec, subject_id=subject_id, session_id=session_id,
+                                                 objective_units=objective_units))
 
 
 def _check_trials_fit_the_api(steps: list[PlannedStep], root: str) -> None:
-    """Every trial must pass ``POST /api/trials`` validation (its ESC limits are tighter than the
-    protocol schema's); the error names the protocol field."""
+    """Every trial must pass ``POST /api/trials`` validation (the same settings model as the
+    protocol schema, plus what only a trial body can check: seeker and exercise together, the
+    ESC rules at the trial's revolution period); the error names the protocol field."""
     found: dict[tuple[str, ...], str] = {}  # a set's trials share their settings: once per field
     for st in steps:
         if st.kind != "trial":

@@ -273,23 +273,18 @@ def plan_steps(protocol: ProtocolDoc) -> list[PlannedStep]:
 
 
 def rt_trial_config(spec: Mapping[str, Any], trial_id: int) -> dict[str, Any]:
-    """The RT ``start_trial`` configuration of a trial step, as the server's
-    :meth:`backend.api.live.LiveService.start_trial` builds it from the same ``POST /api/trials``
-    body (volts; :func:`mvc_trial_payload` turns it into a %MVC one)."""
+    """The RT ``start_trial`` configuration of a trial step: the same conversion
+    (:func:`backend.control.settings.rt_trial_config`) the server's
+    :meth:`backend.api.live.LiveService.start_trial` applies to a ``POST /api/trials`` body
+    (volts; :func:`mvc_trial_payload` turns it into a %MVC one)."""
     from backend.control.exercise import resolve_exercise
+    from backend.control.settings import rt_trial_config as settings_rt_config
 
     weights = [float(w) for w in spec["weights"]]
     exercise = resolve_exercise(spec.get("exercise")).to_dict()
-    out: dict[str, Any] = {
-        "trial_id": int(trial_id), "weights": weights,
-        "theta0_rad": math.radians(float(spec["theta0_deg"])),
-        "max_duration_s": float(spec["max_duration_s"]),
-        "stop_on_convergence": bool(spec["stop_on_convergence"]),
-        "t_rev_s": float(spec["t_rev_s"]), "esc": dict(spec["esc"]), "exercise": exercise,
-        "seeker": spec.get("seeker", "model"), "seeker_params": dict(spec.get("seeker_params") or {}),
-        "objective": spec.get("objective", "weighted"),
-        "objective_params": dict(spec.get("objective_params") or {}),
-    }
+    out = settings_rt_config(trial_id, weights, spec, spec["esc"], exercise=exercise,
+                             seeker=spec.get("seeker"), seeker_params=spec.get("seeker_params"),
+                             objective=spec.get("objective"), objective_params=spec.get("objective_params"))
     if spec.get("mode", "esc") == "probe":
         from backend.probe import probe_trial_config
 
@@ -331,16 +326,12 @@ def probe_report(result: dict[str, Any], status: str = "completed",
 # ------------------------------------------------------------------------------------ objective units
 def esc_gain_for_mvc(k_volts: float, weights: ArrayLike, rest_v: ArrayLike, mvc_v: ArrayLike) -> float:
     """The ESC gain for J from %MVC activations that adapts like ``k_volts`` does on volts:
-    ``k_mvc = k_volts × S`` with ``S = Σ w_i (mvc_v_i − rest_v_i) / Σ w_i`` (volts)."""
-    w = np.asarray(weights, dtype=float)
-    span = np.asarray(mvc_v, dtype=float) - np.asarray(rest_v, dtype=float)
-    if w.shape != (len(MUSCLES),) or span.shape != w.shape:
-        raise ValueError(f"weights, rest_v and mvc_v need {len(MUSCLES)} values each")
-    if not np.all(np.isfinite(span)) or np.any(span <= 0):
-        raise ValueError("mvc_v must be above rest_v for every muscle")
-    if not np.isfinite(w).all() or np.any(w < 0) or w.sum() <= 0:
-        raise ValueError("weights must be >= 0 and not all zero")
-    return float(k_volts) * float(w @ span / w.sum())
+    ``k_mvc = k_volts × S`` with ``S`` from :func:`backend.control.settings.mvc_k_scale`."""
+    from backend.control.settings import mvc_k_scale
+
+    return float(k_volts) * mvc_k_scale(np.asarray(weights, dtype=float).tolist(),
+                                        np.asarray(rest_v, dtype=float).tolist(),
+                                        np.asarray(mvc_v, dtype=float).tolist())
 
 
 def mvc_trial_payload(config: dict[str, Any], rest_v: dict[str, float],
