@@ -28,8 +28,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from backend.control.constants import MUSCLES
-from backend.rt.telemetry import FIELDS
+from core.constants import MUSCLES
+from core.telemetry import FIELDS
 
 #: per-muscle vector fields: (prefix, unit suffix)
 _PER_MUSCLE = {"emg_v": ("emg", "_v"), "act_v": ("act", ""), "weights": ("w", "")}

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.control.constants import MUSCLE_LABELS, MUSCLES
-from backend.rt.telemetry import FIELDS
+from core.constants import MUSCLE_LABELS, MUSCLES
+from core.telemetry import FIELDS
 
 
 def plot_trial(rows: np.ndarray | None, path: Path, title: str = "", band_deg: float = 10.0,

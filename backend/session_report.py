@@ -33,11 +33,11 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.control.constants import MUSCLE_LABELS, MUSCLES
 from backend.db.models import Calibration, Subject, TrainingSession, Trial
 from backend.db.recorder import CHUNK_FIELDS, CHUNK_SLICES, iter_trial_samples
 from backend.db.study_models import CalibrationCapture, ProtocolRun, ProtocolStep
-from backend.rt.telemetry import FIELDS, ROW_WIDTH
+from core.constants import MUSCLE_LABELS, MUSCLES
+from core.telemetry import FIELDS, ROW_WIDTH
 
 #: Samples kept per trial for the figures (the signals are decimated evenly to about this many).
 PLOT_SAMPLES = 6000

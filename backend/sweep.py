@@ -259,7 +259,7 @@ def _task_on_worker(fn: Any, job: dict[str, Any]) -> tuple[Any, str]:
 
 
 def _warm_worker() -> float:
-    from backend._jit import warm_up
+    from backend.kernels import warm_up
 
     return warm_up()
 

@@ -33,7 +33,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backend.control.constants import MUSCLES  # noqa: E402
+from core.constants import MUSCLES  # noqa: E402
 from hardware.sim.subject import load_subject, measure_landscape  # noqa: E402
 
 
@@ -141,7 +141,7 @@ def tick_landscape(
     measured revolutions (n, 4) and RMS tracking error (n,), metres."""
     from backend.control.exercise import resolve_exercise
     from backend.rt.runner import HeadlessSession
-    from backend.rt.telemetry import FIELDS
+    from core.telemetry import FIELDS
 
     ex = resolve_exercise(preset)
     w = np.asarray(weights, dtype=float)

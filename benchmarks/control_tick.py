@@ -9,7 +9,7 @@ Two modes, both on synthetic 4-channel EMG (Gaussian noise, 0.1 mV):
 
 Prints the median (and p99) microseconds per sample, the components' medians, and the targets
 (<= 10 µs per sample per-sample, <= 2 µs per sample in blocks), with the compiled kernels and, in
-the same run, with the pure-Python reference paths (``backend._jit.ENABLED`` off), and the ratios. ``--json`` prints one JSON object
+the same run, with the pure-Python reference paths (``core.jit.ENABLED`` off), and the ratios. ``--json`` prints one JSON object
 instead. The garbage collector is off while timing, as in the real-time loop. If
 ``backend.control.esc`` does not import, the ESC is reported missing and left out (θ held at 0).
 
@@ -34,11 +34,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend import _jit  # noqa: E402
 from backend.control.emg import EmgChain  # noqa: E402
 from backend.control.filters import FilterWarning  # noqa: E402
 from backend.control.objective import Objective  # noqa: E402
 from backend.control.trajectory import EllipseTrajectory  # noqa: E402
+from backend.kernels import warm_up  # noqa: E402
+from core import jit  # noqa: E402
 
 FS_HZ = 2000.0
 DT_S = 1.0 / FS_HZ
@@ -232,16 +233,16 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
 
 def run_both(seconds: float, repeats: int) -> dict[str, Any]:
     """Both paths in one run: the kernels (when numba is there) and the reference."""
-    load_s = _jit.warm_up()
+    load_s = warm_up()
     res = run(seconds, repeats)
-    res["kernels"] = _jit.ENABLED
+    res["kernels"] = jit.ENABLED
     res["kernels_load_s"] = round(load_s, 3)
-    if _jit.ENABLED:
-        _jit.ENABLED = False
+    if jit.ENABLED:
+        jit.ENABLED = False
         try:
             ref = run(seconds, repeats)
         finally:
-            _jit.ENABLED = True
+            jit.ENABLED = True
         res["reference"] = {k: ref[k] for k in ("per_sample_us", "block27_us_per_sample",
                                                 "block27_emg_objective_us_per_block",
                                                 "components_us")}

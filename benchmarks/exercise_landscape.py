@@ -33,7 +33,7 @@ from backend.control.exercise import resolve_exercise
 from backend.control.landscape_fit import fit_landscape
 from backend.probe import run_probe
 from backend.rt.runner import HeadlessSession
-from backend.rt.telemetry import FIELDS
+from core.telemetry import FIELDS
 
 PAPER_WEIGHTS = ([1.0, 5.0, 3.0, 5.0], [3.0, 5.0, 1.0, 1.0], [1.0, 1.0, 5.0, 5.0])
 

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.rt.telemetry import FIELDS, ROW_WIDTH
+from core.telemetry import FIELDS, ROW_WIDTH
 
 TARGET_MISS_RATE = 1e-4
 TARGET_P99_LATENESS_US = 100.0

@@ -67,8 +67,8 @@ from backend.control.landscape_fit import (  # noqa: E402
     probe_orientations,
 )
 from backend.rt.runner import HeadlessSession  # noqa: E402
-from backend.rt.telemetry import FIELDS  # noqa: E402
 from backend.rt.tick import PAPER_ESC  # noqa: E402
+from core.telemetry import FIELDS  # noqa: E402
 
 PAPER_WEIGHTS = ((1.0, 5.0, 3.0, 5.0), (3.0, 5.0, 1.0, 1.0), (1.0, 1.0, 5.0, 5.0))
 METHODS = ("classic-paper", "classic-probe", "model")

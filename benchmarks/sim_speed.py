@@ -4,7 +4,7 @@
     python benchmarks/sim_speed.py [--duration-s 60] [--repeats 3] [--no-reference] [--json]
 
 Prints the median speed factor over the repeats with the compiled kernels and, in the same run,
-with the pure-Python reference paths (``backend._jit.ENABLED`` off), and their ratio; the seconds
+with the pure-Python reference paths (``core.jit.ENABLED`` off), and their ratio; the seconds
 spent loading the kernels (numba import + cache, or compiling on a machine's first run) are
 reported apart and not counted in the trials. Where the time goes: cProfile top entries with
 --profile.
@@ -21,8 +21,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend import _jit  # noqa: E402
+from backend.kernels import warm_up  # noqa: E402
 from backend.rt.runner import HeadlessSession  # noqa: E402
+from core import jit  # noqa: E402
 
 TARGET = ">= 60x real time (aim 100x) with the kernels, one core"
 
@@ -54,14 +55,14 @@ def main() -> int:
         one_run(min(args.duration_s, 20.0), 0)
         prof.disable()
         pstats.Stats(prof).sort_stats("tottime").print_stats(18)
-    load_s = _jit.warm_up()
-    compiled = _jit.ENABLED
+    load_s = warm_up()
+    compiled = jit.ENABLED
     speeds = [one_run(args.duration_s, seed) for seed in range(args.repeats)]
     ref: list[float] = []
     if compiled and not args.no_reference:
-        _jit.ENABLED = False
+        jit.ENABLED = False
         ref = [one_run(args.duration_s, seed) for seed in range(args.repeats)]
-        _jit.ENABLED = True
+        jit.ENABLED = True
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     med = statistics.median(speeds)
     out = {

@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-from backend.rt.clock import VirtualClock
+from core.clock import VirtualClock
 from hardware.sim.rig import make_sim_rig
 from hardware.sim.wam import SimWam, WamSimState
 from hardware.wam.model import NOMINAL_Q, WamModel

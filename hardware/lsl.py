@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from backend.control.constants import MUSCLES
-from backend.rt.telemetry import FIELDS
+from core.constants import MUSCLES
+from core.telemetry import FIELDS
 from hardware.interfaces import DeviceError, DeviceState, EmgSource, IoStatus
 
 
@@ -299,7 +299,7 @@ TELEMETRY_CHANNELS: tuple[tuple[str, str, str, int], ...] = (
 
 
 def telemetry_columns() -> np.ndarray:
-    """Indices into a telemetry row (``backend.rt.telemetry``) of the published channels."""
+    """Indices into a telemetry row (``core.telemetry``) of the published channels."""
     return np.asarray(
         [FIELDS[field].start + i for _, _, field, i in TELEMETRY_CHANNELS], dtype=np.intp
     )

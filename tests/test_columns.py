@@ -16,7 +16,7 @@ import pytest
 
 from backend import cli
 from backend.columns import EXPORT_COLUMNS, ROW_COLUMNS, field_columns
-from backend.rt.telemetry import FIELDS, ROW_WIDTH
+from core.telemetry import FIELDS, ROW_WIDTH
 from tests.api.conftest import make_sqlite_server as make_sqlite_server  # noqa: F401 - the fixture
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "units-and-columns.md"

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from backend.rt.telemetry import FIELDS, ROW_WIDTH
+from core.telemetry import FIELDS, ROW_WIDTH
 from tests.api.conftest import db_url as db_url  # noqa: F401 - the fixture (SQLite, PostgreSQL)
 
 FS = 2000.0

@@ -57,8 +57,8 @@ from backend.api.ws import Broadcaster
 from backend.api.ws import router as ws_router
 from backend.db.models import ServerSecret, User
 from backend.db.session import Database, upgrade
-from backend.rt.telemetry import FIELDS
 from backend.settings import Settings
+from core.telemetry import FIELDS
 
 log = logging.getLogger(__name__)
 

@@ -51,8 +51,8 @@ from backend.db.models import (
 )
 from backend.db.recorder import TrialRecorder
 from backend.db.session import Database
-from backend.rt.telemetry import FIELDS, SafetyFlag
 from backend.settings import Settings
+from core.telemetry import FIELDS, SafetyFlag
 
 log = logging.getLogger(__name__)
 

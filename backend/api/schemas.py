@@ -2,7 +2,7 @@
 
 Angles at this edge are degrees (``*_deg``) except the ESC parameters, which keep the paper's
 units: ``a`` and ``phase`` in rad, ``omega``, ``omega_l``, ``omega_h`` in rad/s, ``k`` in rad/s
-per unit of J. Weights are W_m in muscle order (:data:`backend.control.constants.MUSCLES`).
+per unit of J. Weights are W_m in muscle order (:data:`core.constants.MUSCLES`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pydantic import (
     model_validator,
 )
 
-from backend.control.constants import EMG_RATE_HZ, MUSCLES, T_REV_S
+from core.constants import EMG_RATE_HZ, MUSCLES, T_REV_S
 
 T = TypeVar("T")
 

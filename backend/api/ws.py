@@ -32,7 +32,7 @@ from backend.api.auth import Principal
 from backend.api.deps import principal_for_estop, resolve_token, run_estop_thread
 from backend.api.live import ApiError, LiveService, flag_names
 from backend.api.schemas import WeightsUpdate, validation_errors_to_field
-from backend.rt.telemetry import FIELDS
+from core.telemetry import FIELDS
 
 log = logging.getLogger(__name__)
 

@@ -28,13 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from backend import _jit
 from backend.control.filters import (
     NYQUIST_WARN_FRACTION,
     FilterWarning,
     SosFilter,
     butter_sos,
 )
+from core import jit
 
 __all__ = [
     "EmgChain",
@@ -335,7 +335,7 @@ class EmgChain:
             raise EmgConfigError(f"emg_v must have shape (n, {self._n}), got {x.shape}")
         if x.shape[0] == 0:
             return np.empty((0, self._n))
-        if _jit.ENABLED:
+        if jit.ENABLED:
             return self._process_compiled(x)
         if self._bp is not None:
             x = self._bp.process(x)
@@ -363,7 +363,7 @@ class EmgChain:
         if self._lp is not None and not self._lp._initialised:
             flags |= kn.LP_INIT
         out = np.empty(x.shape)
-        kn.emg_envelope(_jit.kernel_array(x), out,
+        kn.emg_envelope(jit.kernel_array(x), out,
                         bp_k, bp_zi, lp_k, lp_zi, norm_k, flags)
         for f in (self._bp, self._lp):
             if f is not None:
@@ -372,7 +372,7 @@ class EmgChain:
 
     def step(self, emg_v: np.ndarray) -> np.ndarray:
         """One sample ``(n_channels,)`` volts -> ``(n_channels,)`` envelopes (the real-time path)."""
-        if _jit.ENABLED and type(emg_v) is np.ndarray and emg_v.shape == (self._n,):
+        if jit.ENABLED and type(emg_v) is np.ndarray and emg_v.shape == (self._n,):
             return self._process_compiled(emg_v.reshape(1, self._n))[0]
         xs = emg_v.tolist() if isinstance(emg_v, np.ndarray) else [float(v) for v in emg_v]
         if len(xs) != self._n or (isinstance(emg_v, np.ndarray) and emg_v.ndim != 1):

@@ -24,8 +24,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from backend.control.constants import MUSCLES, PRIORITY_GAINS
 from backend.control.filters import SosFilter, butter_sos
+from core.constants import MUSCLES, PRIORITY_GAINS
 
 __all__ = [
     "Objective",

@@ -28,10 +28,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-__all__ = ["InteractionLaw", "PdGravityController", "RobotControlError"]
+__all__ = ["InteractionLaw", "PdGravityController", "RobotControlError", "paper_controller"]
 
 
 class RobotControlError(ValueError):
@@ -402,3 +403,34 @@ class InteractionLaw:
             fu *= r
             fv *= r
         return fu, fv
+
+
+def paper_controller(model: Any, q_des: np.ndarray | None = None, **overrides: Any) -> PdGravityController:
+    """The paper's robot controller: PD holding J3, J4 at ``q_des`` (default NOMINAL_Q) with
+    libbarrett's gains (kp 600/500, kd 10/2.5; zero on J1, J2), gravity compensation of
+    ``model`` (anything with ``gravity(q)``) on all joints, libbarrett's output limits
+    25/20/15/15 N·m. ``overrides`` replace any of ``kp``, ``kd``, ``tau_limit_nm``.
+
+    The gains are the WAM's (:mod:`hardware.sim.wam`); the control law is ours, so the simulated
+    WAM does not build its own controller: whoever drives it (the tick, a test) brings one."""
+    from hardware.sim.wam import LIBBARRETT_TAU_LIMIT_NM, PAPER_KD, PAPER_KP
+    from hardware.wam.model import NOMINAL_Q
+
+    params: dict[str, Any] = {
+        "kp": np.array(PAPER_KP),
+        "kd": np.array(PAPER_KD),
+        "tau_limit_nm": np.array(LIBBARRETT_TAU_LIMIT_NM),
+    }
+    unknown = set(overrides) - set(params)
+    if unknown:
+        raise RobotControlError(
+            f"paper_controller got unknown override(s) {sorted(unknown)}; accepted: {sorted(params)}"
+        )
+    params.update(overrides)
+    return PdGravityController(
+        kp=params["kp"],
+        kd=params["kd"],
+        q_des=np.array(NOMINAL_Q if q_des is None else q_des, dtype=float),
+        gravity=model.gravity,
+        tau_limit_nm=params["tau_limit_nm"],
+    )

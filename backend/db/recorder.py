@@ -24,7 +24,7 @@ from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.models import Trial, TrialChunk
-from backend.rt.telemetry import FIELDS
+from core.telemetry import FIELDS
 
 log = logging.getLogger(__name__)
 

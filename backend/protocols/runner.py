@@ -14,7 +14,7 @@ import numpy as np
 
 from backend.protocols.schema import Protocol
 from backend.rt.runner import HeadlessSession
-from backend.rt.telemetry import FIELDS
+from core.telemetry import FIELDS
 
 
 def run_protocol_headless(

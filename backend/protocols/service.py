@@ -89,7 +89,6 @@ from backend.api.live import (
     add_audit,
 )
 from backend.api.schemas import TrialCreate
-from backend.control.constants import EMG_RATE_HZ, MUSCLE_LABELS, MUSCLES
 from backend.control.emg import mvc_from_envelope, rest_from_envelope
 from backend.db.models import Calibration, Subject, TrainingSession, Trial, utcnow
 from backend.db.session import Database
@@ -108,7 +107,8 @@ from backend.protocols.schema import (
     load_yaml,
     parse_protocol,
 )
-from backend.rt.telemetry import FIELDS, ROW_WIDTH
+from core.constants import EMG_RATE_HZ, MUSCLE_LABELS, MUSCLES
+from core.telemetry import FIELDS, ROW_WIDTH
 
 log = logging.getLogger(__name__)
 

@@ -40,8 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from backend._jit import warm_up
-from backend.control.constants import EMG_RATE_HZ
+from backend.kernels import warm_up
 from backend.rt.channel import (
     DEADLINE_KEY,
     ChannelClosed,
@@ -51,11 +50,12 @@ from backend.rt.channel import (
     ServerChannel,
     make_channel,
 )
-from backend.rt.clock import MonotonicClock
 from backend.rt.estop_word import EstopWord
 from backend.rt.pacing import Pacer, try_realtime
 from backend.rt.ring import RingReader, RingWriter, SharedRecord
-from backend.rt.telemetry import ROW_WIDTH
+from core.clock import MonotonicClock
+from core.constants import EMG_RATE_HZ
+from core.telemetry import ROW_WIDTH
 
 __all__ = [
     "DEFAULT_TICK_FACTORY",

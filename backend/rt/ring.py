@@ -40,7 +40,7 @@ from typing import Any, Self
 
 import numpy as np
 
-from backend.rt.telemetry import ROW_WIDTH
+from core.telemetry import ROW_WIDTH
 
 __all__ = ["RingError", "RingReader", "RingWriter", "SharedRecord"]
 

@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from backend.rt.clock import VirtualClock
-from backend.rt.telemetry import FIELDS, ROW_WIDTH
 from backend.rt.tick import Tick, TickSettings, TrialConfig
+from core.clock import VirtualClock
+from core.telemetry import FIELDS, ROW_WIDTH
 
 
 class TrialRefused(RuntimeError):

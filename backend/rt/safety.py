@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backend.rt.telemetry import SafetyFlag
+from core.telemetry import SafetyFlag
 
 
 class SafetyConfigError(ValueError):

@@ -9,7 +9,7 @@ Rates: EMG, objective and ESC at the EMG rate (2 kHz); robot I/O at the robot ra
 is 1 or the decimation, so robot I/O falls on the first sample of a block.
 
 Everything the loop obeys arrives through :meth:`Tick.command` (between steps); everything it
-produces goes into ``rows`` (telemetry, see :mod:`backend.rt.telemetry`) and the event list
+produces goes into ``rows`` (telemetry, see :mod:`core.telemetry`) and the event list
 (:meth:`Tick.drain_events`). Nothing in :meth:`step` logs, blocks or touches a database.
 """
 
@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 
-from backend.control.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
 from backend.control.convergence import ConvergenceDetector
 from backend.control.emg import EmgChain, EmgChainConfig, Normalization
 from backend.control.esc import EscParams
@@ -39,9 +38,11 @@ from backend.control.seekers import (
     get_spec,
     validate_params,
 )
-from backend.control.trajectory import DisplayPlane, Ellipse, EllipseTrajectory
+from backend.control.trajectory import Ellipse, EllipseTrajectory
 from backend.rt.safety import SafetyLimits, SafetySupervisor
-from backend.rt.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
+from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
+from core.geometry import DisplayPlane
+from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
 from hardware.interfaces import DeviceState, IoStatus, Rig
 
 HALF_PI = 0.5 * math.pi
@@ -53,7 +54,7 @@ _F_EMG_INVALID = int(SafetyFlag.EMG_INVALID)
 _F_EMG_FAULT = int(SafetyFlag.EMG_FAULT)
 _F_ESC_HOLD = int(SafetyFlag.ESC_HOLD)
 _F_RATE = int(SafetyFlag.THETA_RATE_LIMITED)
-# Tick.step builds every telemetry row as one tuple in this field order (see backend.rt.telemetry).
+# Tick.step builds every telemetry row as one tuple in this field order (see core.telemetry).
 _ROW_ORDER = ("t_s", "emg_v", "act_v", "J", "J_f", "theta_rad", "theta_hat_rad", "p_m", "p_des_m",
               "q_rad", "dq_rad_s", "tau_nm", "flags", "trial_id", "converged", "weights")
 assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH

@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-from backend import _jit
+from core import jit
 
 __all__ = ["FatigueError", "ThreeCompartmentFatigue"]
 
@@ -103,10 +103,10 @@ class ThreeCompartmentFatigue:
             return
         n_sub = max(1, math.ceil(dt_s / self._h_max))
         h = dt_s / n_sub
-        if _jit.ENABLED:
+        if jit.ENABLED:
             from hardware.sim._kernels import fatigue_step
 
-            tl = _jit.kernel_array(target_load)
+            tl = jit.kernel_array(target_load)
             if tl.shape != (self.n,):
                 tl = np.ascontiguousarray(np.broadcast_to(tl, (self.n,)))
             self.m_r, self.m_a, self.m_f = fatigue_step(

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend import _jit
+from core import jit
 
 __all__ = [
     "MUSCLE_TABLE",
@@ -527,7 +527,7 @@ class StaticOptimizer:
         # Written for the 125 Hz subject update: 4×17 problems, where each numpy call costs
         # far more than its arithmetic, so the loop keeps the calls few (``.dot`` rather than
         # ``@``, one searchsorted for the bound status, a 4×4 Cholesky on floats).
-        if _jit.ENABLED:
+        if jit.ENABLED:
             done = self._solve_compiled(c, tau)
             if done is not None:
                 return done
@@ -585,8 +585,8 @@ class StaticOptimizer:
         where the kernel hands the call back to the reference."""
         from hardware.sim._static_opt import solve
 
-        c = _jit.kernel_array(c)
-        tau = _jit.kernel_array(tau)
+        c = jit.kernel_array(c)
+        tau = jit.kernel_array(tau)
         a = np.empty(c.shape[1])
         residual = np.empty(c.shape[0])
         it = solve(c, tau, self._lam, self.eps_rel, self.tol_nm, self.max_iter, a, residual)

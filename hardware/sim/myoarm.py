@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from hardware.sim.arm import Arm, ArmError
 from hardware.sim.fatigue import ThreeCompartmentFatigue
 from hardware.sim.muscles import ActivationDynamics, StaticOptimizer

@@ -22,7 +22,7 @@ from typing import Any
 
 import yaml
 
-from backend.control.constants import MUSCLES, muscle_mismatch
+from core.constants import MUSCLES, muscle_mismatch
 
 __all__ = [
     "PROFILE_DIR",

@@ -31,10 +31,10 @@ A non-finite or mis-shaped torque while ACTIVE returns ERROR and the period runs
 support only. The simulated arm's state is not reset by the lifecycle (a real arm stays where it
 is); :meth:`SimRobot.reset_state` restarts the physics and the subject explicitly.
 
-Clocks: with ``clock=None`` the rig makes its own :class:`~backend.rt.clock.VirtualClock` and is
+Clocks: with ``clock=None`` the rig makes its own :class:`~core.clock.VirtualClock` and is
 *self-paced*: every ``write()`` sets that clock to the new simulated time, so everything just
 generated is due at once (``rig.info["self_paced"]`` is True). Pass a clock to pace it yourself
-(the headless runner's virtual clock, or a :class:`~backend.rt.clock.MonotonicClock`); simulated
+(the headless runner's virtual clock, or a :class:`~core.clock.MonotonicClock`); simulated
 time starts at that clock's ``now()`` when the rig is made. Robot ``read()`` returns the latest
 integrated state (its ``t_s`` is simulated time, at most one period ahead of the clock).
 
@@ -52,10 +52,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from core.clock import Clock, VirtualClock
+from core.geometry import DisplayPlane
 from hardware.interfaces import (
     DeviceError,
     DeviceState,
@@ -68,9 +70,6 @@ from hardware.interfaces import (
 )
 from hardware.sim.wam import SimWam, WamSimState
 from hardware.wam.model import NOMINAL_Q, WamModel
-
-if TYPE_CHECKING:
-    from backend.rt.clock import Clock
 
 __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make_sim_rig"]
 
@@ -529,7 +528,7 @@ def make_sim_rig(
     ``hardware.sim.subject.load_subject(subject, seed, ellipse_center_w=, display_u_w=,
     display_v_w=, emg_fs_hz=)`` (the display plane and EMG rate of this rig) unless
     ``subject_model`` (any object following the SubjectModel protocol) is given. ``seed``: int >= 0. ``clock``: see the module
-    docstring (None = self-paced). ``display_plane``: a ``backend.control.trajectory.DisplayPlane``
+    docstring (None = self-paced). ``display_plane``: a :class:`core.geometry.DisplayPlane`
     (default: centred on the end-effector at NOMINAL_Q, u = +y, v = +z). ``faults``:
     :class:`SimFaults`. ``tool_offset_m``, ``armature``: passed to the WamModel. ``q0_rad``:
     starting joint angles (default NOMINAL_Q). ``emg_buffer_s``: EMG ring length (s).
@@ -551,8 +550,6 @@ def make_sim_rig(
         raise SimRigError(f"subject must be a profile name or a YAML path, got {subject!r}")
     self_paced = clock is None
     if clock is None:
-        from backend.rt.clock import VirtualClock
-
         clock = VirtualClock()
     if not callable(getattr(clock, "now", None)):
         raise SimRigError(f"clock must have a now() -> seconds method, got {clock!r}")
@@ -560,8 +557,6 @@ def make_sim_rig(
     model = WamModel(tool_offset_m=tool_offset_m, armature=armature)
     sim = SimWam(model, dt_s=1.0 / robot_rate_hz)
     if display_plane is None:
-        from backend.control.trajectory import DisplayPlane
-
         display_plane = DisplayPlane(center_w=model.ellipse_center_w())
     if subject_model is None:
         from hardware.sim.subject import load_subject  # lazy: the subject model is heavy

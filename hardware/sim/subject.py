@@ -95,7 +95,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from hardware.sim.arm import Arm, ArmError, segment_parameters
 from hardware.sim.emg_synth import EmgSynth
 from hardware.sim.fatigue import ThreeCompartmentFatigue
@@ -644,7 +644,7 @@ class SimSubject:
 
     def set_effort_override(self, muscle: str | None, level: float = 1.0) -> None:
         """Ask for an isometric voluntary contraction of ``muscle`` (one of
-        :data:`~backend.control.constants.MUSCLES`) at ``level`` (0..1, fraction of maximal
+        :data:`~core.constants.MUSCLES`) at ``level`` (0..1, fraction of maximal
         effort; 1 = MVC), against an external restraint; ``None`` releases it (``level`` is then
         ignored, but must still be in [0, 1]).
 
@@ -959,8 +959,9 @@ def measure_landscape(
     ``J`` = weights · mean_envelope_v ((n,) for one weight vector, (k, n) for k) and
     ``rms_tracking_error_m`` (n,).
     """
+    from backend.control.robot import paper_controller
     from backend.control.trajectory import Ellipse, EllipseTrajectory
-    from hardware.sim.wam import SimWam, WamSimState, paper_controller
+    from hardware.sim.wam import SimWam, WamSimState
     from hardware.wam.model import NOMINAL_Q, WamModel
 
     w = np.asarray(weights, dtype=float)

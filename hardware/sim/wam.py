@@ -34,16 +34,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
-from backend import _jit
-from hardware.wam.model import J2MP, NOMINAL_Q, WamModel
-
-if TYPE_CHECKING:
-    from backend.control.robot import PdGravityController
+from core import jit
+from hardware.wam.model import J2MP, WamModel
 
 __all__ = [
     "DEFAULT_FRICTION_COULOMB_NM",
@@ -56,7 +52,6 @@ __all__ = [
     "SimWam",
     "SimWamError",
     "WamSimState",
-    "paper_controller",
 ]
 
 _MOTOR_COULOMB_NM = 0.015
@@ -233,7 +228,7 @@ class SimWam:
         if not (h_total > 0.0 and math.isfinite(h_total)):
             raise SimWamError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         h = h_total / self.substeps
-        if _jit.ENABLED:
+        if jit.ENABLED:
             done = self._step_compiled(state, tau_total_nm, h)
             if done is not None:
                 return done
@@ -264,7 +259,7 @@ class SimWam:
                 self.coulomb_velocity_scale_rad_s, self.joint_stops, self._q_min, self._q_max,
             )
         qv = np.array((state.q, state.dq), dtype=float)
-        tau = _jit.kernel_array(tau_total_nm)
+        tau = jit.kernel_array(tau_total_nm)
         if kn.rk4_free_steps(par, qv, tau, h, self.substeps):
             return WamSimState(q=qv[0], dq=qv[1])
         return None
@@ -360,30 +355,3 @@ class SimWam:
     def total_energy(self, state: WamSimState) -> float:
         """Kinetic (armature included) plus gravitational potential energy (J)."""
         return self.model.kinetic_energy(state.q, state.dq) + self.model.potential_energy(state.q)
-
-
-def paper_controller(model: WamModel, q_des: np.ndarray | None = None, **overrides: Any) -> PdGravityController:
-    """The paper's robot controller: PD holding J3, J4 at ``q_des`` (default NOMINAL_Q) with
-    libbarrett's gains (kp 600/500, kd 10/2.5; zero on J1, J2), gravity compensation of
-    ``model`` on all joints, libbarrett's output limits 25/20/15/15 N·m. ``overrides`` replace
-    any of ``kp``, ``kd``, ``tau_limit_nm``."""
-    from backend.control.robot import PdGravityController  # lazy: another module, loaded on use
-
-    params: dict[str, Any] = {
-        "kp": np.array(PAPER_KP),
-        "kd": np.array(PAPER_KD),
-        "tau_limit_nm": np.array(LIBBARRETT_TAU_LIMIT_NM),
-    }
-    unknown = set(overrides) - set(params)
-    if unknown:
-        raise SimWamError(
-            f"paper_controller got unknown override(s) {sorted(unknown)}; accepted: {sorted(params)}"
-        )
-    params.update(overrides)
-    return PdGravityController(
-        kp=params["kp"],
-        kd=params["kd"],
-        q_des=np.array(NOMINAL_Q if q_des is None else q_des, dtype=float),
-        gravity=model.gravity,
-        tau_limit_nm=params["tau_limit_nm"],
-    )

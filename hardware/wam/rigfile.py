@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from backend.control.constants import MUSCLES, muscle_mismatch
+from core.constants import MUSCLES, muscle_mismatch
 from hardware.interfaces import DeviceError, EmgSource, Rig
 
 WAM_BITRATE = 1_000_000

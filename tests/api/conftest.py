@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from backend.rt.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
+from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
 
 FS_HZ = 2000.0
 ADMIN_PASSWORD = "admin-password-1"

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from tests.api.conftest import VirtualClock
 from tests.api.test_protocol_runs import EffortFake, StudyServer, start_run, study_server
 from tests.api.test_protocol_runs import study as study  # noqa: F401 - the fixture

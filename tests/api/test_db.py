@@ -23,7 +23,7 @@ from backend.db.recorder import (
     iter_trial_samples,
 )
 from backend.db.session import Database, DatabaseError, current_revision, make_engine, upgrade
-from backend.rt.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
+from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
 
 
 @pytest.fixture

@@ -54,8 +54,8 @@ class EffortFake(FakeRtClient):
         super()._write_rows(start, n)
         if self.trial is not None:
             return
-        from backend.control.constants import MUSCLES  # noqa: F401 - order of REST_V/MVC_V
-        from backend.rt.telemetry import FIELDS
+        from core.constants import MUSCLES  # noqa: F401 - order of REST_V/MVC_V
+        from core.telemetry import FIELDS
 
         idx = np.arange(start, start + n)
         act = np.tile(self.REST_V, (n, 1))
@@ -69,7 +69,7 @@ class EffortFake(FakeRtClient):
     def send(self, cmd: dict[str, Any], timeout_s: float = 2.0) -> dict[str, Any]:
         if cmd.get("type") != "subject":
             return super().send(cmd, timeout_s)
-        from backend.control.constants import MUSCLES
+        from core.constants import MUSCLES
 
         with self._lock:
             self._generate()

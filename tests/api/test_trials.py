@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from tests.api.conftest import FakeRtClient, Server, VirtualClock
 
 PRIORITIES = {"lateral_deltoid": "low", "anterior_deltoid": "high", "biceps_brachii": "medium",

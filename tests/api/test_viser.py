@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from backend.api.viser_scene import BLUE, RED, SceneSample, SubjectScene, ellipse_points, theta_wxyz
-from backend.rt.telemetry import FIELDS
+from core.telemetry import FIELDS
 from tests.api.conftest import Server
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend import _jit
 from backend.control.emg import EmgChain, EmgChainConfig, Normalization
+from core import jit
 
 pytest.importorskip("numba")
 
@@ -14,7 +14,7 @@ pytest.importorskip("numba")
 @pytest.fixture
 def kernels(monkeypatch: pytest.MonkeyPatch):
     def use(flag: bool) -> None:
-        monkeypatch.setattr(_jit, "ENABLED", flag)
+        monkeypatch.setattr(jit, "ENABLED", flag)
 
     return use
 

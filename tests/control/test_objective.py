@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from backend.control.constants import MUSCLES
 from backend.control.objective import (
     Objective,
     ObjectiveError,
@@ -15,6 +14,7 @@ from backend.control.objective import (
     validate_weights,
     weights_from_priorities,
 )
+from core.constants import MUSCLES
 
 W = np.array([1.0, 5.0, 3.0, 5.0])  # the paper's first set
 

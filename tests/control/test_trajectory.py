@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 
 from backend.control.trajectory import (
-    DisplayPlane,
     Ellipse,
     EllipseTrajectory,
-    TrajectoryError,
     rms,
     tracking_error_m,
 )
+from core.geometry import DisplayPlane, TrajectoryError
 
 DT = 5e-4
 DEG = math.pi / 180.0

@@ -714,7 +714,7 @@ def test_rig_string_errors_name_the_field(spec: str, match: str) -> None:
 
 
 def test_example_rig_yaml_is_valid(tmp_path: Any) -> None:
-    from backend.control.constants import MUSCLES
+    from core.constants import MUSCLES
     from hardware.wam.rigfile import EXAMPLE_RIG_YAML, TrignoSpec, load_rig_file
 
     path = tmp_path / "rig.yaml"

@@ -35,7 +35,7 @@ SCRIPT = textwrap.dedent(
         sys.exit(0)
     from hardware.interfaces import DeviceError, IoStatus
     from hardware.lsl import LslEmgInlet, LslTelemetryOutlet, TELEMETRY_CHANNELS
-    from backend.rt.telemetry import FIELDS, ROW_WIDTH
+    from core.telemetry import FIELDS, ROW_WIDTH
 
     tag = uuid.uuid4().hex[:8]
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from hardware.sim.arm import Arm, segment_parameters
 from hardware.sim.muscles import (
     MUSCLE_TABLE,

@@ -207,7 +207,7 @@ def test_activations_and_emg_rise_with_effort(subj) -> None:
     ch = [subj._mix @ x for x in a]
     assert ch[0][1] < ch[1][1] < ch[2][1]  # anterior deltoid (DELT1)
     # Isometric efforts: every channel's EMG grows with the level asked for.
-    from backend.control.constants import MUSCLES
+    from core.constants import MUSCLES
 
     for c, ch_name in enumerate(MUSCLES):
         rms = []

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from hardware.sim.profiles import (
     ProfileError,
     SubjectProfile,

@@ -18,9 +18,9 @@ import pytest
 
 import backend.rt.runner as runner_mod
 from backend.control.trajectory import Ellipse, EllipseTrajectory
-from backend.rt.clock import VirtualClock
 from backend.rt.runner import HeadlessSession
-from backend.rt.telemetry import FIELDS
+from core.clock import VirtualClock
+from core.telemetry import FIELDS
 from hardware.sim.subject import DEPTH_COMFORT_M
 from hardware.wam.model import NOMINAL_Q
 

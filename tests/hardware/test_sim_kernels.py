@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from backend import _jit
+from core import jit
 from hardware.wam.model import NOMINAL_Q, WamModel
 
 pytest.importorskip("numba")
@@ -45,7 +45,7 @@ def test_forward_dynamics_sees_gravity_and_armature() -> None:
 
 def _trajectory(sim: SimWam, enabled: bool, q0: np.ndarray, n: int, seed: int,
                 monkeypatch: pytest.MonkeyPatch) -> np.ndarray:
-    monkeypatch.setattr(_jit, "ENABLED", enabled)
+    monkeypatch.setattr(jit, "ENABLED", enabled)
     rng = np.random.default_rng(seed)
     st = WamSimState(q=q0.copy(), dq=np.zeros(4))
     out = []
@@ -76,9 +76,9 @@ def test_compiled_integrator_hands_the_joint_stops_to_the_reference(monkeypatch)
         q0[j] = float(model.q_max[j]) + 0.002
         st = WamSimState(q=q0, dq=rng.uniform(-0.5, 0.5, 4))
         tau = rng.uniform(-6.0, 6.0, 4)
-        monkeypatch.setattr(_jit, "ENABLED", False)
+        monkeypatch.setattr(jit, "ENABLED", False)
         ref = sim.step_generalized(st, tau)
-        monkeypatch.setattr(_jit, "ENABLED", True)
+        monkeypatch.setattr(jit, "ENABLED", True)
         fast = sim.step_generalized(st, tau)
         np.testing.assert_array_equal(fast.q, ref.q)
         np.testing.assert_array_equal(fast.dq, ref.dq)
@@ -95,7 +95,7 @@ def test_compiled_fatigue_is_bit_identical_to_the_reference(gains, monkeypatch) 
     dts = rng.choice([0.008, 0.05, 0.3], size=400)
     states = []
     for enabled in (False, True):
-        monkeypatch.setattr(_jit, "ENABLED", enabled)
+        monkeypatch.setattr(jit, "ENABLED", enabled)
         model = ThreeCompartmentFatigue(4, fatigue_rate=[0.01, 0.02, 0.005, 0.03],
                                         develop_gain=gains[0], relax_gain=gains[1])
         trace = []
@@ -126,7 +126,7 @@ def test_compiled_static_optimisation_matches_the_reference(monkeypatch) -> None
         tau = rng.uniform(-1.0, 1.0, 4) * (5.0 if trial % 3 else 60.0)  # every third: too much
         out = []
         for enabled in (False, True):
-            monkeypatch.setattr(_jit, "ENABLED", enabled)
+            monkeypatch.setattr(jit, "ENABLED", enabled)
             opt = StaticOptimizer()
             res = [opt.solve(c, tau), opt.solve(c, 0.9 * tau)]  # the second one warm-started
             out.append(res)

@@ -12,12 +12,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from backend.control.trajectory import DisplayPlane
-from backend.rt.clock import ClockError, MonotonicClock, VirtualClock
+from backend.control.robot import paper_controller
+from core.clock import ClockError, MonotonicClock, VirtualClock
+from core.geometry import DisplayPlane
 from hardware.interfaces import DeviceError, DeviceState, IoStatus, Rig
 from hardware.registry import RigSpecError, available_rigs, make_rig, parse_rig_spec
 from hardware.sim.rig import SimFaults, SimRigError, make_sim_rig
-from hardware.sim.wam import paper_controller
 from hardware.wam.model import NOMINAL_Q
 
 T = 1.0 / 500.0  # robot period

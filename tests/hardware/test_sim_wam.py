@@ -7,6 +7,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from backend.control.robot import RobotControlError, paper_controller
 from hardware.sim.wam import (
     DEFAULT_FRICTION_COULOMB_NM,
     DEFAULT_FRICTION_VISCOUS_NMS_RAD,
@@ -15,7 +16,6 @@ from hardware.sim.wam import (
     SimWam,
     SimWamError,
     WamSimState,
-    paper_controller,
 )
 from hardware.wam.model import NOMINAL_Q, WamModel
 
@@ -218,7 +218,7 @@ def test_bad_inputs_are_rejected_with_the_parameter_name(model: WamModel) -> Non
         SimWam(model, substeps=0)
     with pytest.raises(SimWamError, match="model"):
         SimWam("wam")  # type: ignore[arg-type]
-    with pytest.raises(SimWamError, match="override"):
+    with pytest.raises(RobotControlError, match="override"):
         paper_controller(model, gain=3)
 
 

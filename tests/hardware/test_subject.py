@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from hardware.sim.arm import Arm, ArmError, segment_parameters
 from hardware.sim.profiles import load_profile, with_overrides
 from hardware.sim.subject import SimSubject, SubjectError, load_subject

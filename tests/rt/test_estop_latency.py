@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from backend.rt.telemetry import FIELDS, SafetyFlag
+from core.telemetry import FIELDS, SafetyFlag
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::UserWarning")]
 

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend import _jit
 from backend.rt.runner import HeadlessSession
+from core import jit
 
 pytest.importorskip("numba")
 
 
 def _rows(enabled: bool, monkeypatch: pytest.MonkeyPatch) -> np.ndarray:
-    monkeypatch.setattr(_jit, "ENABLED", enabled)
+    monkeypatch.setattr(jit, "ENABLED", enabled)
     sess = HeadlessSession(subject="default", seed=5, settle_s=1.0)
     try:
         run = sess.run_trial({"weights": [1, 5, 3, 5], "max_duration_s": 8.0,

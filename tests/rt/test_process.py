@@ -15,7 +15,7 @@ import pytest
 
 from backend.rt.channel import ChannelClosed, CommandTimeout, make_channel
 from backend.rt.process import OVERRUN_LIMIT_S, RtClient, RtNotRunning, RtStartError
-from backend.rt.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
+from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
 
 FAKE = "tests.rt.test_process:build_fake_tick"
 DT_S = 5e-4

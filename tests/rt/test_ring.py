@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from backend.rt.ring import RingError, RingReader, RingWriter, SharedRecord
-from backend.rt.telemetry import ROW_WIDTH
+from core.telemetry import ROW_WIDTH
 
 W = ROW_WIDTH
 _COLS = np.arange(W, dtype=np.float64)

@@ -12,9 +12,9 @@ import math
 import numpy as np
 import pytest
 
-from backend.control.trajectory import DisplayPlane
-from backend.rt.telemetry import FIELDS, SafetyFlag
 from backend.rt.tick import Tick, TickSettings
+from core.geometry import DisplayPlane
+from core.telemetry import FIELDS, SafetyFlag
 from hardware.interfaces import DeviceState, Display, EmgSource, IoStatus, Rig, RobotState
 from tests.doubles import LifecycleRobot
 

@@ -9,8 +9,8 @@ import numpy as np
 
 from backend.control.esc import EscParams, ExtremumSeeker
 from backend.control.seekers import SeekerSpec, register
-from backend.rt.telemetry import FIELDS
 from backend.rt.tick import PAPER_ESC
+from core.telemetry import FIELDS
 from tests.rt.test_tick import make_tick, run, start
 
 

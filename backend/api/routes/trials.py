@@ -17,9 +17,9 @@ from backend.api.deps import ClientIp, Controller, CurrentUser, DbSession, Live
 from backend.api.live import LiveService, NotFound
 from backend.api.schemas import Page, TrialCreate, TrialPublic, TrialStatus, WeightsUpdate
 from backend.columns import EXPORT_FIELDS, field_columns
-from backend.control.constants import EMG_RATE_HZ
 from backend.db.models import Trial
 from backend.db.recorder import CHUNK_SLICES, iter_trial_samples
+from core.constants import EMG_RATE_HZ
 
 router = APIRouter(prefix="/trials", tags=["trials"])
 

@@ -7,6 +7,10 @@ numba costs about a second, and compiling is paid once per machine because every
 
 ``MYOSEEK_KERNELS=0`` (or ``false``/``off``/``no``) runs the pure-Python reference paths everywhere;
 so does a missing numba. Tests flip :data:`ENABLED` to compare both paths in one process.
+
+The switch lives in :mod:`core` because kernels sit on both sides (backend and hardware); the
+function that loads them all before a loop, :func:`backend.kernels.warm_up`, lives in backend,
+the one package that may import both.
 """
 
 from __future__ import annotations
@@ -21,26 +25,6 @@ ENABLED: bool = (
     os.environ.get("MYOSEEK_KERNELS", "1").strip().lower() not in ("0", "false", "off", "no")
     and importlib.util.find_spec("numba") is not None
 )
-
-
-def warm_up() -> float:
-    """Load every kernel now (compiling any missing from the cache); returns the seconds spent.
-
-    The RT process calls this before its loop, so no deadline pays for importing numba.
-    """
-    if not ENABLED:
-        return 0.0
-    import time
-
-    t0 = time.perf_counter()
-    from backend.control import _kernels as control_kernels
-    from hardware.sim import _kernels as sim_kernels
-    from hardware.sim import _static_opt
-
-    control_kernels.warm()
-    sim_kernels.warm()
-    _static_opt.warm()
-    return time.perf_counter() - t0
 
 
 def kernel_array(x: object) -> Any:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from backend.control.constants import MUSCLES, muscle_mismatch
+from core.constants import MUSCLES, muscle_mismatch
 
 
 def test_exactly_the_four_muscles_match_in_any_order() -> None:
