@@ -1,20 +1,18 @@
 """Landscapes of two subject models side by side (docs/myoarm.md, "Comparison").
 
 For each subject and exercise preset: the steady-state objective at fixed ellipse orientations
-(``measure_landscape``: the SimWam with the paper's PD + gravity controller, fatigue frozen) for the
+(``backend.rt.runner.landscape_detail``: through the real tick and EMG chain, fatigue off, one
+trial per orientation, J for every weight vector rebuilt from the recorded activations) for the
 paper's three weight vectors (read from protocols/paper-2021.yaml), then per weight vector the
 local maxima, peak-to-peak, curvature J'' at the global maximum and the 2θ/4θ harmonic content;
 per measured muscle its preferred orientation (mean activation maximal) and modulation.
 
-Presets: ``paper`` is the paper's task (0.15 × 0.06 m, 2 s, no robot resistance — what
-``measure_landscape`` runs). When ``backend.control.exercise`` exists (exercise presets), its
-preset names are listed and every other preset is run through ``backend.rt.runner.landscape``
-(:func:`tick_landscape`: ``runner.landscape`` through the real tick and EMG chain, one
-trial per orientation for all three weight vectors; J, activations, tracking).
+Presets: ``paper`` (the paper's task, 0.15 × 0.06 m, 2 s, no robot resistance) and the other
+presets of ``backend.control.exercise``.
 
     nice python benchmarks/compare_subjects.py [--subjects default,myoarm,myoarm:nopassive]
         [--step-deg 15]
-        [--revolutions 12] [--presets paper,...] [--json]
+        [--revolutions 12] [--settle-s 4] [--presets paper,...] [--json]
 """
 
 from __future__ import annotations
@@ -34,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from core.constants import MUSCLES  # noqa: E402
-from hardware.sim.subject import load_subject, measure_landscape  # noqa: E402
+from hardware.sim.subject import load_subject  # noqa: E402
 
 
 def paper_weights() -> list[list[float]]:
@@ -128,60 +126,18 @@ def tick_landscape(
     th_deg: np.ndarray,
     revs: int,
     settle_s: float = 4.0,
+    session: Any = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``backend.rt.runner.landscape`` for every weight vector from one trial per orientation.
+    """``backend.rt.runner.landscape_detail`` under ``preset``: one trial per orientation, J for
+    every weight vector (the others rebuilt from the recorded activations, checked against the
+    tick's own J). Returns J (k, n), mean activation over the measured revolutions (n, 4) and RMS
+    tracking error (n,), metres."""
+    from backend.rt.runner import landscape_detail
 
-    As ``runner.landscape`` (fatigue off, ``mode: fixed``, ``settle_s`` — the rate limiter turns
-    the ellipse, then a revolution settles — then ``revs`` whole revolutions; J averaged over the
-    samples after settling) but the trial is run once, with the first weight vector, and J for each
-    weight vector is rebuilt from the recorded activations: the tick's J is ``w · (mean of the
-    activations over the last revolution)`` (backend/control/objective.py), linear in ``w``. The
-    rebuilt J for the weights the trial ran with is checked against the tick's own (1e-9 relative),
-    so a change of the objective cannot pass unnoticed. Returns J (k, n), mean activation over the
-    measured revolutions (n, 4) and RMS tracking error (n,), metres."""
-    from backend.control.exercise import resolve_exercise
-    from backend.rt.runner import HeadlessSession
-    from core.telemetry import FIELDS
-
-    ex = resolve_exercise(preset)
-    w = np.asarray(weights, dtype=float)
-    js = np.empty((len(w), len(th_deg)))
-    act_mean = np.empty((len(th_deg), len(MUSCLES)))
-    rms = np.empty(len(th_deg))
-    sess = HeadlessSession(subject=subject, seed=0, fatigue=False)
-    try:
-        for i, th in enumerate(th_deg):
-            run = sess.run_trial(
-                {
-                    "weights": w[0].tolist(),
-                    "theta0_rad": math.radians(float(th)),
-                    "max_duration_s": settle_s + revs * ex.period_s,
-                    "stop_on_convergence": False,
-                    "mode": "fixed",
-                    "exercise": ex.to_dict(),
-                },
-                record=True,
-            )
-            assert run.rows is not None
-            t = run.rows[:, FIELDS["t_s"].start]
-            act = run.rows[:, FIELDS["act_v"]]
-            n_win = int(round(ex.period_s / float(np.median(np.diff(t)))))
-            c = np.vstack([np.zeros(act.shape[1]), np.cumsum(act, axis=0)])
-            k = np.arange(1, len(t) + 1)
-            lo = np.maximum(0, k - n_win)
-            roll = (c[k] - c[lo]) / (k - lo)[:, None]  # the objective's one-revolution window
-            j_tick = run.rows[:, FIELDS["J"].start]
-            err = np.max(np.abs(roll @ w[0] - j_tick) / np.maximum(np.abs(j_tick), 1e-12))
-            if not err < 1e-9:
-                raise RuntimeError(f"J rebuilt from the activations differs from the tick's by {err:.2e}")
-            sel = t > settle_s
-            js[:, i] = w @ roll[sel].mean(axis=0)
-            act_mean[i] = act[sel].mean(axis=0)
-            e = run.rows[sel][:, FIELDS["p_m"]] - run.rows[sel][:, FIELDS["p_des_m"]]
-            rms[i] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
-    finally:
-        sess.close()
-    return js, act_mean, rms
+    r = landscape_detail(weights, np.radians(th_deg), subject=subject, seed=0,
+                         settle_s=settle_s, measure_revolutions=revs, exercise=preset,
+                         session=session)
+    return r["J"], r["mean_activation"], r["rms_tracking_error_m"]
 
 
 def run_one(
@@ -190,39 +146,31 @@ def run_one(
     weights: list[list[float]],
     th_deg: np.ndarray,
     revs: int,
-    settle: int,
+    settle_s: float,
 ) -> dict[str, Any] | None:
     t0 = time.perf_counter()
-    if preset == "paper":
-        # "NAME:nopassive": a MyoArm subject without its passive muscle forces (a diagnostic).
-        base, _, variant = subject.partition(":")
-        s = load_subject(base)
+    from backend.rt.runner import HeadlessSession
+
+    # "NAME:nopassive": a MyoArm subject without its passive muscle forces (a diagnostic).
+    base, _, variant = subject.partition(":")
+    if variant and variant != "nopassive":
+        raise SystemExit(f"unknown subject variant {variant!r} (known: nopassive)")
+    sess = HeadlessSession(subject=base, seed=0, fatigue=False)
+    try:
+        s = sess.subject
         if variant == "nopassive":
-            s.passive_forces = False  # type: ignore[attr-defined]
-        elif variant:
-            raise SystemExit(f"unknown subject variant {variant!r} (known: nopassive)")
-        r = measure_landscape(
-            s, np.array(weights), np.radians(th_deg), revolutions=revs, settle_revolutions=settle
-        )
-        act = r["mean_activation"]
-        muscles = _muscles(th_deg, act)
-        js = np.atleast_2d(r["J"])
+            s.passive_forces = False
+        js, act, rms = tick_landscape(base, preset, weights, th_deg, revs,
+                                      settle_s=settle_s, session=sess)
         out: dict[str, Any] = {
-            "J_v": js.tolist(),
-            "mean_activation": act.tolist(),
-            "rms_tracking_error_cm": (100.0 * r["rms_tracking_error_m"]).tolist(),
-            "muscles": muscles,
-            "infeasible_updates": int(getattr(s, "infeasible_count", 0)),
-        }
-    else:
-        js, act, rms = tick_landscape(subject, preset, weights, th_deg, revs)
-        out = {
             "J_v": js.tolist(),
             "mean_activation": act.tolist(),
             "rms_tracking_error_cm": (100.0 * rms).tolist(),
             "muscles": _muscles(th_deg, act),
-            "infeasible_updates": None,  # not visible through the tick
+            "infeasible_updates": int(getattr(s, "infeasible_count", 0)),
         }
+    finally:
+        sess.close()
     out["summary"] = [summarize(th_deg, js[k]) for k in range(len(weights))]
     out["wall_s"] = time.perf_counter() - t0
     return out
@@ -300,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", default="", help="comma list (default: paper + the registry's)")
     ap.add_argument("--step-deg", type=float, default=15.0)
     ap.add_argument("--revolutions", type=int, default=12)
-    ap.add_argument("--settle-revolutions", type=int, default=1)
+    ap.add_argument("--settle-s", type=float, default=4.0,
+                    help="seconds per orientation before J is measured (the ellipse turns, then settles)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--speed", action="store_true", help="time and profile the subjects instead")
     args = ap.parse_args(argv)
@@ -329,12 +278,12 @@ def main(argv: list[str] | None = None) -> int:
         "weights": weights,
         "theta_deg": th_deg.tolist(),
         "revolutions": args.revolutions,
-        "settle_revolutions": args.settle_revolutions,
+        "settle_s": args.settle_s,
         "runs": {},
     }
     for preset in presets:
         for subj in subjects:
-            r = run_one(subj, preset, weights, th_deg, args.revolutions, args.settle_revolutions)
+            r = run_one(subj, preset, weights, th_deg, args.revolutions, args.settle_s)
             if r is not None:
                 result["runs"][f"{subj}/{preset}"] = r
     if args.json:

@@ -177,7 +177,50 @@ def landscape(
 
     ``exercise`` (a preset name, dict or Exercise; None = the paper's task with ``t_rev_s``) sets
     the ellipse, period and interaction. With ``return_tracking`` also the RMS tracking error (m)
-    over the measured revolutions of each orientation: ``(J, rms)``."""
+    over the measured revolutions of each orientation: ``(J, rms)``. The measurement itself is
+    :func:`landscape_detail`."""
+    r = landscape_detail(
+        [tuple(weights)], thetas_rad, subject=subject, seed=seed, settle_s=settle_s,
+        measure_revolutions=measure_revolutions, t_rev_s=t_rev_s, fatigue=fatigue, rig=rig,
+        exercise=exercise,
+    )
+    out = r["J"][0]
+    return (out, r["rms_tracking_error_m"]) if return_tracking else out
+
+
+def landscape_detail(
+    weights: Any,
+    thetas_rad: np.ndarray,
+    subject: str = "default",
+    seed: int = 0,
+    settle_s: float = 4.0,
+    measure_revolutions: int = 3,
+    t_rev_s: float = 2.0,
+    fatigue: bool = False,
+    rig: str = "sim",
+    exercise: Any = None,
+    session: HeadlessSession | None = None,
+) -> dict[str, np.ndarray]:
+    """The steady-state landscape measurement, through the real tick and EMG chain: one trial
+    per orientation (``mode: fixed``, fatigue off unless asked), settle ``settle_s`` (the rate
+    limiter turns the ellipse, a revolution settles), then ``measure_revolutions`` whole
+    revolutions.
+
+    ``weights``: one or more weight vectors, ``(k, 4)``. The trials run with the first; J for
+    the others is rebuilt from the recorded activations, since the tick's J is ``w · (mean of the
+    activations over the last revolution)`` (backend/control/objective.py), linear in ``w``. The
+    rebuilt J for the first vector is checked against the tick's own (1e-9 relative), so a change
+    of the objective cannot pass unnoticed (RuntimeError).
+
+    Returns ``theta_rad`` (n,), ``J`` (k, n) — the first row is the tick's own J averaged over
+    the measured samples —, ``mean_activation`` (n, 4) (the activation envelopes over the
+    measured revolutions, volts) and ``rms_tracking_error_m`` (n,).
+
+    ``session``: run on this session instead of a new one (``rig``, ``subject``, ``seed`` and
+    ``fatigue`` are then its own; it is left open), e.g. to change or inspect its simulated
+    subject around the measurement."""
+    w = np.atleast_2d(np.asarray(weights, dtype=float))
+    th = np.asarray(thetas_rad, dtype=float).ravel()
     extra: dict[str, Any] = {}
     if exercise is not None:
         from backend.control.exercise import resolve_exercise
@@ -185,16 +228,17 @@ def landscape(
         ex = resolve_exercise(exercise)
         extra["exercise"] = ex.to_dict()
         t_rev_s = ex.period_s
-    out = np.empty(len(thetas_rad))
-    rms = np.full(len(thetas_rad), math.nan)
-    sess = HeadlessSession(rig=rig, subject=subject, seed=seed, fatigue=fatigue)
+    js = np.full((len(w), len(th)), math.nan)
+    act_mean = np.full((len(th), FIELDS["act_v"].stop - FIELDS["act_v"].start), math.nan)
+    rms = np.full(len(th), math.nan)
+    sess = session or HeadlessSession(rig=rig, subject=subject, seed=seed, fatigue=fatigue)
     try:
-        for i, th in enumerate(thetas_rad):
+        for i, theta in enumerate(th):
             duration = settle_s + measure_revolutions * t_rev_s
             run = sess.run_trial(
                 {
-                    "weights": list(weights),
-                    "theta0_rad": float(th),
+                    "weights": w[0].tolist(),
+                    "theta0_rad": float(theta),
                     "max_duration_s": duration,
                     "stop_on_convergence": False,
                     "t_rev_s": t_rev_s,
@@ -206,15 +250,31 @@ def landscape(
             assert run.rows is not None
             t = run.rows[:, FIELDS["t_s"].start]
             j = run.rows[:, FIELDS["J"].start]
+            act = run.rows[:, FIELDS["act_v"]]
             sel = t > settle_s
+            if not sel.any():
+                continue
             # J is already the mean over the last revolution; average it over the measured ones
-            out[i] = float(np.mean(j[sel])) if sel.any() else math.nan
-            if sel.any():
-                e = run.rows[sel][:, FIELDS["p_m"]] - run.rows[sel][:, FIELDS["p_des_m"]]
-                rms[i] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+            js[0, i] = float(np.mean(j[sel]))
+            act_mean[i] = act[sel].mean(axis=0)
+            e = run.rows[sel][:, FIELDS["p_m"]] - run.rows[sel][:, FIELDS["p_des_m"]]
+            rms[i] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+            if len(w) > 1:
+                n_win = int(round(t_rev_s / float(np.median(np.diff(t)))))
+                c = np.vstack([np.zeros(act.shape[1]), np.cumsum(act, axis=0)])
+                k = np.arange(1, len(t) + 1)
+                lo = np.maximum(0, k - n_win)
+                roll = (c[k] - c[lo]) / (k - lo)[:, None]  # the objective's one-revolution window
+                err = np.max(np.abs(roll @ w[0] - j) / np.maximum(np.abs(j), 1e-12))
+                if not err < 1e-9:
+                    raise RuntimeError(
+                        f"J rebuilt from the activations differs from the tick's by {err:.2e}"
+                    )
+                js[1:, i] = w[1:] @ roll[sel].mean(axis=0)
     finally:
-        sess.close()
-    return (out, rms) if return_tracking else out
+        if session is None:
+            sess.close()
+    return {"theta_rad": th, "J": js, "mean_activation": act_mean, "rms_tracking_error_m": rms}
 
 
 def local_maxima_deg(thetas_deg: np.ndarray, j: np.ndarray) -> list[float]:

@@ -16,7 +16,7 @@ mujoco = pytest.importorskip("mujoco", reason="the myoarm extra (pip install 'my
 from hardware.sim.arm import Arm  # noqa: E402
 from hardware.sim.myoarm import MyoArmUnavailable, myoarm_model  # noqa: E402
 from hardware.sim.protocol import SubjectModel  # noqa: E402
-from hardware.sim.subject import SimSubject, load_subject, measure_landscape  # noqa: E402
+from hardware.sim.subject import SimSubject, load_subject  # noqa: E402
 
 D = math.radians
 
@@ -100,11 +100,17 @@ def test_the_arm_follows_the_handle(subj) -> None:
     assert math.degrees(subj.arm.swivel_at(subj.joint_angles_rad)) == pytest.approx(20.0, abs=1e-3)
 
 
-def test_tracking_error_in_the_band_on_the_sim_wam(subj) -> None:
-    r = measure_landscape(subj, [1, 5, 3, 5], [D(30.0)], revolutions=2, settle_revolutions=1)
-    assert 0.015 <= float(r["rms_tracking_error_m"][0]) <= 0.05
-    assert subj.infeasible_count == 0 and subj.ik_failures == 0
-    assert 0.0 < float(r["J"][0]) < 5e-3
+def test_tracking_error_in_the_band_on_the_sim_wam() -> None:
+    from backend.rt.runner import HeadlessSession, landscape_detail
+
+    sess = HeadlessSession(subject="myoarm", seed=0, fatigue=False)
+    try:
+        r = landscape_detail([[1, 5, 3, 5]], [D(30.0)], measure_revolutions=2, session=sess)
+        assert 0.015 <= float(r["rms_tracking_error_m"][0]) <= 0.05
+        assert sess.subject.infeasible_count == 0 and sess.subject.ik_failures == 0
+    finally:
+        sess.close()
+    assert 0.0 < float(r["J"][0, 0]) < 5e-3
 
 
 def test_static_optimisation_meets_the_torques_through_mujoco(subj) -> None:

@@ -257,18 +257,6 @@ def test_left_handed_subject_mirrors_the_right() -> None:
     np.testing.assert_allclose(tau_l, tau_r, atol=1e-9)
 
 
-def test_measure_landscape_on_sim_wam_smoke() -> None:
-    from hardware.sim.subject import measure_landscape
-
-    s = load_subject("default")
-    w = np.array([[1, 5, 3, 5], [3, 5, 1, 1]], dtype=float)
-    r = measure_landscape(s, w, np.radians([0.0, 40.0]), revolutions=1, settle_revolutions=1)
-    assert r["J"].shape == (2, 2)
-    assert np.all((r["J"] > 1e-4) & (r["J"] < 5e-3))  # volts, the ESC's scale
-    assert np.all((r["rms_tracking_error_m"] > 0.015) & (r["rms_tracking_error_m"] < 0.05))
-    assert s.fatigue_state()["enabled"] is True  # restored
-
-
 # --- what the subject saw ---------------------------------------------------------------------
 def _cursor(t: float) -> np.ndarray:
     return np.array([0.15 * math.cos(math.pi * t), 0.06 * math.sin(math.pi * t)])
