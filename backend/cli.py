@@ -16,8 +16,10 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from core.errors import InputError
 
-class CliError(Exception):
+
+class CliError(InputError):
     """A user error: printed as ``myoseek: error: ...`` with exit status 2."""
 
 

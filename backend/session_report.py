@@ -37,6 +37,7 @@ from backend.db.models import Calibration, Subject, TrainingSession, Trial
 from backend.db.recorder import CHUNK_FIELDS, CHUNK_SLICES, iter_trial_samples
 from backend.db.study_models import CalibrationCapture, ProtocolRun, ProtocolStep
 from core.constants import MUSCLE_LABELS, MUSCLES
+from core.errors import InputError
 from core.telemetry import FIELDS, ROW_WIDTH
 
 #: Samples kept per trial for the figures (the signals are decimated evenly to about this many).
@@ -47,7 +48,7 @@ SET_COLORS = ("#1f4e9a", "#c0392b", "#2e8b57", "#8e44ad", "#d68910", "#17a589", 
 _PLOT_LOCK = threading.Lock()
 
 
-class ReportError(ValueError):
+class ReportError(InputError, ValueError):
     """The report cannot be made (unknown session, unknown format)."""
 
 

@@ -27,6 +27,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from core.errors import InputError
+
 ESC_KEYS = ("a", "omega", "omega_l", "omega_h", "k", "phase")
 RESULT_COLUMNS = (
     "subject", "seed", "theta0_deg", "weights", "esc_a", "esc_omega", "esc_omega_l", "esc_omega_h",
@@ -44,7 +46,7 @@ POPULATION_COLUMNS = (
 )
 
 
-class SweepError(ValueError):
+class SweepError(InputError, ValueError):
     """An invalid grid value; the message names the option."""
 
 

@@ -7,10 +7,12 @@ import math
 import time
 from typing import Protocol, runtime_checkable
 
+from core.errors import ConfigurationError
+
 __all__ = ["Clock", "ClockError", "MonotonicClock", "VirtualClock"]
 
 
-class ClockError(ValueError):
+class ClockError(ConfigurationError, ValueError):
     """Bad clock parameter."""
 
 

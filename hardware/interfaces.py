@@ -15,7 +15,7 @@ What each state allows:
 
 Errors are values: ``read``/``write`` return an :class:`IoStatus`; they never raise into the
 real-time tick. Configuration errors (bad parameters, device absent) raise
-:class:`DeviceError` from ``configure()``/``activate()``, outside the tick.
+:class:`core.errors.DeviceError` from ``configure()``/``activate()``, outside the tick.
 """
 
 from __future__ import annotations
@@ -25,10 +25,6 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
-
-
-class DeviceError(RuntimeError):
-    """A device could not be configured or activated (raised outside the tick)."""
 
 
 class IoStatus(enum.IntEnum):

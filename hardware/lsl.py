@@ -21,11 +21,12 @@ from typing import Any
 import numpy as np
 
 from core.constants import MUSCLES
+from core.errors import ConfigurationError, DeviceError
 from core.telemetry import FIELDS
-from hardware.interfaces import DeviceError, DeviceState, EmgSource, IoStatus
+from hardware.interfaces import DeviceState, EmgSource, IoStatus
 
 
-class LslParameterError(ValueError):
+class LslParameterError(ConfigurationError, ValueError):
     """A Lab Streaming Layer parameter is out of range."""
 
 

@@ -20,12 +20,13 @@ import importlib
 import inspect
 from typing import Any
 
+from core.errors import InputError
 from hardware.interfaces import Rig
 
 __all__ = ["RigSpecError", "available_rigs", "make_rig", "parse_rig_spec"]
 
 
-class RigSpecError(ValueError):
+class RigSpecError(InputError, ValueError):
     """The rig string is not one of the accepted forms."""
 
 

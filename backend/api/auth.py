@@ -33,11 +33,13 @@ from dataclasses import dataclass
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
 
+from core.errors import ConfigurationError, DeviceError
+
 API_TOKEN_PREFIX = "mys_"
 _TOKEN_VERSION = "v1"
 
 
-class AuthError(ValueError):
+class AuthError(ConfigurationError, ValueError):
     """Bad authentication parameters (key, lifetime...)."""
 
 
@@ -60,7 +62,7 @@ class Principal:
         return self.role == "admin"
 
 
-class HashBusy(RuntimeError):
+class HashBusy(DeviceError, RuntimeError):
     """Every argon2 slot stayed busy for ``busy_timeout_s``: try again shortly (503)."""
 
     retry_after_s = 1

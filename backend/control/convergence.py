@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.errors import ConfigurationError
+
 __all__ = [
     "ConvergenceDetector",
     "ConvergenceError",
@@ -41,7 +43,7 @@ __all__ = [
 _HOLD_EPS_S = 1e-9
 
 
-class ConvergenceError(ValueError):
+class ConvergenceError(ConfigurationError, ValueError):
     """Bad convergence-detector parameters or input series."""
 
 

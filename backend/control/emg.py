@@ -35,6 +35,7 @@ from backend.control.filters import (
     butter_sos,
 )
 from core import jit
+from core.errors import ConfigurationError
 
 __all__ = [
     "EmgChain",
@@ -52,7 +53,7 @@ PAPER_BAND_HZ = (30.0, 950.0)
 PAPER_FS_HZ = 2000.0
 
 
-class EmgConfigError(ValueError):
+class EmgConfigError(ConfigurationError, ValueError):
     """Bad EMG chain configuration, normalisation or input shape."""
 
 

@@ -36,6 +36,8 @@ from typing import Any, TypeAlias
 import numpy as np
 import numpy.typing as npt
 
+from core.errors import InputError
+
 __all__ = ["EscParamError", "EscParams", "ExtremumSeeker", "ThetaOut", "wrap_half_pi"]
 
 _PI = math.pi
@@ -53,7 +55,7 @@ FREQ_REL_TOL: float = 0.05
 ThetaOut: TypeAlias = Any
 
 
-class EscParamError(ValueError):
+class EscParamError(InputError, ValueError):
     """Invalid extremum-seeking parameter; the message names the field, its value and what is accepted."""
 
 

@@ -31,6 +31,8 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
+from core.errors import InputError
+
 __all__ = [
     "BOUNDS",
     "DEFAULT_EXERCISE",
@@ -70,7 +72,7 @@ UNITS = {
 }
 
 
-class ExerciseError(ValueError):
+class ExerciseError(InputError, ValueError):
     """An exercise field is invalid; ``field`` names it, the message gives the accepted range."""
 
     def __init__(self, field_name: str, message: str) -> None:

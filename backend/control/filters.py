@@ -30,6 +30,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import signal
 
+from core.errors import ConfigurationError
+
 __all__ = [
     "FilterDesignError",
     "FilterWarning",
@@ -60,7 +62,7 @@ _BTYPES: dict[str, str] = {
 }
 
 
-class FilterDesignError(ValueError):
+class FilterDesignError(ConfigurationError, ValueError):
     """Bad filter parameters (order, band edges, sample rate, SOS array) or input shape."""
 
 

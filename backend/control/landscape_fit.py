@@ -44,6 +44,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
+from core.errors import InputError
+
 __all__ = [
     "LandscapeFit",
     "LandscapeFitError",
@@ -64,7 +66,7 @@ _GRID_FEATURES = np.stack(
 )  # (4, G)
 
 
-class LandscapeFitError(ValueError):
+class LandscapeFitError(InputError, ValueError):
     """Unusable probe data; the message names the field and what is needed."""
 
 

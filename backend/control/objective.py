@@ -26,6 +26,7 @@ import numpy as np
 
 from backend.control.filters import SosFilter, butter_sos
 from core.constants import MUSCLES, PRIORITY_GAINS
+from core.errors import InputError
 
 __all__ = [
     "Objective",
@@ -38,7 +39,7 @@ __all__ = [
 _N_MUSCLES = len(MUSCLES)
 
 
-class ObjectiveError(ValueError):
+class ObjectiveError(InputError, ValueError):
     """Bad objective parameters (rate, revolution time, output filter) or input shape."""
 
 

@@ -32,10 +32,12 @@ from typing import Any
 
 import numpy as np
 
+from core.errors import ConfigurationError
+
 __all__ = ["InteractionLaw", "PdGravityController", "RobotControlError", "paper_controller"]
 
 
-class RobotControlError(ValueError):
+class RobotControlError(ConfigurationError, ValueError):
     """Bad controller gains, targets, limits or gravity model."""
 
 

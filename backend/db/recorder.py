@@ -24,6 +24,7 @@ from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.models import Trial, TrialChunk
+from core.errors import InputError
 from core.telemetry import FIELDS
 
 log = logging.getLogger(__name__)
@@ -62,7 +63,7 @@ _TRIAL = FIELDS["trial_id"].start
 _FLAGS = FIELDS["flags"].start
 
 
-class ChunkFormatError(ValueError):
+class ChunkFormatError(InputError, ValueError):
     """A stored chunk cannot be decoded (unknown layout or codec, wrong size)."""
 
 

@@ -16,12 +16,14 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from core.errors import ConfigurationError
+
 MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 #: seconds a PostgreSQL connect may take (libpq ``connect_timeout``)
 CONNECT_TIMEOUT_S = 3
 
 
-class DatabaseError(ValueError):
+class DatabaseError(ConfigurationError, ValueError):
     """Bad database configuration (URL, migrations)."""
 
 

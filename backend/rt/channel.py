@@ -29,6 +29,8 @@ from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
 
+from core.errors import DeviceError
+
 __all__ = [
     "DEADLINE_KEY",
     "ChannelClosed",
@@ -46,7 +48,7 @@ __all__ = [
 DEADLINE_KEY = "_deadline_monotonic_s"
 
 
-class ChannelError(RuntimeError):
+class ChannelError(DeviceError, RuntimeError):
     """The command channel failed (closed peer, broken handshake)."""
 
 
@@ -54,7 +56,7 @@ class ChannelClosed(ChannelError):
     """The other end of the channel is gone (its process exited or closed it)."""
 
 
-class CommandTimeout(TimeoutError):
+class CommandTimeout(DeviceError, TimeoutError):
     """No answer to a command within its timeout."""
 
 

@@ -32,10 +32,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from core.errors import ConfigurationError
+
 __all__ = ["LatencyHistogram", "Pacer", "PacingError", "try_realtime"]
 
 
-class PacingError(ValueError):
+class PacingError(ConfigurationError, ValueError):
     """Bad pacing parameters."""
 
 

@@ -55,6 +55,7 @@ from backend.rt.pacing import Pacer, try_realtime
 from backend.rt.ring import RingReader, RingWriter, SharedRecord
 from core.clock import MonotonicClock
 from core.constants import EMG_RATE_HZ
+from core.errors import DeviceError
 from core.telemetry import ROW_WIDTH
 
 __all__ = [
@@ -122,7 +123,7 @@ _INT_FIELDS = frozenset(
 )
 
 
-class RtError(RuntimeError):
+class RtError(DeviceError, RuntimeError):
     """The RT process could not do what was asked."""
 
 

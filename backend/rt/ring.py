@@ -40,6 +40,7 @@ from typing import Any, Self
 
 import numpy as np
 
+from core.errors import ConfigurationError
 from core.telemetry import ROW_WIDTH
 
 __all__ = ["RingError", "RingReader", "RingWriter", "SharedRecord"]
@@ -53,7 +54,7 @@ _HEADER_BYTES = _HEADER_WORDS * 8
 _attach_lock = threading.Lock()
 
 
-class RingError(ValueError):
+class RingError(ConfigurationError, ValueError):
     """Bad ring parameters, or a shared-memory segment that is not a ring of this kind."""
 
 

@@ -16,10 +16,11 @@ import numpy as np
 
 from backend.rt.tick import Tick, TickSettings, TrialConfig
 from core.clock import VirtualClock
+from core.errors import InputError
 from core.telemetry import FIELDS, ROW_WIDTH
 
 
-class TrialRefused(RuntimeError):
+class TrialRefused(InputError, RuntimeError):
     """The tick refused to start a trial (e-stop latched after a fault, invalid configuration)."""
 
 

@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.errors import ConfigurationError
 from core.telemetry import SafetyFlag
 
 
-class SafetyConfigError(ValueError):
+class SafetyConfigError(ConfigurationError, ValueError):
     """Invalid safety limits."""
 
 

@@ -41,6 +41,7 @@ from backend.control.seekers import (
 from backend.control.trajectory import Ellipse, EllipseTrajectory
 from backend.rt.safety import SafetyLimits, SafetySupervisor
 from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
+from core.errors import InputError
 from core.geometry import DisplayPlane
 from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
 from hardware.interfaces import DeviceState, IoStatus, Rig
@@ -74,7 +75,7 @@ PAPER_ESC: dict[str, float] = {
 ESC_FIELDS = ("a", "omega", "omega_l", "omega_h", "k", "phase")
 
 
-class TrialConfigError(ValueError):
+class TrialConfigError(InputError, ValueError):
     """A trial configuration field is invalid; ``field`` names it."""
 
     def __init__(self, field_name: str, message: str) -> None:

@@ -53,6 +53,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from core.errors import ConfigurationError
+
 __all__ = [
     "Arm",
     "ArmError",
@@ -82,7 +84,7 @@ GRIP_FRAC_OF_HAND = 0.36
 _DE_LEVA_HAND_OVER_H = 0.0862 / 1.741
 
 
-class ArmError(ValueError):
+class ArmError(ConfigurationError, ValueError):
     """Bad arm parameters, or a hand position the arm cannot reach."""
 
 

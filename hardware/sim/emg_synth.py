@@ -34,10 +34,12 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy import signal
 
+from core.errors import ConfigurationError
+
 __all__ = ["EmgSynth", "EmgSynthError", "shaping_sos"]
 
 
-class EmgSynthError(ValueError):
+class EmgSynthError(ConfigurationError, ValueError):
     """Bad EMG-synthesis parameters or inputs."""
 
 

@@ -33,11 +33,12 @@ import math
 import numpy as np
 
 from core import jit
+from core.errors import ConfigurationError
 
 __all__ = ["FatigueError", "ThreeCompartmentFatigue"]
 
 
-class FatigueError(ValueError):
+class FatigueError(ConfigurationError, ValueError):
     """Bad fatigue-model parameters or inputs."""
 
 

@@ -54,6 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core import jit
+from core.errors import ConfigurationError
 
 __all__ = [
     "MUSCLE_TABLE",
@@ -71,7 +72,7 @@ __all__ = [
 ]
 
 
-class MuscleError(ValueError):
+class MuscleError(ConfigurationError, ValueError):
     """Bad muscle-model parameters or inputs."""
 
 

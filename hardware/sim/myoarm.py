@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from core.constants import MUSCLES
+from core.errors import ConfigurationError
 from hardware.sim.arm import Arm, ArmError
 from hardware.sim.fatigue import ThreeCompartmentFatigue
 from hardware.sim.muscles import ActivationDynamics, StaticOptimizer
@@ -111,7 +112,7 @@ _IK_MAX_STEP_RAD = 0.3
 _Q_START = (math.radians(80.0), math.radians(40.0), 0.0, math.radians(90.0))
 
 
-class MyoArmUnavailable(ImportError):
+class MyoArmUnavailable(ConfigurationError, ImportError):
     """MuJoCo or myo-sim is not installed (the ``myoarm`` extra)."""
 
 

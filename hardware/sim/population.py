@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from core.errors import InputError
 from hardware.sim.profiles import profile_from_mapping
 
 __all__ = [
@@ -67,7 +68,7 @@ __all__ = [
 ]
 
 
-class PopulationError(ValueError):
+class PopulationError(InputError, ValueError):
     """Bad cohort parameters (n, seed, output folder)."""
 
 

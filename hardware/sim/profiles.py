@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 
 from core.constants import MUSCLES, muscle_mismatch
+from core.errors import ConfigurationError
 
 __all__ = [
     "PROFILE_DIR",
@@ -46,7 +47,7 @@ BODY_MODELS: tuple[str, ...] = ("builtin", "myoarm")
 PROFILE_DIR: Path = Path(__file__).with_name("profiles")
 
 
-class ProfileError(ValueError):
+class ProfileError(ConfigurationError, ValueError):
     """A subject profile is missing, unreadable, or has a field outside its accepted range."""
 
 

@@ -57,9 +57,9 @@ from typing import Any
 import numpy as np
 
 from core.clock import Clock, VirtualClock
+from core.errors import ConfigurationError, DeviceError
 from core.geometry import DisplayPlane
 from hardware.interfaces import (
-    DeviceError,
     DeviceState,
     Display,
     EmgSource,
@@ -76,7 +76,7 @@ __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make
 _SUBJECT_METHODS = ("reset", "see", "step", "emg")
 
 
-class SimRigError(ValueError):
+class SimRigError(ConfigurationError, ValueError):
     """Bad parameter given to the simulated rig."""
 
 

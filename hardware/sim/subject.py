@@ -96,6 +96,7 @@ from typing import Any
 import numpy as np
 
 from core.constants import MUSCLES
+from core.errors import ConfigurationError
 from hardware.sim.arm import Arm, ArmError, segment_parameters
 from hardware.sim.emg_synth import EmgSynth
 from hardware.sim.fatigue import ThreeCompartmentFatigue
@@ -178,7 +179,7 @@ _EFFORT_COMPARTMENTS: dict[str, tuple[str, ...]] = {
 _RELEASE_BLEND_S = 0.15
 
 
-class SubjectError(ValueError):
+class SubjectError(ConfigurationError, ValueError):
     """Bad simulated-subject parameters or inputs."""
 
 

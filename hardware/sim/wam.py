@@ -39,6 +39,7 @@ import numpy as np
 import pinocchio as pin
 
 from core import jit
+from core.errors import ConfigurationError
 from hardware.wam.model import J2MP, WamModel
 
 __all__ = [
@@ -75,7 +76,7 @@ PAPER_KP: tuple[float, ...] = (0.0, 0.0, LIBBARRETT_KP[2], LIBBARRETT_KP[3])
 PAPER_KD: tuple[float, ...] = (0.0, 0.0, LIBBARRETT_KD[2], LIBBARRETT_KD[3])
 
 
-class SimWamError(ValueError):
+class SimWamError(ConfigurationError, ValueError):
     """Bad parameter or input given to the simulated WAM."""
 
 

@@ -31,7 +31,8 @@ from types import TracebackType
 
 import numpy as np
 
-from hardware.interfaces import DeviceError, DeviceState, EmgSource, IoStatus
+from core.errors import DeviceError
+from hardware.interfaces import DeviceState, EmgSource, IoStatus
 from hardware.trigno import protocol as P
 
 

@@ -21,7 +21,7 @@ Pure functions and small value classes only: no sockets here.
 
 from __future__ import annotations
 
-from hardware.interfaces import DeviceError
+from core.errors import ConfigurationError, DeviceError
 
 #: Default ports of the Trigno Control Utility.
 COMMAND_PORT: int = 50040
@@ -64,7 +64,7 @@ class TrignoProtocolError(DeviceError):
     """The Trigno server said something the protocol does not allow (malformed or refused reply)."""
 
 
-class TrignoParameterError(ValueError):
+class TrignoParameterError(ConfigurationError, ValueError):
     """A Trigno parameter (slot, port, rate, command text) is out of range."""
 
 

@@ -65,7 +65,8 @@ from typing import Protocol
 import can
 import numpy as np
 
-from hardware.interfaces import DeviceError, DeviceState, IoStatus, Robot, RobotState
+from core.errors import ConfigurationError, DeviceError
+from hardware.interfaces import DeviceState, IoStatus, Robot, RobotState
 from hardware.wam import can_protocol as cp
 
 _FULL_SCALE = 1 << cp.POSITION_BITS  # 22-bit counter wrap, for velocity differences
@@ -91,7 +92,7 @@ STATS_KEYS: tuple[str, ...] = (
 )
 
 
-class WamCanParameterError(ValueError):
+class WamCanParameterError(ConfigurationError, ValueError):
     """A WamCan constructor parameter is out of range."""
 
 

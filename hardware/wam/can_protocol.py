@@ -28,6 +28,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from core.errors import DeviceError
+
 # --- identifiers ---------------------------------------------------------------------------
 
 GROUP_BIT = 0x400
@@ -69,17 +71,17 @@ POSITION_MIN = -(1 << (POSITION_BITS - 1))
 POSITION_MAX = (1 << (POSITION_BITS - 1)) - 1
 
 
-class ProtocolError(ValueError):
+class CanProtocolError(DeviceError, ValueError):
     """A frame or value does not fit the WAM CAN protocol."""
 
 
-class UnsupportedFirmwareError(ProtocolError):
+class UnsupportedFirmwareError(CanProtocolError):
     """The property numbers of this firmware version (VERS) are not known."""
 
 
 def _check_node(name: str, value: int) -> None:
     if not (0 <= value <= MAX_NODE_ID):
-        raise ProtocolError(f"{name} must be a node or group id in 0..{MAX_NODE_ID}, got {value!r}")
+        raise CanProtocolError(f"{name} must be a node or group id in 0..{MAX_NODE_ID}, got {value!r}")
 
 
 def node_message_id(sender: int, target: int) -> int:
@@ -99,7 +101,7 @@ def group_message_id(sender: int, group: int) -> int:
 def split_id(arbitration_id: int) -> tuple[bool, int, int]:
     """``(is_group, sender, target_or_group)`` of an 11-bit identifier."""
     if not (0 <= arbitration_id <= 0x7FF):
-        raise ProtocolError(f"arbitration_id must be an 11-bit id 0..0x7FF, got {arbitration_id!r}")
+        raise CanProtocolError(f"arbitration_id must be an 11-bit id 0..0x7FF, got {arbitration_id!r}")
     return (
         bool(arbitration_id & GROUP_BIT),
         (arbitration_id >> 5) & NODE_MASK,
@@ -126,7 +128,7 @@ POSITION_REQUEST_ID = GROUP_BIT | (HOST_ID << 5) | GROUP_WAM_PROPERTY  # 0x404
 
 def _check_prop(prop: int) -> None:
     if not (0 <= prop <= 0x7F):
-        raise ProtocolError(f"prop must be a property id in 0..127, got {prop!r}")
+        raise CanProtocolError(f"prop must be a property id in 0..127, got {prop!r}")
 
 
 def encode_get(prop: int) -> bytes:
@@ -141,11 +143,11 @@ def encode_set(prop: int, value: int, n_value_bytes: int = 4) -> bytes:
     Negative values are written in two's complement; the value must fit the chosen width."""
     _check_prop(prop)
     if n_value_bytes not in (2, 4):
-        raise ProtocolError(f"n_value_bytes must be 2 or 4, got {n_value_bytes!r}")
+        raise CanProtocolError(f"n_value_bytes must be 2 or 4, got {n_value_bytes!r}")
     bits = 8 * n_value_bytes
     lo, hi = -(1 << (bits - 1)), (1 << bits) - 1
     if not isinstance(value, int) or not (lo <= value <= hi):
-        raise ProtocolError(
+        raise CanProtocolError(
             f"value {value!r} does not fit a {n_value_bytes}-byte SET (accepted {lo}..{hi})"
         )
     return bytes((0x80 | prop, 0)) + (value & hi).to_bytes(n_value_bytes, "little")
@@ -168,10 +170,10 @@ def decode_set(data: bytes | bytearray | Sequence[int]) -> tuple[int, int]:
     byte 1 is reserved and not checked."""
     n = len(data)
     if n not in (4, 6):
-        raise ProtocolError(f"a SET / property reply has 4 or 6 data bytes, got {n}")
+        raise CanProtocolError(f"a SET / property reply has 4 or 6 data bytes, got {n}")
     b0 = data[0]
     if not b0 & 0x80:
-        raise ProtocolError(f"a SET / property reply starts with 0x80 | prop, got 0x{b0:02X}")
+        raise CanProtocolError(f"a SET / property reply starts with 0x80 | prop, got 0x{b0:02X}")
     raw = int.from_bytes(bytes(data[2:]), "little")
     return b0 & 0x7F, _sign_extend(raw, 8 * (n - 2))
 
@@ -183,10 +185,10 @@ def decode_request(data: bytes | bytearray | Sequence[int]) -> tuple[int, int | 
     """What a puck received: ``(prop, None)`` for a GET, ``(prop, value)`` for a SET."""
     n = len(data)
     if n == 0:
-        raise ProtocolError("an empty frame is neither a GET nor a SET")
+        raise CanProtocolError("an empty frame is neither a GET nor a SET")
     if not data[0] & 0x80:
         if n != 1:
-            raise ProtocolError(f"a GET has exactly 1 data byte, got {n}")
+            raise CanProtocolError(f"a GET has exactly 1 data byte, got {n}")
         return data[0] & 0x7F, None
     return decode_set(data)
 
@@ -197,7 +199,7 @@ def decode_request(data: bytes | bytearray | Sequence[int]) -> tuple[int, int | 
 def encode_position(count: int) -> bytes:
     """3-byte big-endian 22-bit two's-complement position ``[00MMMMMM][mmmmmmmm][LLLLLLLL]``."""
     if not (POSITION_MIN <= count <= POSITION_MAX):
-        raise ProtocolError(
+        raise CanProtocolError(
             f"position count {count!r} outside the 22-bit range {POSITION_MIN}..{POSITION_MAX}"
         )
     return (count & 0x3FFFFF).to_bytes(3, "big")
@@ -208,7 +210,7 @@ def decode_position(data: bytes | bytearray | Sequence[int]) -> int:
 
     The two top bits of byte 0 are outside the 22-bit field and are ignored."""
     if len(data) != 3:
-        raise ProtocolError(f"a position reply has 3 data bytes, got {len(data)}")
+        raise CanProtocolError(f"a position reply has 3 data bytes, got {len(data)}")
     raw = ((data[0] & 0x3F) << 16) | (data[1] << 8) | data[2]
     return _sign_extend(raw, POSITION_BITS)
 
@@ -251,7 +253,7 @@ def pack_torques_into(buf: bytearray, values: Sequence[int], prop: int = 42) -> 
 def pack_torques(values: Sequence[int], prop: int = 42) -> tuple[bytes, int]:
     """``(8-byte packed torque frame data, number of clamped values)``; see :func:`pack_torques_into`."""
     if len(values) != 4:
-        raise ProtocolError(f"a packed torque frame carries 4 values, got {len(values)}")
+        raise CanProtocolError(f"a packed torque frame carries 4 values, got {len(values)}")
     _check_prop(prop)
     buf = bytearray(8)
     n = pack_torques_into(buf, values, prop)
@@ -261,9 +263,9 @@ def pack_torques(values: Sequence[int], prop: int = 42) -> tuple[bytes, int]:
 def unpack_torques(data: bytes | bytearray | Sequence[int]) -> tuple[int, tuple[int, int, int, int]]:
     """``(prop, (a, b, c, d))`` of an 8-byte packed torque frame, values sign-extended from 14 bits."""
     if len(data) != 8:
-        raise ProtocolError(f"a packed torque frame has 8 data bytes, got {len(data)}")
+        raise CanProtocolError(f"a packed torque frame has 8 data bytes, got {len(data)}")
     if not data[0] & 0x80:
-        raise ProtocolError(f"a packed torque frame starts with 0x80 | prop, got 0x{data[0]:02X}")
+        raise CanProtocolError(f"a packed torque frame starts with 0x80 | prop, got 0x{data[0]:02X}")
     word = int.from_bytes(bytes(data[1:8]), "big")
     vals = tuple(_sign_extend((word >> shift) & 0x3FFF, 14) for shift in (42, 28, 14, 0))
     return data[0] & 0x7F, (vals[0], vals[1], vals[2], vals[3])
@@ -325,7 +327,7 @@ def property_table(role: str, vers: int) -> Mapping[str, int]:
     ``vers``. Raises :class:`UnsupportedFirmwareError` for a version with no known table."""
     tables = PROPERTY_TABLES.get(role)
     if tables is None:
-        raise ProtocolError(f"role must be one of {sorted(PROPERTY_TABLES)}, got {role!r}")
+        raise CanProtocolError(f"role must be one of {sorted(PROPERTY_TABLES)}, got {role!r}")
     for table in tables:
         if table.covers(vers):
             return table.props

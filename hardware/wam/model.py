@@ -30,6 +30,8 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from core.errors import ConfigurationError
+
 __all__ = [
     "BASE_PLATE_BELOW_FRAME0_M",
     "DH_TABLE",
@@ -136,7 +138,7 @@ FRAME0_HEIGHT_ABOVE_FLOOR_M: float = 1.30
 _TOOL_OFFSET_RANGE_M = (0.0, 0.6)
 
 
-class WamModelError(ValueError):
+class WamModelError(ConfigurationError, ValueError):
     """Bad parameter or input given to the WAM model."""
 
 

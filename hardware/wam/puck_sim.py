@@ -48,7 +48,8 @@ from typing import Any
 import can
 import numpy as np
 
-from hardware.interfaces import DeviceError, DeviceState, IoStatus, Rig, Robot
+from core.errors import ConfigurationError, DeviceError
+from hardware.interfaces import DeviceState, IoStatus, Rig, Robot
 from hardware.wam import can_protocol as cp
 from hardware.wam.can_driver import WamCan
 
@@ -61,7 +62,7 @@ _READ_ONLY = frozenset({"VERS", "CTS", "IPNM", "PIDX", "P"})
 _SAFETY_MODES = {"estop": cp.SAFETY_ESTOP, "idle": cp.SAFETY_IDLE, "active": cp.SAFETY_ACTIVE}
 
 
-class PuckSimError(ValueError):
+class PuckSimError(ConfigurationError, ValueError):
     """A PuckNetwork parameter is out of range."""
 
 
@@ -318,7 +319,7 @@ class PuckNetwork:
             members = [node]
         try:
             prop, value = cp.decode_request(data)
-        except cp.ProtocolError:
+        except cp.CanProtocolError:
             self.stats["malformed"] += 1
             return
         if value is None and is_group and members[0].names_by_id.get(prop) == "P":

@@ -27,7 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from core.constants import MUSCLES, muscle_mismatch
-from hardware.interfaces import DeviceError, EmgSource, Rig
+from core.errors import ConfigurationError, DeviceError
+from hardware.interfaces import EmgSource, Rig
 
 WAM_BITRATE = 1_000_000
 TRIGNO_SLOTS = range(1, 17)
@@ -64,7 +65,7 @@ emg:
 """
 
 
-class RigFileError(ValueError):
+class RigFileError(ConfigurationError, ValueError):
     """A real-rig string or rig file is not valid; the message names the field."""
 
 

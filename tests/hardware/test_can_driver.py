@@ -18,7 +18,8 @@ import can
 import numpy as np
 import pytest
 
-from hardware.interfaces import DeviceError, DeviceState, IoStatus, Robot, RobotState
+from core.errors import DeviceError
+from hardware.interfaces import DeviceState, IoStatus, Robot, RobotState
 from hardware.wam import can_protocol as cp
 from hardware.wam.can_driver import WamCan, WamCanParameterError
 from hardware.wam.puck_sim import PuckFaults, PuckNetwork

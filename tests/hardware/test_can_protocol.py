@@ -37,14 +37,14 @@ def test_split_id() -> None:
 
 @pytest.mark.parametrize("bad", [-1, 32, 100])
 def test_node_ids_out_of_range_are_refused(bad: int) -> None:
-    with pytest.raises(cp.ProtocolError, match="0..31"):
+    with pytest.raises(cp.CanProtocolError, match="0..31"):
         cp.node_message_id(0, bad)
-    with pytest.raises(cp.ProtocolError, match="0..31"):
+    with pytest.raises(cp.CanProtocolError, match="0..31"):
         cp.group_message_id(bad, 3)
 
 
 def test_split_id_refuses_non_11_bit() -> None:
-    with pytest.raises(cp.ProtocolError, match="11-bit"):
+    with pytest.raises(cp.CanProtocolError, match="11-bit"):
         cp.split_id(0x800)
 
 
@@ -55,7 +55,7 @@ def test_get_is_one_byte() -> None:
     assert cp.encode_get(48) == b"\x30"  # GET P
     assert cp.encode_get(5) == b"\x05"  # GET STAT
     assert cp.encode_get(0) == b"\x00"  # GET VERS
-    with pytest.raises(cp.ProtocolError, match="0..127"):
+    with pytest.raises(cp.CanProtocolError, match="0..127"):
         cp.encode_get(128)
 
 
@@ -68,9 +68,9 @@ def test_set_layout_little_endian() -> None:
 
 
 def test_set_value_range_checked() -> None:
-    with pytest.raises(cp.ProtocolError, match="2-byte"):
+    with pytest.raises(cp.CanProtocolError, match="2-byte"):
         cp.encode_set(5, 70000, 2)
-    with pytest.raises(cp.ProtocolError, match="2 or 4"):
+    with pytest.raises(cp.CanProtocolError, match="2 or 4"):
         cp.encode_set(5, 1, 3)
 
 
@@ -92,16 +92,16 @@ def test_property_reply_decoding_sign_extends() -> None:
     ],
 )
 def test_property_reply_malformed(data: bytes, match: str) -> None:
-    with pytest.raises(cp.ProtocolError, match=match):
+    with pytest.raises(cp.CanProtocolError, match=match):
         cp.decode_set(data)
 
 
 def test_decode_request_tells_get_from_set() -> None:
     assert cp.decode_request(b"\x30") == (48, None)
     assert cp.decode_request(bytes([0x85, 0x00, 0x02, 0x00, 0x00, 0x00])) == (5, 2)
-    with pytest.raises(cp.ProtocolError):
+    with pytest.raises(cp.CanProtocolError):
         cp.decode_request(b"")
-    with pytest.raises(cp.ProtocolError, match="exactly 1"):
+    with pytest.raises(cp.CanProtocolError, match="exactly 1"):
         cp.decode_request(b"\x30\x00")
 
 
@@ -132,9 +132,9 @@ def test_position_bits_outside_the_22_bit_field_are_ignored() -> None:
 
 
 def test_position_length_and_range_checked() -> None:
-    with pytest.raises(cp.ProtocolError, match="3 data bytes"):
+    with pytest.raises(cp.CanProtocolError, match="3 data bytes"):
         cp.decode_position(b"\x00\x01")
-    with pytest.raises(cp.ProtocolError, match="22-bit"):
+    with pytest.raises(cp.CanProtocolError, match="22-bit"):
         cp.encode_position(2**21)
 
 
@@ -191,9 +191,9 @@ def test_torque_round_trip_random() -> None:
 
 
 def test_torque_frame_malformed() -> None:
-    with pytest.raises(cp.ProtocolError, match="8 data bytes"):
+    with pytest.raises(cp.CanProtocolError, match="8 data bytes"):
         cp.unpack_torques(b"\xaa\x00")
-    with pytest.raises(cp.ProtocolError, match="4 values"):
+    with pytest.raises(cp.CanProtocolError, match="4 values"):
         cp.pack_torques((1, 2, 3))
 
 
@@ -223,5 +223,5 @@ def test_unknown_firmware_refused_clearly(role: str, vers: int) -> None:
 
 
 def test_unknown_role_refused() -> None:
-    with pytest.raises(cp.ProtocolError, match="role"):
+    with pytest.raises(cp.CanProtocolError, match="role"):
         cp.property_table("hand", 200)

@@ -33,7 +33,8 @@ SCRIPT = textwrap.dedent(
     except Exception as exc:
         print(json.dumps({"skip": f"pylsl/liblsl unavailable: {exc}"}))
         sys.exit(0)
-    from hardware.interfaces import DeviceError, IoStatus
+    from core.errors import DeviceError
+    from hardware.interfaces import IoStatus
     from hardware.lsl import LslEmgInlet, LslTelemetryOutlet, TELEMETRY_CHANNELS
     from core.telemetry import FIELDS, ROW_WIDTH
 

@@ -14,8 +14,9 @@ import pytest
 
 from backend.control.robot import paper_controller
 from core.clock import ClockError, MonotonicClock, VirtualClock
+from core.errors import DeviceError
 from core.geometry import DisplayPlane
-from hardware.interfaces import DeviceError, DeviceState, IoStatus, Rig
+from hardware.interfaces import DeviceState, IoStatus, Rig
 from hardware.registry import RigSpecError, available_rigs, make_rig, parse_rig_spec
 from hardware.sim.rig import SimFaults, SimRigError, make_sim_rig
 from hardware.wam.model import NOMINAL_Q

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hardware.interfaces import DeviceError, DeviceState, IoStatus
+from core.errors import DeviceError
+from hardware.interfaces import DeviceState, IoStatus
 from hardware.trigno import protocol as P
 from hardware.trigno.client import RowDecoder, TrignoClient
 from hardware.trigno.sim_server import FileSource, SyntheticSource, TrignoSimServer, main

@@ -20,6 +20,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
+from core.errors import InputError
+
 __all__ = [
     "BUILTIN_MODULES",
     "DEFAULT_SEEKER",
@@ -43,7 +45,7 @@ BUILTIN_MODULES = (
 )
 
 
-class SeekerParamError(ValueError):
+class SeekerParamError(InputError, ValueError):
     """A seeker name or setting is invalid; ``field`` names it (e.g. ``seeker_params.horizon_revs``)."""
 
     def __init__(self, field_name: str, message: str) -> None:
