@@ -23,8 +23,11 @@ from __future__ import annotations
 import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
+
+from core.geometry import DisplayPlane
 
 
 class IoStatus(enum.IntEnum):
@@ -114,13 +117,55 @@ class Display(ABC):
     def show(self, t_s: float, p_des_m: np.ndarray, theta_rad: float) -> None: ...
 
 
+@runtime_checkable
+class RobotModel(Protocol):
+    """The robot's kinematics and gravity as the tick uses them: joint angles ``q`` (rad,
+    ``(n_joints,)``) -> tool position (m, world frame ``(3,)``), its Jacobian ``(3, n_joints)``,
+    gravity torques (N·m, ``(n_joints,)``). :class:`hardware.wam.model.WamModel` is one."""
+
+    n_joints: int
+
+    def fk(self, q: np.ndarray) -> np.ndarray: ...
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray: ...
+
+    def gravity(self, q: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class SubjectHooks(Protocol):
+    """What the backend may ask of a simulated subject (a real person is asked in words): contract
+    a muscle for an MVC capture, rest, come back rested, freeze fatigue for a measurement. A rig
+    with a simulated subject offers it as :attr:`Rig.subject`; the full model the simulated rig
+    drives is :class:`hardware.sim.protocol.SubjectModel`."""
+
+    def set_effort_override(self, muscle: str | None, level: float = 1.0) -> None: ...
+
+    def set_fatigue_enabled(self, enabled: bool) -> None: ...
+
+    def rest(self, duration_s: float) -> None: ...
+
+    def clear_fatigue(self) -> None: ...
+
+
 @dataclass
 class Rig:
-    """A robot, an EMG source and (optionally) a display sink, chosen by a config string."""
+    """A robot, an EMG source and (optionally) a display sink, chosen by a config string.
+
+    Typed members the tick reads once, when it is built: ``robot_model`` (kinematics and gravity
+    of ``robot``; None: the WAM's, :class:`hardware.wam.model.WamModel` with its default tool),
+    ``display_plane`` (None: centred on the WAM's end-effector at NOMINAL_Q), ``q_des`` (the pose
+    the PD holds, rad; None: NOMINAL_Q) and ``subject`` (the simulated subject's hooks; None on a
+    real rig). ``info`` is description only (for status pages and tests), never read by the tick.
+    """
 
     name: str
     robot: Robot
     emg: EmgSource
     display: Display | None = None
     simulated: bool = True
+    robot_model: RobotModel | None = None
+    display_plane: DisplayPlane | None = None
+    q_des: np.ndarray | None = None
+    subject: SubjectHooks | None = None
     info: dict[str, object] = field(default_factory=dict)

@@ -90,8 +90,8 @@ class HeadlessSession:
         self.settings = settings or TickSettings()
         self.tick = Tick(self.rig, self.settings, block=int(round(self.settings.emg_rate_hz / self.settings.robot_rate_hz)))
         self._next_id = 1
-        subj = self.rig.info.get("subject")
-        if subj is not None and not fatigue and hasattr(subj, "set_fatigue_enabled"):
+        subj = self.rig.subject
+        if subj is not None and not fatigue:
             subj.set_fatigue_enabled(False)
         # The subject takes the handle to the resting cursor before anything starts, and the
         # EMG filters settle, as on the real rig between switching on and the first trial.
@@ -99,7 +99,9 @@ class HeadlessSession:
 
     @property
     def subject(self) -> Any:
-        return self.rig.info.get("subject")
+        """The simulated subject (its :class:`~hardware.interfaces.SubjectHooks` and, on the
+        simulated rig, the whole model), None on a real rig."""
+        return self.rig.subject
 
     def _advance(self) -> None:
         tick = self.tick

@@ -41,10 +41,10 @@ from backend.control.seekers import (
 from backend.control.trajectory import Ellipse, EllipseTrajectory
 from backend.rt.safety import SafetyLimits, SafetySupervisor
 from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
-from core.errors import InputError
+from core.errors import ConfigurationError, InputError
 from core.geometry import DisplayPlane
 from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
-from hardware.interfaces import DeviceState, IoStatus, Rig
+from hardware.interfaces import DeviceState, IoStatus, Rig, SubjectHooks
 
 HALF_PI = 0.5 * math.pi
 
@@ -309,14 +309,13 @@ class Tick:
             raise ValueError(f"block must be 1 or {self.decimation} (the decimation), got {block}")
         self.block = block
 
-        info = rig.info
-        model: Any = info.get("wam_model")
+        model: Any = rig.robot_model
         if model is None:
             from hardware.wam.model import WamModel
 
             model = WamModel()
         self.model: Any = model
-        plane: Any = info.get("display_plane")
+        plane: Any = rig.display_plane
         if plane is None:
             from hardware.wam.model import ellipse_center_w
 
@@ -326,12 +325,18 @@ class Tick:
         self._v = np.asarray(plane.v_w, dtype=np.float64)
         self._c = np.asarray(plane.center_w, dtype=np.float64)
         self._n = np.cross(self._u, self._v)
-        q_des: Any = info.get("q_des")
+        q_des: Any = rig.q_des
         if q_des is None:
             from hardware.wam.model import NOMINAL_Q
 
             q_des = NOMINAL_Q
         self.q_des = np.asarray(q_des, dtype=float)
+        subject = rig.subject
+        if subject is not None and not isinstance(subject, SubjectHooks):
+            missing = [h for h in ("set_effort_override", "set_fatigue_enabled", "rest", "clear_fatigue")
+                       if not callable(getattr(subject, h, None))]
+            raise ConfigurationError(f"rig.subject lacks the subject hooks {missing} (SubjectHooks)")
+        self._subject: SubjectHooks | None = subject
         self.controller = PdGravityController(
             kp=np.asarray(s.kp, float),
             kd=np.asarray(s.kd, float),
@@ -1033,7 +1038,7 @@ class Tick:
     def _subject_command(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """Simulated rigs only: ask the simulated subject to do something a real person is asked
         to do (contract a muscle for an MVC capture, rest, come back rested the next day)."""
-        subj: Any = self.rig.info.get("subject")
+        subj = self._subject
         if subj is None:
             return {"ok": False, "error": "this rig has no simulated subject; ask the person"}
         action = cmd.get("action")
@@ -1042,8 +1047,6 @@ class Tick:
             level = float(cmd.get("level", 1.0))
             if not (0.0 <= level <= 1.0):
                 raise TrialConfigError("level", f"must be in [0, 1], got {level}")
-            if not hasattr(subj, "set_effort_override"):
-                return {"ok": False, "error": "the simulated subject has no effort hook"}
             subj.set_effort_override(muscle, level)
             return {"ok": True, "muscle": muscle, "level": level}
         if action == "clear_fatigue":

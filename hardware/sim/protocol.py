@@ -8,10 +8,13 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from hardware.interfaces import SubjectHooks
+
 
 @runtime_checkable
-class SubjectModel(Protocol):
-    """A simulated person holding the robot's handle."""
+class SubjectModel(SubjectHooks, Protocol):
+    """A simulated person holding the robot's handle: what the simulated rig drives (``reset``,
+    ``see``, ``step``, ``emg``) plus the hooks the backend may call (:class:`SubjectHooks`)."""
 
     #: All modelled muscles; the first four are the measured ones, in ``MUSCLES`` order.
     muscle_names: tuple[str, ...]
@@ -36,11 +39,3 @@ class SubjectModel(Protocol):
     def activations(self) -> np.ndarray: ...
 
     def fatigue_state(self) -> dict[str, Any]: ...
-
-    def set_fatigue_enabled(self, enabled: bool) -> None: ...
-
-    def set_effort_override(self, muscle: str | None, level: float = 1.0) -> None: ...
-
-    def rest(self, duration_s: float) -> None: ...
-
-    def clear_fatigue(self) -> None: ...

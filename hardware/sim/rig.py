@@ -67,6 +67,7 @@ from hardware.interfaces import (
     Rig,
     Robot,
     RobotState,
+    SubjectHooks,
 )
 from hardware.sim.wam import SimWam, WamSimState
 from hardware.wam.model import NOMINAL_Q, WamModel
@@ -533,8 +534,10 @@ def make_sim_rig(
     :class:`SimFaults`. ``tool_offset_m``, ``armature``: passed to the WamModel. ``q0_rad``:
     starting joint angles (default NOMINAL_Q). ``emg_buffer_s``: EMG ring length (s).
 
-    ``rig.info`` holds ``wam_model``, ``sim_wam``, ``display_plane``, ``q_des`` (NOMINAL_Q, the
-    pose the PD holds), ``subject``, ``subject_name``, ``seed``, ``clock``, ``self_paced``,
+    The rig's typed members: ``robot_model`` (the WamModel), ``display_plane``, ``q_des``
+    (NOMINAL_Q, the pose the PD holds) and ``subject`` (the subject model, when it offers the
+    :class:`~hardware.interfaces.SubjectHooks`; None for a bare reset/see/step/emg model). ``rig.info``
+    describes the rest: ``sim_wam``, ``subject_name``, ``seed``, ``clock``, ``self_paced``,
     ``faults``, ``emg_rate_hz``, ``robot_rate_hz``.
     """
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
@@ -578,11 +581,7 @@ def make_sim_rig(
     display = SimDisplay(subject_model, robot)
     name = f"sim:subject={subject},seed={seed}"
     info: dict[str, object] = {
-        "wam_model": model,
         "sim_wam": sim,
-        "display_plane": display_plane,
-        "q_des": NOMINAL_Q,
-        "subject": subject_model,
         "subject_name": str(subject),
         "seed": seed,
         "clock": clock,
@@ -591,4 +590,8 @@ def make_sim_rig(
         "emg_rate_hz": emg_rate_hz,
         "robot_rate_hz": robot_rate_hz,
     }
-    return Rig(name=name, robot=robot, emg=emg, display=display, simulated=True, info=info)
+    return Rig(name=name, robot=robot, emg=emg, display=display, simulated=True,
+               robot_model=model, display_plane=display_plane,
+               q_des=np.array(NOMINAL_Q, dtype=float),
+               subject=subject_model if isinstance(subject_model, SubjectHooks) else None,
+               info=info)

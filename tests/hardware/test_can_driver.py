@@ -657,8 +657,8 @@ def test_wam_sim_rig_runs_the_loop_through_can() -> None:
     try:
         for name, rig in rigs.items():
             robot = rig.robot
-            model = rig.info["wam_model"]
-            q_des = np.asarray(rig.info["q_des"])
+            model = rig.robot_model
+            q_des = np.asarray(rig.q_des)
             robot.configure()
             robot.activate()
             qs = []

@@ -76,8 +76,8 @@ def test_issue16_vertical_orientation_no_longer_aborts() -> None:
     assert run.result["rms_tracking_error_m"] < 0.035
     # the hand stayed well inside the depth band, so the subject's return-to-plane force was
     # never engaged in the trial (rows of normal trials are those of the model without it)
-    model = sess.rig.info["wam_model"]
-    plane = sess.rig.info["display_plane"]
+    model = sess.rig.robot_model
+    plane = sess.rig.display_plane
     q = rows[::50, FIELDS["q_rad"]]
     depth = [float((model.fk(qi) - plane.center_w) @ plane.normal_w) for qi in q]
     assert max(abs(d) for d in depth) < 0.5 * DEPTH_COMFORT_M

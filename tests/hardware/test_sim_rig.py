@@ -74,7 +74,7 @@ def new_rig(**kw: Any) -> tuple[Rig, SpringSubject, VirtualClock]:
     subj = kw.pop("subject_model", SpringSubject())
     rig = make_sim_rig(clock=clock, subject_model=subj, **kw)
     if subj.plane is None:
-        subj.plane = rig.info["display_plane"]
+        subj.plane = rig.display_plane
     return rig, subj, clock
 
 
@@ -85,7 +85,7 @@ def active(rig: Rig) -> None:
 
 
 def gravity(rig: Rig) -> np.ndarray:
-    return rig.info["wam_model"].gravity(rig.robot.read()[1].q_rad)  # type: ignore[attr-defined]
+    return rig.robot_model.gravity(rig.robot.read()[1].q_rad)  # type: ignore[union-attr]
 
 
 def run_robot(
@@ -106,16 +106,16 @@ def run_robot(
 # --- construction -------------------------------------------------------------------------------
 def test_rig_starts_at_nominal_and_resets_subject_there() -> None:
     rig, subj, _ = new_rig(seed=7)
-    model = rig.info["wam_model"]
+    model = rig.robot_model
     rig.robot.configure()
     status, st = rig.robot.read()
     assert status is IoStatus.OK
     np.testing.assert_array_equal(st.q_rad, NOMINAL_Q)
     np.testing.assert_array_equal(st.dq_rad_s, 0.0)
-    np.testing.assert_allclose(subj.hand0, model.fk(NOMINAL_Q))  # type: ignore[attr-defined]
+    np.testing.assert_allclose(subj.hand0, model.fk(NOMINAL_Q))  # type: ignore[union-attr]
     assert subj.seed == 7
-    plane = rig.info["display_plane"]
-    np.testing.assert_allclose(plane.center_w, model.fk(NOMINAL_Q))  # type: ignore[attr-defined]
+    plane = rig.display_plane
+    np.testing.assert_allclose(plane.center_w, model.fk(NOMINAL_Q))  # type: ignore[union-attr]
     assert rig.simulated and rig.info["sim_wam"] is not None and rig.info["self_paced"] is False
     assert rig.robot.rate_hz == 500.0 and rig.emg.sample_rate_hz == 2000.0 and rig.emg.n_channels == 4
 
@@ -196,7 +196,7 @@ def test_emg_released_by_clock_one_sample_per_half_millisecond() -> None:
         clock.advance(TS)
     # samples m = 1, 2, 3 ... in order, none missing, stamps m · 0.5 ms
     np.testing.assert_allclose(np.array(values) / 1e-6, np.arange(1, 400))
-    assert rig.emg.last_sample_t_s == pytest.approx(399 * TS)  # type: ignore[attr-defined]
+    assert rig.emg.last_sample_t_s == pytest.approx(399 * TS)  # type: ignore[union-attr]
 
 
 def test_emg_not_due_is_held_and_max_samples_respected() -> None:
@@ -220,18 +220,18 @@ def test_emg_ring_wraps_in_order_and_drops_oldest_when_full() -> None:
     got: list[float] = []
     for _ in range(3):
         rig.robot.write(gravity(rig))
-    clock.set(rig.robot.sim_time_s)  # type: ignore[attr-defined]
+    clock.set(rig.robot.sim_time_s)  # type: ignore[union-attr]
     got.extend(emg.read(5)[1][:, 0].tolist())
     for _ in range(3):  # 19 pending: the ring wraps
         rig.robot.write(gravity(rig))
-    clock.set(rig.robot.sim_time_s)  # type: ignore[attr-defined]
+    clock.set(rig.robot.sim_time_s)  # type: ignore[union-attr]
     got.extend(emg.read()[1][:, 0].tolist())
     np.testing.assert_allclose(np.array(got) / 1e-6, np.arange(1, 25))
     for _ in range(10):  # 40 samples into 20 places, nobody reading
         rig.robot.write(gravity(rig))
-    clock.set(rig.robot.sim_time_s)  # type: ignore[attr-defined]
+    clock.set(rig.robot.sim_time_s)  # type: ignore[union-attr]
     x = emg.read()[1]
-    assert emg.overflow_count == 20  # type: ignore[attr-defined]
+    assert emg.overflow_count == 20  # type: ignore[union-attr]
     np.testing.assert_allclose(x[:, 0] / 1e-6, np.arange(45, 65))  # the newest 20, in order
 
 
@@ -241,12 +241,12 @@ def test_reset_state_restarts_physics_and_subject() -> None:
     run_robot(rig, clock, 0.1, tau=lambda r: gravity(r) + np.array([2.0, 0.0, 0.0, 0.0]))
     assert abs(rig.robot.read()[1].q_rad[0]) > 1e-3
     q = np.array([0.2, 0.9, 0.0, 1.5])
-    rig.robot.reset_state(q, seed=11)  # type: ignore[attr-defined]
+    rig.robot.reset_state(q, seed=11)  # type: ignore[union-attr]
     st = rig.robot.read()[1]
     np.testing.assert_array_equal(st.q_rad, q)
     np.testing.assert_array_equal(st.dq_rad_s, 0.0)
     assert st.t_s == clock.now() and subj.seed == 11
-    np.testing.assert_allclose(subj.hand0, rig.info["wam_model"].fk(q))  # type: ignore[attr-defined]
+    np.testing.assert_allclose(subj.hand0, rig.robot_model.fk(q))  # type: ignore[union-attr]
 
 
 def test_emg_read_refused_until_started() -> None:
@@ -272,8 +272,8 @@ def test_self_paced_rig_releases_each_period_at_once() -> None:
     rig = make_sim_rig(subject_model=subj)
     assert rig.info["self_paced"] is True
     active(rig)
-    rig.robot.write(np.array(rig.info["wam_model"].gravity(NOMINAL_Q)))  # type: ignore[attr-defined]
-    assert rig.info["clock"].now() == pytest.approx(T)  # type: ignore[attr-defined]
+    rig.robot.write(np.array(rig.robot_model.gravity(NOMINAL_Q)))  # type: ignore[union-attr]
+    assert rig.info["clock"].now() == pytest.approx(T)  # type: ignore[union-attr]
     assert rig.emg.read()[1].shape == (4, 4)
 
 
@@ -350,8 +350,8 @@ def test_broken_subject_force_faults_the_robot() -> None:
 def test_subject_pulls_hand_to_the_cursor_it_sees() -> None:
     rig, subj, clock = new_rig()
     active(rig)
-    model = rig.info["wam_model"]
-    plane = rig.info["display_plane"]
+    model = rig.robot_model
+    plane = rig.display_plane
     ctl = paper_controller(model)  # type: ignore[arg-type]
     target_uv = np.array([0.10, 0.05])
     for k in range(1000):  # 2 s
@@ -362,7 +362,7 @@ def test_subject_pulls_hand_to_the_cursor_it_sees() -> None:
         clock.advance(T)
     assert subj.seen[-1][2] == 0.3
     st = rig.robot.read()[1]
-    p_uv = plane.to_display(model.fk(st.q_rad))  # type: ignore[attr-defined]
+    p_uv = plane.to_display(model.fk(st.q_rad))  # type: ignore[union-attr]
     np.testing.assert_allclose(p_uv, target_uv, atol=3e-3)
     np.testing.assert_allclose(st.q_rad[2:], NOMINAL_Q[2:], atol=0.01)
     # the subject was stepped once per period with t and dt of that period
@@ -418,9 +418,9 @@ def test_registry_dispatches_lazily_to_other_factories(monkeypatch: pytest.Monke
         return "R2"
 
     puck = types.ModuleType("hardware.wam.puck_sim")
-    puck.make_wam_sim_rig = make_wam_sim_rig  # type: ignore[attr-defined]
+    puck.make_wam_sim_rig = make_wam_sim_rig  # type: ignore[union-attr]
     rigfile = types.ModuleType("hardware.wam.rigfile")
-    rigfile.make_real_rig = make_real_rig  # type: ignore[attr-defined]
+    rigfile.make_real_rig = make_real_rig  # type: ignore[union-attr]
     monkeypatch.setitem(sys.modules, "hardware.wam.puck_sim", puck)
     monkeypatch.setitem(sys.modules, "hardware.wam.rigfile", rigfile)
     clock = VirtualClock()

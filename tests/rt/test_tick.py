@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from backend.rt.tick import Tick, TickSettings
+from core.errors import ConfigurationError
 from core.geometry import DisplayPlane
 from core.telemetry import FIELDS, SafetyFlag
 from hardware.interfaces import DeviceState, Display, EmgSource, IoStatus, Rig, RobotState
@@ -31,6 +32,8 @@ def bimodal(theta: float) -> float:
 
 
 class FakeModel:
+    n_joints = 4
+
     def fk(self, q: np.ndarray) -> np.ndarray:
         return CENTER + np.array([0.0, 0.01 * q[0], 0.01 * q[1]])
 
@@ -99,13 +102,13 @@ class LandscapeEmg(EmgSource):
         return IoStatus.OK, x
 
 
-def make_tick(block: int = 1) -> tuple[Tick, FakeRobot, LandscapeEmg]:
+def make_tick(block: int = 1, subject: object = None) -> tuple[Tick, FakeRobot, LandscapeEmg]:
     disp = FakeDisplay()
     robot = FakeRobot()
     emg = LandscapeEmg(disp)
     rig = Rig(name="fake", robot=robot, emg=emg, display=disp, simulated=True,
-              info={"wam_model": FakeModel(), "display_plane": DisplayPlane(center_w=CENTER),
-                    "q_des": np.zeros(4)})
+              robot_model=FakeModel(), display_plane=DisplayPlane(center_w=CENTER),
+              q_des=np.zeros(4), subject=subject)  # type: ignore[arg-type]
     return Tick(rig, TickSettings(), block=block), robot, emg
 
 
@@ -281,20 +284,37 @@ def test_subject_commands_need_a_simulated_subject() -> None:
     assert not ack["ok"] and "no simulated subject" in ack["error"]
 
     class Subject:
-        calls: list[tuple] = []
+        def __init__(self) -> None:
+            self.calls: list[tuple] = []
 
-        def set_effort_override(self, muscle, level):
+        def set_effort_override(self, muscle, level=1.0):
             self.calls.append(("effort", muscle, level))
+
+        def set_fatigue_enabled(self, enabled):
+            self.calls.append(("fatigue", enabled))
+
+        def rest(self, duration_s):
+            self.calls.append(("rest", duration_s))
 
         def clear_fatigue(self):
             self.calls.append(("clear",))
 
     subj = Subject()
-    tick.rig.info["subject"] = subj
+    tick, _, _ = make_tick(subject=subj)
     assert tick.command({"type": "subject", "action": "effort", "muscle": "biceps_brachii", "level": 1.0})["ok"]
     assert tick.command({"type": "subject", "action": "clear_fatigue"})["ok"]
-    assert subj.calls == [("effort", "biceps_brachii", 1.0), ("clear",)]
+    assert tick.command({"type": "subject", "action": "rest", "duration_s": 30})["ok"]
+    assert subj.calls == [("effort", "biceps_brachii", 1.0), ("clear",), ("rest", 30.0)]
     assert not tick.command({"type": "subject", "action": "effort", "level": 2.0})["ok"]
+
+
+def test_a_subject_without_the_hooks_is_refused_when_the_tick_is_built() -> None:
+    class Partial:
+        def clear_fatigue(self):
+            pass
+
+    with pytest.raises(ConfigurationError, match=r"set_effort_override.*set_fatigue_enabled.*rest"):
+        make_tick(subject=Partial())
 
 
 def test_non_finite_joint_angles_fault_instead_of_dropping_the_arm() -> None:
