@@ -48,8 +48,6 @@ import numpy as np
 from core.constants import MUSCLES
 from core.errors import ConfigurationError
 from hardware.sim.arm import Arm, ArmError
-from hardware.sim.fatigue import ThreeCompartmentFatigue
-from hardware.sim.muscles import ActivationDynamics, StaticOptimizer
 from hardware.sim.profiles import SubjectProfile
 from hardware.sim.subject import SimSubject
 
@@ -484,19 +482,7 @@ class MyoArmSubject(SimSubject):
             for name, w in CHANNEL_MUSCLES[ch].items():
                 self._mix[c, self.muscle_names.index(name)] = w
         self._strength = float(profile.strength_scale)
-        self._opt = StaticOptimizer(n_dof=4)
-        mu = profile.muscle
-        self._act = ActivationDynamics(n, mu.activation_tau_s, mu.deactivation_tau_s)
-        self._ms_period = 1.0 / mu.update_rate_hz
-        self._use_fv = mu.force_velocity
-        fa = profile.fatigue
-        self._fatigue = ThreeCompartmentFatigue(
-            n,
-            fa.fatigue_rate_per_s,
-            fa.recovery_rate_per_s,
-            fa.develop_gain_per_s,
-            fa.relax_gain_per_s,
-        )
+        self._build_dynamics(profile, n)
         self.last_residual_nm = np.zeros(4)
 
     def reset(self, hand_w: np.ndarray, seed: int, *, clear_fatigue: bool = False) -> None:

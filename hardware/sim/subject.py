@@ -331,16 +331,22 @@ class SimSubject:
         assert self.muscle_names[:4] == MUSCLES
         self._fmax = np.array([m.fmax_n for m in MUSCLE_TABLE]) * profile.strength_scale
         self._mix = channel_matrix()
-        self._opt = StaticOptimizer(n_dof=4)
-        mu = profile.muscle
-        self._act = ActivationDynamics(N_MUSCLES, mu.activation_tau_s, mu.deactivation_tau_s)
-        self._ms_period = 1.0 / mu.update_rate_hz
-        self._use_fv = mu.force_velocity
+        self._build_dynamics(profile, N_MUSCLES)
         self._inv_vmax = 1.0 / (VMAX_LOPT_PER_S * self.muscle_geometry.optimal_fiber_m)
         self._neg_inv_vmax = -self._inv_vmax
+
+    def _build_dynamics(self, profile: SubjectProfile, n_muscles: int) -> None:
+        """What every body shares, for its ``n_muscles`` muscles: static optimisation over the
+        four joints, activation dynamics, the muscle-update period, the force-velocity switch and
+        the fatigue model, all from ``profile``."""
+        self._opt = StaticOptimizer(n_dof=4)
+        mu = profile.muscle
+        self._act = ActivationDynamics(n_muscles, mu.activation_tau_s, mu.deactivation_tau_s)
+        self._ms_period = 1.0 / mu.update_rate_hz
+        self._use_fv = mu.force_velocity
         fa = profile.fatigue
         self._fatigue = ThreeCompartmentFatigue(
-            N_MUSCLES,
+            n_muscles,
             fa.fatigue_rate_per_s,
             fa.recovery_rate_per_s,
             fa.develop_gain_per_s,
