@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-PAPER_TRACKING_CM = 2.87  # the paper's mean RMS tracking error (REFERENCE.md §1)
+PAPER_TRACKING_CM = 2.87  # the paper's mean RMS tracking error
 
 
 def discover_presets() -> list[str | None]:

@@ -6,7 +6,7 @@ import numpy as np
 
 from hardware.interfaces import DeviceState, Robot
 
-#: j2mp from REFERENCE.md §3 (motor angle = j2mp · joint angle), written from the reference and not
+#: j2mp from the Barrett WAM manual / libbarrett (motor angle = j2mp · joint angle), typed here and not
 #: imported from the model, so the tests compare the model against the fact.
 J2MP_REF = np.array(
     [[-42.0, 0, 0, 0], [0, 28.25, -16.8155, 0], [0, -28.25, -16.8155, 0], [0, 0, 0, -18.0]]

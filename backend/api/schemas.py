@@ -37,7 +37,7 @@ Password = Annotated[str, StringConstraints(min_length=8, max_length=256)]
 Notes = Annotated[str, StringConstraints(max_length=4000)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
-#: Paper defaults of the ESC (REFERENCE.md §1)
+#: Paper defaults of the ESC (the paper's a, ω, ω_l, ω_h, k)
 ESC_DEFAULTS: dict[str, float] = {
     "a": 0.1, "omega": 1.0, "omega_l": 0.1, "omega_h": 0.5, "k": 1000.0, "phase": 0.0,
 }

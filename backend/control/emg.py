@@ -1,6 +1,6 @@
 """The paper's EMG chain: band-pass, full-wave rectification, low-pass -> activation envelopes.
 
-Defaults follow the paper (REFERENCE.md §1): a 2nd-order Butterworth band-pass 30–950 Hz (a 4th-order
+Defaults follow the paper: a 2nd-order Butterworth band-pass 30–950 Hz (a 4th-order
 filter, two biquads), full-wave rectification, a 2nd-order Butterworth low-pass at 50 Hz, at 2 kHz.
 Input is raw EMG in volts, ``(n_samples, n_channels)``; output the activation envelopes in volts,
 or, with a :class:`Normalization`, as a fraction of MVC: ``clip((env - rest) / (mvc - rest), 0,
@@ -199,7 +199,7 @@ def rest_from_envelope(env_v: np.ndarray) -> np.ndarray | float:
 def mvc_from_envelope(env_v: np.ndarray, fs_hz: float, window_s: float = 0.5) -> np.ndarray | float:
     """MVC level: the maximum of a ``window_s`` moving average of the envelope, per channel (volts).
 
-    REFERENCE.md §5: MVC = max of a 0.25–1 s moving average over the maximal efforts.
+    The usual sEMG normalisation: MVC = max of a 0.25–1 s moving average over the maximal efforts.
     ``env_v`` is ``(n,)`` or ``(n, ch)`` at ``fs_hz``; it must be at least one window long.
     """
     arr = _as_envelope(env_v, "env_v")

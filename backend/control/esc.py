@@ -19,7 +19,7 @@ apply until the next call. The dither in the returned value is the one at ``t_s`
 after the call); the demodulation of that sample's ``J`` uses the same instant, so a static
 map is demodulated without phase error.
 
-Guards (see REFERENCE §2): no start-up kick (the high-pass starts at the steady state of the
+Guards (the pitfalls of a discretised perturbation ESC): no start-up kick (the high-pass starts at the steady state of the
 first ``J``, output 0; the low-pass at 0), an optional warm-up that dithers without adapting,
 a hold on non-finite ``J`` that resumes without a kick, wrap-around of the orientation on
 (-pi/2, pi/2] (an ellipse at theta and theta + pi is the same curve) or bounds with

@@ -1,6 +1,6 @@
 """The muscle performance ``J = W_m · mean(M over one revolution)`` and its output filter.
 
-Paper (REFERENCE.md §1): ``J(t) = (t_s / t_rev) · Σ_{last t_rev/t_s samples} W_m·M``, the mean of the
+Paper: ``J(t) = (t_s / t_rev) · Σ_{last t_rev/t_s samples} W_m·M``, the mean of the
 weighted activations over one revolution of the cursor, then a 2nd-order filter before the ESC
 (default here: Butterworth low-pass at 1 Hz, started at the steady state of the first J).
 

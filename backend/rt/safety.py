@@ -24,7 +24,7 @@ class SafetyConfigError(ConfigurationError, ValueError):
 
 
 def _default_tau_limits() -> tuple[float, ...]:
-    # libbarrett's default output limits for the 4-DOF WAM (N·m), REFERENCE.md §3.
+    # libbarrett's default output limits for the 4-DOF WAM (N·m).
     return (25.0, 20.0, 15.0, 15.0)
 
 

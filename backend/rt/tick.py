@@ -252,7 +252,7 @@ class TickSettings:
     output_cutoff_hz: float = 1.0
     #: The cursor's speed ramps up (trial start) and down (trial end) smoothly over this time (s).
     cursor_ramp_s: float = 1.0
-    #: Bound on how fast the subject sees θ change (DESIGN default 30°/s).
+    #: Bound on how fast the subject sees θ change (our default where the paper is silent: 30°/s).
     theta_rate_limit_rad_s: float = math.radians(30.0)
     #: ESC warm-up: the seeker starts after this many revolutions at θ0 (the objective's window
     #: must hold whole revolutions of motion before J means anything).

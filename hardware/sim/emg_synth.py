@@ -1,6 +1,6 @@
 """Surface-EMG synthesis in volts: activation-modulated, band-limited Gaussian noise.
 
-Per channel ``k`` and sample ``n`` (REFERENCE §5)::
+Per channel ``k`` and sample ``n`` (activation-modulated band-limited Gaussian noise)::
 
     x_k[n] = G_k · s(a_k[n]) · (h_k * w_k)[n] + v_k[n]  (+ mains hum, + motion artefact)
 

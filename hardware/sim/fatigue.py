@@ -15,7 +15,7 @@ The controller ``C(t)`` recruits resting units until the active pool meets the t
 * ``M_A < TL`` and ``M_R ≤ TL − M_A``: ``C = L_D·M_R`` (not enough resting units left),
 * ``M_A ≥ TL``: ``C = L_R·(TL − M_A)`` (relax the surplus).
 
-Rates (s⁻¹): ``F = 0.00825``, ``R = 0.00076`` (shoulder-like values, REFERENCE §5, after Frey-Law
+Rates (s⁻¹): ``F = 0.00825``, ``R = 0.00076`` (shoulder-like values after Frey-Law
 et al. 2012 and Looft et al. 2018), ``L_D = L_R = 10`` (Xia & Frey-Law 2008). The residual capacity
 ``RC = 1 − M_F`` is the most force the muscle can now give (fraction of fresh MVC); the subject
 model divides the required force by it, so the neural drive, and with it the EMG amplitude, for

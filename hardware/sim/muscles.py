@@ -635,7 +635,7 @@ def _spd_solve4(
 class ActivationDynamics:
     """First-order activation dynamics per muscle: ``da/dt = (u − a)/τ`` with ``τ = τ_act`` when
     the excitation ``u`` exceeds ``a`` and ``τ_deact`` otherwise (Zajac 1989; OpenSim's first-
-    order model, 10/40 ms defaults; REFERENCE §5: 10-15 ms and 40-60 ms). Integrated exactly for
+    order model, 10/40 ms defaults; reported ranges 10-15 ms and 40-60 ms). Integrated exactly for
     ``u`` held over each step (stable at any ``dt``)."""
 
     def __init__(self, n: int, tau_act_s: float = 0.012, tau_deact_s: float = 0.045) -> None:

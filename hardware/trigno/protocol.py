@@ -1,6 +1,6 @@
 """The Delsys Trigno Control Utility TCP protocol: commands, replies, the banner, data rows, rates.
 
-Facts (REFERENCE.md §4):
+Facts (Delsys Trigno Control Utility SDK user guide):
 
 * The command port (50040) speaks ASCII. Every command and every reply ends with ``\\r\\n\\r\\n``.
   Replies are ``OK``, ``INVALID COMMAND``, ``CANNOT COMPLETE`` or the value of a query.

@@ -9,7 +9,7 @@ Bytes go out in arbitrary fragment sizes (``fragment_sizes``) to exercise the cl
 
 Sources (what the sensors "measure"): any callable ``source(n_rows) -> (n_rows, 16)`` volts, column
 k = sensor slot k + 1. A source with a ``prepare(rate_hz)`` method is told the stream rate first.
-Provided: :class:`SyntheticSource` (activation-modulated shaped noise, REFERENCE.md §5) and
+Provided: :class:`SyntheticSource` (activation-modulated shaped noise, :mod:`hardware.sim.emg_synth`) and
 :class:`FileSource` (a recording in an npz with ``emg_v`` and ``fs_hz``, resampled).
 
 ``main()`` is ``myoseek trigno-sim``: a bench server for a lab PC.

@@ -1,7 +1,7 @@
 """Barrett WAM 4-DOF over CAN (python-can), implementing :class:`hardware.interfaces.Robot`.
 
 ``WamCan(bus)`` takes any ``can.BusABC`` (socketcan, pcan, kvaser, virtual ...). Frame layouts
-are in :mod:`hardware.wam.can_protocol`; the numbers come from ``REFERENCE.md`` §3.
+are in :mod:`hardware.wam.can_protocol`; the numbers come from Barrett's puck protocol (Barrett WAM manual, libbarrett).
 
 Lifecycle
 ---------

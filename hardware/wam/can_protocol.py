@@ -1,6 +1,6 @@
 """Barrett WAM CAN protocol: pure encode/decode of frames, no I/O.
 
-Facts from ``REFERENCE.md`` §3 (Barrett's proprietary puck protocol, not CANopen):
+Facts of Barrett's proprietary puck protocol (not CANopen; Barrett WAM manual, libbarrett):
 
 * 1 Mbit/s, 11-bit identifiers laid out ``[G FFFFF TTTTT]``: ``G`` (0x400) marks a group
   message, ``FFFFF`` is the sender's node id, ``TTTTT`` the target node or group. The host is
@@ -288,8 +288,8 @@ class PropertyTable:
         return vers >= self.vers_min and (self.vers_max is None or vers <= self.vers_max)
 
 
-# Current firmware. Safety puck (VERS >= 61): the numbers of REFERENCE.md. Motor pucks: the
-# REFERENCE numbers (STAT 5, MODE 8, T 42, MT 43, P 48, CTS 68, IPNM 86) hold from VERS 65 on in
+# Current firmware. Safety puck (VERS >= 61): the numbers of the Barrett manual. Motor pucks: the
+# manual's numbers (STAT 5, MODE 8, T 42, MT 43, P 48, CTS 68, IPNM 86) hold from VERS 65 on in
 # the property lists libbarrett generates from Barrett's firmware sources (identical up to its
 # newest list, VERS >= 175); PIDX (70) comes from the same lists. VERS 61-64 motor firmware
 # numbers CTS/IPNM differently and VERS < 61 uses one older list for both roles.

@@ -1,6 +1,6 @@
 """Barrett WAM 4-DOF kinematics and rigid-body dynamics, built in code with Pinocchio.
 
-Facts (REFERENCE.md §3): standard (distal) Denavit-Hartenberg table with
+Facts (Barrett WAM manual and libbarrett's 4-DOF WAM configuration): standard (distal) Denavit-Hartenberg table with
 ``T_i = Rz(q_i)·Tz(d_i)·Tx(a_i)·Rx(α_i)`` and zero joint offsets; frame 0 at the J1/J2 axes
 crossing, 0.346 m above the base plate; ``q = 0`` is the arm pointing straight up; link inertial
 parameters are given in DH link frame ``i`` (the frame *after* joint ``i``'s DH transform).

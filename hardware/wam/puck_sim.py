@@ -15,7 +15,7 @@ simulated WAM of ``hardware.sim.rig``:
   one robot period. Pucks not in torque mode (MODE 2), or while the safety system is not
   ACTIVE, contribute zero torque; the frame still advances the simulation (gravity acts).
 
-Safety system as modelled here (REFERENCE §3): the pendant (``pendant_*`` methods) moves the
+Safety system as modelled here (Barrett WAM manual, the safety puck's modes): the pendant (``pendant_*`` methods) moves the
 safety MODE ESTOP -> IDLE -> ACTIVE; Shift+Activate needs ZERO = 1. The host may lower the mode
 ACTIVE -> IDLE with a SET; any other host SET of the safety MODE is ignored and counted. Leaving
 ACTIVE idles every arm puck. A host SET MODE = 2 on an arm puck is ignored while the safety

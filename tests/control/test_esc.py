@@ -30,7 +30,7 @@ from backend.control.esc import EscParamError, EscParams, ExtremumSeeker
 DEG = math.pi / 180.0
 HALF_PI = math.pi / 2.0
 
-#: The paper's ESC settings (REFERENCE §1).
+#: The paper's ESC settings.
 PAPER = {"a": 0.1, "omega": 1.0, "omega_l": 0.1, "omega_h": 0.5, "k": 1000.0}
 
 

@@ -1,6 +1,6 @@
 """WamCan against the simulated puck network on a python-can virtual bus; the rig builders.
 
-Facts: REFERENCE.md §3 (frame layouts, j2mp, CTS/IPNM conversions, bring-up, safety rules) and
+Facts: Barrett's puck protocol and libbarrett (frame layouts, j2mp, CTS/IPNM conversions, bring-up, safety rules) and
 the Robot lifecycle of hardware/interfaces.py."""
 
 from __future__ import annotations
@@ -636,7 +636,7 @@ class _StillSubject:
 
 
 def _pd_gravity(model: Any, q: np.ndarray, dq: np.ndarray, q_des: np.ndarray) -> np.ndarray:
-    kp = np.array([900.0, 2500.0, 600.0, 500.0])  # libbarrett defaults, REFERENCE §3
+    kp = np.array([900.0, 2500.0, 600.0, 500.0])  # libbarrett defaults
     kd = np.array([10.0, 20.0, 10.0, 2.5])
     tau = model.gravity(q) + kp * (q_des - q) - kd * dq
     return np.clip(tau, -np.array([25.0, 20.0, 15.0, 15.0]), np.array([25.0, 20.0, 15.0, 15.0]))

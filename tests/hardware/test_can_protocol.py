@@ -1,4 +1,4 @@
-"""Byte-level tests of the WAM CAN protocol against the layouts of REFERENCE.md §3.
+"""Byte-level tests of the WAM CAN protocol against the layouts of Barrett's puck protocol (Barrett WAM manual, libbarrett).
 
 Expected bytes are written out by hand from the layouts (not computed with the module)."""
 
@@ -111,7 +111,7 @@ def test_decode_request_tells_get_from_set() -> None:
 @pytest.mark.parametrize(
     "data, count",
     [
-        (bytes([0x3F, 0xFF, 0xFE]), -2),  # the REFERENCE example
+        (bytes([0x3F, 0xFF, 0xFE]), -2),  # the protocol's own example
         (bytes([0x3F, 0xFF, 0xFF]), -1),
         (bytes([0x00, 0x00, 0x00]), 0),
         (bytes([0x00, 0x00, 0x01]), 1),

@@ -1,6 +1,6 @@
 """The simulated puck network, driven frame by frame from a raw host bus.
 
-Facts: REFERENCE.md §3 (ids, layouts, wake-up, safety modes and who may change them)."""
+Facts: Barrett's puck protocol as libbarrett implements it (ids, layouts, wake-up, safety modes and who may change them)."""
 
 from __future__ import annotations
 
@@ -277,7 +277,7 @@ def test_timed_pendant_estop() -> None:
 
 
 def _is_valid_reply_for_host(m: can.Message) -> bool:
-    """REFERENCE §3: a host accepts 3-byte positions from arm pucks on 0x403 | id << 5 and
+    """The puck protocol: a host accepts 3-byte positions from arm pucks on 0x403 | id << 5 and
     4- or 6-byte SET-layout property replies on 0x406 | id << 5, standard ids only."""
     if m.is_extended_id or m.is_remote_frame or m.is_error_frame:
         return False

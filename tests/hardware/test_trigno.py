@@ -1,6 +1,6 @@
 """Delsys Trigno: protocol facts, row decoding, and the client against the simulated server.
 
-Facts from REFERENCE.md §4: commands/replies end ``\\r\\n\\r\\n``; a banner comes first; rows are
+Facts from the Delsys Trigno Control Utility SDK user guide: commands/replies end ``\\r\\n\\r\\n``; a banner comes first; rows are
 16 float32 little-endian volts (64 bytes); rate = MAX SAMPLES EMG? / FRAME INTERVAL? (27/0.0135 s =
 2000 Hz, 26 → 1925.926, 29 → 2148.148); STARTINDEX places a sensor in the row.
 """
@@ -466,7 +466,7 @@ def test_synthetic_source_amplitude_and_spectrum():
     assert np.all(rms[4:] == pytest.approx(5e-6, rel=0.05))  # noise floor only
     # Active slots: modulated between 5 % and 100 % of 0.5 mV.
     assert np.all((rms[:4] > 1e-4) & (rms[:4] < 0.5e-3))
-    # Median frequency of the shaped noise: REFERENCE.md §5 says ~95 Hz for this shaping filter.
+    # Median frequency of the shaped noise: about 95 Hz for this shaping filter (docs/subject-model.md measures 92 Hz).
     f = np.fft.rfftfreq(len(x), 1 / 2000.0)
     p = np.abs(np.fft.rfft(x[:, 0].astype(np.float64))) ** 2
     median_hz = f[np.searchsorted(np.cumsum(p), p.sum() / 2)]

@@ -1,4 +1,4 @@
-"""WAM model against facts: the DH and inertia tables of REFERENCE.md §3, evaluated here with plain
+"""WAM model against facts: the DH and inertia tables of Barrett's WAM documentation (libbarrett's 4-DOF WAM configuration), evaluated here with plain
 numpy (no Pinocchio), finite differences, and the structure of rigid-body dynamics."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from hardware.wam.model import (
 )
 from tests.doubles import J2MP_REF
 
-# --- the tables, typed again from REFERENCE.md §3 (independent of the module's copy) -----------
+# --- the tables, typed again from Barrett's tables (independent of the module's copy) -----------
 DH = [  # a, alpha, d
     (0.0, -math.pi / 2, 0.0),
     (0.0, math.pi / 2, 0.0),

@@ -133,7 +133,7 @@ def test_loop_climbs_to_the_nearest_landscape_maximum(theta0_deg: float, expect_
     vals = np.array([bimodal(t) for t in grid])
     peaks = [math.degrees(grid[i]) for i in range(1, len(grid) - 1) if vals[i] > vals[i - 1] and vals[i] >= vals[i + 1]]
     target = min(peaks, key=lambda p: abs(p - expect_deg))
-    # scale (REFERENCE §2): J = 14·(2/π)·2e-4·(1 + 0.25·f), so J'' ≈ −3.6e-3 V/rad² at the peak;
+    # scale (averaged ESC: time constant ≈ 2/(k·a·|J''|)): J = 14·(2/π)·2e-4·(1 + 0.25·f), so J'' ≈ −3.6e-3 V/rad² at the peak;
     # k = 4000, ω_l = 0.3 give an averaged loop with ω_n ≈ 0.35 rad/s and ζ ≈ 0.4
     tick, _, _ = make_tick(block=4)
     esc = {"k": 4000.0, "omega_l": 0.3}
