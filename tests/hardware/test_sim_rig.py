@@ -273,7 +273,7 @@ def test_self_paced_rig_releases_each_period_at_once() -> None:
     assert rig.info["self_paced"] is True
     active(rig)
     rig.robot.write(np.array(rig.robot_model.gravity(NOMINAL_Q)))  # type: ignore[union-attr]
-    assert rig.info["clock"].now() == pytest.approx(T)  # type: ignore[union-attr]
+    assert rig.info["clock"].now() == pytest.approx(T)  # type: ignore[attr-defined]
     assert rig.emg.read()[1].shape == (4, 4)
 
 
