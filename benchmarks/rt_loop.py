@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.rt.telemetry import FIELDS, ROW_WIDTH
+from core.telemetry import FIELDS, ROW_WIDTH
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _server import SimServer  # noqa: E402

@@ -20,12 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from backend.control.constants import MUSCLES
-from backend.rt.telemetry import FIELDS
-from hardware.interfaces import DeviceError, DeviceState, EmgSource, IoStatus
+from core.constants import MUSCLES
+from core.errors import ConfigurationError, DeviceError
+from core.telemetry import FIELDS
+from hardware.interfaces import DeviceState, EmgSource, IoStatus
 
 
-class LslParameterError(ValueError):
+class LslParameterError(ConfigurationError, ValueError):
     """A Lab Streaming Layer parameter is out of range."""
 
 
@@ -299,7 +300,7 @@ TELEMETRY_CHANNELS: tuple[tuple[str, str, str, int], ...] = (
 
 
 def telemetry_columns() -> np.ndarray:
-    """Indices into a telemetry row (``backend.rt.telemetry``) of the published channels."""
+    """Indices into a telemetry row (``core.telemetry``) of the published channels."""
     return np.asarray(
         [FIELDS[field].start + i for _, _, field, i in TELEMETRY_CHANNELS], dtype=np.intp
     )

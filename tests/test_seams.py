@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 
 from backend.control import objectives, seekers
-from backend.control.constants import MUSCLES
 from backend.control.objective import Objective
 from backend.control.objectives import ObjectiveContext, ObjectiveParamError, ObjectiveSpec
 from backend.control.objectives.cocontraction import CoContractionObjective
 from backend.control.seekers import SeekerSpec
 from backend.rt.runner import HeadlessSession
-from backend.rt.telemetry import FIELDS
 from backend.rt.tick import TrialConfig, TrialConfigError
+from core.constants import MUSCLES
+from core.telemetry import FIELDS
 from hardware import emg_sources
 from hardware.emg_sources import EmgSourceSpec
 from hardware.interfaces import DeviceState, EmgSource, IoStatus

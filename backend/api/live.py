@@ -52,9 +52,9 @@ from backend.db.models import (
 )
 from backend.db.recorder import TrialRecorder
 from backend.db.session import Database
-from backend.rt.telemetry import FIELDS, SafetyFlag
 from backend.settings import Settings
 from core.errors import DeviceError, InputError, MyoSeekError
+from core.telemetry import FIELDS, SafetyFlag
 
 log = logging.getLogger(__name__)
 
@@ -92,11 +92,13 @@ class NotFound(ApiError, InputError):
     status = 404
 
 
-class Forbidden(ApiError):
+class Forbidden(ApiError, InputError):
+    """The caller's role does not allow the request: 403."""
+
     status = 403
 
 
-class Conflict(ApiError):
+class Conflict(ApiError, InputError):
     """The request is valid but the state of the rig or a run does not allow it now: 409."""
 
     status = 409

@@ -2,7 +2,7 @@
 
 Angles at this edge are degrees (``*_deg``) except the ESC parameters, which keep the paper's
 units: ``a`` and ``phase`` in rad, ``omega``, ``omega_l``, ``omega_h`` in rad/s, ``k`` in rad/s
-per unit of J. Weights are W_m in muscle order (:data:`backend.control.constants.MUSCLES`).
+per unit of J. Weights are W_m in muscle order (:data:`core.constants.MUSCLES`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from pydantic import (
     model_validator,
 )
 
-from backend.control.constants import MUSCLES
 from backend.control.settings import (
     SettingError,
     check_esc_rules,
@@ -27,6 +26,7 @@ from backend.control.settings import (
     esc_defaults,
     setting,
 )
+from core.constants import MUSCLES
 
 T = TypeVar("T")
 

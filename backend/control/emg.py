@@ -1,6 +1,6 @@
 """The paper's EMG chain: band-pass, full-wave rectification, low-pass -> activation envelopes.
 
-Defaults follow the paper (REFERENCE.md §1): a 2nd-order Butterworth band-pass 30–950 Hz (a 4th-order
+Defaults follow the paper: a 2nd-order Butterworth band-pass 30–950 Hz (a 4th-order
 filter, two biquads), full-wave rectification, a 2nd-order Butterworth low-pass at 50 Hz, at 2 kHz.
 Input is raw EMG in volts, ``(n_samples, n_channels)``; output the activation envelopes in volts,
 or, with a :class:`Normalization`, as a fraction of MVC: ``clip((env - rest) / (mvc - rest), 0,
@@ -28,13 +28,14 @@ from typing import Any
 
 import numpy as np
 
-from backend import _jit
 from backend.control.filters import (
     NYQUIST_WARN_FRACTION,
     FilterWarning,
     SosFilter,
     butter_sos,
 )
+from core import jit
+from core.errors import ConfigurationError
 
 __all__ = [
     "EmgChain",
@@ -52,7 +53,7 @@ PAPER_BAND_HZ = (30.0, 950.0)
 PAPER_FS_HZ = 2000.0
 
 
-class EmgConfigError(ValueError):
+class EmgConfigError(ConfigurationError, ValueError):
     """Bad EMG chain configuration, normalisation or input shape."""
 
 
@@ -198,7 +199,7 @@ def rest_from_envelope(env_v: np.ndarray) -> np.ndarray | float:
 def mvc_from_envelope(env_v: np.ndarray, fs_hz: float, window_s: float = 0.5) -> np.ndarray | float:
     """MVC level: the maximum of a ``window_s`` moving average of the envelope, per channel (volts).
 
-    REFERENCE.md §5: MVC = max of a 0.25–1 s moving average over the maximal efforts.
+    The usual sEMG normalisation: MVC = max of a 0.25–1 s moving average over the maximal efforts.
     ``env_v`` is ``(n,)`` or ``(n, ch)`` at ``fs_hz``; it must be at least one window long.
     """
     arr = _as_envelope(env_v, "env_v")
@@ -335,7 +336,7 @@ class EmgChain:
             raise EmgConfigError(f"emg_v must have shape (n, {self._n}), got {x.shape}")
         if x.shape[0] == 0:
             return np.empty((0, self._n))
-        if _jit.ENABLED:
+        if jit.ENABLED:
             return self._process_compiled(x)
         if self._bp is not None:
             x = self._bp.process(x)
@@ -363,7 +364,7 @@ class EmgChain:
         if self._lp is not None and not self._lp._initialised:
             flags |= kn.LP_INIT
         out = np.empty(x.shape)
-        kn.emg_envelope(_jit.kernel_array(x), out,
+        kn.emg_envelope(jit.kernel_array(x), out,
                         bp_k, bp_zi, lp_k, lp_zi, norm_k, flags)
         for f in (self._bp, self._lp):
             if f is not None:
@@ -372,7 +373,7 @@ class EmgChain:
 
     def step(self, emg_v: np.ndarray) -> np.ndarray:
         """One sample ``(n_channels,)`` volts -> ``(n_channels,)`` envelopes (the real-time path)."""
-        if _jit.ENABLED and type(emg_v) is np.ndarray and emg_v.shape == (self._n,):
+        if jit.ENABLED and type(emg_v) is np.ndarray and emg_v.shape == (self._n,):
             return self._process_compiled(emg_v.reshape(1, self._n))[0]
         xs = emg_v.tolist() if isinstance(emg_v, np.ndarray) else [float(v) for v in emg_v]
         if len(xs) != self._n or (isinstance(emg_v, np.ndarray) and emg_v.ndim != 1):

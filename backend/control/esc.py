@@ -19,7 +19,7 @@ apply until the next call. The dither in the returned value is the one at ``t_s`
 after the call); the demodulation of that sample's ``J`` uses the same instant, so a static
 map is demodulated without phase error.
 
-Guards (see REFERENCE §2): no start-up kick (the high-pass starts at the steady state of the
+Guards (the pitfalls of a discretised perturbation ESC): no start-up kick (the high-pass starts at the steady state of the
 first ``J``, output 0; the low-pass at 0), an optional warm-up that dithers without adapting,
 a hold on non-finite ``J`` that resumes without a kick, wrap-around of the orientation on
 (-pi/2, pi/2] (an ellipse at theta and theta + pi is the same curve) or bounds with
@@ -35,6 +35,8 @@ from typing import Any, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
+
+from core.errors import InputError
 
 __all__ = ["EscParamError", "EscParams", "ExtremumSeeker", "ThetaOut", "wrap_half_pi"]
 
@@ -53,7 +55,7 @@ FREQ_REL_TOL: float = 0.05
 ThetaOut: TypeAlias = Any
 
 
-class EscParamError(ValueError):
+class EscParamError(InputError, ValueError):
     """Invalid extremum-seeking parameter; the message names the field, its value and what is accepted."""
 
 

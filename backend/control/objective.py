@@ -1,6 +1,6 @@
 """The muscle performance ``J = W_m · mean(M over one revolution)`` and its output filter.
 
-Paper (REFERENCE.md §1): ``J(t) = (t_s / t_rev) · Σ_{last t_rev/t_s samples} W_m·M``, the mean of the
+Paper: ``J(t) = (t_s / t_rev) · Σ_{last t_rev/t_s samples} W_m·M``, the mean of the
 weighted activations over one revolution of the cursor, then a 2nd-order filter before the ESC
 (default here: Butterworth low-pass at 1 Hz, started at the steady state of the first J).
 
@@ -24,8 +24,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from backend.control.constants import MUSCLES, PRIORITY_GAINS
 from backend.control.filters import SosFilter, butter_sos
+from core.constants import MUSCLES, PRIORITY_GAINS
+from core.errors import InputError
 
 __all__ = [
     "Objective",
@@ -38,7 +39,7 @@ __all__ = [
 _N_MUSCLES = len(MUSCLES)
 
 
-class ObjectiveError(ValueError):
+class ObjectiveError(InputError, ValueError):
     """Bad objective parameters (rate, revolution time, output filter) or input shape."""
 
 

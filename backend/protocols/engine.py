@@ -72,11 +72,11 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from backend.control.constants import EMG_RATE_HZ, MUSCLE_LABELS, MUSCLES
 from backend.control.emg import mvc_from_envelope, rest_from_envelope
 from backend.protocols.schema import Protocol as ProtocolDoc
-from backend.rt.telemetry import FIELDS, ROW_WIDTH
+from core.constants import EMG_RATE_HZ, MUSCLE_LABELS, MUSCLES
 from core.errors import DeviceError
+from core.telemetry import FIELDS, ROW_WIDTH
 
 log = logging.getLogger(__name__)
 

@@ -34,7 +34,7 @@ from backend.protocols.engine import (
 from backend.protocols.schema import Protocol
 from backend.protocols.store import MemoryRunStore
 from backend.rt.runner import HeadlessSession
-from backend.rt.telemetry import ROW_WIDTH
+from core.telemetry import ROW_WIDTH
 
 #: Rig seconds between two polls of the engine (the server polls every 0.1 s of wall time).
 POLL_S = 0.1

@@ -15,15 +15,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backend.rt.telemetry import SafetyFlag
+from core.errors import ConfigurationError
+from core.telemetry import SafetyFlag
 
 
-class SafetyConfigError(ValueError):
+class SafetyConfigError(ConfigurationError, ValueError):
     """Invalid safety limits."""
 
 
 def _default_tau_limits() -> tuple[float, ...]:
-    # libbarrett's default output limits for the 4-DOF WAM (N·m), REFERENCE.md §3.
+    # libbarrett's default output limits for the 4-DOF WAM (N·m).
     return (25.0, 20.0, 15.0, 15.0)
 
 

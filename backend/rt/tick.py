@@ -9,7 +9,7 @@ Rates: EMG, objective and ESC at the EMG rate (2 kHz); robot I/O at the robot ra
 is 1 or the decimation, so robot I/O falls on the first sample of a block.
 
 Everything the loop obeys arrives through :meth:`Tick.command` (between steps); everything it
-produces goes into ``rows`` (telemetry, see :mod:`backend.rt.telemetry`) and the event list
+produces goes into ``rows`` (telemetry, see :mod:`core.telemetry`) and the event list
 (:meth:`Tick.drain_events`). Nothing in :meth:`step` logs, blocks or touches a database.
 """
 
@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 
 from backend.control import settings as trial_settings
-from backend.control.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
 from backend.control.convergence import ConvergenceDetector
 from backend.control.emg import EmgChain, EmgChainConfig, Normalization
 from backend.control.esc import EscParams
@@ -49,10 +48,13 @@ from backend.control.seekers import (
     get_spec,
     validate_params,
 )
-from backend.control.trajectory import DisplayPlane, Ellipse, EllipseTrajectory
+from backend.control.trajectory import Ellipse, EllipseTrajectory
 from backend.rt.safety import SafetyLimits, SafetySupervisor
-from backend.rt.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
-from hardware.interfaces import DeviceState, IoStatus, Rig
+from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
+from core.errors import ConfigurationError, InputError
+from core.geometry import DisplayPlane
+from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
+from hardware.interfaces import DeviceState, IoStatus, Rig, SubjectHooks
 
 HALF_PI = 0.5 * math.pi
 
@@ -63,7 +65,7 @@ _F_EMG_INVALID = int(SafetyFlag.EMG_INVALID)
 _F_EMG_FAULT = int(SafetyFlag.EMG_FAULT)
 _F_ESC_HOLD = int(SafetyFlag.ESC_HOLD)
 _F_RATE = int(SafetyFlag.THETA_RATE_LIMITED)
-# Tick.step builds every telemetry row as one tuple in this field order (see backend.rt.telemetry).
+# Tick.step builds every telemetry row as one tuple in this field order (see core.telemetry).
 _ROW_ORDER = ("t_s", "emg_v", "act_v", "J", "J_f", "theta_rad", "theta_hat_rad", "p_m", "p_des_m",
               "q_rad", "dq_rad_s", "tau_nm", "flags", "trial_id", "converged", "weights")
 assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH
@@ -77,7 +79,7 @@ PAPER_ESC: dict[str, float] = trial_settings.esc_defaults()
 ESC_FIELDS = trial_settings.ESC_NAMES
 
 
-class TrialConfigError(ValueError):
+class TrialConfigError(InputError, ValueError):
     """A trial configuration field is invalid; ``field`` names it."""
 
     def __init__(self, field_name: str, message: str) -> None:
@@ -271,7 +273,7 @@ class TickSettings:
     output_cutoff_hz: float = 1.0
     #: The cursor's speed ramps up (trial start) and down (trial end) smoothly over this time (s).
     cursor_ramp_s: float = 1.0
-    #: Bound on how fast the subject sees θ change (DESIGN default 30°/s).
+    #: Bound on how fast the subject sees θ change (our default where the paper is silent: 30°/s).
     theta_rate_limit_rad_s: float = trial_settings.THETA_RATE_LIMIT_RAD_S
     #: ESC warm-up: the seeker starts after this many revolutions at θ0 (the objective's window
     #: must hold whole revolutions of motion before J means anything).
@@ -328,14 +330,13 @@ class Tick:
             raise ValueError(f"block must be 1 or {self.decimation} (the decimation), got {block}")
         self.block = block
 
-        info = rig.info
-        model: Any = info.get("wam_model")
+        model: Any = rig.robot_model
         if model is None:
             from hardware.wam.model import WamModel
 
             model = WamModel()
         self.model: Any = model
-        plane: Any = info.get("display_plane")
+        plane: Any = rig.display_plane
         if plane is None:
             from hardware.wam.model import ellipse_center_w
 
@@ -345,12 +346,18 @@ class Tick:
         self._v = np.asarray(plane.v_w, dtype=np.float64)
         self._c = np.asarray(plane.center_w, dtype=np.float64)
         self._n = np.cross(self._u, self._v)
-        q_des: Any = info.get("q_des")
+        q_des: Any = rig.q_des
         if q_des is None:
             from hardware.wam.model import NOMINAL_Q
 
             q_des = NOMINAL_Q
         self.q_des = np.asarray(q_des, dtype=float)
+        subject = rig.subject
+        if subject is not None and not isinstance(subject, SubjectHooks):
+            missing = [h for h in ("set_effort_override", "set_fatigue_enabled", "rest", "clear_fatigue")
+                       if not callable(getattr(subject, h, None))]
+            raise ConfigurationError(f"rig.subject lacks the subject hooks {missing} (SubjectHooks)")
+        self._subject: SubjectHooks | None = subject
         self.controller = PdGravityController(
             kp=np.asarray(s.kp, float),
             kd=np.asarray(s.kd, float),
@@ -1055,7 +1062,7 @@ class Tick:
     def _subject_command(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """Simulated rigs only: ask the simulated subject to do something a real person is asked
         to do (contract a muscle for an MVC capture, rest, come back rested the next day)."""
-        subj: Any = self.rig.info.get("subject")
+        subj = self._subject
         if subj is None:
             return {"ok": False, "error": "this rig has no simulated subject; ask the person"}
         action = cmd.get("action")
@@ -1064,8 +1071,6 @@ class Tick:
             level = float(cmd.get("level", 1.0))
             if not (0.0 <= level <= 1.0):
                 raise TrialConfigError("level", f"must be in [0, 1], got {level}")
-            if not hasattr(subj, "set_effort_override"):
-                return {"ok": False, "error": "the simulated subject has no effort hook"}
             subj.set_effort_override(muscle, level)
             return {"ok": True, "muscle": muscle, "level": level}
         if action == "clear_fatigue":

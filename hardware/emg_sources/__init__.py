@@ -116,9 +116,12 @@ def _load_builtins() -> None:
 
 
 def source_names() -> list[str]:
-    """Registered sources in registration order (the built-ins first)."""
+    """Registered sources: the built-ins in :data:`BUILTIN_MODULES` order (whichever module was
+    imported first), then the others in registration order."""
     _load_builtins()
-    return list(_REGISTRY)
+    rank = {m: i for i, m in enumerate(BUILTIN_MODULES)}
+    order = {name: i for i, name in enumerate(_REGISTRY)}
+    return sorted(_REGISTRY, key=lambda n: (rank.get(_REGISTRY[n].build.__module__, len(rank)), order[n]))
 
 
 def sources() -> list[EmgSourceSpec]:

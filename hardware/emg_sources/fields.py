@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import math
 
+from core.errors import ConfigurationError
+
 __all__ = ["RigFileError", "as_float", "as_int", "as_text"]
 
 
-class RigFileError(ValueError):
+class RigFileError(ConfigurationError, ValueError):
     """A real-rig string or rig file is not valid; the message names the field."""
 
 

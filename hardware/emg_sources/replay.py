@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from hardware.emg_sources import EmgBuildContext, EmgSourceSpec, register
 from hardware.emg_sources.fields import RigFileError, as_text
 from hardware.interfaces import DeviceState, EmgSource, IoStatus

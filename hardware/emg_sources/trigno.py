@@ -15,10 +15,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from backend.control.constants import MUSCLES, muscle_mismatch
+from core.constants import MUSCLES, muscle_mismatch
+from core.errors import DeviceError
 from hardware.emg_sources import EmgBuildContext, EmgSourceSpec, register
 from hardware.emg_sources.fields import RigFileError, as_int, as_text
-from hardware.interfaces import DeviceError, EmgSource
+from hardware.interfaces import EmgSource
 
 TRIGNO_SLOTS = range(1, 17)
 

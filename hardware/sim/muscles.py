@@ -53,7 +53,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend import _jit
+from core import jit
+from core.errors import ConfigurationError
 
 __all__ = [
     "MUSCLE_TABLE",
@@ -71,7 +72,7 @@ __all__ = [
 ]
 
 
-class MuscleError(ValueError):
+class MuscleError(ConfigurationError, ValueError):
     """Bad muscle-model parameters or inputs."""
 
 
@@ -527,7 +528,7 @@ class StaticOptimizer:
         # Written for the 125 Hz subject update: 4×17 problems, where each numpy call costs
         # far more than its arithmetic, so the loop keeps the calls few (``.dot`` rather than
         # ``@``, one searchsorted for the bound status, a 4×4 Cholesky on floats).
-        if _jit.ENABLED:
+        if jit.ENABLED:
             done = self._solve_compiled(c, tau)
             if done is not None:
                 return done
@@ -585,8 +586,8 @@ class StaticOptimizer:
         where the kernel hands the call back to the reference."""
         from hardware.sim._static_opt import solve
 
-        c = _jit.kernel_array(c)
-        tau = _jit.kernel_array(tau)
+        c = jit.kernel_array(c)
+        tau = jit.kernel_array(tau)
         a = np.empty(c.shape[1])
         residual = np.empty(c.shape[0])
         it = solve(c, tau, self._lam, self.eps_rel, self.tol_nm, self.max_iter, a, residual)
@@ -634,7 +635,7 @@ def _spd_solve4(
 class ActivationDynamics:
     """First-order activation dynamics per muscle: ``da/dt = (u − a)/τ`` with ``τ = τ_act`` when
     the excitation ``u`` exceeds ``a`` and ``τ_deact`` otherwise (Zajac 1989; OpenSim's first-
-    order model, 10/40 ms defaults; REFERENCE §5: 10-15 ms and 40-60 ms). Integrated exactly for
+    order model, 10/40 ms defaults; reported ranges 10-15 ms and 40-60 ms). Integrated exactly for
     ``u`` held over each step (stable at any ``dt``)."""
 
     def __init__(self, n: int, tau_act_s: float = 0.012, tau_deact_s: float = 0.045) -> None:

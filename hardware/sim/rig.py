@@ -31,10 +31,10 @@ A non-finite or mis-shaped torque while ACTIVE returns ERROR and the period runs
 support only. The simulated arm's state is not reset by the lifecycle (a real arm stays where it
 is); :meth:`SimRobot.reset_state` restarts the physics and the subject explicitly.
 
-Clocks: with ``clock=None`` the rig makes its own :class:`~backend.rt.clock.VirtualClock` and is
+Clocks: with ``clock=None`` the rig makes its own :class:`~core.clock.VirtualClock` and is
 *self-paced*: every ``write()`` sets that clock to the new simulated time, so everything just
 generated is due at once (``rig.info["self_paced"]`` is True). Pass a clock to pace it yourself
-(the headless runner's virtual clock, or a :class:`~backend.rt.clock.MonotonicClock`); simulated
+(the headless runner's virtual clock, or a :class:`~core.clock.MonotonicClock`); simulated
 time starts at that clock's ``now()`` when the rig is made. Robot ``read()`` returns the latest
 integrated state (its ``t_s`` is simulated time, at most one period ahead of the clock).
 
@@ -52,12 +52,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from core.clock import Clock, VirtualClock
+from core.errors import ConfigurationError, DeviceError
+from core.geometry import DisplayPlane
 from hardware.interfaces import (
-    DeviceError,
     DeviceState,
     Display,
     EmgSource,
@@ -65,19 +67,17 @@ from hardware.interfaces import (
     Rig,
     Robot,
     RobotState,
+    SubjectHooks,
 )
 from hardware.sim.wam import SimWam, WamSimState
 from hardware.wam.model import NOMINAL_Q, WamModel
-
-if TYPE_CHECKING:
-    from backend.rt.clock import Clock
 
 __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make_sim_rig"]
 
 _SUBJECT_METHODS = ("reset", "see", "step", "emg")
 
 
-class SimRigError(ValueError):
+class SimRigError(ConfigurationError, ValueError):
     """Bad parameter given to the simulated rig."""
 
 
@@ -530,7 +530,7 @@ def make_sim_rig(
     ``hardware.sim.subject.load_subject(subject, seed, ellipse_center_w=, display_u_w=,
     display_v_w=, emg_fs_hz=)`` (the display plane and EMG rate of this rig) unless
     ``subject_model`` (any object following the SubjectModel protocol) is given. ``seed``: int >= 0. ``clock``: see the module
-    docstring (None = self-paced). ``display_plane``: a ``backend.control.trajectory.DisplayPlane``
+    docstring (None = self-paced). ``display_plane``: a :class:`core.geometry.DisplayPlane`
     (default: centred on the end-effector at NOMINAL_Q, u = +y, v = +z). ``faults``:
     :class:`SimFaults`. ``tool_offset_m``, ``armature``: passed to the WamModel. ``q0_rad``:
     starting joint angles (default NOMINAL_Q). ``emg_buffer_s``: EMG ring length (s).
@@ -538,8 +538,10 @@ def make_sim_rig(
     e.g. built from :mod:`hardware.emg_sources`) that becomes ``rig.emg`` in place of the
     subject's simulated EMG; the subject still moves the arm (``rig.info["emg"]`` names it).
 
-    ``rig.info`` holds ``wam_model``, ``sim_wam``, ``display_plane``, ``q_des`` (NOMINAL_Q, the
-    pose the PD holds), ``subject``, ``subject_name``, ``seed``, ``clock``, ``self_paced``,
+    The rig's typed members: ``robot_model`` (the WamModel), ``display_plane``, ``q_des``
+    (NOMINAL_Q, the pose the PD holds) and ``subject`` (the subject model, when it offers the
+    :class:`~hardware.interfaces.SubjectHooks`; None for a bare reset/see/step/emg model). ``rig.info``
+    describes the rest: ``sim_wam``, ``subject_name``, ``seed``, ``clock``, ``self_paced``,
     ``faults``, ``emg_rate_hz``, ``robot_rate_hz``.
     """
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
@@ -555,8 +557,6 @@ def make_sim_rig(
         raise SimRigError(f"subject must be a profile name or a YAML path, got {subject!r}")
     self_paced = clock is None
     if clock is None:
-        from backend.rt.clock import VirtualClock
-
         clock = VirtualClock()
     if not callable(getattr(clock, "now", None)):
         raise SimRigError(f"clock must have a now() -> seconds method, got {clock!r}")
@@ -564,8 +564,6 @@ def make_sim_rig(
     model = WamModel(tool_offset_m=tool_offset_m, armature=armature)
     sim = SimWam(model, dt_s=1.0 / robot_rate_hz)
     if display_plane is None:
-        from backend.control.trajectory import DisplayPlane
-
         display_plane = DisplayPlane(center_w=model.ellipse_center_w())
     if subject_model is None:
         from hardware.sim.subject import load_subject  # lazy: the subject model is heavy
@@ -589,11 +587,7 @@ def make_sim_rig(
     display = SimDisplay(subject_model, robot)
     name = f"sim:subject={subject},seed={seed}"
     info: dict[str, object] = {
-        "wam_model": model,
         "sim_wam": sim,
-        "display_plane": display_plane,
-        "q_des": NOMINAL_Q,
-        "subject": subject_model,
         "subject_name": str(subject),
         "seed": seed,
         "clock": clock,
@@ -604,4 +598,8 @@ def make_sim_rig(
         "emg": {"source": "sim"} if emg_source is None else {"source": type(emg_source).__name__},
     }
     return Rig(name=name, robot=robot, emg=emg if emg_source is None else emg_source, display=display,
-               simulated=True, info=info)
+               simulated=True,
+               robot_model=model, display_plane=display_plane,
+               q_des=np.array(NOMINAL_Q, dtype=float),
+               subject=subject_model if isinstance(subject_model, SubjectHooks) else None,
+               info=info)

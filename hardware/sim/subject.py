@@ -95,7 +95,8 @@ from typing import Any
 
 import numpy as np
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
+from core.errors import ConfigurationError
 from hardware.sim.arm import Arm, ArmError, segment_parameters
 from hardware.sim.emg_synth import EmgSynth
 from hardware.sim.fatigue import ThreeCompartmentFatigue
@@ -120,7 +121,6 @@ __all__ = [
     "SubjectError",
     "list_subjects",
     "load_subject",
-    "measure_landscape",
 ]
 
 #: Fallback ellipse centre (m, world) if the WAM model is unavailable: 0.6 m in front of frame 0.
@@ -179,7 +179,7 @@ _EFFORT_COMPARTMENTS: dict[str, tuple[str, ...]] = {
 _RELEASE_BLEND_S = 0.15
 
 
-class SubjectError(ValueError):
+class SubjectError(ConfigurationError, ValueError):
     """Bad simulated-subject parameters or inputs."""
 
 
@@ -331,16 +331,22 @@ class SimSubject:
         assert self.muscle_names[:4] == MUSCLES
         self._fmax = np.array([m.fmax_n for m in MUSCLE_TABLE]) * profile.strength_scale
         self._mix = channel_matrix()
-        self._opt = StaticOptimizer(n_dof=4)
-        mu = profile.muscle
-        self._act = ActivationDynamics(N_MUSCLES, mu.activation_tau_s, mu.deactivation_tau_s)
-        self._ms_period = 1.0 / mu.update_rate_hz
-        self._use_fv = mu.force_velocity
+        self._build_dynamics(profile, N_MUSCLES)
         self._inv_vmax = 1.0 / (VMAX_LOPT_PER_S * self.muscle_geometry.optimal_fiber_m)
         self._neg_inv_vmax = -self._inv_vmax
+
+    def _build_dynamics(self, profile: SubjectProfile, n_muscles: int) -> None:
+        """What every body shares, for its ``n_muscles`` muscles: static optimisation over the
+        four joints, activation dynamics, the muscle-update period, the force-velocity switch and
+        the fatigue model, all from ``profile``."""
+        self._opt = StaticOptimizer(n_dof=4)
+        mu = profile.muscle
+        self._act = ActivationDynamics(n_muscles, mu.activation_tau_s, mu.deactivation_tau_s)
+        self._ms_period = 1.0 / mu.update_rate_hz
+        self._use_fv = mu.force_velocity
         fa = profile.fatigue
         self._fatigue = ThreeCompartmentFatigue(
-            N_MUSCLES,
+            n_muscles,
             fa.fatigue_rate_per_s,
             fa.recovery_rate_per_s,
             fa.develop_gain_per_s,
@@ -644,7 +650,7 @@ class SimSubject:
 
     def set_effort_override(self, muscle: str | None, level: float = 1.0) -> None:
         """Ask for an isometric voluntary contraction of ``muscle`` (one of
-        :data:`~backend.control.constants.MUSCLES`) at ``level`` (0..1, fraction of maximal
+        :data:`~core.constants.MUSCLES`) at ``level`` (0..1, fraction of maximal
         effort; 1 = MVC), against an external restraint; ``None`` releases it (``level`` is then
         ignored, but must still be in [0, 1]).
 
@@ -931,104 +937,3 @@ def load_subject(name_or_path: str | Path = "default", seed: int = 0, **kw: Any)
 
         return MyoArmSubject(prof, seed=seed, **kw)
     return SimSubject(prof, seed=seed, **kw)
-
-
-# --- steady-state landscape on the simulated WAM ------------------------------------------------
-def measure_landscape(
-    subject: SimSubject,
-    weights: Sequence[float] | np.ndarray,
-    thetas_rad: Sequence[float] | np.ndarray,
-    revolutions: int = 3,
-    settle_revolutions: int = 1,
-    *,
-    period_s: float = 2.0,
-    semi_major_m: float = 0.15,
-    semi_minor_m: float = 0.06,
-    robot_dt_s: float = 0.002,
-    seed: int = 0,
-) -> dict[str, Any]:
-    """Steady-state objective at fixed ellipse orientations, on the simulated WAM.
-
-    For each θ: the WAM (:class:`hardware.sim.wam.SimWam`, the paper's PD + gravity controller)
-    starts at its exercise pose with the subject's hand on it; the cursor runs CCW around the
-    ellipse of orientation θ; after ``settle_revolutions`` the four channel activations are
-    averaged over ``revolutions`` whole revolutions. Fatigue is frozen meanwhile and restored.
-
-    Returns ``theta_rad`` (n,), ``mean_activation`` (n, 4), ``mean_envelope_v`` (n, 4) = EMG gain ×
-    mean(s(a)) (the EMG amplitude law of the profile; the RMS-equivalent envelope, volts),
-    ``J`` = weights · mean_envelope_v ((n,) for one weight vector, (k, n) for k) and
-    ``rms_tracking_error_m`` (n,).
-    """
-    from backend.control.trajectory import Ellipse, EllipseTrajectory
-    from hardware.sim.wam import SimWam, WamSimState, paper_controller
-    from hardware.wam.model import NOMINAL_Q, WamModel
-
-    w = np.asarray(weights, dtype=float)
-    if w.ndim not in (1, 2) or w.shape[-1] != 4 or not np.isfinite(w).all():
-        raise SubjectError(f"weights must be 4 finite values or (k, 4), got shape {w.shape}")
-    th = np.asarray(thetas_rad, dtype=float).ravel()
-    if not (
-        isinstance(revolutions, int)
-        and revolutions >= 1
-        and isinstance(settle_revolutions, int)
-        and settle_revolutions >= 0
-    ):
-        raise SubjectError("revolutions must be an integer >= 1 and settle_revolutions >= 0")
-    model = WamModel()
-    wam = SimWam(model, dt_s=robot_dt_s)
-    ctrl = paper_controller(model)
-    ell = Ellipse(
-        semi_major_m=semi_major_m, semi_minor_m=semi_minor_m, period_s=period_s, direction=+1
-    )
-    n_rev = int(round(period_s / robot_dt_s))
-    was_enabled = subject.fatigue_state()["enabled"]
-    subject.set_fatigue_enabled(False)
-    gains = np.asarray(subject.profile.emg.gains_v, dtype=float)
-    mean_act = np.zeros((th.size, 4))
-    mean_amp = np.zeros((th.size, 4))
-    expo = subject.profile.emg.amplitude_exponent
-    rms = np.zeros(th.size)
-    try:
-        for i, theta in enumerate(th):
-            traj = EllipseTrajectory(ell)
-            state = WamSimState(q=np.array(NOMINAL_Q, dtype=float), dq=np.zeros(4))
-            hand = model.fk(state.q)
-            subject.reset(hand, seed)
-            acc = np.zeros(4)
-            acc_amp = np.zeros(4)
-            err2 = 0.0
-            count = 0
-            t = 0.0
-            for k in range((settle_revolutions + revolutions) * n_rev):
-                p_des = traj.step(robot_dt_s, float(theta))
-                t = (k + 1) * robot_dt_s
-                subject.see(t, p_des, float(theta))
-                jac = model.jacobian(state.q)
-                hand = model.fk(state.q)
-                vel = jac @ state.dq
-                f = subject.step(t, robot_dt_s, hand, vel)
-                tau, _ = ctrl.compute(state.q, state.dq)
-                state = wam.step(state, tau, f, robot_dt_s)
-                if k >= settle_revolutions * n_rev:
-                    act = subject.activations
-                    acc += act
-                    acc_amp += act if expo == 1.0 else act**expo
-                    d = model.fk(state.q) - subject.center_w
-                    eu = float(d @ subject.u_w) - float(p_des[0])
-                    ev = float(d @ subject.v_w) - float(p_des[1])
-                    err2 += eu * eu + ev * ev
-                    count += 1
-            mean_act[i] = acc / count
-            mean_amp[i] = acc_amp / count
-            rms[i] = math.sqrt(err2 / count)
-    finally:
-        subject.set_fatigue_enabled(was_enabled)
-    env = mean_amp * gains
-    j = env @ w.T if w.ndim == 1 else (env @ w.T).T
-    return {
-        "theta_rad": th,
-        "mean_activation": mean_act,
-        "mean_envelope_v": env,
-        "J": j,
-        "rms_tracking_error_m": rms,
-    }

@@ -1,6 +1,6 @@
 """Barrett WAM 4-DOF kinematics and rigid-body dynamics, built in code with Pinocchio.
 
-Facts (REFERENCE.md §3): standard (distal) Denavit-Hartenberg table with
+Facts (Barrett WAM manual and libbarrett's 4-DOF WAM configuration): standard (distal) Denavit-Hartenberg table with
 ``T_i = Rz(q_i)·Tz(d_i)·Tx(a_i)·Rx(α_i)`` and zero joint offsets; frame 0 at the J1/J2 axes
 crossing, 0.346 m above the base plate; ``q = 0`` is the arm pointing straight up; link inertial
 parameters are given in DH link frame ``i`` (the frame *after* joint ``i``'s DH transform).
@@ -29,6 +29,8 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
+
+from core.errors import ConfigurationError
 
 __all__ = [
     "BASE_PLATE_BELOW_FRAME0_M",
@@ -136,7 +138,7 @@ FRAME0_HEIGHT_ABOVE_FLOOR_M: float = 1.30
 _TOOL_OFFSET_RANGE_M = (0.0, 0.6)
 
 
-class WamModelError(ValueError):
+class WamModelError(ConfigurationError, ValueError):
     """Bad parameter or input given to the WAM model."""
 
 

@@ -15,7 +15,7 @@ simulated WAM of ``hardware.sim.rig``:
   one robot period. Pucks not in torque mode (MODE 2), or while the safety system is not
   ACTIVE, contribute zero torque; the frame still advances the simulation (gravity acts).
 
-Safety system as modelled here (REFERENCE §3): the pendant (``pendant_*`` methods) moves the
+Safety system as modelled here (Barrett WAM manual, the safety puck's modes): the pendant (``pendant_*`` methods) moves the
 safety MODE ESTOP -> IDLE -> ACTIVE; Shift+Activate needs ZERO = 1. The host may lower the mode
 ACTIVE -> IDLE with a SET; any other host SET of the safety MODE is ignored and counted. Leaving
 ACTIVE idles every arm puck. A host SET MODE = 2 on an arm puck is ignored while the safety
@@ -48,7 +48,8 @@ from typing import Any
 import can
 import numpy as np
 
-from hardware.interfaces import DeviceError, DeviceState, IoStatus, Rig, Robot
+from core.errors import ConfigurationError, DeviceError
+from hardware.interfaces import DeviceState, IoStatus, Rig, Robot
 from hardware.wam import can_protocol as cp
 from hardware.wam.can_driver import WamCan
 
@@ -61,7 +62,7 @@ _READ_ONLY = frozenset({"VERS", "CTS", "IPNM", "PIDX", "P"})
 _SAFETY_MODES = {"estop": cp.SAFETY_ESTOP, "idle": cp.SAFETY_IDLE, "active": cp.SAFETY_ACTIVE}
 
 
-class PuckSimError(ValueError):
+class PuckSimError(ConfigurationError, ValueError):
     """A PuckNetwork parameter is out of range."""
 
 
@@ -318,7 +319,7 @@ class PuckNetwork:
             members = [node]
         try:
             prop, value = cp.decode_request(data)
-        except cp.ProtocolError:
+        except cp.CanProtocolError:
             self.stats["malformed"] += 1
             return
         if value is None and is_group and members[0].names_by_id.get(prop) == "P":

@@ -29,11 +29,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from core.errors import DeviceError
 from hardware import emg_sources
 from hardware.emg_sources.fields import RigFileError, as_float, as_int, as_text
 from hardware.emg_sources.lsl import LslSpec
 from hardware.emg_sources.trigno import TRIGNO_SLOTS, TrignoSpec
-from hardware.interfaces import DeviceError, EmgSource, Rig
+from hardware.interfaces import EmgSource, Rig
 
 __all__ = ["CanSpec", "EXAMPLE_RIG_YAML", "LslSpec", "RealRigSpec", "RigFileError", "TRIGNO_SLOTS",
            "TrignoSpec", "load_rig_file", "make_real_rig", "parse_real_rig_spec", "parse_rig_mapping",

@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 import yaml
 
-from backend.control.constants import MUSCLES
 from backend.protocols.engine import MIN_MVC_OVER_REST
 from backend.protocols.headless import POLL_S, run_protocol
 from backend.protocols.schema import parse_protocol
 from backend.rt.runner import HeadlessSession
-from backend.rt.telemetry import ROW_WIDTH
+from core.constants import MUSCLES
+from core.telemetry import ROW_WIDTH
 from tests.api.test_protocol_runs import study_server
 
 SMALL = {

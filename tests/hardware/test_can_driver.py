@@ -1,6 +1,6 @@
 """WamCan against the simulated puck network on a python-can virtual bus; the rig builders.
 
-Facts: REFERENCE.md §3 (frame layouts, j2mp, CTS/IPNM conversions, bring-up, safety rules) and
+Facts: Barrett's puck protocol and libbarrett (frame layouts, j2mp, CTS/IPNM conversions, bring-up, safety rules) and
 the Robot lifecycle of hardware/interfaces.py."""
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import can
 import numpy as np
 import pytest
 
-from hardware.interfaces import DeviceError, DeviceState, IoStatus, Robot, RobotState
+from core.errors import DeviceError
+from hardware.interfaces import DeviceState, IoStatus, Robot, RobotState
 from hardware.wam import can_protocol as cp
 from hardware.wam.can_driver import WamCan, WamCanParameterError
 from hardware.wam.puck_sim import PuckFaults, PuckNetwork
@@ -635,7 +636,7 @@ class _StillSubject:
 
 
 def _pd_gravity(model: Any, q: np.ndarray, dq: np.ndarray, q_des: np.ndarray) -> np.ndarray:
-    kp = np.array([900.0, 2500.0, 600.0, 500.0])  # libbarrett defaults, REFERENCE §3
+    kp = np.array([900.0, 2500.0, 600.0, 500.0])  # libbarrett defaults
     kd = np.array([10.0, 20.0, 10.0, 2.5])
     tau = model.gravity(q) + kp * (q_des - q) - kd * dq
     return np.clip(tau, -np.array([25.0, 20.0, 15.0, 15.0]), np.array([25.0, 20.0, 15.0, 15.0]))
@@ -656,8 +657,8 @@ def test_wam_sim_rig_runs_the_loop_through_can() -> None:
     try:
         for name, rig in rigs.items():
             robot = rig.robot
-            model = rig.info["wam_model"]
-            q_des = np.asarray(rig.info["q_des"])
+            model = rig.robot_model
+            q_des = np.asarray(rig.q_des)
             robot.configure()
             robot.activate()
             qs = []
@@ -714,7 +715,7 @@ def test_rig_string_errors_name_the_field(spec: str, match: str) -> None:
 
 
 def test_example_rig_yaml_is_valid(tmp_path: Any) -> None:
-    from backend.control.constants import MUSCLES
+    from core.constants import MUSCLES
     from hardware.wam.rigfile import EXAMPLE_RIG_YAML, TrignoSpec, load_rig_file
 
     path = tmp_path / "rig.yaml"

@@ -33,9 +33,10 @@ SCRIPT = textwrap.dedent(
     except Exception as exc:
         print(json.dumps({"skip": f"pylsl/liblsl unavailable: {exc}"}))
         sys.exit(0)
-    from hardware.interfaces import DeviceError, IoStatus
+    from core.errors import DeviceError
+    from hardware.interfaces import IoStatus
     from hardware.lsl import LslEmgInlet, LslTelemetryOutlet, TELEMETRY_CHANNELS
-    from backend.rt.telemetry import FIELDS, ROW_WIDTH
+    from core.telemetry import FIELDS, ROW_WIDTH
 
     tag = uuid.uuid4().hex[:8]
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from backend.control.constants import MUSCLES
+from core.constants import MUSCLES
 from hardware.sim.arm import Arm, ArmError, segment_parameters
 from hardware.sim.profiles import load_profile, with_overrides
 from hardware.sim.subject import SimSubject, SubjectError, load_subject
@@ -255,18 +255,6 @@ def test_left_handed_subject_mirrors_the_right() -> None:
     tau_r = right.arm.joint_torques(q_r, np.zeros(4), np.zeros(4), f)
     tau_l = left.arm.joint_torques(q_l, np.zeros(4), np.zeros(4), f * np.array([1.0, -1.0, 1.0]))
     np.testing.assert_allclose(tau_l, tau_r, atol=1e-9)
-
-
-def test_measure_landscape_on_sim_wam_smoke() -> None:
-    from hardware.sim.subject import measure_landscape
-
-    s = load_subject("default")
-    w = np.array([[1, 5, 3, 5], [3, 5, 1, 1]], dtype=float)
-    r = measure_landscape(s, w, np.radians([0.0, 40.0]), revolutions=1, settle_revolutions=1)
-    assert r["J"].shape == (2, 2)
-    assert np.all((r["J"] > 1e-4) & (r["J"] < 5e-3))  # volts, the ESC's scale
-    assert np.all((r["rms_tracking_error_m"] > 0.015) & (r["rms_tracking_error_m"] < 0.05))
-    assert s.fatigue_state()["enabled"] is True  # restored
 
 
 # --- what the subject saw ---------------------------------------------------------------------

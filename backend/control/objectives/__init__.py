@@ -28,6 +28,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
+from core.errors import InputError
+
 __all__ = [
     "BUILTIN_MODULES",
     "DEFAULT_OBJECTIVE",
@@ -54,7 +56,7 @@ BUILTIN_MODULES = (
 )
 
 
-class ObjectiveParamError(ValueError):
+class ObjectiveParamError(InputError, ValueError):
     """An objective name or setting is invalid; ``field`` names it (``objective_params.lam``)."""
 
     def __init__(self, field_name: str, message: str) -> None:

@@ -20,7 +20,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from backend.control.constants import MUSCLES
 from backend.control.filters import SosFilter, butter_sos
 from backend.control.objective import Objective
 from backend.control.objectives import (
@@ -31,6 +30,7 @@ from backend.control.objectives import (
     ObjectiveSpec,
     register,
 )
+from core.constants import MUSCLES
 
 #: The antagonist pair (indices into MUSCLES): lateral deltoid (abductor), pectoralis major (adductor).
 PAIR = (MUSCLES.index("lateral_deltoid"), MUSCLES.index("pectoralis_major"))
