@@ -298,4 +298,12 @@ def make_real_rig(spec: str) -> Rig:
         "emg": emg_sources.get_source(rs.emg_source).describe(rs.emg),
         "tool_offset_m": rs.tool_offset_m,
     }
-    return Rig(name=rs.name, robot=robot, emg=emg, display=None, simulated=False, info=info)
+    # The tick's kinematics, gravity and display plane use the rig's own tool offset: the default
+    # model (0.35 m) would misplace the handle point and the plane for any other tool.
+    from core.geometry import DisplayPlane
+    from hardware.wam.model import WamModel
+
+    model = WamModel(tool_offset_m=rs.tool_offset_m)
+    plane = DisplayPlane(center_w=model.ellipse_center_w())
+    return Rig(name=rs.name, robot=robot, emg=emg, display=None, simulated=False, info=info,
+               robot_model=model, display_plane=plane)

@@ -777,6 +777,25 @@ def test_make_real_rig_builds_driver_and_trigno(monkeypatch: pytest.MonkeyPatch)
         rig.robot.close()
 
 
+def test_make_real_rig_gives_the_tick_its_tool_offset(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The tick takes kinematics and the display plane from the rig: with a 0.36 m tool (libbarrett's
+    # plate) the handle point at the nominal posture lies 1 cm further along the last link than
+    # with the 0.35 m default, and the plane is centred on it.
+    from hardware.wam.model import NOMINAL_Q, WamModel
+    from hardware.wam.rigfile import make_real_rig
+
+    _fake_module(monkeypatch, "hardware.trigno.client", "TrignoClient")
+    rig = make_real_rig(f"wam:can=virtual/test-real-{next(_chan)},trigno=10.0.0.2,tool_offset_m=0.36")
+    try:
+        assert rig.robot_model is not None and rig.display_plane is not None
+        p36 = rig.robot_model.fk(np.asarray(NOMINAL_Q, dtype=float))
+        p35 = WamModel(tool_offset_m=0.35).fk(np.asarray(NOMINAL_Q, dtype=float))
+        assert float(np.linalg.norm(p36 - p35)) == pytest.approx(0.01, abs=1e-9)
+        assert np.allclose(rig.display_plane.center_w, WamModel(tool_offset_m=0.36).ellipse_center_w())
+    finally:
+        rig.robot.close()
+
+
 def test_make_real_rig_from_a_file_with_lsl(monkeypatch: pytest.MonkeyPatch, tmp_path: Any) -> None:
     from hardware.wam.rigfile import make_real_rig
 
