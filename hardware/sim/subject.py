@@ -137,6 +137,20 @@ _HISTORY_CAP = 4096
 _MAX_TARGET_OFFSET_M = 0.35
 _MAX_TARGET_ACC_M_S2 = 15.0
 _MAX_TARGET_VEL_M_S = 2.0
+# The subject does not intend to move faster, or accelerate harder, than the target it has been
+# watching does (docs/cohort.md, "The joint-3 abort"): the intended speed and acceleration are
+# capped at ``_SEEN_VEL_GAIN · v̂ + _SEEN_VEL_MARGIN_M_S`` and ``_SEEN_ACC_GAIN · â +
+# _SEEN_ACC_MARGIN_M_S2``, with v̂, â the peaks (held, decaying over ``_SEEN_HOLD_S``) of the seen
+# target's speed and acceleration, estimated at the centre of the fit window, where the cubic is
+# interpolating, not extrapolating. A kink in the seen path (the ellipse's rotation reversing
+# when the seeker takes over) otherwise makes the cubic, extrapolated 50-110 ms beyond its 80 ms
+# window, ask for 7-8 times the kink's velocity change: 1.4 m/s and 15 m/s² for a dot that never
+# moved faster than 0.65 m/s, a 95 N push.
+_SEEN_HOLD_S = 2.0
+_SEEN_VEL_GAIN = 1.25
+_SEEN_VEL_MARGIN_M_S = 0.10
+_SEEN_ACC_GAIN = 1.5
+_SEEN_ACC_MARGIN_M_S2 = 0.5
 #: Distance (m) from the display plane within which the hand exerts no normal force (see above).
 DEPTH_COMFORT_M = 0.08
 # Beyond it he guides the handle back at a deliberate pace: at most 0.15 m/s (a design choice: a
@@ -286,6 +300,8 @@ class SimSubject:
         self._delay = mo.delay_s
         f0, f1, f2 = _fit_matrix(mo.prediction_fraction * mo.delay_s).tolist()
         self._fit = (tuple(f0), tuple(f1), tuple(f2))
+        _c0, c1, c2 = _fit_matrix(-2.0 * _FIT_SPACING_S).tolist()  # at the window's centre
+        self._fit_c = (tuple(c1), tuple(c2))
         self._k = mo.stiffness_n_m
         self._b = mo.damping_ns_m
         self._m_int = mo.internal_mass_kg
@@ -376,6 +392,12 @@ class SimSubject:
         self._h_n = 0  # views in the window (<= cap)
         hold = self._to_uv(p)
         self._hold_u, self._hold_v = hold
+        # Peaks of the seen target's speed and acceleration (m/s, m/s²) for the intention caps.
+        self._seen_v = 0.0
+        self._seen_a = 0.0
+        self._seen_t = -math.inf
+        #: How many times since the reset an intended speed or acceleration was capped.
+        self.intent_capped = 0
         self._force_w = np.zeros(3)
         self._fu = 0.0
         self._fv = 0.0
@@ -733,15 +755,41 @@ class SimSubject:
         sv = f1[0] * v0 + f1[1] * v1 + f1[2] * v2 + f1[3] * v3 + f1[4] * v4
         au = f2[0] * u0 + f2[1] * u1 + f2[2] * u2 + f2[3] * u3 + f2[4] * u4
         av = f2[0] * v0 + f2[1] * v1 + f2[2] * v2 + f2[3] * v3 + f2[4] * v4
+        # What the target has been doing (centre of the window, interpolated): held peaks.
+        (g0, g1, g2, g3, g4), (k0, k1, k2, k3, k4) = self._fit_c
+        cu = g0 * u0 + g1 * u1 + g2 * u2 + g3 * u3 + g4 * u4
+        cv = g0 * v0 + g1 * v1 + g2 * v2 + g3 * v3 + g4 * v4
+        du = k0 * u0 + k1 * u1 + k2 * u2 + k3 * u3 + k4 * u4
+        dv = k0 * v0 + k1 * v1 + k2 * v2 + k3 * v3 + k4 * v4
+        el = t - self._seen_t
+        if el > 0.0:
+            decay = math.exp(-el / _SEEN_HOLD_S)
+            self._seen_v *= decay
+            self._seen_a *= decay
+            self._seen_t = t
+        c_speed = math.hypot(cu, cv)
+        if c_speed > self._seen_v:
+            self._seen_v = c_speed
+        c_acc = math.hypot(du, dv)
+        if c_acc > self._seen_a:
+            self._seen_a = c_acc
+        v_max = _SEEN_VEL_GAIN * self._seen_v + _SEEN_VEL_MARGIN_M_S
+        if v_max > _MAX_TARGET_VEL_M_S:
+            v_max = _MAX_TARGET_VEL_M_S
+        a_max = _SEEN_ACC_GAIN * self._seen_a + _SEEN_ACC_MARGIN_M_S2
+        if a_max > _MAX_TARGET_ACC_M_S2:
+            a_max = _MAX_TARGET_ACC_M_S2
         r = math.hypot(xu, xv)
         if r > _MAX_TARGET_OFFSET_M:
             xu, xv = xu * _MAX_TARGET_OFFSET_M / r, xv * _MAX_TARGET_OFFSET_M / r
         s = math.hypot(su, sv)
-        if s > _MAX_TARGET_VEL_M_S:
-            su, sv = su * _MAX_TARGET_VEL_M_S / s, sv * _MAX_TARGET_VEL_M_S / s
+        if s > v_max:
+            self.intent_capped += 1
+            su, sv = su * v_max / s, sv * v_max / s
         a = math.hypot(au, av)
-        if a > _MAX_TARGET_ACC_M_S2:
-            au, av = au * _MAX_TARGET_ACC_M_S2 / a, av * _MAX_TARGET_ACC_M_S2 / a
+        if a > a_max:
+            self.intent_capped += 1
+            au, av = au * a_max / a, av * a_max / a
         return xu, xv, su, sv, au, av
 
     def _effort_force(
