@@ -31,7 +31,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["InteractionLaw", "PdGravityController", "RobotControlError"]
+__all__ = ["InteractionLaw", "PdGravityController", "RobotControlError", "sampled_loop_spectral_radius"]
 
 
 class RobotControlError(ValueError):
@@ -402,3 +402,43 @@ class InteractionLaw:
             fu *= r
             fv *= r
         return fu, fv
+
+
+def sampled_loop_spectral_radius(
+    mass: object, stiffness: object, damping: object, period_s: float, viscous: object = None
+) -> float:
+    """Spectral radius of the sampled joint-space loop linearised about a posture.
+
+    The arm ``M q̈ = −B_c q̇ + τ`` (``mass`` M (n, n) kg·m², ``viscous`` B_c (n, n) or None:
+    the continuous joint friction) under a torque computed once per period from the sampled
+    state and held (zero-order hold, as the 500-Hz tick applies it): ``τ_k = −K q_k − D q̇_k``,
+    with ``stiffness`` K and ``damping`` D (n, n) the joint-space sum of everything sampled:
+    the posture PD and, through ``Jᵀ … J``, the ``resist`` law's damping and the (simulated)
+    hand's impedance. The loop is asymptotically stable iff the result is < 1.
+
+    For one inertia ``I`` with damping ``b`` only, the map is ``v_{k+1} = (1 − bT/I) v_k``:
+    stable exactly for ``b < 2I/T``. Raises :class:`RobotControlError` on bad shapes or values.
+    """
+    from scipy.linalg import expm  # lazy: analysis only, never on the robot-rate path
+
+    m = np.atleast_2d(np.asarray(mass, dtype=np.float64))
+    n = m.shape[0]
+    mats = []
+    for name, val in (("stiffness", stiffness), ("damping", damping), ("viscous", viscous)):
+        a = np.zeros((n, n)) if val is None else np.atleast_2d(np.asarray(val, dtype=np.float64))
+        if a.shape != (n, n) or not np.all(np.isfinite(a)):
+            raise RobotControlError(f"{name} must be a finite ({n}, {n}) matrix, got shape {a.shape}")
+        mats.append(a)
+    if m.shape != (n, n) or not np.all(np.isfinite(m)):
+        raise RobotControlError(f"mass must be a finite square matrix, got shape {m.shape}")
+    if not (math.isfinite(period_s) and period_s > 0.0):
+        raise RobotControlError(f"period_s must be a finite number > 0 (s), got {period_s!r}")
+    k, d, bc = mats
+    mi = np.linalg.inv(m)
+    z = np.zeros((n, n))
+    # [q̇; q̈] = A [q; q̇] + Bu τ, held τ: one matrix exponential of the augmented system.
+    aug = np.block([[z, np.eye(n), z], [z, -mi @ bc, mi], [z, z, z]]) * period_s
+    e = expm(aug)
+    phi, gam = e[: 2 * n, : 2 * n], e[: 2 * n, 2 * n :]
+    closed = phi - gam @ np.hstack([k, d])
+    return float(np.max(np.abs(np.linalg.eigvals(closed))))

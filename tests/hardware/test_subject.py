@@ -647,3 +647,49 @@ def test_effort_override_rejects_bad_input_and_reset_ends_it() -> None:
     assert s.effort_override == ("lateral_deltoid", 0.7)
     s.reset(CENTER, 0)
     assert s.effort_override is None
+
+
+# --- a kink in the seen path (docs/cohort.md, "The joint-3 abort") -------------------------------
+def _kinked_run(subject: SimSubject, seconds: float = 3.2, dt: float = 0.002):
+    """The ``resist`` ellipse (0.20 × 0.06 m, 2 s) as the tick shows it for θ0 = −80°: turned from
+    0 at the rate limit (30°/s) until the seeker takes over at 2.4 s, then turning back at 20°/s
+    (a kink of 50°/s in the rotation, ~0.17 m/s in the dot's velocity). Returns the hand forces,
+    the intended speeds and the dot's true peak speed up to each step."""
+    plant = PointMassPlant()
+    subject.reset(plant.p, 0)
+    a, b, w = 0.20, 0.06, math.pi
+    forces, intended, peak = [], [], []
+    seen_peak, prev = 0.0, None
+    for k in range(int(round(seconds / dt))):
+        t = (k + 1) * dt
+        th = math.radians(-30.0 * t if t <= 2.4 else -72.0 + 20.0 * (t - 2.4))
+        u0, v0 = a * math.cos(w * t), b * math.sin(w * t)
+        p = np.array([math.cos(th) * u0 - math.sin(th) * v0, math.sin(th) * u0 + math.cos(th) * v0])
+        if prev is not None:
+            seen_peak = max(seen_peak, float(np.linalg.norm(p - prev)) / dt)
+        prev = p
+        subject.see(t, p, th)
+        f = subject.step(t, dt, plant.p, plant.v)
+        _, _, su, sv, _, _ = subject._intended(t)  # what it aims at this period (same t: no new state)
+        plant.step(f, dt)
+        forces.append(float(np.linalg.norm(f)))
+        intended.append(math.hypot(su, sv))
+        peak.append(seen_peak)
+    return np.array(forces), np.array(intended), np.array(peak)
+
+
+def test_a_kink_in_the_seen_path_does_not_make_the_subject_throw_the_handle() -> None:
+    subject = load_subject("default", ellipse_center_w=CENTER)
+    subject.set_fatigue_enabled(False)
+    forces, intended, peak = _kinked_run(subject)
+    after = slice(int(2.4 / 0.002), None)  # from the kink on
+    # It never intends to move faster than 1.25 × the fastest it has seen the dot move, + 0.1 m/s
+    # (the dot itself peaks at ~0.65 m/s; the bare cubic extrapolation asks for ~1.0 m/s on this
+    # 1.5-kg stand-in plant, ~1.4 m/s on the WAM with cohort_0002).
+    assert np.all(intended <= 1.25 * peak + 0.1 + 1e-9)
+    # and the hand's force over the reversal stays of the order of tracking forces (~20 N; the
+    # unguarded extrapolation pushes ~40 N on this plant, 95 N on the WAM)
+    assert forces[after].max() < 30.0
+    assert subject.intent_capped > 0
+    # before the kink, smooth tracking is untouched by the caps once the dot is in motion
+    assert forces[int(1.0 / 0.002):int(2.4 / 0.002)].max() < 25.0
