@@ -15,6 +15,12 @@ Miall et al. 1993 *J. Mot. Behav.* 25:53). A predictable periodic target is anti
 ``h = prediction_fraction·d`` ahead, giving an intended position, velocity and acceleration
 ``x*, v*, a*``. ``prediction_fraction < 1`` leaves part of the delay uncompensated; it is the
 profile's knob for the tracking error (default 0.45 → ~3 cm RMS, the paper's 2.87 cm).
+What it intends is bounded by what it has seen the dot do: ``|v*| ≤ 1.25 v̂ + 0.1 m/s`` and
+``|a*| ≤ 1.5 â + 0.5 m/s²``, ``v̂``, ``â`` the held peaks (decaying over 2 s) of the dot's speed
+and acceleration at the centre of the fit window. On a smooth path they do not bind; at a kink
+(the ellipse's rotation reversing, θ stopping at the rate limiter) the bare extrapolation asked
+for 7-8 times the kink's velocity change and threw the handle (docs/cohort.md, "The joint-3
+abort"). The held peaks are the only memory of views older than the delay plus 80 ms.
 The hand force on the robot, in the display plane, is
 
     F = m̂·a* + K·(x* − x) + B·(v* − v) + n(t)
