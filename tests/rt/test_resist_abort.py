@@ -26,7 +26,7 @@ LIMIT = 4.0  # the safety supervisor's joint velocity limit (rad/s)
 @pytest.fixture(scope="module")
 def cohort(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     # The cohort of docs/cohort.md: population seed 0 (subject i depends only on the seed and i).
-    return write_profiles(sample_profiles(10, 0), tmp_path_factory.mktemp("cohort"), 0)
+    return write_profiles(sample_profiles(11, 0), tmp_path_factory.mktemp("cohort"), 0)
 
 
 def _trial(path: Path, preset: str, theta0_deg: float, seed: int, seconds: float) -> tuple[str, str | None, float, dict]:
@@ -47,16 +47,19 @@ def test_cohort_0002_resist_at_minus_80_completes_well_inside_the_velocity_limit
     assert cohort[2].stem == "cohort_0002"
     status, reason, peak, result = _trial(cohort[2], "resist", -80.0, 1, 3.2)
     assert status == "completed", reason
-    assert peak < 0.5 * LIMIT  # 1.3 rad/s now; 4.5 rad/s before
+    assert peak < 0.5 * LIMIT  # 1.32 rad/s now; the abort at 4.09 rad/s before
     assert result["interaction_work_j"] <= 1e-9  # resist stayed passive
 
 
+# The cohort's near misses before the fix (12 subjects × resist, resist-light, resist-strong ×
+# θ0 ±80°, seed 1, 3-s trials: peak |q̇| 1.86-3.75 rad/s for these, 7 of the 72 above 3 rad/s,
+# one abort); after it every one of the 72 stays below 1.35 rad/s (docs/cohort.md).
 @pytest.mark.parametrize(
     ("subject", "preset", "theta0_deg"),
     [
-        (0, "resist", 80.0), (5, "resist", -80.0),
-        (3, "resist-light", -80.0), (7, "resist-light", 80.0),
-        (4, "resist-strong", -80.0), (9, "resist-strong", 80.0),
+        (2, "resist-strong", -80.0), (4, "resist", -80.0), (0, "resist", -80.0), (10, "resist", -80.0),
+        (2, "resist-light", -80.0), (4, "resist-light", -80.0), (2, "resist-light", 80.0),
+        (2, "resist-strong", 80.0),
     ],
 )
 def test_cohort_subjects_under_the_resist_presets_near_plus_minus_80_do_not_abort(
@@ -65,4 +68,4 @@ def test_cohort_subjects_under_the_resist_presets_near_plus_minus_80_do_not_abor
     # Short trials over the seeker's take-over (2.4 s) and the subject's response to it.
     status, reason, peak, _ = _trial(cohort[subject], preset, theta0_deg, 1, 3.0)
     assert status == "completed", reason
-    assert peak < 0.75 * LIMIT
+    assert peak < 0.5 * LIMIT
