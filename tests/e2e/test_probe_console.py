@@ -18,9 +18,6 @@ from tests.e2e.conftest import Server, login  # noqa: E402
 PROBE_WALL_S = 120  # ~60 s of rig time at time scale 10, with margin for a loaded machine
 
 
-@pytest.mark.xfail(strict=False, reason="open defect (issues 13/16): on the shared e2e server a probe "
-                   "trial under resist/resist-light has aborted with a joint-3 velocity fault in the full "
-                   "suite (never alone); see docs/cohort.md")
 def test_exercise_picker_and_probe(page: Any, server: Server) -> None:
     server.make_idle()  # tests share one server: no trial running, no e-stop latched
     login(page, server)
