@@ -113,10 +113,11 @@ def test_compiled_fatigue_is_bit_identical_to_the_reference(gains, monkeypatch) 
 
 def test_compiled_static_optimisation_matches_the_reference(monkeypatch) -> None:
     """Random feasible and infeasible torque demands on a subject's real capacity matrices:
-    the same feasibility and iteration counts, activations within 1e-7 and residuals within 1e-7
-    N·m. (The dual's Newton matrix carries ε ≈ 1e-9·trace/4, so its condition number is ~1e8 and
-    BLAS vs index-order sums differ there by up to ~1e-8; the solver's own torque tolerance is
-    1e-3 N·m.)"""
+    the same feasibility and iteration counts, activations within 1e-7 and residuals within 2e-6
+    N·m. (The dual's Newton matrix carries ε ≈ 1e-9·trace/4, so its condition number is ~1e8:
+    BLAS vs index-order sums may differ by cond · eps ≈ 2e-8 relative, i.e. up to ~1.3e-6 N·m on
+    the 60 N·m demands here — seen: 1.2e-7 on one machine's BLAS; the solver's own torque
+    tolerance is 1e-3 N·m.)"""
     from hardware.sim.muscles import StaticOptimizer
 
     rng = np.random.default_rng(10)
@@ -134,7 +135,7 @@ def test_compiled_static_optimisation_matches_the_reference(monkeypatch) -> None
             assert fast.feasible == ref.feasible
             assert fast.iterations == ref.iterations
             np.testing.assert_allclose(fast.activations, ref.activations, rtol=0, atol=1e-7)
-            np.testing.assert_allclose(fast.residual_nm, ref.residual_nm, rtol=0, atol=1e-7)
+            np.testing.assert_allclose(fast.residual_nm, ref.residual_nm, rtol=0, atol=2e-6)
             n_bound += int(((ref.activations == 0.0) | (ref.activations == 1.0)).sum())
             n_infeasible += 0 if ref.feasible else 1
     assert n_bound > 0  # the bounds (and so the line search) were exercised
