@@ -137,6 +137,24 @@ class EllipseTrajectory:
         else:
             self._a, self._b = self._ellipse.semi_major_m, self._ellipse.semi_minor_m
 
+    @property
+    def current_axes_m(self) -> tuple[float, float]:
+        """The semi-axes (m) the cursor is on now: the ellipse's own, or partway through a morph."""
+        return self._a, self._b
+
+    def continued(self, ellipse: Ellipse, morph_s: float) -> EllipseTrajectory:
+        """A trajectory on ``ellipse`` that starts where this cursor is: the same phase and, when
+        the size differs from the axes the cursor is on *now* (which may be partway through an
+        unfinished morph), a morph from those axes over ``morph_s`` of cursor time. The cursor's
+        position is therefore continuous across an exercise change, whatever the previous trial
+        left behind (a trial stopped mid-morph freezes the cursor on intermediate axes)."""
+        new = EllipseTrajectory(ellipse, self.phase_rad)
+        new._theta_last = self._theta_last
+        a, b = self.current_axes_m
+        if (a, b) != (ellipse.semi_major_m, ellipse.semi_minor_m):
+            new.start_morph(a, b, morph_s)
+        return new
+
     def reset(self) -> None:
         """Back to the initial phase."""
         self.phase_rad = self._phase0

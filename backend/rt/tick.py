@@ -879,10 +879,7 @@ class Tick:
             self.interaction_force_uv = [0.0, 0.0]
         self._ifade_step = self._ifade_dt if self._ilaw.active else 0.0
         self._probe_init(cfg)
-        old = self.trajectory.ellipse
-        self.trajectory = EllipseTrajectory(ellipse, self.trajectory.phase_rad)
-        if (old.semi_major_m, old.semi_minor_m) != (ellipse.semi_major_m, ellipse.semi_minor_m):
-            self.trajectory.start_morph(old.semi_major_m, old.semi_minor_m, 2.0)
+        self.trajectory = self.trajectory.continued(ellipse, morph_s=2.0)
         # self.theta (what the subject sees) is not set: the rate limiter turns the ellipse to θ0,
         # so the cursor never jumps under the subject's hand
         self.theta_hat = cfg.theta0_rad

@@ -18,10 +18,6 @@ from tests.e2e.conftest import Server, login  # noqa: E402
 PROBE_WALL_S = 120  # ~60 s of rig time at time scale 10, with margin for a loaded machine
 
 
-@pytest.mark.xfail(strict=False, reason="open defect (issues 13/16): in the full e2e suite (never alone) the probe under "
-                   "resist-light aborts 0.16 s in (joint 3 beyond 4 rad/s): the resting cursor jumps 3.2 cm when the "
-                   "exercise changes and the simulated subject's cubic extrapolation throws the handle at the step; "
-                   "diagnosed, not fixed: docs/cohort.md")
 def test_exercise_picker_and_probe(page: Any, server: Server) -> None:
     server.make_idle()  # tests share one server: no trial running, no e-stop latched
     login(page, server)

@@ -115,9 +115,6 @@ def test_invalid_upload_names_the_field_and_starts_nothing(page: Any, server: Se
     assert _run_total(server) == runs_before, "a refused protocol must not create a run"
 
 
-@pytest.mark.xfail(strict=False, reason="open defect (issues 13/16): in the full e2e suite (never alone) a trial of "
-                   "the run ends the run paused; most likely the same start-of-trial cursor jump as the probe's "
-                   "abort (not confirmed for this test): docs/cohort.md")
 def test_uploaded_protocol_runs_pauses_resumes_and_reports(
         page: Any, server: Server, idle_rig: None, screenshots: Path) -> None:
     subject_id, code = _subject(server)

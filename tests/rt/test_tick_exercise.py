@@ -139,3 +139,50 @@ def test_back_to_back_trials_keep_the_resistance(sess):
     assert np.hypot(rec[0, 0], rec[0, 1]) > 0.5 * before
     _run_cycles(sess, int(4.5 * 500))
     assert sess.tick.last_result["status"] == "completed"
+
+
+def test_the_cursor_never_jumps_when_a_new_exercise_follows_an_unfinished_morph() -> None:
+    # A trial on a bigger ellipse that ends before its 2-s size morph is over leaves the resting
+    # cursor on intermediate axes; the next trial must morph from those, not from the previous
+    # trial's target size (a 3-cm jump under the hand threw the simulated subject's arm on the
+    # e2e server, and would jerk a person's). The cursor moves at most v·dt per EMG sample:
+    # 2π·0.20 m / 2 s ≈ 0.63 m/s, 0.31 mm per 0.5-ms sample on the largest ellipse here.
+    s = HeadlessSession(subject="default", seed=1, fatigue=False)
+    try:
+        tick = s.tick
+        steps: list[float] = []
+        last = tick.p_des.copy()
+
+        def run(n: int) -> None:
+            nonlocal last
+            for _ in range(n):
+                s.advance()
+                steps.append(float(np.hypot(*(tick.p_des - last))))
+                last = tick.p_des.copy()
+
+        for exercise, seconds in (("paper", 3.0), ("resist", 0.7), ("paper", 3.0)):
+            _start(s, exercise, duration=seconds, theta0=0.0)
+            run(int(seconds * 500) + 600)  # the trial, then 1.2 s of the cursor slowing to rest
+        axes_after = tick.trajectory.current_axes_m
+        assert axes_after[0] < 0.20  # the resist trial's morph to 0.20 m was left unfinished...
+        assert max(steps) < 0.5e-3 * 4  # ...and no robot cycle (4 samples) moved the cursor > 2 mm
+    finally:
+        s.close()
+
+
+def test_continued_trajectory_starts_exactly_where_the_cursor_is() -> None:
+    from backend.control.trajectory import Ellipse, EllipseTrajectory
+
+    tr = EllipseTrajectory(Ellipse(0.15, 0.06, 2.0), 0.4)
+    tr.step(0.0, 0.3)
+    tr = tr.continued(Ellipse(0.20, 0.06, 2.0), morph_s=2.0)
+    for _ in range(500):  # 0.5 s of a 2-s morph
+        tr.step(1e-3, 0.3)
+    a_mid, b_mid = tr.current_axes_m
+    assert 0.15 < a_mid < 0.20 and b_mid == pytest.approx(0.06)
+    p = tr.position(0.3)
+    nxt = tr.continued(Ellipse(0.15, 0.06, 2.0), morph_s=2.0)
+    assert nxt.current_axes_m == (a_mid, b_mid)
+    np.testing.assert_array_equal(nxt.position(0.3), p)
+    same = nxt.continued(Ellipse(a_mid, b_mid, 2.0), morph_s=2.0)  # no size change: no morph
+    assert same.current_axes_m == (a_mid, b_mid)
