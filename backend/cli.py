@@ -16,7 +16,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from core.errors import InputError
+from core.errors import InputError, MyoSeekError
 
 
 class CliError(InputError):
@@ -677,6 +677,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as exc:
         print(f"myoseek: error: {exc}", file=sys.stderr)
         return 2
+    except MyoSeekError as exc:
+        # the CLI's error edge, by branch: a device that failed exits 1; a value or a
+        # configuration that is not accepted exits 2, as a wrong flag does
+        from core.errors import DeviceError
+
+        print(f"myoseek: error: {exc}", file=sys.stderr)
+        return 1 if isinstance(exc, DeviceError) else 2
     except KeyboardInterrupt:
         print("myoseek: interrupted", file=sys.stderr)
         return 130

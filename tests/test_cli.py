@@ -107,3 +107,21 @@ def test_protocol_run_uses_the_engine_and_prints_the_trial_rows(capsys, tmp_path
     code, _, err = run(capsys, "protocol", "run", str(doc))
     assert code == 0
     assert err.splitlines()[:2] == ["  warmup done", "  calibration done"], err
+
+
+def test_cli_answers_a_domain_error_by_its_branch(monkeypatch, capsys) -> None:
+    # The CLI's error edge: any MyoSeekError escaping a command is one line on stderr, exit 2 for
+    # input/configuration errors and 1 for device errors - never a traceback.
+    from backend import cli
+    from core.errors import ConfigurationError, DeviceError, InputError
+
+    for exc, code in ((InputError("weights: 4 values expected"), 2),
+                      (ConfigurationError("rig file: can.channel missing"), 2),
+                      (DeviceError("CAN interface can0 is down"), 1)):
+        def boom(args, _exc=exc):
+            raise _exc
+
+        monkeypatch.setattr(cli, "cmd_exercises", boom)
+        assert cli.main(["exercises"]) == code
+        err = capsys.readouterr().err
+        assert err.strip() == f"myoseek: error: {exc}"
