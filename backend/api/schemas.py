@@ -26,6 +26,7 @@ from backend.control.settings import (
     esc_defaults,
     setting,
 )
+from backend.protocols.schema import EscSettings
 from core.constants import MUSCLES
 
 T = TypeVar("T")
@@ -322,23 +323,9 @@ def _setting(name: str, **kw: Any) -> Any:
     return Field(**setting(name).field_kwargs(**kw))
 
 
-class EscIn(Strict):
-    """Classic perturbation ESC parameters (paper defaults; :data:`backend.control.settings.ESC`)."""
-
-    a: FiniteFloat = _setting("esc.a")
-    omega: FiniteFloat = _setting("esc.omega")
-    omega_l: FiniteFloat = _setting("esc.omega_l")
-    omega_h: FiniteFloat = _setting("esc.omega_h")
-    k: FiniteFloat = _setting("esc.k")
-    phase: FiniteFloat = _setting("esc.phase")
-
-    @model_validator(mode="after")
-    def _esc_rules(self) -> EscIn:
-        try:
-            check_esc_rules(self.model_dump(), prefix="")
-        except SettingError as exc:
-            raise ValueError(str(exc)) from None
-        return self
+class EscIn(EscSettings):
+    """Classic perturbation ESC parameters of a trial body: the protocol schema's model, from the
+    one settings model (paper defaults, bounds and rules of :data:`backend.control.settings.ESC`)."""
 
 
 class TrialCreate(_WeightsChoice):
