@@ -53,7 +53,7 @@ def test_bad_input_is_named() -> None:
 
 def _plane() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The display plane the tick uses by default (centre, u, v)."""
-    from backend.control.trajectory import DisplayPlane
+    from core.geometry import DisplayPlane
     from hardware.wam.model import ellipse_center_w
 
     plane = DisplayPlane(center_w=ellipse_center_w())

@@ -22,13 +22,13 @@ Tests may register a throwaway objective in one line: ``register(ObjectiveSpec("
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 from core.errors import InputError
+from core.registry import Registry
 
 __all__ = [
     "BUILTIN_MODULES",
@@ -184,46 +184,31 @@ def validate_numbers(spec: ObjectiveSpec, params: Mapping[str, Any]) -> dict[str
     return out
 
 
-_REGISTRY: dict[str, ObjectiveSpec] = {}
-_loaded = False
+_REGISTRY: Registry[ObjectiveSpec] = Registry(
+    "objective", BUILTIN_MODULES, unknown=lambda message: ObjectiveParamError("objective", message))
 
 
 def register(spec: ObjectiveSpec) -> ObjectiveSpec:
-    """Add (or replace) an objective; returns ``spec``."""
-    if not spec.name or not spec.name.replace("-", "").replace("_", "").isalnum():
-        raise ValueError(f"objective name must be a non-empty identifier, got {spec.name!r}")
+    """Add (or replace) an objective; returns ``spec``. Its outputs start with J, J_f."""
     names = [o.name for o in spec.outputs]
     if names[:2] != ["J", "J_f"] or len(set(names)) != len(names):
         raise ValueError(f"objective {spec.name!r}: outputs must start with J, J_f and be unique, got {names}")
-    _REGISTRY[spec.name] = spec
-    return spec
+    return _REGISTRY.register(spec)
 
 
 def unregister(name: str) -> None:
     """Remove an objective (tests that registered a throwaway one)."""
-    _REGISTRY.pop(name, None)
-
-
-def _load_builtins() -> None:
-    global _loaded
-    if not _loaded:
-        _loaded = True
-        for mod in BUILTIN_MODULES:
-            importlib.import_module(mod)
+    _REGISTRY.unregister(name)
 
 
 def objective_names() -> list[str]:
     """Names of all registered objectives, sorted."""
-    _load_builtins()
-    return sorted(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def get_spec(name: object) -> ObjectiveSpec:
     """The spec of ``name``; :class:`ObjectiveParamError` (field ``objective``) if unknown."""
-    _load_builtins()
-    if not isinstance(name, str) or name not in _REGISTRY:
-        raise ObjectiveParamError("objective", f"unknown objective {name!r}; accepted: {', '.join(objective_names())}")
-    return _REGISTRY[name]
+    return _REGISTRY.get(name)
 
 
 def validate_params(name: object, params: Mapping[str, Any] | None) -> dict[str, Any]:

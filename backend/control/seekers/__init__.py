@@ -14,13 +14,13 @@ Adding a method: write a module that defines a class satisfying :class:`Seeker` 
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 from core.errors import InputError
+from core.registry import Registry
 
 __all__ = [
     "BUILTIN_MODULES",
@@ -117,43 +117,28 @@ class SeekerSpec:
     settings: tuple[Any, ...] = ()
 
 
-_REGISTRY: dict[str, SeekerSpec] = {}
-_loaded = False
+_REGISTRY: Registry[SeekerSpec] = Registry(
+    "seeker", BUILTIN_MODULES, unknown=lambda message: SeekerParamError("seeker", message))
 
 
 def register(spec: SeekerSpec) -> SeekerSpec:
     """Add (or replace) a method in the registry; returns ``spec``."""
-    if not spec.name or not spec.name.replace("-", "").replace("_", "").isalnum():
-        raise ValueError(f"seeker name must be a non-empty identifier, got {spec.name!r}")
-    _REGISTRY[spec.name] = spec
-    return spec
+    return _REGISTRY.register(spec)
 
 
 def unregister(name: str) -> None:
     """Remove a method (tests that registered a throwaway one)."""
-    _REGISTRY.pop(name, None)
-
-
-def _load_builtins() -> None:
-    global _loaded
-    if not _loaded:
-        _loaded = True
-        for mod in BUILTIN_MODULES:
-            importlib.import_module(mod)
+    _REGISTRY.unregister(name)
 
 
 def seeker_names() -> list[str]:
     """Names of all registered seekers, sorted."""
-    _load_builtins()
-    return sorted(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def get_spec(name: object) -> SeekerSpec:
     """The spec of ``name``; :class:`SeekerParamError` (field ``seeker``) if unknown."""
-    _load_builtins()
-    if not isinstance(name, str) or name not in _REGISTRY:
-        raise SeekerParamError("seeker", f"unknown seeker {name!r}; accepted: {', '.join(seeker_names())}")
-    return _REGISTRY[name]
+    return _REGISTRY.get(name)
 
 
 def validate_params(name: object, params: Mapping[str, Any] | None) -> dict[str, Any]:
