@@ -427,6 +427,15 @@ def cmd_exercises(args: argparse.Namespace) -> int:
     return 0
 
 
+def _json_default(x: Any) -> Any:
+    """numpy scalars and arrays in a result, for ``json.dumps``."""
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
 def cmd_protocol(args: argparse.Namespace) -> int:
     from backend.protocols.schema import ProtocolError, load_protocol
 
@@ -452,11 +461,16 @@ def cmd_protocol(args: argparse.Namespace) -> int:
     rows = out["trials"]
     if out.get("aborted"):
         print(f"myoseek: protocol stopped: {out['aborted']}", file=sys.stderr)
-    keys = ("weights", "trial", "solution_deg", "convergence_time_s", "converged",
-            "rms_tracking_error_cm", "mean_J", "seeker", "evidence")
+    keys = ("set", "weights", "trial", "status", "fault", "solution_deg", "convergence_time_s",
+            "converged", "rms_tracking_error_cm", "mean_J", "seeker", "evidence")
     status = 1 if out.get("aborted") else 0
     if args.json:
-        print(json.dumps([{k: r.get(k) for k in keys} for r in rows]))
+        # one object: the set trials (the keys scripts read), the probes with their fitted
+        # landscapes, the calibration, and why the run stopped (null when it ran to the end)
+        print(json.dumps({"protocol": proto.name, "subject": subject, "seed": args.seed,
+                          "trials": [{k: r.get(k) for k in keys} for r in rows],
+                          "probes": out.get("probes") or [], "calibration": out.get("calibration"),
+                          "aborted": out.get("aborted")}, default=_json_default))
         return status
     print(f"{'Weight factor':<16}{'Trial':>6}{'Solution (deg)':>16}{'Conv. time (s)':>16}"
           f"{'RMS track (cm)':>16}{'mean J (V)':>12}  Verdict")

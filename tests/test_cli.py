@@ -7,6 +7,7 @@ import json
 import pytest
 
 from backend.cli import main
+from core.constants import MUSCLES
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -96,12 +97,18 @@ def test_protocol_run_uses_the_engine_and_prints_the_trial_rows(capsys, tmp_path
         "  - set: {name: A, weights: [1, 5, 3, 5], trials: 2}\n")
     code, out, err = run(capsys, "protocol", "run", str(doc), "--json")
     assert code == 0, err
-    rows = json.loads(out)
+    doc_out = json.loads(out)
+    assert doc_out["protocol"] == "tiny" and doc_out["aborted"] is None and doc_out["probes"] == []
+    cal = doc_out["calibration"]  # rest and MVC captured, as the server's calibration does
+    assert cal is not None and set(cal["rest_v"]) == set(cal["mvc_v"]) == set(MUSCLES)
+    assert all(cal["mvc_v"][m] > cal["rest_v"][m] > 0 for m in MUSCLES)
+    rows = doc_out["trials"]
     assert [r["trial"] for r in rows] == [1, 2]
-    keys = {"weights", "trial", "solution_deg", "convergence_time_s", "converged",
-            "rms_tracking_error_cm", "mean_J", "seeker", "evidence"}
+    keys = {"set", "weights", "trial", "status", "fault", "solution_deg", "convergence_time_s",
+            "converged", "rms_tracking_error_cm", "mean_J", "seeker", "evidence"}
     for r in rows:
         assert set(r) == keys
+        assert r["set"] == "A" and r["status"] == "completed" and r["fault"] is None
         assert r["weights"] == [1.0, 5.0, 3.0, 5.0] and r["seeker"] == "classic"
         assert r["converged"] is False and r["solution_deg"] is None  # 4 s cannot converge (10 s hold)
     code, _, err = run(capsys, "protocol", "run", str(doc))
