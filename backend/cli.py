@@ -282,7 +282,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"myoseek: the trial was aborted by a safety fault: {fault}", file=sys.stderr)
     summary = run.summary()
     if args.out:
-        _write_rows(Path(args.out), run.rows)
+        _write_rows(Path(args.out), run.rows, run.layout, run.result.get("telemetry", {}).get("obj_extra", ()))
     if args.plot:
         from backend.reports import plot_trial
 
@@ -319,9 +319,11 @@ def _print_summary(s: dict[str, Any]) -> None:
     print(f"speed             {s['sim_speed_factor']:.1f}x real time")
 
 
-def _write_rows(path: Path, rows: np.ndarray | None) -> None:
-    from backend.columns import ROW_COLUMNS as COLUMN_NAMES  # the export's names (SI units)
+def _write_rows(path: Path, rows: np.ndarray | None, layout: Any = None, obj_extra: Any = ()) -> None:
+    from backend.columns import row_columns  # the export's names (SI units)
+    from core.telemetry import DEFAULT_LAYOUT
 
+    COLUMN_NAMES = row_columns(layout or DEFAULT_LAYOUT, obj_extra)
     assert rows is not None
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".npz":

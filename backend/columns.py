@@ -29,7 +29,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 from core.constants import MUSCLES
-from core.telemetry import FIELDS
+from core.telemetry import DEFAULT_LAYOUT, EXTRA_FIELD, FIELDS, TelemetryLayout
 
 #: per-muscle vector fields: (prefix, unit suffix)
 _PER_MUSCLE = {"emg_v": ("emg", "_v"), "act_v": ("act", ""), "weights": ("w", "")}
@@ -43,11 +43,18 @@ EXPORT_FIELDS: tuple[str, ...] = ("t_s", "theta_rad", "theta_hat_rad", "J", "J_f
                                   "p_des_m", "emg_v", "flags", "converged", "weights")
 
 
-def field_columns(name: str) -> list[str]:
-    """The column names of telemetry field ``name`` (one per element of the field)."""
-    if name not in FIELDS:
-        raise KeyError(f"no telemetry field {name!r}; fields: {', '.join(FIELDS)}")
-    width = FIELDS[name].stop - FIELDS[name].start
+def field_columns(name: str, layout: TelemetryLayout = DEFAULT_LAYOUT,
+                  obj_extra: Iterable[str] = ()) -> list[str]:
+    """The column names of telemetry field ``name`` (one per element of the field) in ``layout``
+    (default the WAM's); the ``obj_extra`` slots are named by the objective outputs they hold
+    (``obj_extra``, in slot order; an empty slot is ``obj_extraN``)."""
+    fields = layout.fields
+    if name not in fields:
+        raise KeyError(f"no telemetry field {name!r}; fields: {', '.join(fields)}")
+    width = fields[name].stop - fields[name].start
+    if name == EXTRA_FIELD:
+        held = list(obj_extra)
+        return [held[i] if i < len(held) else f"obj_extra{i + 1}" for i in range(width)]
     if name in _PER_MUSCLE:
         prefix, unit = _PER_MUSCLE[name]
         assert width == len(MUSCLES)
@@ -63,9 +70,16 @@ def field_columns(name: str) -> list[str]:
     return [name]
 
 
-def columns(fields: Iterable[str]) -> list[str]:
+def columns(fields: Iterable[str], layout: TelemetryLayout = DEFAULT_LAYOUT,
+            obj_extra: Iterable[str] = ()) -> list[str]:
     """The column names of ``fields``, in order."""
-    return [c for f in fields for c in field_columns(f)]
+    held = tuple(obj_extra)
+    return [c for f in fields for c in field_columns(f, layout, held)]
+
+
+def row_columns(layout: TelemetryLayout = DEFAULT_LAYOUT, obj_extra: Iterable[str] = ()) -> list[str]:
+    """Every column of a full telemetry row of ``layout``, in row order."""
+    return columns(layout.fields, layout, obj_extra)
 
 
 #: every column of a full telemetry row, in row order (``myoseek simulate --out``)

@@ -14,19 +14,27 @@ Accepted forms:
   hardware (``hardware.wam.rigfile.make_real_rig(spec)``); real devices run on wall time, so a
   ``clock`` argument is ignored for them and keyword overrides are refused.
 
+* ``KIND`` or ``KIND:key=value,...`` for a kind added with :func:`register` (a
+  :class:`RigKind`: a new robot is one module with its factory and one registration line).
+
 Keyword ``overrides`` passed to :func:`make_rig` win over options in the string.
+:func:`rig_joint_count` tells a rig string's joint count without building the rig (the server
+sizes the telemetry ring with it before the RT process builds the rig).
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 from core.errors import InputError
 from hardware.interfaces import Rig
 
-__all__ = ["RigSpecError", "available_rigs", "make_rig", "parse_rig_spec"]
+__all__ = ["RigKind", "RigSpecError", "available_rigs", "make_rig", "parse_rig_spec", "register",
+           "rig_joint_count", "unregister"]
 
 
 class RigSpecError(InputError, ValueError):
@@ -58,9 +66,57 @@ _SIM_OPTION_TYPES: dict[str, type] = {
 _WAM_SIM_OPTIONS = ("subject", "seed")
 
 
+#: joint count of the built-in kinds (the 4-DOF WAM, simulated or real)
+_BUILTIN_JOINTS = 4
+
+
+@dataclass(frozen=True)
+class RigKind:
+    """A rig kind added by registration: ``name`` (the rig string's head), ``factory(clock=...,
+    **options) -> Rig``, the robot's ``n_joints`` (known before the rig is built), the string
+    options it takes (key -> type, converted from the string) and a one-line description."""
+
+    name: str
+    factory: Callable[..., Rig]
+    n_joints: int
+    options: Mapping[str, type] = field(default_factory=dict)
+    help: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name or ":" in self.name or self.name.lower() != self.name:
+            raise ValueError(f"rig kind name must be a non-empty lower-case word without ':', got {self.name!r}")
+        if isinstance(self.n_joints, bool) or not isinstance(self.n_joints, int) or self.n_joints < 1:
+            raise ValueError(f"rig kind {self.name!r}: n_joints must be an integer >= 1, got {self.n_joints!r}")
+
+
+_KINDS: dict[str, RigKind] = {}
+
+
+def register(kind: RigKind) -> None:
+    """Add a rig kind (a new robot); its name must not be a built-in or registered one."""
+    if kind.name in ("sim", "wam-sim", "wam", "real") or kind.name in _KINDS:
+        raise ValueError(f"rig kind {kind.name!r} is already defined")
+    _KINDS[kind.name] = kind
+
+
+def unregister(name: str) -> None:
+    """Remove a registered rig kind (tests)."""
+    _KINDS.pop(name, None)
+
+
 def available_rigs() -> dict[str, str]:
     """Accepted rig-string forms → what they give."""
-    return dict(_FORMS)
+    out = dict(_FORMS)
+    for k in _KINDS.values():
+        out[k.name] = k.help or f"registered rig kind ({k.n_joints} joints)"
+    return out
+
+
+def rig_joint_count(spec: str) -> int:
+    """The joint count of the robot ``spec`` names, without building the rig."""
+    kind, _ = parse_rig_spec(spec)
+    reg = _KINDS.get(kind)
+    return reg.n_joints if reg is not None else _BUILTIN_JOINTS
 
 
 def _accepted() -> str:
@@ -78,6 +134,8 @@ def parse_rig_spec(spec: str) -> tuple[str, dict[str, Any]]:
         return "real", {"spec": spec}
     head, sep, tail = spec.partition(":")
     kind = head.strip().lower()
+    if kind in _KINDS:
+        return kind, _registered_options(_KINDS[kind], spec, tail if sep else "")
     if kind not in ("sim", "wam-sim"):
         raise RigSpecError(f"unknown rig {spec!r}; accepted: {_accepted()}")
     options: dict[str, Any] = {}
@@ -117,6 +175,23 @@ def parse_rig_spec(spec: str) -> tuple[str, dict[str, Any]]:
     return kind, options
 
 
+def _registered_options(kind: RigKind, spec: str, tail: str) -> dict[str, Any]:
+    options: dict[str, Any] = {}
+    for item in tail.split(",") if tail.strip() else ():
+        key, eq, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if not eq or not key or not value:
+            raise RigSpecError(f"rig option {item!r} in {spec!r} must be KEY=VALUE; keys: {sorted(kind.options)}")
+        if key not in kind.options:
+            raise RigSpecError(f"unknown option {key!r} for rig {kind.name!r}; accepted keys: {sorted(kind.options)}")
+        typ = kind.options[key]
+        try:
+            options[key] = typ(value)
+        except ValueError:
+            raise RigSpecError(f"rig option {key}={value!r} must be {typ.__name__}") from None
+    return options
+
+
 def _emg_string_keys() -> tuple[str, ...]:
     from hardware import emg_sources
 
@@ -139,6 +214,14 @@ def _factory(kind: str) -> Any:
 def make_rig(spec: str, clock: Any = None, **overrides: Any) -> Rig:
     """Build the rig named by ``spec`` (see the module docstring)."""
     kind, options = parse_rig_spec(spec)
+    reg = _KINDS.get(kind)
+    if reg is not None:
+        options.update(overrides)
+        built: Rig = reg.factory(clock=clock, **options)
+        if built.robot.n_joints != reg.n_joints:
+            raise RigSpecError(f"rig kind {kind!r} is registered with {reg.n_joints} joints but its robot "
+                               f"{type(built.robot).__name__} has n_joints = {built.robot.n_joints}")
+        return built
     if kind == "sim":
         factory = _factory("sim")
         accepted = set(inspect.signature(factory).parameters) - {"clock"}

@@ -17,7 +17,7 @@ import numpy as np
 from backend.rt.tick import Tick, TickSettings, TrialConfig
 from core.clock import VirtualClock
 from core.errors import InputError
-from core.telemetry import FIELDS, ROW_WIDTH
+from core.telemetry import DEFAULT_LAYOUT, FIELDS, TelemetryLayout
 
 
 class TrialRefused(InputError, RuntimeError):
@@ -36,6 +36,22 @@ class TrialRun:
     wall_s: float
     sim_s: float
     events: list[dict[str, Any]] = field(default_factory=list)
+    #: the rows' layout (the rig's joint count, the objective extra-output slots)
+    layout: TelemetryLayout = DEFAULT_LAYOUT
+
+    def column(self, name: str) -> np.ndarray:
+        """The rows of field ``name`` (a telemetry field, or an objective extra output the trial's
+        ``obj_extra`` slots carry, e.g. ``"cocontraction"``): (n,) or (n, width)."""
+        assert self.rows is not None
+        f = self.layout.fields
+        if name in f:
+            sl = f[name]
+            return self.rows[:, sl.start] if sl.stop - sl.start == 1 else self.rows[:, sl]
+        extra = list(self.result.get("telemetry", {}).get("obj_extra", []))
+        if name in extra:
+            return self.rows[:, f["obj_extra"].start + extra.index(name)]
+        raise KeyError(f"no telemetry field or objective output {name!r} in this trial's rows; "
+                       f"fields: {', '.join(f)}; objective outputs: {extra}")
 
     @property
     def sim_speed_factor(self) -> float:
@@ -132,7 +148,8 @@ class HeadlessSession:
             raise TrialRefused(f"trial refused: {ack['error']}")
         block = tick.block
         n_max = int(math.ceil(config.max_duration_s / tick.dt)) + block
-        rows = np.empty((n_max, ROW_WIDTH)) if record else None
+        lay = tick.layout
+        rows = np.empty((n_max, lay.width)) if record else None
         events: list[dict[str, Any]] = []
         n = 0
         t0 = time.perf_counter()
@@ -151,7 +168,7 @@ class HeadlessSession:
         end = next(e for e in events if e["type"] == "trial_ended")
         if rows is not None:
             # keep only the rows of this trial
-            tid = rows[:n, FIELDS["trial_id"].start]
+            tid = rows[:n, lay.fields["trial_id"].start]
             rows = rows[:n][tid == config.trial_id]
         return TrialRun(
             trial_id=config.trial_id,
@@ -162,6 +179,7 @@ class HeadlessSession:
             wall_s=wall,
             sim_s=end["result"]["duration_s"],
             events=events,
+            layout=lay,
         )
 
     def close(self) -> None:

@@ -56,8 +56,12 @@ class SafetyLimits:
     def __post_init__(self) -> None:
         for name in ("tau_limit_nm", "dq_fault_rad_s"):
             vals = getattr(self, name)
-            if len(vals) != 4 or not all(math.isfinite(v) and v > 0 for v in vals):
-                raise SafetyConfigError(f"{name} must be 4 finite values > 0, got {vals!r}")
+            if len(vals) < 1 or not all(math.isfinite(v) and v > 0 for v in vals):
+                raise SafetyConfigError(f"{name} must be one finite value > 0 per joint, got {vals!r}")
+        if len(self.tau_limit_nm) != len(self.dq_fault_rad_s):
+            raise SafetyConfigError(
+                f"tau_limit_nm ({len(self.tau_limit_nm)} values) and dq_fault_rad_s "
+                f"({len(self.dq_fault_rad_s)} values) must have one value per joint each")
         for name in ("workspace_radius_m", "workspace_depth_m", "emg_timeout_s", "emg_saturation_v",
                      "interaction_force_max_n"):
             v = getattr(self, name)
@@ -86,6 +90,7 @@ class SafetySupervisor:
         self.limits = limits or SafetyLimits()
         self._tau_lim = np.asarray(self.limits.tau_limit_nm, dtype=float)
         self._dq_lim = np.asarray(self.limits.dq_fault_rad_s, dtype=float)
+        self._nj = len(self._dq_lim)  # joints
         self._r2 = self.limits.workspace_radius_m**2
         self.reset_all()
 
@@ -124,7 +129,7 @@ class SafetySupervisor:
     # -- robot cycle --------------------------------------------------------------------------
     def check_motion(self, dq: np.ndarray, p_uv: np.ndarray, depth_m: float) -> None:
         """Fault on joint-velocity or workspace limits (latching)."""
-        for i in range(4):
+        for i in range(self._nj):
             if abs(dq[i]) > self._dq_lim[i] or not math.isfinite(dq[i]):
                 self.trip(
                     f"joint {i + 1} velocity {dq[i]:.2f} rad/s beyond limit {self._dq_lim[i]:.2f}",
@@ -155,7 +160,7 @@ class SafetySupervisor:
         """Clip ``tau`` in place to the per-joint limits; True when any joint was clipped."""
         lim = self._tau_lim
         hit = False
-        for i in range(4):
+        for i in range(self._nj):
             v = tau[i]
             if v > lim[i]:
                 tau[i] = lim[i]

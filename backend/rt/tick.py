@@ -53,7 +53,7 @@ from backend.rt.safety import SafetyLimits, SafetySupervisor
 from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
 from core.errors import ConfigurationError, InputError
 from core.geometry import DisplayPlane
-from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
+from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag, TelemetryLayout, layout
 from hardware.interfaces import DeviceState, IoStatus, Rig, SubjectHooks
 
 HALF_PI = 0.5 * math.pi
@@ -71,6 +71,33 @@ _ROW_ORDER = ("t_s", "emg_v", "act_v", "J", "J_f", "theta_rad", "theta_hat_rad",
 assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH
 assert all(FIELDS[a].stop == FIELDS[b].start for a, b in zip(_ROW_ORDER, _ROW_ORDER[1:], strict=False))
 assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop - FIELDS["p_m"].start == 2
+
+def _joint_count(rig: Rig, model: Any) -> int:
+    """The robot's joint count: its model's (``RobotModel.n_joints``), which the driver's
+    (``Robot.n_joints``) must equal."""
+    n_model = getattr(model, "n_joints", None)
+    n_robot = getattr(rig.robot, "n_joints", None)
+    if not isinstance(n_model, int) or n_model < 1:
+        raise ConfigurationError(f"rig.robot_model.n_joints must be an integer >= 1, got {n_model!r}")
+    if n_robot != n_model:
+        raise ConfigurationError(
+            f"rig.robot.n_joints ({n_robot!r}, {type(rig.robot).__name__}) differs from "
+            f"rig.robot_model.n_joints ({n_model}, {type(model).__name__})")
+    return n_model
+
+
+def _jdq(j0: list[float], j1: list[float], j2: list[float], dq: list[float]) -> tuple[float, float, float]:
+    """``J · dq`` for any joint count, summed in joint order (the 4-joint path's terms and order)."""
+    vx = j0[0] * dq[0]
+    vy = j1[0] * dq[0]
+    vz = j2[0] * dq[0]
+    for i in range(1, len(dq)):
+        d = dq[i]
+        vx += j0[i] * d
+        vy += j1[i] * d
+        vz += j2[i] * d
+    return vx, vy, vz
+
 
 #: Paper's ESC parameters (a, ω1, ω_l, ω_h, k); the demodulation phase is ours (paper: none).
 #: Declared, with their bounds, in the settings model (backend.control.settings).
@@ -287,6 +314,10 @@ class TickSettings:
     #: PD gains (libbarrett defaults) with J1, J2 free (paper: PD holds J3, J4 only).
     kp: tuple[float, ...] = (0.0, 0.0, 600.0, 500.0)
     kd: tuple[float, ...] = (0.0, 0.0, 10.0, 2.5)
+    #: Objective extra-output columns (``obj_extra``) at the end of every telemetry row: the
+    #: running objective's outputs beyond J, J_f fill them in declared order (0: none, the rows
+    #: are ``core.telemetry.layout(n_joints, 0)``).
+    obj_extra_slots: int = 0
     #: After a reset (and at the first robot read), the held posture is blended from where the
     #: arm is to ``q_des`` over this time (s, quintic profile) instead of snapping back under the
     #: full PD gains; 0 switches the soft engagement off.
@@ -336,6 +367,16 @@ class Tick:
 
             model = WamModel()
         self.model: Any = model
+        n_joints = _joint_count(rig, model)
+        self.n_joints = n_joints
+        for name, vals in (("kp", s.kp), ("kd", s.kd), ("safety.tau_limit_nm", s.safety.tau_limit_nm),
+                           ("safety.dq_fault_rad_s", s.safety.dq_fault_rad_s)):
+            if len(vals) != n_joints:
+                raise ConfigurationError(
+                    f"TickSettings.{name} has {len(vals)} values but the robot {type(rig.robot).__name__} "
+                    f"has {n_joints} joints (one value per joint)")
+        #: the telemetry row's fields for this robot and the objective extra-output slots
+        self.layout: TelemetryLayout = layout(n_joints, s.obj_extra_slots)
         plane: Any = rig.display_plane
         if plane is None:
             from hardware.wam.model import ellipse_center_w
@@ -352,6 +393,8 @@ class Tick:
 
             q_des = NOMINAL_Q
         self.q_des = np.asarray(q_des, dtype=float)
+        if self.q_des.shape != (n_joints,):
+            raise ConfigurationError(f"rig.q_des has shape {self.q_des.shape}, the robot has {n_joints} joints")
         subject = rig.subject
         if subject is not None and not isinstance(subject, SubjectHooks):
             missing = [h for h in ("set_effort_override", "set_fatigue_enabled", "rest", "clear_fatigue")
@@ -377,7 +420,7 @@ class Tick:
         self._emg_timeout_s = s.safety.emg_timeout_s
         self._ramp_rate = self.dt / s.cursor_ramp_s if s.cursor_ramp_s > 0 else 1.0
         self._cursor_x = 0.0  # cursor speed as a fraction of the revolution speed
-        self.rows = np.zeros((block, ROW_WIDTH), dtype=np.float64)
+        self.rows = np.zeros((block, self.layout.width), dtype=np.float64)
         self.row = self.rows[-1]
         self.events: list[dict[str, Any]] = []
 
@@ -385,12 +428,12 @@ class Tick:
         self.k = 0  # EMG samples processed since start
         self.t_loop = 0.0
         self.q = self.q_des.copy()
-        self.dq = np.zeros(4)
+        self.dq = np.zeros(n_joints)
         self._engage_pending = s.engage_s > 0.0  # soft engagement at the next good robot read
         self._engage_k = 0  # robot cycles into the engagement
         self._engage_n = max(1, int(round(s.engage_s * s.robot_rate_hz)))
-        self.tau = np.zeros(4)
-        self._robot_part_l: list[float] = [0.0] * 12  # q, dq, τ as published in every row
+        self.tau = np.zeros(n_joints)
+        self._robot_part_l: list[float] = [0.0] * (3 * n_joints)  # q, dq, τ as published in every row
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
         self.p_uv = np.zeros(2)
         self._p_uv_l: list[float] = [0.0, 0.0]
@@ -431,6 +474,8 @@ class Tick:
         self._esc_start_s = 0.0
         self._conv_arm_s = 0.0
         self.last_result: dict[str, Any] | None = None
+        self._extra_names: tuple[str, ...] = ()  # objective outputs in the obj_extra slots
+        self._extra_idle: tuple[float, ...] = (math.nan,) * self.layout.extra_slots
 
         self._activate_devices()
 
@@ -525,6 +570,11 @@ class Tick:
             det = self.detector if trial.stop_on_convergence else None
             probe_on = bool(self._probe_targets)
         out: list[tuple[float, ...]] = []
+        nx = self.layout.extra_slots  # objective extra-output slots (0: the rows end at weights)
+        if nx:
+            x_idle = self._extra_idle
+            x_names = self._extra_names
+            x_pad = x_idle[len(x_names):]
         k = self.k
         for j in range(block):
             k += 1
@@ -568,15 +618,25 @@ class Tick:
                     ey = p_uv1 - p_des1
                     self._track_sq += ex * ex + ey * ey
                     self._track_n += 1
-                out.append((self.t_trial, *emg_l, *act_l, self.J, self.J_f,
-                            self.theta, self.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
-                            flags, trial.trial_id, 1.0 if self._converged_sent else 0.0,
-                            *trial.weights))
+                if nx:
+                    obj = self.objective
+                    out.append((self.t_trial, *emg_l, *act_l, self.J, self.J_f,
+                                self.theta, self.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
+                                flags, trial.trial_id, 1.0 if self._converged_sent else 0.0,
+                                *trial.weights, *[getattr(obj, n) for n in x_names], *x_pad))
+                else:
+                    out.append((self.t_trial, *emg_l, *act_l, self.J, self.J_f,
+                                self.theta, self.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
+                                flags, trial.trial_id, 1.0 if self._converged_sent else 0.0,
+                                *trial.weights))
                 if self.t_trial >= t_end or (det is not None and det.converged) or (probe_on and self._probe_done):
                     self._check_trial_end()
                     trial = self.trial
             else:
                 out.append((t_loop, *emg_l, *act_l, self.J, self.J_f,
+                            self.theta, self.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
+                            flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *x_idle) if nx else
+                           (t_loop, *emg_l, *act_l, self.J, self.J_f,
                             self.theta, self.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
                             flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
         if n_new:
@@ -648,10 +708,13 @@ class Tick:
             f, self._ifade_step = 0.0, 0.0
         self._ifade = f
         j0, j1, j2 = self.model.jacobian(self.q).tolist()
-        d0, d1, d2, d3 = self.dq.tolist()
-        vx = j0[0] * d0 + j0[1] * d1 + j0[2] * d2 + j0[3] * d3
-        vy = j1[0] * d0 + j1[1] * d1 + j1[2] * d2 + j1[3] * d3
-        vz = j2[0] * d0 + j2[1] * d1 + j2[2] * d2 + j2[3] * d3
+        if self.n_joints == 4:  # the WAM: unrolled (same terms, same order as the generic path)
+            d0, d1, d2, d3 = self.dq.tolist()
+            vx = j0[0] * d0 + j0[1] * d1 + j0[2] * d2 + j0[3] * d3
+            vy = j1[0] * d0 + j1[1] * d1 + j1[2] * d2 + j1[3] * d3
+            vz = j2[0] * d0 + j2[1] * d1 + j2[2] * d2 + j2[3] * d3
+        else:
+            vx, vy, vz = _jdq(j0, j1, j2, self.dq.tolist())
         ux, uy, uz = self._u_l
         wx, wy, wz = self._v_l
         vu = vx * ux + vy * uy + vz * uz
@@ -670,7 +733,7 @@ class Tick:
         fx = fu * ux + fv * wx
         fy = fu * uy + fv * wy
         fz = fu * uz + fv * wz
-        ex = [j0[i] * fx + j1[i] * fy + j2[i] * fz for i in range(4)]  # Jᵀ F
+        ex = [j0[i] * fx + j1[i] * fy + j2[i] * fz for i in range(self.n_joints)]  # Jᵀ F
         sat, scale = self.controller.compute_with_torque(self.q, self.dq, ex, self.tau)
         self._sat_this_cycle = sat
         fu *= scale
@@ -879,6 +942,7 @@ class Tick:
             self.interaction_force_uv = [0.0, 0.0]
         self._ifade_step = self._ifade_dt if self._ilaw.active else 0.0
         self._probe_init(cfg)
+        self._extra_names = self._extra_columns(cfg.objective)
         old = self.trajectory.ellipse
         self.trajectory = EllipseTrajectory(ellipse, self.trajectory.phase_rad)
         if (old.semi_major_m, old.semi_minor_m) != (ellipse.semi_major_m, ellipse.semi_minor_m):
@@ -889,6 +953,21 @@ class Tick:
         self._reset_trial_stats()
         self.flags = 0
         self._event("trial_started", trial_id=cfg.trial_id, config=cfg.to_dict())
+
+    def _extra_columns(self, objective: str) -> tuple[str, ...]:
+        """The objective's outputs beyond J, J_f that the row's ``obj_extra`` slots carry (in
+        declared order, as many as there are slots)."""
+        n = self.layout.extra_slots
+        if not n:
+            return ()
+        return tuple(o.name for o in get_objective_spec(objective).outputs[2:])[:n]
+
+    def telemetry_layout(self) -> dict[str, Any]:
+        """The layout of this tick's rows (:meth:`core.telemetry.TelemetryLayout.to_dict`) and, while
+        a trial runs, which objective output each ``obj_extra`` slot holds (NaN: none)."""
+        d = self.layout.to_dict()
+        d["obj_extra"] = list(self._extra_names) if self.trial is not None else []
+        return d
 
     def _reset_trial_stats(self) -> None:
         """Per-trial accumulators (time, J, tracking, convergence event) back to zero."""
@@ -923,6 +1002,7 @@ class Tick:
             "esc_hold_samples": self._emg_flagged,
             "objective": cfg.objective,
         }
+        result["telemetry"] = self.telemetry_layout()
         extra = get_objective_spec(cfg.objective).outputs[2:]  # outputs beyond J, J_f: last values
         if extra and self.objective is not None:
             result["objective_outputs"] = {o.name: float(getattr(self.objective, o.name, math.nan)) for o in extra}
