@@ -23,12 +23,18 @@ from backend.control.objectives import ObjectiveContext, ObjectiveParamError, Ob
 from backend.control.objectives.cocontraction import CoContractionObjective
 from backend.control.seekers import SeekerSpec
 from backend.rt.runner import HeadlessSession
-from backend.rt.tick import TrialConfig, TrialConfigError
+from backend.rt.safety import SafetyLimits
+from backend.rt.tick import TickSettings, TrialConfig, TrialConfigError
+from core import telemetry
 from core.constants import MUSCLES
-from core.telemetry import FIELDS
+from core.errors import ConfigurationError
+from core.geometry import DisplayPlane
+from core.telemetry import FIELDS, SafetyFlag
 from hardware import emg_sources
+from hardware import registry as rig_registry
 from hardware.emg_sources import EmgSourceSpec
-from hardware.interfaces import DeviceState, EmgSource, IoStatus
+from hardware.interfaces import DeviceState, EmgSource, IoStatus, Rig, Robot, RobotState
+from hardware.registry import RigKind
 
 SINE_HZ = 200.0
 #: Amplitudes (V) per muscle in MUSCLES order: ld, ad, bb, pm.
@@ -429,3 +435,233 @@ def test_the_trial_result_carries_the_objectives_extra_outputs(sine_source: None
     assert run.result["objective_outputs"]["cocontraction"] == pytest.approx(min(ld, pm), rel=0.01)
     assert run.summary()["objective"] == "cocontraction"
     assert run.summary()["objective_outputs"] == run.result["objective_outputs"]
+
+
+# ------------------------------------------------------------------ the robot seam
+LINKS_M = (0.35, 0.30, 0.15)
+MASSES_KG = (1.5, 1.0, 0.5)  # point masses at the link ends
+INERTIA = (0.15, 0.08, 0.02)  # kg·m², diagonal (a simple twin, not the full rigid-body dynamics)
+G = 9.81
+PLANAR_Q_DES = (0.3, 0.9, 0.6)
+
+
+class PlanarModel:
+    """A planar 3-link arm in the world x-z plane (z up): φ_k = q_1 + ... + q_k,
+    x = Σ l_k cos φ_k, z = Σ l_k sin φ_k; point masses at the link ends."""
+
+    n_joints = 3
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        phi = np.cumsum(q)
+        return np.array([float(np.dot(LINKS_M, np.cos(phi))), 0.0, float(np.dot(LINKS_M, np.sin(phi)))])
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        phi = np.cumsum(q)
+        lx = -np.asarray(LINKS_M) * np.sin(phi)
+        lz = np.asarray(LINKS_M) * np.cos(phi)
+        jac = np.zeros((3, 3))
+        for i in range(3):
+            jac[0, i] = lx[i:].sum()
+            jac[2, i] = lz[i:].sum()
+        return jac
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        # τ_i = ∂V/∂q_i, V = g Σ_k m_k z_k, z_k = Σ_{j<=k} l_j sin φ_j
+        c = np.asarray(LINKS_M) * np.cos(np.cumsum(q))
+        return np.array([G * sum(MASSES_KG[k] * c[i:k + 1].sum() for k in range(i, 3)) for i in range(3)])
+
+
+class PlanarArm(Robot):
+    """The arm's twin on the rig's clock: I·q̈ = τ − g(q) − b·q̇ + Jᵀ F_hand, where a hand pulls the
+    tool round a 3 cm circle at 0.5 Hz (a spring, 200 N/m) so the joints move."""
+
+    n_joints = 3
+
+    def __init__(self, clock: Any) -> None:
+        self.clock = clock
+        self.model = PlanarModel()
+        self.q = np.array(PLANAR_Q_DES)
+        self.dq = np.zeros(3)
+        self.tau = np.zeros(3)
+        self.p0 = self.model.fk(self.q)
+        self._t = 0.0
+
+    def configure(self) -> None:
+        self.state = DeviceState.INACTIVE
+
+    def activate(self) -> None:
+        self.state = DeviceState.ACTIVE
+        self._t = self.clock.now()
+
+    def deactivate(self) -> None:
+        self.state = DeviceState.INACTIVE
+
+    def close(self) -> None:
+        self.state = DeviceState.CLOSED
+
+    def read(self) -> tuple[IoStatus, RobotState]:
+        dt = 1.0 / 2000.0
+        while self._t + dt <= self.clock.now() + 1e-12:
+            self._t += dt
+            w = 2.0 * math.pi * 0.5 * self._t
+            target = self.p0 + 0.03 * np.array([math.cos(w) - 1.0, 0.0, math.sin(w)])
+            f_hand = 200.0 * (target - self.model.fk(self.q))
+            ddq = (self.tau - self.model.gravity(self.q) - 0.5 * self.dq
+                   + self.model.jacobian(self.q).T @ f_hand) / np.asarray(INERTIA)
+            self.dq = self.dq + dt * ddq
+            self.q = self.q + dt * self.dq
+        return IoStatus.OK, RobotState(self.q.copy(), self.dq.copy(), self._t)
+
+    def write(self, tau_nm: np.ndarray) -> IoStatus:
+        if self.state is not DeviceState.ACTIVE:
+            return IoStatus.ERROR
+        self.tau = np.array(tau_nm, dtype=float)
+        return IoStatus.OK
+
+
+def make_planar_rig(clock: Any) -> Rig:
+    """The throwaway robot's module: its factory (a robot, its model, where the display plane is)."""
+    model = PlanarModel()
+    plane = DisplayPlane(center_w=model.fk(np.array(PLANAR_Q_DES)), u_w=np.array([1.0, 0.0, 0.0]),
+                         v_w=np.array([0.0, 0.0, 1.0]))
+    return Rig("planar3", PlanarArm(clock), SineEmg(1.0, clock, FS), robot_model=model,
+               display_plane=plane, q_des=np.array(PLANAR_Q_DES))
+
+
+PLANAR_SETTINGS = dict(kp=(40.0, 30.0, 15.0), kd=(2.0, 1.2, 0.4),
+                       safety=SafetyLimits(tau_limit_nm=(30.0, 20.0, 10.0), dq_fault_rad_s=(3.0, 3.0, 3.0)))
+
+
+@pytest.fixture
+def planar_robot() -> Iterator[None]:
+    # the one line that adds a robot:
+    rig_registry.register(RigKind("planar3", make_planar_rig, n_joints=3, help="planar 3-link test arm"))
+    yield
+    rig_registry.unregister("planar3")
+
+
+def test_robot_seam_a_registered_3_joint_arm_runs_a_headless_trial(planar_robot: None, tmp_path: Any) -> None:
+    from backend.cli import _write_rows
+
+    assert rig_registry.rig_joint_count("planar3") == 3 and rig_registry.rig_joint_count("sim") == 4
+    sess = HeadlessSession(rig="planar3", settings=TickSettings(**PLANAR_SETTINGS), settle_s=1.0)
+    try:
+        # the default exercise resists the hand: its force goes through the tick's Jᵀ F on 3 joints
+        run = _trial(sess, max_duration_s=4.0, exercise="resist")
+    finally:
+        sess.close()
+    lay = run.layout
+    assert lay.n_joints == 3 and lay == telemetry.layout(3, 0)
+    assert run.rows.shape[1] == telemetry.ROW_WIDTH - 3
+    for name in telemetry.JOINT_FIELDS:
+        assert lay.fields[name].stop - lay.fields[name].start == 3
+    q = run.column("q_rad")
+    assert q.shape == (run.rows.shape[0], 3)
+    assert np.ptp(q, axis=0).min() > 0.01  # the hand moved every joint
+    # the end-effector in the rows is the planar arm's analytic forward kinematics
+    l1, l2, l3 = LINKS_M
+    a1, a12, a123 = q[:, 0], q[:, 0] + q[:, 1], q.sum(axis=1)
+    x = l1 * np.cos(a1) + l2 * np.cos(a12) + l3 * np.cos(a123)
+    z = l1 * np.sin(a1) + l2 * np.sin(a12) + l3 * np.sin(a123)
+    c = PlanarModel().fk(np.array(PLANAR_Q_DES))
+    np.testing.assert_allclose(run.column("p_m"), np.column_stack([x - c[0], z - c[2]]), atol=1e-12)
+    assert np.isfinite(run.column("J")).all() and np.isfinite(run.column("tau_nm")).all()
+    assert (run.column("trial_id") == run.trial_id).all()
+    faults = int(SafetyFlag.ESTOP | SafetyFlag.VELOCITY_FAULT | SafetyFlag.WORKSPACE_FAULT | SafetyFlag.ROBOT_FAULT)
+    assert not (run.column("flags").astype(np.int64) & faults).any()
+    assert run.result["telemetry"]["n_joints"] == 3
+    np.testing.assert_array_equal(run.column("weights"), np.tile([1.0, 5.0, 3.0, 5.0], (q.shape[0], 1)))
+    # the export names three joints of each kind and holds the rows as recorded
+    out = tmp_path / "rows.csv"
+    _write_rows(out, run.rows, run.layout)
+    header = out.read_text().splitlines()[0].split(",")
+    assert [h for h in header if h.startswith("q") and h.endswith("_rad")] == ["q1_rad", "q2_rad", "q3_rad"]
+    assert "tau4_nm" not in header and len(header) == run.rows.shape[1]
+    back = np.loadtxt(out, delimiter=",", skiprows=1)
+    np.testing.assert_allclose(back[:, header.index("q3_rad")], q[:, 2], rtol=1e-8)
+
+
+def test_robot_seam_gains_and_limits_must_match_the_joint_count(planar_robot: None) -> None:
+    from backend.rt.tick import Tick
+    from core.clock import VirtualClock
+
+    rig = rig_registry.make_rig("planar3", clock=VirtualClock())
+    with pytest.raises(ConfigurationError, match=r"TickSettings\.kp has 4 values but the robot PlanarArm has 3 joints"):
+        Tick(rig, TickSettings())
+    bad = {**PLANAR_SETTINGS, "safety": SafetyLimits()}
+    with pytest.raises(ConfigurationError, match=r"TickSettings\.safety\.tau_limit_nm has 4 values .* 3 joints"):
+        Tick(rig, TickSettings(**bad))
+    rig.robot.n_joints = 2  # a driver that disagrees with its model
+    with pytest.raises(ConfigurationError, match=r"rig\.robot\.n_joints \(2, PlanarArm\) differs"):
+        Tick(rig, TickSettings(**PLANAR_SETTINGS))
+    with pytest.raises(rig_registry.RigSpecError, match=r"unknown option 'x' for rig 'planar3'"):
+        rig_registry.parse_rig_spec("planar3:x=1")
+
+
+def test_the_generic_joint_path_gives_the_wams_numbers() -> None:
+    from backend.rt.tick import _jdq
+    from hardware.wam.model import WamModel
+
+    model = WamModel()
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        q, dq = rng.uniform(-1.5, 1.5, 4), rng.uniform(-2.0, 2.0, 4)
+        j0, j1, j2 = model.jacobian(q).tolist()
+        d0, d1, d2, d3 = dq.tolist()
+        unrolled = (j0[0] * d0 + j0[1] * d1 + j0[2] * d2 + j0[3] * d3,
+                    j1[0] * d0 + j1[1] * d1 + j1[2] * d2 + j1[3] * d3,
+                    j2[0] * d0 + j2[1] * d1 + j2[2] * d2 + j2[3] * d3)
+        assert _jdq(j0, j1, j2, dq.tolist()) == unrolled  # bit for bit
+
+
+def test_rig_kinds_are_unregistered_after_the_seam_test() -> None:
+    assert "planar3" not in rig_registry.available_rigs()
+    with pytest.raises(rig_registry.RigSpecError, match="unknown rig 'planar3'"):
+        rig_registry.make_rig("planar3")
+
+
+# ------------------------------------------------------------------ the telemetry layout
+def test_the_default_layout_is_todays_column_for_column() -> None:
+    today = (("t_s", 1), ("emg_v", 4), ("act_v", 4), ("J", 1), ("J_f", 1), ("theta_rad", 1),
+             ("theta_hat_rad", 1), ("p_m", 2), ("p_des_m", 2), ("q_rad", 4), ("dq_rad_s", 4),
+             ("tau_nm", 4), ("flags", 1), ("trial_id", 1), ("converged", 1), ("weights", 4))
+    col, expected = 0, {}
+    for name, w in today:
+        expected[name] = slice(col, col + w)
+        col += w
+    assert telemetry.FIELDS == expected and telemetry.ROW_WIDTH == col == 36
+    assert telemetry.layout(4, 0) is telemetry.DEFAULT_LAYOUT
+    assert telemetry.COLUMN_NAMES[:2] == ("t_s", "emg_v[0]") and len(telemetry.COLUMN_NAMES) == 36
+    two = telemetry.layout(2, 3)
+    assert two.fields["tau_nm"] == slice(21, 23) and two.fields["obj_extra"] == slice(30, 33) and two.width == 33
+    assert telemetry.layout_from_dict(two.to_dict()) == two
+    with pytest.raises(ValueError, match="n_joints must be an integer >= 1"):
+        telemetry.layout(0)
+
+
+def test_an_objectives_extra_output_reaches_the_rows_and_the_export(sine_source: None, tmp_path: Any) -> None:
+    from backend.cli import _write_rows
+
+    sess = HeadlessSession(rig="sim:sine=1", fatigue=False, settle_s=1.0, settings=TickSettings(obj_extra_slots=2))
+    try:
+        run = _trial(sess, objective="cocontraction", objective_params={"lambda": 0.0}, max_duration_s=4.0)
+        plain = _trial(sess, max_duration_s=2.0)  # the weighted J has no extras: the slots are NaN
+    finally:
+        sess.close()
+    assert run.result["telemetry"]["obj_extra"] == ["cocontraction"]
+    cc = run.column("cocontraction")
+    ld, pm = ENV[MUSCLES.index("lateral_deltoid")], ENV[MUSCLES.index("pectoralis_major")]
+    late = run.column("t_s") > 3.0
+    np.testing.assert_allclose(cc[late], min(ld, pm), rtol=0.01)
+    assert cc[-1] == run.result["objective_outputs"]["cocontraction"]
+    assert np.isnan(run.rows[:, run.layout.fields["obj_extra"].start + 1]).all()  # the unused slot
+    assert np.isnan(plain.rows[:, plain.layout.fields["obj_extra"]]).all()
+    assert plain.result["telemetry"]["obj_extra"] == []
+    # every field before the slots is where the 4-joint layout has it
+    assert {k: v for k, v in run.layout.fields.items() if k != "obj_extra"} == telemetry.FIELDS
+    out = tmp_path / "rows.csv"
+    _write_rows(out, run.rows, run.layout, run.result["telemetry"]["obj_extra"])
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[-2:] == ["cocontraction", "obj_extra2"]
+    back = np.loadtxt(out, delimiter=",", skiprows=1)
+    np.testing.assert_allclose(back[:, header.index("cocontraction")], cc, rtol=1e-8)
