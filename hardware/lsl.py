@@ -22,7 +22,7 @@ import numpy as np
 
 from core.constants import MUSCLES
 from core.errors import ConfigurationError, DeviceError
-from core.telemetry import FIELDS
+from core.telemetry import DEFAULT_LAYOUT, EXTRA_FIELD, TelemetryLayout
 from hardware.interfaces import DeviceState, EmgSource, IoStatus
 
 
@@ -299,15 +299,23 @@ TELEMETRY_CHANNELS: tuple[tuple[str, str, str, int], ...] = (
 )
 
 
-def telemetry_columns() -> np.ndarray:
-    """Indices into a telemetry row (``core.telemetry``) of the published channels."""
-    return np.asarray(
-        [FIELDS[field].start + i for _, _, field, i in TELEMETRY_CHANNELS], dtype=np.intp
-    )
+def telemetry_channels(layout: TelemetryLayout = DEFAULT_LAYOUT) -> tuple[tuple[str, str, str, int], ...]:
+    """The published channels for rows of ``layout``: :data:`TELEMETRY_CHANNELS`, then one
+    ``obj_extraN`` channel per objective extra-output slot (the running objective's outputs beyond
+    J, J_f in declared order; NaN when a slot is unused)."""
+    extra = tuple((f"obj_extra{i + 1}", "a.u.", EXTRA_FIELD, i) for i in range(layout.extra_slots))
+    return TELEMETRY_CHANNELS + extra
+
+
+def telemetry_columns(layout: TelemetryLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """Indices into a telemetry row of ``layout`` (``core.telemetry``) of the published channels."""
+    f = layout.fields
+    return np.asarray([f[field].start + i for _, _, field, i in telemetry_channels(layout)], dtype=np.intp)
 
 
 class LslTelemetryOutlet:
-    """Publishes the loop's telemetry on LSL: 12 float64 channels at ``rate_hz``.
+    """Publishes the loop's telemetry on LSL: 12 float64 channels at ``rate_hz`` (plus one per
+    objective extra-output slot of ``layout``).
 
     Channels (labels, units and the muscle order in the stream description):
     activations of the 4 muscles (``MUSCLES`` order; volts, or fraction of MVC once normalised),
@@ -324,6 +332,7 @@ class LslTelemetryOutlet:
         rate_hz: float = 2000.0,
         stream_type: str = "MyoSeekTelemetry",
         chunk_size: int = 0,
+        layout: TelemetryLayout = DEFAULT_LAYOUT,
     ) -> None:
         if not isinstance(name, str) or not name:
             raise LslParameterError(f"name must be a non-empty str, got {name!r}")
@@ -334,8 +343,9 @@ class LslTelemetryOutlet:
         pylsl = _pylsl()
         self.name = name
         self.rate_hz = float(rate_hz)
-        self.n_channels = len(TELEMETRY_CHANNELS)
-        self.labels = tuple(label for label, *_ in TELEMETRY_CHANNELS)
+        channels_spec = telemetry_channels(layout)
+        self.n_channels = len(channels_spec)
+        self.labels = tuple(label for label, *_ in channels_spec)
         info = pylsl.StreamInfo(
             name, stream_type, self.n_channels, self.rate_hz, pylsl.cf_double64, source_id
         )
@@ -343,13 +353,13 @@ class LslTelemetryOutlet:
         desc.append_child_value("manufacturer", "MyoSeek")
         desc.append_child_value("muscles", ",".join(MUSCLES))
         channels = desc.append_child("channels")
-        for label, unit, field, idx in TELEMETRY_CHANNELS:
+        for label, unit, field, idx in channels_spec:
             ch = channels.append_child("channel")
             ch.append_child_value("label", label)
             ch.append_child_value("unit", unit)
             ch.append_child_value("field", f"{field}[{idx}]")
         self._outlet: Any = pylsl.StreamOutlet(info, chunk_size=chunk_size)
-        self._cols = telemetry_columns()
+        self._cols = telemetry_columns(layout)
         self.rows_pushed = 0
 
     def push(self, values: np.ndarray, timestamp: float = 0.0) -> None:

@@ -629,7 +629,7 @@ def test_the_default_layout_is_todays_column_for_column() -> None:
     for name, w in today:
         expected[name] = slice(col, col + w)
         col += w
-    assert telemetry.FIELDS == expected and telemetry.ROW_WIDTH == col == 36
+    assert expected == telemetry.FIELDS and telemetry.ROW_WIDTH == col == 36
     assert telemetry.layout(4, 0) is telemetry.DEFAULT_LAYOUT
     assert telemetry.COLUMN_NAMES[:2] == ("t_s", "emg_v[0]") and len(telemetry.COLUMN_NAMES) == 36
     two = telemetry.layout(2, 3)

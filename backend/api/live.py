@@ -54,12 +54,11 @@ from backend.db.recorder import TrialRecorder
 from backend.db.session import Database
 from backend.settings import Settings
 from core.errors import DeviceError, InputError, MyoSeekError
-from core.telemetry import FIELDS, SafetyFlag
+from core.telemetry import DEFAULT_LAYOUT, FIELDS, SafetyFlag, TelemetryLayout
 
 log = logging.getLogger(__name__)
 
-_TID = FIELDS["trial_id"].start
-_T = FIELDS["t_s"].start
+_T = FIELDS["t_s"].start  # the fields before the joints sit where the WAM's layout has them
 _THETA_HAT = FIELDS["theta_hat_rad"].start
 
 #: Longest e-stop reason passed on to the RT process and the live state (characters); the audit
@@ -346,7 +345,10 @@ class LiveService:
                                    account_free=settings.login_account_max_failures,
                                    window_s=settings.login_window_s,
                                    attempts_per_min=settings.login_attempts_per_min)
-        self.recorder = TrialRecorder(db.sessionmaker)
+        #: the ring rows' layout (the rig's joint count, objective extra-output slots)
+        self.layout: TelemetryLayout = getattr(rt_client, "layout", DEFAULT_LAYOUT)
+        self.recorder = TrialRecorder(db.sessionmaker, layout=self.layout)
+        self._tid = self.layout.fields["trial_id"].start  # moves with the joint count
         #: concurrent exports (trial samples, session reports)
         self.exports = ExportSlots(settings.max_concurrent_exports)
         #: users (and API tokens) as last seen in the database: the e-stop's authentication
@@ -388,7 +390,7 @@ class LiveService:
             try:
                 from hardware.lsl import LslTelemetryOutlet
 
-                self.lsl_outlet = LslTelemetryOutlet(name="MyoSeek")
+                self.lsl_outlet = LslTelemetryOutlet(name="MyoSeek", layout=self.layout)
             except Exception as exc:  # liblsl missing or the network stack refuses
                 log.warning("LSL telemetry outlet not available: %s", exc)
 
@@ -609,7 +611,7 @@ class LiveService:
             last = rows[-1]
             with self._lock:
                 t = self._trial
-                if t is not None and t.status == "running" and int(last[_TID]) == t.id:
+                if t is not None and t.status == "running" and int(last[self._tid]) == t.id:
                     t.t_s = float(last[_T])
 
     def _flush(self) -> None:
@@ -948,7 +950,7 @@ class LiveService:
                     raise FieldError(str(ack.get("error")), str(ack["field"]))
                 raise Conflict(f"the real-time process refused the weights: {ack.get('error')}")
             row = self.rt.latest()
-            t_s = float(row[_T]) if row is not None and int(row[_TID]) == tid else None
+            t_s = float(row[_T]) if row is not None and int(row[self._tid]) == tid else None
             with self.db.session() as s:
                 trial = s.get(Trial, tid)
                 assert trial is not None
@@ -1035,7 +1037,7 @@ class LiveService:
         t_s: float | None = None
         if trial.status == "running":
             row = self.rt.latest()
-            if row is not None and int(row[_TID]) == trial.id:
+            if row is not None and int(row[self._tid]) == trial.id:
                 theta_deg = _deg(row[_THETA_HAT])
                 t_s = float(row[_T])
         cfg = trial.config or {}

@@ -81,6 +81,7 @@ from backend.protocols.schema import (
     parse_protocol,
 )
 from backend.protocols.store import DbRunStore, mark_interrupted_runs
+from core.telemetry import DEFAULT_LAYOUT
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +109,7 @@ class LivePort:
 
     def __init__(self, live: LiveService) -> None:
         self.live = live
+        self.layout = getattr(live, "layout", DEFAULT_LAYOUT)  # the ring rows' layout
 
     @property
     def alive(self) -> bool:

@@ -32,7 +32,7 @@ from backend.api.auth import Principal
 from backend.api.deps import principal_for_estop, resolve_token, run_estop_thread
 from backend.api.live import ApiError, LiveService, flag_names
 from backend.api.schemas import WeightsUpdate, validation_errors_to_field
-from core.telemetry import FIELDS
+from core.telemetry import DEFAULT_LAYOUT, EXTRA_FIELD, TelemetryLayout
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +43,13 @@ MAX_MESSAGE_CHARS = 16_384
 #: closed with 4401. A database failure keeps the connection (the telemetry comes from memory).
 TOKEN_RECHECK_S = 5.0
 
-_F = {k: (s.start, s.stop) for k, s in FIELDS.items()}
+
+
+def _field_bounds(lay: TelemetryLayout) -> dict[str, tuple[int, int]]:
+    return {k: (s.start, s.stop) for k, s in lay.fields.items()}
+
+
+_F = _field_bounds(DEFAULT_LAYOUT)
 
 
 class Mailbox:
@@ -93,22 +99,27 @@ def build_frame(live: LiveService, seq: int) -> dict[str, Any]:
     timing = live.rt.timing()
     trial = snap.trial
     frame: dict[str, Any] = {"type": "telemetry", "seq": seq, "server_time": time.time()}
-    if row is not None and len(row) >= FIELDS["weights"].stop:
+    lay: TelemetryLayout = getattr(live, "layout", DEFAULT_LAYOUT)
+    F = _F if lay is DEFAULT_LAYOUT else _field_bounds(lay)
+    if row is not None and len(row) >= lay.width:
         r = [float(v) for v in row]
-        theta = r[_F["theta_rad"][0]]
-        flags = int(r[_F["flags"][0]]) if math.isfinite(r[_F["flags"][0]]) else 0
-        row_trial = int(r[_F["trial_id"][0]])
+        theta = r[F["theta_rad"][0]]
+        flags = int(r[F["flags"][0]]) if math.isfinite(r[F["flags"][0]]) else 0
+        row_trial = int(r[F["trial_id"][0]])
         frame.update({
-            "t_s": _num(r[_F["t_s"][0]]),
+            "t_s": _num(r[F["t_s"][0]]),
             "theta_deg": _deg(theta),
-            "theta_hat_deg": _deg(r[_F["theta_hat_rad"][0]]),
-            "J": _num(r[_F["J"][0]]),
-            "J_f": _num(r[_F["J_f"][0]]),
-            "activations": [_num(v) for v in r[slice(*_F["act_v"])]],
-            "p_m": [_num(v) for v in r[slice(*_F["p_m"])]],
-            "p_des_m": [_num(v) for v in r[slice(*_F["p_des_m"])]],
-            "converged": bool(r[_F["converged"][0]] > 0.5) if row_trial else bool(trial and trial.converged),
+            "theta_hat_deg": _deg(r[F["theta_hat_rad"][0]]),
+            "J": _num(r[F["J"][0]]),
+            "J_f": _num(r[F["J_f"][0]]),
+            "activations": [_num(v) for v in r[slice(*F["act_v"])]],
+            "p_m": [_num(v) for v in r[slice(*F["p_m"])]],
+            "p_des_m": [_num(v) for v in r[slice(*F["p_des_m"])]],
+            "converged": bool(r[F["converged"][0]] > 0.5) if row_trial else bool(trial and trial.converged),
         })
+        if EXTRA_FIELD in F:
+            # the running objective's outputs beyond J, J_f in its declared order (NaN -> null)
+            frame["obj_extra"] = [_num(v) for v in r[slice(*F[EXTRA_FIELD])]]
     else:
         theta = math.nan
         flags = snap.flags

@@ -25,11 +25,14 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.models import Trial, TrialChunk
 from core.errors import InputError
-from core.telemetry import FIELDS
+from core.telemetry import DEFAULT_LAYOUT, EXTRA_FIELD, FIELDS, TelemetryLayout
 
 log = logging.getLogger(__name__)
 
 CHUNK_LAYOUT_VERSION = 1
+#: layout version 2: the version-1 columns, then the ``obj_extra`` slots (their count follows from
+#: the chunk's size; which objective output each holds is stored with the trial)
+CHUNK_LAYOUT_EXTRA = 2
 CHUNK_CODEC = "zlib-f8"
 #: telemetry fields stored per sample (layout version 1), in this column order
 CHUNK_FIELDS: tuple[str, ...] = (
@@ -63,25 +66,47 @@ _TRIAL = FIELDS["trial_id"].start
 _FLAGS = FIELDS["flags"].start
 
 
+def chunk_source_columns(layout: TelemetryLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """Row column of every chunk column for rows of ``layout`` (the version-1 fields, then the
+    ``obj_extra`` slots when the layout has them: version 2)."""
+    f = layout.fields
+    src = [c for name in CHUNK_FIELDS for c in range(f[name].start, f[name].stop)]
+    if layout.extra_slots:
+        src.extend(range(f[EXTRA_FIELD].start, f[EXTRA_FIELD].stop))
+    return np.asarray(src, dtype=np.intp)
+
+
+def chunk_layout_version(layout: TelemetryLayout = DEFAULT_LAYOUT) -> int:
+    return CHUNK_LAYOUT_EXTRA if layout.extra_slots else CHUNK_LAYOUT_VERSION
+
+
 class ChunkFormatError(InputError, ValueError):
     """A stored chunk cannot be decoded (unknown layout or codec, wrong size)."""
 
 
-def encode_rows(rows: np.ndarray) -> bytes:
-    """Compress full telemetry rows ``(n, ROW_WIDTH)`` to chunk bytes (layout v1)."""
-    sel = np.ascontiguousarray(rows[:, CHUNK_SOURCE_COLUMNS], dtype="<f8")
+def encode_rows(rows: np.ndarray, source_columns: np.ndarray = CHUNK_SOURCE_COLUMNS) -> bytes:
+    """Compress full telemetry rows ``(n, ROW_WIDTH)`` to chunk bytes (layout v1; with the
+    ``source_columns`` of another layout, :func:`chunk_source_columns`)."""
+    sel = np.ascontiguousarray(rows[:, source_columns], dtype="<f8")
     return zlib.compress(sel.tobytes(), 1)
 
 
 def decode_chunk(data: bytes, n_rows: int, layout_version: int = CHUNK_LAYOUT_VERSION,
                  codec: str = CHUNK_CODEC) -> np.ndarray:
-    """Decoded chunk ``(n_rows, CHUNK_WIDTH)`` float64; columns per :data:`CHUNK_SLICES`."""
-    if layout_version != CHUNK_LAYOUT_VERSION or codec != CHUNK_CODEC:
+    """Decoded chunk ``(n_rows, CHUNK_WIDTH [+ slots])`` float64; columns per :data:`CHUNK_SLICES`,
+    then (version 2) the ``obj_extra`` slots."""
+    if layout_version not in (CHUNK_LAYOUT_VERSION, CHUNK_LAYOUT_EXTRA) or codec != CHUNK_CODEC:
         raise ChunkFormatError(
             f"chunk layout {layout_version}/{codec!r} unknown; this build reads "
-            f"{CHUNK_LAYOUT_VERSION}/{CHUNK_CODEC!r}"
+            f"{CHUNK_LAYOUT_VERSION} and {CHUNK_LAYOUT_EXTRA}/{CHUNK_CODEC!r}"
         )
     raw = zlib.decompress(data)
+    if layout_version == CHUNK_LAYOUT_EXTRA:
+        width = len(raw) // (8 * n_rows) if n_rows > 0 else 0
+        if n_rows < 1 or width <= CHUNK_WIDTH or len(raw) != n_rows * width * 8:
+            raise ChunkFormatError(
+                f"chunk (layout 2) holds {len(raw)} bytes, not {n_rows} rows x ({CHUNK_WIDTH} + slots) x 8")
+        return np.frombuffer(raw, dtype="<f8").reshape(n_rows, width)
     if len(raw) != n_rows * CHUNK_WIDTH * 8:
         raise ChunkFormatError(
             f"chunk holds {len(raw)} bytes, expected {n_rows} rows x {CHUNK_WIDTH} x 8"
@@ -117,9 +142,17 @@ class TrialRecorder:
     dropped (counted in :attr:`dropped_rows`).
     """
 
-    def __init__(self, sessions: sessionmaker[Session], max_chunk_rows: int = MAX_CHUNK_ROWS) -> None:
+    def __init__(self, sessions: sessionmaker[Session], max_chunk_rows: int = MAX_CHUNK_ROWS,
+                 layout: TelemetryLayout = DEFAULT_LAYOUT) -> None:
         if max_chunk_rows < 1:
             raise ValueError(f"max_chunk_rows must be >= 1, got {max_chunk_rows}")
+        #: the ring rows' layout (the robot's joint count moves the columns after the joints)
+        self.layout = layout
+        self._src = chunk_source_columns(layout)
+        self._version = chunk_layout_version(layout)
+        self._col_t = layout.fields["t_s"].start
+        self._col_trial = layout.fields["trial_id"].start
+        self._col_flags = layout.fields["flags"].start
         self._sessions = sessions
         self._max_rows = max_chunk_rows
         self._pending: dict[int, _Pending] = defaultdict(_Pending)
@@ -139,12 +172,13 @@ class TrialRecorder:
         with self._lock:
             if lost > 0:
                 # The gap precedes these rows: charge it to the trial that was running then.
-                tid = int(rows[0, _TRIAL]) if len(rows) and rows[0, _TRIAL] > 0 else self._last_trial
+                col = self._col_trial
+                tid = int(rows[0, col]) if len(rows) and rows[0, col] > 0 else self._last_trial
                 if tid > 0:
                     self._pending[tid].lost += int(lost)
             if len(rows) == 0:
                 return
-            ids = rows[:, _TRIAL]
+            ids = rows[:, self._col_trial]
             self._last_trial = int(ids[-1])
             active = ids > 0
             if not np.any(active):
@@ -190,13 +224,13 @@ class TrialRecorder:
                     flags = 0
                     if p.n:
                         rows = np.concatenate(p.parts) if len(p.parts) > 1 else p.parts[0]
-                        flags = int(np.bitwise_or.reduce(rows[:, _FLAGS].astype(np.int64)))
+                        flags = int(np.bitwise_or.reduce(rows[:, self._col_flags].astype(np.int64)))
                         for start in range(0, len(rows), self._max_rows):
                             block = rows[start:start + self._max_rows]
                             s.add(TrialChunk(
-                                trial_id=tid, seq=seq, t0_s=float(block[0, _T]), n_rows=len(block),
-                                layout_version=CHUNK_LAYOUT_VERSION, codec=CHUNK_CODEC,
-                                data=encode_rows(block),
+                                trial_id=tid, seq=seq, t0_s=float(block[0, self._col_t]), n_rows=len(block),
+                                layout_version=self._version, codec=CHUNK_CODEC,
+                                data=encode_rows(block, self._src),
                             ))
                             seq += 1
                     s.execute(

@@ -76,7 +76,7 @@ from backend.control.emg import mvc_from_envelope, rest_from_envelope
 from backend.protocols.schema import Protocol as ProtocolDoc
 from core.constants import EMG_RATE_HZ, MUSCLE_LABELS, MUSCLES
 from core.errors import DeviceError
-from core.telemetry import FIELDS, ROW_WIDTH
+from core.telemetry import DEFAULT_LAYOUT, FIELDS
 
 log = logging.getLogger(__name__)
 
@@ -93,8 +93,8 @@ NO_EFFORT_HOOK = (
 #: rest is a few µV, at MVC hundreds): below it the electrode or the effort failed.
 MIN_MVC_OVER_REST = 2.0
 
+# the fields before the joints sit where the WAM's layout has them; trial_id follows the joints
 _T = FIELDS["t_s"].start
-_TID = FIELDS["trial_id"].start
 _ACT = FIELDS["act_v"]
 _P = FIELDS["p_m"]
 _PD = FIELDS["p_des_m"]
@@ -362,6 +362,9 @@ class _Ring:
 
     def __init__(self, port: LoopPort) -> None:
         self.port = port
+        #: the rows' layout (a port without one has the WAM's)
+        self.layout = getattr(port, "layout", DEFAULT_LAYOUT)
+        self.tid = self.layout.fields["trial_id"].start
         try:
             self.cursor = int(port.cursor())
         except Exception:
@@ -372,7 +375,7 @@ class _Ring:
         try:
             rows, self.cursor, lost = self.port.rows_since(self.cursor)
         except Exception:
-            return np.empty((0, ROW_WIDTH))
+            return np.empty((0, self.layout.width))
         self.lost += int(lost)
         return np.asarray(rows)
 
@@ -466,7 +469,7 @@ class _WarmupRunner(_Runner):
         rows = self.ring.read()
         if len(rows) == 0:
             return
-        mine = rows[rows[:, _TID] == WARMUP_TRIAL_ID]
+        mine = rows[rows[:, self.ring.tid] == WARMUP_TRIAL_ID]
         if len(mine) == 0:
             return
         d = mine[:, _P] - mine[:, _PD]
@@ -595,7 +598,7 @@ class _CalibrationRunner(_Runner):
         rows = self.ring.read()
         if len(rows) == 0:
             return
-        idle = rows[rows[:, _TID] == 0]  # no trial: t_s is the loop clock
+        idle = rows[rows[:, self.ring.tid] == 0]  # no trial: t_s is the loop clock
         if len(idle):
             self.buf_t.append(idle[:, _T].copy())
             self.buf_a.append(idle[:, _ACT].copy())

@@ -34,7 +34,6 @@ from backend.protocols.engine import (
 from backend.protocols.schema import Protocol
 from backend.protocols.store import MemoryRunStore
 from backend.rt.runner import HeadlessSession
-from core.telemetry import ROW_WIDTH
 
 #: Rig seconds between two polls of the engine (the server polls every 0.1 s of wall time).
 POLL_S = 0.1
@@ -62,6 +61,7 @@ class HeadlessPort:
     def __init__(self, sess: HeadlessSession, keep_s: float = KEEP_S) -> None:
         self.sess = sess
         tick = sess.tick
+        self.layout = tick.layout  # the rows' layout (the engine reads trial_id by it)
         self._block_s = tick.block * tick.dt
         self._blocks: deque[np.ndarray] = deque(maxlen=max(1, int(math.ceil(keep_s / self._block_s))))
         self._written = 0  # rows produced since the port was made
@@ -122,7 +122,7 @@ class HeadlessPort:
                 continue
             out.append(b[skip:])
             skip = 0
-        rows = np.concatenate(out) if out else np.empty((0, ROW_WIDTH))
+        rows = np.concatenate(out) if out else np.empty((0, self.layout.width))
         return rows, self._written, lost
 
     def start_trial(self, spec: dict[str, Any], ctx: RunContext, step_index: int) -> int:

@@ -56,7 +56,7 @@ from backend.rt.ring import RingReader, RingWriter, SharedRecord
 from core.clock import MonotonicClock
 from core.constants import EMG_RATE_HZ
 from core.errors import DeviceError
-from core.telemetry import ROW_WIDTH
+from core.telemetry import TelemetryLayout, layout
 
 __all__ = [
     "DEFAULT_TICK_FACTORY",
@@ -216,8 +216,10 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
                        **options.tick_settings)
         rows = getattr(tick, "rows", None)
         block = rows.shape[0] if isinstance(rows, np.ndarray) and rows.ndim == 2 else 1
-        if block > 1 and rows is not None and rows.shape[1] != ring.width:
-            raise ValueError(f"tick.rows has {rows.shape[1]} columns, the ring {ring.width}")
+        if isinstance(rows, np.ndarray) and rows.ndim == 2 and rows.shape[1] != ring.width:
+            raise ValueError(
+                f"tick.rows has {rows.shape[1]} columns, the ring {ring.width} (the server sized it "
+                f"from the rig string's joint count, hardware.registry.rig_joint_count)")
         period_s = options.period_s or float(getattr(tick, "dt", 1.0 / EMG_RATE_HZ)) * block
         kernels_load_s = warm_up()  # numba's import and cache load, before any deadline
     except BaseException:
@@ -534,6 +536,16 @@ def _check_number(value: Any, name: str, *, positive: bool = True) -> float:
     return float(value)
 
 
+def _rig_layout(rig: str, extra_slots: Any) -> TelemetryLayout:
+    from hardware.registry import RigSpecError, rig_joint_count
+
+    try:
+        n = rig_joint_count(rig)
+    except RigSpecError:
+        n = 4  # a test tick factory's own rig name: the WAM's layout (the child checks the width)
+    return layout(n, int(extra_slots))
+
+
 class RtClient:
     """Server-side handle of the RT process (see ``docs/INTERFACES.md``).
 
@@ -565,6 +577,9 @@ class RtClient:
         if not isinstance(rig, str) or not rig:
             raise ValueError(f"rig must be a non-empty rig string such as 'sim', got {rig!r}")
         self.rig = rig
+        #: the telemetry rows' layout: the rig's joint count (known from the rig string without
+        #: building it) and the tick's objective extra-output slots; the ring is this wide
+        self.layout: TelemetryLayout = _rig_layout(rig, tick_settings.get("obj_extra_slots", 0))
         self.time_scale = _check_number(time_scale, "time_scale")
         self.ring_seconds = _check_number(ring_seconds, "ring_seconds")
         self.tick_factory = _check_factory_path(tick_factory)
@@ -622,7 +637,7 @@ class RtClient:
         if self._proc is not None:
             raise RtError("this RtClient was already started; create a new one")
         ctx = mp.get_context("spawn")
-        self._ring = RingReader.create(self._capacity, ROW_WIDTH)
+        self._ring = RingReader.create(self._capacity, self.layout.width)
         self._status = SharedRecord(TIMING_FIELDS)
         self._channel = make_channel(ctx, self._events_maxsize)
         self._estop_word = EstopWord()
@@ -767,7 +782,7 @@ class RtClient:
         return word.wait_ack(seq, _check_number(timeout_s, "timeout_s"))
 
     def read_new(self, cursor: int, max_rows: int | None = None) -> tuple[np.ndarray, int, int]:
-        """Ring rows since ``cursor``: ``(rows (n, ROW_WIDTH), new_cursor, lost)``."""
+        """Ring rows since ``cursor``: ``(rows (n, layout.width), new_cursor, lost)``."""
         return self._need_ring().read_new(cursor, max_rows)
 
     def latest(self) -> np.ndarray | None:
