@@ -286,7 +286,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.plot:
         from backend.reports import plot_trial
 
-        plot_trial(run.rows, Path(args.plot), title=f"W_m = {weights}")
+        plot_trial(run.rows, Path(args.plot), title=f"W_m = {weights}", layout=run.layout)
     if args.json:
         print(json.dumps(summary))
     else:

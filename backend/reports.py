@@ -8,12 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from core.constants import MUSCLE_LABELS, MUSCLES
-from core.telemetry import FIELDS
+from core.telemetry import DEFAULT_LAYOUT, TelemetryLayout
 
 
 def plot_trial(rows: np.ndarray | None, path: Path, title: str = "", band_deg: float = 10.0,
-               solution_deg: float | None = None, max_points: int = 4000) -> Path:
-    """Draw a three-panel figure of one trial's telemetry rows to ``path`` (PNG or PDF)."""
+               solution_deg: float | None = None, max_points: int = 4000,
+               layout: TelemetryLayout = DEFAULT_LAYOUT) -> Path:
+    """Draw a three-panel figure of one trial's telemetry rows (of ``layout``) to ``path`` (PNG or PDF)."""
+    FIELDS = layout.fields
     import matplotlib
 
     matplotlib.use("Agg")

@@ -18,7 +18,13 @@ from backend.api.live import LiveService, NotFound
 from backend.api.schemas import Page, TrialCreate, TrialPublic, TrialStatus, WeightsUpdate
 from backend.columns import EXPORT_FIELDS, field_columns
 from backend.db.models import Trial
-from backend.db.recorder import CHUNK_SLICES, iter_trial_samples
+from backend.db.recorder import (
+    CHUNK_LAYOUT_EXTRA,
+    CHUNK_SLICES,
+    CHUNK_WIDTH,
+    decode_chunk,
+    iter_trial_samples,
+)
 from core.constants import EMG_RATE_HZ
 
 router = APIRouter(prefix="/trials", tags=["trials"])
@@ -89,37 +95,68 @@ _EXPORT_FORMAT = {"t_s": "%.4f", "theta_rad": "%.7f", "theta_hat_rad": "%.7f", "
                   "flags": "%d", "converged": "%d", "weights": "%g"}
 
 
-def export_columns() -> list[tuple[str, str]]:
+def export_columns(obj_extra: tuple[str, ...] = ()) -> list[tuple[str, str]]:
     """(header, printf format) of every exported column, in order: the shared vocabulary of
-    :mod:`backend.columns` (the same names as ``myoseek simulate --out``), SI units."""
-    return [(c, _EXPORT_FORMAT[f]) for f in EXPORT_FIELDS for c in field_columns(f)]
+    :mod:`backend.columns` (the same names as ``myoseek simulate --out``), SI units; then the
+    objective's extra outputs the trial recorded (``obj_extra``: their names, e.g. ``cocontraction``)."""
+    return [(c, _EXPORT_FORMAT[f]) for f in EXPORT_FIELDS for c in field_columns(f)] + [
+        (name, "%.6g") for name in obj_extra]
 
 
-def export_matrix(chunk: np.ndarray) -> np.ndarray:
-    """Decoded chunk -> exported columns (same order as :func:`export_columns`)."""
+_BASE_EXPORT = tuple(c for c, _ in export_columns())
+
+
+def export_matrix(chunk: np.ndarray, n_extra: int = 0) -> np.ndarray:
+    """Decoded chunk -> exported columns (same order as :func:`export_columns`); ``n_extra``
+    objective extra outputs from the chunk's ``obj_extra`` slots (layout 2; NaN in a chunk without)."""
     c = CHUNK_SLICES
-    return np.column_stack([
-        np.nan_to_num(chunk[:, c[f]]) if f in ("flags", "converged") else chunk[:, c[f]]
-        for f in EXPORT_FIELDS])
+    cols = [np.nan_to_num(chunk[:, c[f]]) if f in ("flags", "converged") else chunk[:, c[f]]
+            for f in EXPORT_FIELDS]
+    if n_extra:
+        extra = chunk[:, CHUNK_WIDTH:CHUNK_WIDTH + n_extra]
+        if extra.shape[1] < n_extra:
+            extra = np.column_stack([extra, np.full((len(chunk), n_extra - extra.shape[1]), np.nan)])
+        cols.append(extra)
+    return np.column_stack(cols)
+
+
+def trial_extra_outputs(live: LiveService, trial_id: int) -> tuple[str, ...]:
+    """The objective outputs beyond J, J_f the trial's chunks carry: the slots of its first chunk
+    (layout 2) hold its objective's declared extras in order."""
+    from backend.control.objectives import get_spec
+    from backend.db.models import TrialChunk
+
+    with live.db.sessionmaker() as s:
+        trial = s.get(Trial, trial_id)
+        first = s.execute(select(TrialChunk.data, TrialChunk.n_rows, TrialChunk.layout_version)
+                          .where(TrialChunk.trial_id == trial_id).order_by(TrialChunk.seq).limit(1)).first()
+    if trial is None or first is None or first.layout_version != CHUNK_LAYOUT_EXTRA:
+        return ()
+    slots = decode_chunk(first.data, first.n_rows, first.layout_version).shape[1] - CHUNK_WIDTH
+    try:
+        names = [o.name for o in get_spec(str((trial.config or {}).get("objective", "weighted"))).outputs[2:]]
+    except Exception:
+        return ()
+    return tuple(names[:slots])
 
 
 _NONFINITE = re.compile(r"(?<![\w.])-?(?:nan|inf)(?![\w.])")
 
 
-def _export_chunks(live: LiveService, trial_id: int, step: int) -> Iterator[np.ndarray]:
+def _export_chunks(live: LiveService, trial_id: int, step: int, n_extra: int = 0) -> Iterator[np.ndarray]:
     """The trial's export matrix chunk by chunk, keeping every ``step``-th sample of the whole
     trial (the stride runs on across chunk boundaries)."""
     offset = 0
     with live.db.sessionmaker() as s:
         for chunk in iter_trial_samples(s, trial_id):
-            m = export_matrix(chunk)
+            m = export_matrix(chunk, n_extra)
             start = (-offset) % step
             offset += len(m)
             yield m[start::step]
 
 
-def _rows(live: LiveService, trial_id: int, step: int, fmt: str) -> Iterator[list[str]]:
-    for sel in _export_chunks(live, trial_id, step):
+def _rows(live: LiveService, trial_id: int, step: int, fmt: str, n_extra: int = 0) -> Iterator[list[str]]:
+    for sel in _export_chunks(live, trial_id, step, n_extra):
         if len(sel):
             yield [fmt % tuple(r) for r in sel.tolist()]
 
@@ -145,7 +182,8 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
     streamed; ``mat`` is a MATLAB 5 file with one column vector per signal, plus ``fs_hz`` and
     ``columns``."""
     _check_trial(live, trial_id)
-    cols = export_columns()
+    extra = trial_extra_outputs(live, trial_id)
+    cols = export_columns(extra)
     header = [c[0] for c in cols]
     live.exports.acquire()  # 429 beyond the concurrent-export limit; released by the stream
     try:
@@ -157,6 +195,7 @@ def samples(trial_id: int, live: Live, _: CurrentUser,
 
 def _samples_response(live: LiveService, trial_id: int, step: int, format: str,
                       cols: list[tuple[str, str]], header: list[str]) -> Response:
+    nx = len(header) - len(_BASE_EXPORT)  # the objective's extra outputs at the end
     if format == "mat":
         return _mat_response(live, trial_id, step, header)
     if format == "csv":
@@ -164,7 +203,7 @@ def _samples_response(live: LiveService, trial_id: int, step: int, format: str,
 
         def gen_csv() -> Iterator[str]:
             yield ",".join(header) + "\n"
-            for lines in _rows(live, trial_id, step, fmt):
+            for lines in _rows(live, trial_id, step, fmt, nx):
                 yield "\n".join(lines) + "\n"
 
         return StreamingResponse(live.exports.stream(gen_csv()), media_type="text/csv", headers={
@@ -179,7 +218,7 @@ def _samples_response(live: LiveService, trial_id: int, step: int, format: str,
         yield (f'{{"trial_id":{trial_id},"fs_hz":{_num(EMG_RATE_HZ / step)},"step":{step},{verdict}'
                f'"columns":[{columns}],"rows":[')
         first = True
-        for lines in _rows(live, trial_id, step, fmt):
+        for lines in _rows(live, trial_id, step, fmt, nx):
             text = ",".join(lines)
             if "nan" in text or "inf" in text:
                 text = _NONFINITE.sub("null", text)
@@ -193,6 +232,7 @@ def _samples_response(live: LiveService, trial_id: int, step: int, format: str,
 
 def _mat_response(live: LiveService, trial_id: int, step: int, header: list[str]) -> Response:
     """The .mat export, streamed with bounded memory (see :mod:`backend.api.exports`)."""
+    nx = len(header) - len(_BASE_EXPORT)
     from backend.api.exports import mat5_stream
     from backend.db.models import TrialChunk
 
@@ -213,7 +253,7 @@ def _mat_response(live: LiveService, trial_id: int, step: int, header: list[str]
     meta["evidence_significant"] = float(bool(ev.get("significant")))
     for key in ("gain_pct", "travel_deg", "p_value"):
         meta[f"evidence_{key}"] = math.nan if ev.get(key) is None else float(ev[key])
-    body = mat5_stream(header, n_rows, _export_chunks(live, trial_id, step), meta)
+    body = mat5_stream(header, n_rows, _export_chunks(live, trial_id, step, nx), meta)
     return StreamingResponse(live.exports.stream(body), media_type="application/x-matlab-data", headers={
         "Content-Disposition": f'attachment; filename="trial-{trial_id}.mat"'})
 
