@@ -174,3 +174,62 @@ def test_bad_url_is_refused_without_echoing_it() -> None:
     with pytest.raises(DatabaseError, match="not a SQLAlchemy URL") as exc:
         make_engine("postgres ql://user:hunter2@host/db")
     assert "hunter2" not in str(exc.value)
+
+
+#: a chunk of 3 rows (row r, column c = 0.25·(36·r + c)) encoded by the recorder before the
+#: telemetry layout existed (layout version 1): stored chunks must keep decoding
+_OLD_CHUNK_V1 = (
+    "eAFNyz1qgkEYhdGLiIgEcQNiYvyvNJqANn5Lm6XNErKElJYWKSxSpJhTOM3heS+TPL/va6sf3njnLx/8Y7r2r8c+BxxyxBeOOeGUM742C/Ommblm3jWz0MxSMyvNrDWz0cxWM7vW3b5ZmYM7CyvzYWdhZY52FlbmZGdhZT7tLKzMl/3crMzFnYX10v0Dv/Ew3g=="
+)
+
+
+def test_a_chunk_stored_before_the_layout_decodes_and_is_written_the_same() -> None:
+    import base64
+
+    old = base64.b64decode(_OLD_CHUNK_V1)
+    rows = np.arange(3 * 36, dtype=float).reshape(3, 36) * 0.25
+    out = decode_chunk(old, 3, layout_version=1)
+    for name, sl in CHUNK_SLICES.items():
+        np.testing.assert_array_equal(out[:, sl], rows[:, FIELDS[name]])
+    assert zlib.decompress(encode_rows(rows)) == zlib.decompress(old)  # today's rows, today's bytes
+
+
+def test_recorder_reads_rows_of_another_layout_and_stores_the_extra_slots(db: Database) -> None:
+    from backend.api.routes.trials import export_columns, export_matrix
+    from backend.db.recorder import CHUNK_LAYOUT_EXTRA
+    from core.telemetry import layout
+
+    lay = layout(3, 2)  # a 3-joint robot, two objective extra-output slots
+    tid = _trial(db)
+    rows = np.zeros((40, lay.width))
+    f = lay.fields
+    rows[:, f["t_s"].start] = np.arange(40) / 2000.0
+    rows[:, f["trial_id"].start] = tid
+    rows[:, f["flags"].start] = int(SafetyFlag.ESC_HOLD)
+    rows[:, f["weights"]] = [1.0, 5.0, 3.0, 5.0]
+    rows[:, f["q_rad"]] = 7.0
+    rows[:, f["obj_extra"].start] = np.arange(40) * 1e-3
+    rows[:, f["obj_extra"].start + 1] = np.nan
+    rec = TrialRecorder(db.sessionmaker, layout=lay)
+    rec.ingest(np.concatenate([np.zeros((5, lay.width)), rows]))
+    assert rec.flush() == 40
+    with db.session() as s:
+        trial = s.get(Trial, tid)
+        assert trial is not None and trial.n_samples == 40 and trial.flags_seen == int(SafetyFlag.ESC_HOLD)
+        chunks = list(s.scalars(select(TrialChunk).where(TrialChunk.trial_id == tid)))
+        assert [c.layout_version for c in chunks] == [CHUNK_LAYOUT_EXTRA]
+        (got,) = list(iter_trial_samples(s, tid))
+    assert got.shape == (40, CHUNK_WIDTH + 2)
+    np.testing.assert_array_equal(got[:, CHUNK_SLICES["weights"]], rows[:, f["weights"]])
+    np.testing.assert_array_equal(got[:, CHUNK_SLICES["t_s"]].ravel(), rows[:, 0])
+    np.testing.assert_array_equal(got[:, CHUNK_WIDTH], rows[:, f["obj_extra"].start])
+    assert not np.any(got == 7.0)  # joints not stored, whatever their count
+    # the export names the slot by the objective output it holds
+    header = [c for c, _ in export_columns(("cocontraction",))]
+    m = export_matrix(got, 1)
+    assert header[-1] == "cocontraction" and m.shape == (40, len(header))
+    np.testing.assert_array_equal(m[:, -1], rows[:, f["obj_extra"].start])
+    # a version-1 chunk exported with an extra column gives NaN there
+    assert np.isnan(export_matrix(decode_chunk(encode_rows(_rows(4, 1)), 4), 1)[:, -1]).all()
+    with pytest.raises(ChunkFormatError, match="layout 2"):
+        decode_chunk(encode_rows(_rows(4, 1)), 5, layout_version=CHUNK_LAYOUT_EXTRA)
