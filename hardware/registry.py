@@ -73,11 +73,13 @@ _BUILTIN_JOINTS = 4
 @dataclass(frozen=True)
 class RigKind:
     """A rig kind added by registration: ``name`` (the rig string's head), ``factory(clock=...,
-    **options) -> Rig``, the robot's ``n_joints`` (known before the rig is built), the string
-    options it takes (key -> type, converted from the string) and a one-line description."""
+    **options) -> Rig`` (a callable, or ``"module:function"`` imported on first use, so the
+    vendor library loads only when asked for), the robot's ``n_joints`` (known before the rig is
+    built), the string options it takes (key -> type, converted from the string) and a one-line
+    description."""
 
     name: str
-    factory: Callable[..., Rig]
+    factory: Callable[..., Rig] | str
     n_joints: int
     options: Mapping[str, type] = field(default_factory=dict)
     help: str = ""
@@ -91,6 +93,11 @@ class RigKind:
 
 _KINDS: dict[str, RigKind] = {}
 
+#: Robots shipped with MyoSeek beyond the WAM: one line each, ``RigKind(NAME, "module:factory",
+#: n_joints=N)``. Registered at import, so the server (which sizes the telemetry ring) and the RT
+#: process (which builds the rig) both know them; :func:`register` adds one at run time (tests).
+BUILTIN_KINDS: tuple[RigKind, ...] = ()
+
 
 def register(kind: RigKind) -> None:
     """Add a rig kind (a new robot); its name must not be a built-in or registered one."""
@@ -102,6 +109,23 @@ def register(kind: RigKind) -> None:
 def unregister(name: str) -> None:
     """Remove a registered rig kind (tests)."""
     _KINDS.pop(name, None)
+
+
+for _kind in BUILTIN_KINDS:
+    register(_kind)
+
+
+def _kind_factory(kind: RigKind) -> Callable[..., Rig]:
+    if callable(kind.factory):
+        return kind.factory
+    module, sep, attr = kind.factory.partition(":")
+    if not sep:
+        raise RigSpecError(f"rig kind {kind.name!r}: factory {kind.factory!r} must be 'module:function'")
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        raise RigSpecError(f"rig kind {kind.name!r} needs {module}, which is not installed in this build") from exc
+    return getattr(mod, attr)  # type: ignore[no-any-return]
 
 
 def available_rigs() -> dict[str, str]:
@@ -217,7 +241,7 @@ def make_rig(spec: str, clock: Any = None, **overrides: Any) -> Rig:
     reg = _KINDS.get(kind)
     if reg is not None:
         options.update(overrides)
-        built: Rig = reg.factory(clock=clock, **options)
+        built: Rig = _kind_factory(reg)(clock=clock, **options)
         if built.robot.n_joints != reg.n_joints:
             raise RigSpecError(f"rig kind {kind!r} is registered with {reg.n_joints} joints but its robot "
                                f"{type(built.robot).__name__} has n_joints = {built.robot.n_joints}")

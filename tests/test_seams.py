@@ -665,3 +665,29 @@ def test_an_objectives_extra_output_reaches_the_rows_and_the_export(sine_source:
     assert header[-2:] == ["cocontraction", "obj_extra2"]
     back = np.loadtxt(out, delimiter=",", skiprows=1)
     np.testing.assert_allclose(back[:, header.index("cocontraction")], cc, rtol=1e-8)
+
+
+def test_a_rig_kind_by_module_path_and_the_rings_width_from_the_rig_string() -> None:
+    from backend.rt.process import RtClient
+    from core.clock import VirtualClock
+
+    rig_registry.register(RigKind("planar3m", "tests.test_seams:make_planar_rig", n_joints=3))
+    try:
+        rig = rig_registry.make_rig("planar3m", clock=VirtualClock())
+        assert isinstance(rig.robot, PlanarArm) and rig.robot.n_joints == 3
+        # the server sizes the ring before the RT process builds the rig
+        assert RtClient(rig="planar3m").layout == telemetry.layout(3, 0)
+        assert RtClient(rig="planar3m", obj_extra_slots=2).layout.width == telemetry.ROW_WIDTH - 3 + 2
+        assert RtClient(rig="sim").layout is telemetry.DEFAULT_LAYOUT
+        with pytest.raises(ValueError, match="already defined"):
+            rig_registry.register(RigKind("planar3m", make_planar_rig, n_joints=3))
+        with pytest.raises(ValueError, match="n_joints must be an integer >= 1"):
+            RigKind("arm0", make_planar_rig, n_joints=0)
+    finally:
+        rig_registry.unregister("planar3m")
+    rig_registry.register(RigKind("liar", make_planar_rig, n_joints=4))  # its robot has 3
+    try:
+        with pytest.raises(rig_registry.RigSpecError, match="registered with 4 joints but its robot PlanarArm has n_joints = 3"):
+            rig_registry.make_rig("liar", clock=VirtualClock())
+    finally:
+        rig_registry.unregister("liar")
