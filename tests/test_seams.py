@@ -691,3 +691,70 @@ def test_a_rig_kind_by_module_path_and_the_rings_width_from_the_rig_string() -> 
             rig_registry.make_rig("liar", clock=VirtualClock())
     finally:
         rig_registry.unregister("liar")
+
+
+def test_the_rt_process_carries_the_objectives_extra_output_to_the_recording(tmp_path: Any) -> None:
+    """The live chain without HTTP: the server's ring sized with extra slots, the RT child's tick
+    filling them with the co-contraction term, the recorder storing them, the export naming them."""
+    import time
+
+    from backend.api.routes.trials import export_columns, export_matrix
+    from backend.db.models import Trial, TrialChunk
+    from backend.db.recorder import CHUNK_LAYOUT_EXTRA, CHUNK_WIDTH, TrialRecorder, iter_trial_samples
+    from backend.db.session import Database, upgrade
+    from backend.rt.process import RtClient
+
+    url = f"sqlite:///{tmp_path / 'rt.db'}"
+    upgrade(url)
+    db = Database(url)
+    with db.session() as s:
+        tr = Trial(config={"objective": "cocontraction"}, weights=[1, 5, 3, 5], esc={}, max_duration_s=3.0)
+        s.add(tr)
+        s.flush()
+        tid = tr.id
+    client = RtClient(rig="sim", time_scale=2.0, block=4, realtime=False, ring_seconds=10.0,
+                      obj_extra_slots=telemetry.OBJ_EXTRA_SLOTS)
+    lay = client.layout
+    assert lay == telemetry.layout(4, 2)
+    rec = TrialRecorder(db.sessionmaker, layout=lay)
+    client.start()
+    try:
+        cursor = client.write_count
+        ack = client.send({"type": "start_trial", "config": {
+            "trial_id": tid, "weights": [1, 5, 3, 5], "max_duration_s": 3.0, "stop_on_convergence": False,
+            "mode": "fixed", "objective": "cocontraction", "objective_params": {"lambda": 1.0}}})
+        assert ack["ok"], ack
+        ended: dict[str, Any] | None = None
+        deadline = time.monotonic() + 60.0
+        while ended is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+            rows, cursor, lost = client.read_new(cursor)
+            assert lost == 0 and rows.shape[1] == lay.width
+            rec.ingest(rows)
+            ended = next((e for e in client.poll_events() if e["type"] == "trial_ended"), None)
+        assert ended is not None, "the trial did not end"
+        time.sleep(0.2)
+        rows, cursor, _ = client.read_new(cursor)
+        rec.ingest(rows)
+    finally:
+        client.shutdown()
+    assert ended["result"]["telemetry"]["obj_extra"] == ["cocontraction"]
+    rec.flush()
+    with db.session() as s:
+        versions = set(s.scalars(select_chunk_versions(TrialChunk, tid)))
+        got = np.concatenate(list(iter_trial_samples(s, tid)))
+    db.dispose()
+    assert versions == {CHUNK_LAYOUT_EXTRA}
+    assert got.shape[1] == CHUNK_WIDTH + 2 and len(got) == pytest.approx(3.0 * FS, abs=8)
+    cc = got[:, CHUNK_WIDTH]
+    assert np.isfinite(cc).all() and (cc >= 0.0).all() and cc.max() > 0.0  # min(ld, pm) envelopes
+    assert np.isnan(got[:, CHUNK_WIDTH + 1]).all()
+    assert cc[-1] == ended["result"]["objective_outputs"]["cocontraction"]
+    header = [c for c, _ in export_columns(("cocontraction",))]
+    np.testing.assert_array_equal(export_matrix(got, 1)[:, header.index("cocontraction")], cc)
+
+
+def select_chunk_versions(model: Any, trial_id: int) -> Any:
+    from sqlalchemy import select
+
+    return select(model.layout_version).where(model.trial_id == trial_id)

@@ -62,7 +62,7 @@ from backend.api.ws import router as ws_router
 from backend.db.models import ServerSecret, User
 from backend.db.session import Database, upgrade
 from backend.settings import Settings
-from core.telemetry import FIELDS
+from core.telemetry import FIELDS, OBJ_EXTRA_SLOTS
 
 log = logging.getLogger(__name__)
 
@@ -284,8 +284,10 @@ def ensure_admin(db: Database, settings: Settings, passwords: Passwords) -> str 
 def make_rt_client(settings: Settings) -> Any:
     from backend.rt.process import RtClient
 
+    # the objective's extra outputs (e.g. cocontraction) travel in OBJ_EXTRA_SLOTS columns of every
+    # row, recorded and exported with the trial (docs/extending.md, "The telemetry layout")
     return RtClient(rig=settings.rig, time_scale=settings.time_scale, ring_seconds=settings.ring_seconds,
-                    block=settings.rt_block)
+                    block=settings.rt_block, obj_extra_slots=OBJ_EXTRA_SLOTS)
 
 
 def _scene_source(live: LiveService) -> Callable[[], SceneSample | None]:

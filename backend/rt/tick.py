@@ -329,6 +329,9 @@ class TickSettings:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.engage_s) and self.engage_s >= 0.0):
             raise ValueError(f"engage_s must be a finite number of seconds >= 0 (0 = off), got {self.engage_s!r}")
+        n = self.obj_extra_slots
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= 16:
+            raise ConfigurationError(f"obj_extra_slots must be an integer in [0, 16], got {n!r}")
 
 
 class Tick:
