@@ -700,7 +700,12 @@ def test_the_rt_process_carries_the_objectives_extra_output_to_the_recording(tmp
 
     from backend.api.routes.trials import export_columns, export_matrix
     from backend.db.models import Trial, TrialChunk
-    from backend.db.recorder import CHUNK_LAYOUT_EXTRA, CHUNK_WIDTH, TrialRecorder, iter_trial_samples
+    from backend.db.recorder import (
+        CHUNK_LAYOUT_EXTRA,
+        CHUNK_WIDTH,
+        TrialRecorder,
+        iter_trial_samples,
+    )
     from backend.db.session import Database, upgrade
     from backend.rt.process import RtClient
 
