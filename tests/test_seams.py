@@ -763,3 +763,34 @@ def select_chunk_versions(model: Any, trial_id: int) -> Any:
     from sqlalchemy import select
 
     return select(model.layout_version).where(model.trial_id == trial_id)
+
+
+def test_the_lsl_channels_and_the_ws_frame_read_the_extra_slots_by_the_layout() -> None:
+    from types import SimpleNamespace
+
+    from backend.api.ws import build_frame
+    from hardware.lsl import TELEMETRY_CHANNELS, telemetry_channels, telemetry_columns
+
+    lay = telemetry.layout(3, 2)
+    assert telemetry_channels() == TELEMETRY_CHANNELS
+    chans = telemetry_channels(lay)
+    assert [c[0] for c in chans[-2:]] == ["obj_extra1", "obj_extra2"]
+    cols = telemetry_columns(lay)
+    assert list(cols[-2:]) == [lay.fields["obj_extra"].start, lay.fields["obj_extra"].start + 1]
+    # the channels before the joints sit where the WAM's layout has them
+    np.testing.assert_array_equal(cols[:-2], telemetry_columns())
+
+    row = np.zeros(lay.width)
+    f = lay.fields
+    row[f["trial_id"].start] = 7.0
+    row[f["converged"].start] = 1.0
+    row[f["flags"].start] = float(SafetyFlag.ESC_HOLD)
+    row[f["obj_extra"]] = [0.25, np.nan]
+    row[f["J"].start] = 0.5
+    snap = SimpleNamespace(trial=None, flags=0, estop=False, estop_reason=None, fault=None, rt_alive=True,
+                           display_message=None)
+    live = SimpleNamespace(layout=lay, snapshot=lambda: snap, ellipse_a_m=0.2, ellipse_b_m=0.06,
+                           rt=SimpleNamespace(latest=lambda: row, timing=lambda: {}))
+    frame = build_frame(live, 1)  # type: ignore[arg-type]
+    assert frame["J"] == 0.5 and frame["converged"] is True and frame["obj_extra"] == [0.25, None]
+    assert frame["safety"]["flags"] == ["ESC_HOLD"]
