@@ -125,7 +125,7 @@ def _kind_factory(kind: RigKind) -> Callable[..., Rig]:
         mod = importlib.import_module(module)
     except ModuleNotFoundError as exc:
         raise RigSpecError(f"rig kind {kind.name!r} needs {module}, which is not installed in this build") from exc
-    return getattr(mod, attr)  # type: ignore[no-any-return]
+    return getattr(mod, attr)
 
 
 def available_rigs() -> dict[str, str]:
