@@ -13,8 +13,9 @@ from core.telemetry import DEFAULT_LAYOUT, TelemetryLayout
 
 def plot_trial(rows: np.ndarray | None, path: Path, title: str = "", band_deg: float = 10.0,
                solution_deg: float | None = None, max_points: int = 4000,
-               layout: TelemetryLayout = DEFAULT_LAYOUT) -> Path:
-    """Draw a three-panel figure of one trial's telemetry rows (of ``layout``) to ``path`` (PNG or PDF)."""
+               layout: TelemetryLayout = DEFAULT_LAYOUT, obj_extra: tuple[str, ...] = ()) -> Path:
+    """Draw a three-panel figure of one trial's telemetry rows (of ``layout``) to ``path`` (PNG or
+    PDF). ``obj_extra``: the objective outputs the rows' ``obj_extra`` slots hold, drawn with J."""
     FIELDS = layout.fields
     import matplotlib
 
@@ -51,6 +52,10 @@ def plot_trial(rows: np.ndarray | None, path: Path, title: str = "", band_deg: f
     ax = axes[1]
     ax.plot(t, 1e3 * r[:, FIELDS["J"].start], color="#7a4fa3", lw=1.0, label="J")
     ax.plot(t, 1e3 * r[:, FIELDS["J_f"].start], color="#3a1f5c", lw=1.4, label="J filtered")
+    if obj_extra and "obj_extra" in FIELDS:
+        x0 = FIELDS["obj_extra"].start
+        for i, name in enumerate(obj_extra[: layout.extra_slots]):
+            ax.plot(t, 1e3 * r[:, x0 + i], lw=1.0, ls="--", label=name)
     ax.set_ylabel("J (mV)")
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)

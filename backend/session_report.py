@@ -18,6 +18,7 @@ route ``GET /api/sessions/{id}/report`` calls it.
 from __future__ import annotations
 
 import base64
+import contextlib
 import html
 import io
 import math
@@ -34,11 +35,11 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.db.models import Calibration, Subject, TrainingSession, Trial
-from backend.db.recorder import CHUNK_FIELDS, CHUNK_SLICES, iter_trial_samples
+from backend.db.recorder import CHUNK_FIELDS, CHUNK_SLICES, CHUNK_WIDTH, iter_trial_samples
 from backend.db.study_models import CalibrationCapture, ProtocolRun, ProtocolStep
 from core.constants import MUSCLE_LABELS, MUSCLES
 from core.errors import InputError
-from core.telemetry import FIELDS, ROW_WIDTH
+from core.telemetry import DEFAULT_LAYOUT, EXTRA_FIELD, FIELDS, ROW_WIDTH, layout
 
 #: Samples kept per trial for the figures (the signals are decimated evenly to about this many).
 PLOT_SAMPLES = 6000
@@ -78,10 +79,15 @@ class ReportData:
 
 
 def chunk_to_rows(chunk: np.ndarray) -> np.ndarray:
-    """A decoded chunk (recorder layout) as telemetry rows (``FIELDS`` layout, missing columns 0)."""
-    rows = np.zeros((chunk.shape[0], ROW_WIDTH))
+    """A decoded chunk (recorder layout) as telemetry rows (``FIELDS`` layout, missing columns 0;
+    a layout-2 chunk's objective extra-output slots at the end: ``layout(4, slots)``)."""
+    slots = chunk.shape[1] - CHUNK_WIDTH
+    lay = layout(4, slots) if slots > 0 else DEFAULT_LAYOUT
+    rows = np.zeros((chunk.shape[0], lay.width))
     for name in CHUNK_FIELDS:
-        rows[:, FIELDS[name]] = chunk[:, CHUNK_SLICES[name]]
+        rows[:, lay.fields[name]] = chunk[:, CHUNK_SLICES[name]]
+    if slots > 0:
+        rows[:, lay.fields[EXTRA_FIELD]] = chunk[:, CHUNK_WIDTH:]
     return rows
 
 
@@ -244,9 +250,17 @@ def trial_figure_png(td: TrialData, index: int) -> bytes | None:
     title = (f"Trial {index} (id {t.id})"
              + (f" — {td.set_name}, trial {td.set_trial}" if td.set_name else "")
              + f" — W_m = {_w(t.weights)}")
+    slots = td.rows.shape[1] - ROW_WIDTH  # the objective extra-output slots the chunks carried
+    extra: tuple[str, ...] = ()
+    if slots > 0:
+        from backend.control.objectives import get_spec
+
+        with contextlib.suppress(Exception):
+            extra = tuple(o.name for o in get_spec(str((t.config or {}).get("objective", "weighted"))).outputs[2:])
     with tempfile.TemporaryDirectory(prefix="myoseek-fig-") as tmp:
         path = plot_trial(td.rows, Path(tmp) / "trial.png", title=title,
-                          solution_deg=t.solution_deg if t.converged else None)
+                          solution_deg=t.solution_deg if t.converged else None,
+                          layout=layout(4, max(slots, 0)), obj_extra=extra[: max(slots, 0)])
         return path.read_bytes()
 
 

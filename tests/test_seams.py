@@ -794,3 +794,25 @@ def test_the_lsl_channels_and_the_ws_frame_read_the_extra_slots_by_the_layout() 
     frame = build_frame(live, 1)  # type: ignore[arg-type]
     assert frame["J"] == 0.5 and frame["converged"] is True and frame["obj_extra"] == [0.25, None]
     assert frame["safety"]["flags"] == ["ESC_HOLD"]
+
+
+def test_the_reports_read_the_extra_slots_of_a_layout_2_chunk(tmp_path: Any) -> None:
+    import zlib
+
+    from backend.db.recorder import CHUNK_WIDTH, chunk_source_columns, decode_chunk, encode_rows
+    from backend.reports import plot_trial
+    from backend.session_report import chunk_to_rows
+
+    lay = telemetry.layout(4, 2)
+    rng = np.random.default_rng(0)
+    rows = rng.uniform(0.0, 1e-3, (500, lay.width))
+    rows[:, lay.fields["t_s"].start] = np.arange(500) / FS
+    data = encode_rows(rows, chunk_source_columns(lay))
+    assert len(zlib.decompress(data)) == 500 * (CHUNK_WIDTH + 2) * 8
+    back = chunk_to_rows(decode_chunk(data, 500, layout_version=2))
+    assert back.shape == (500, lay.width)
+    np.testing.assert_array_equal(back[:, lay.fields["obj_extra"]], rows[:, lay.fields["obj_extra"]])
+    np.testing.assert_array_equal(back[:, lay.fields["J"].start], rows[:, lay.fields["J"].start])
+    assert (back[:, lay.fields["q_rad"]] == 0.0).all()  # joints are not recorded
+    png = plot_trial(back, tmp_path / "t.png", layout=lay, obj_extra=("cocontraction",))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
