@@ -748,6 +748,11 @@ def test_the_rt_process_carries_the_objectives_extra_output_to_the_recording(tmp
     with db.session() as s:
         versions = set(s.scalars(select_chunk_versions(TrialChunk, tid)))
         got = np.concatenate(list(iter_trial_samples(s, tid)))
+    # the REST export's header comes from the first chunk's slots and the trial's objective
+    from types import SimpleNamespace
+
+    from backend.api.routes.trials import trial_extra_outputs
+    assert trial_extra_outputs(SimpleNamespace(db=db), tid) == ("cocontraction",)  # type: ignore[arg-type]
     db.dispose()
     assert versions == {CHUNK_LAYOUT_EXTRA}
     assert got.shape[1] == CHUNK_WIDTH + 2 and len(got) == pytest.approx(3.0 * FS, abs=8)
