@@ -23,12 +23,18 @@ from backend.control.objectives import ObjectiveContext, ObjectiveParamError, Ob
 from backend.control.objectives.cocontraction import CoContractionObjective
 from backend.control.seekers import SeekerSpec
 from backend.rt.runner import HeadlessSession
-from backend.rt.tick import TrialConfig, TrialConfigError
+from backend.rt.safety import SafetyLimits
+from backend.rt.tick import TickSettings, TrialConfig, TrialConfigError
+from core import telemetry
 from core.constants import MUSCLES
-from core.telemetry import FIELDS
+from core.errors import ConfigurationError
+from core.geometry import DisplayPlane
+from core.telemetry import FIELDS, SafetyFlag
 from hardware import emg_sources
+from hardware import registry as rig_registry
 from hardware.emg_sources import EmgSourceSpec
-from hardware.interfaces import DeviceState, EmgSource, IoStatus
+from hardware.interfaces import DeviceState, EmgSource, IoStatus, Rig, Robot, RobotState
+from hardware.registry import RigKind
 
 SINE_HZ = 200.0
 #: Amplitudes (V) per muscle in MUSCLES order: ld, ad, bb, pm.
@@ -429,3 +435,389 @@ def test_the_trial_result_carries_the_objectives_extra_outputs(sine_source: None
     assert run.result["objective_outputs"]["cocontraction"] == pytest.approx(min(ld, pm), rel=0.01)
     assert run.summary()["objective"] == "cocontraction"
     assert run.summary()["objective_outputs"] == run.result["objective_outputs"]
+
+
+# ------------------------------------------------------------------ the robot seam
+LINKS_M = (0.35, 0.30, 0.15)
+MASSES_KG = (1.5, 1.0, 0.5)  # point masses at the link ends
+INERTIA = (0.15, 0.08, 0.02)  # kg·m², diagonal (a simple twin, not the full rigid-body dynamics)
+G = 9.81
+PLANAR_Q_DES = (0.3, 0.9, 0.6)
+
+
+class PlanarModel:
+    """A planar 3-link arm in the world x-z plane (z up): φ_k = q_1 + ... + q_k,
+    x = Σ l_k cos φ_k, z = Σ l_k sin φ_k; point masses at the link ends."""
+
+    n_joints = 3
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        phi = np.cumsum(q)
+        return np.array([float(np.dot(LINKS_M, np.cos(phi))), 0.0, float(np.dot(LINKS_M, np.sin(phi)))])
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        phi = np.cumsum(q)
+        lx = -np.asarray(LINKS_M) * np.sin(phi)
+        lz = np.asarray(LINKS_M) * np.cos(phi)
+        jac = np.zeros((3, 3))
+        for i in range(3):
+            jac[0, i] = lx[i:].sum()
+            jac[2, i] = lz[i:].sum()
+        return jac
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        # τ_i = ∂V/∂q_i, V = g Σ_k m_k z_k, z_k = Σ_{j<=k} l_j sin φ_j
+        c = np.asarray(LINKS_M) * np.cos(np.cumsum(q))
+        return np.array([G * sum(MASSES_KG[k] * c[i:k + 1].sum() for k in range(i, 3)) for i in range(3)])
+
+
+class PlanarArm(Robot):
+    """The arm's twin on the rig's clock: I·q̈ = τ − g(q) − b·q̇ + Jᵀ F_hand, where a hand pulls the
+    tool round a 3 cm circle at 0.5 Hz (a spring, 200 N/m) so the joints move."""
+
+    n_joints = 3
+
+    def __init__(self, clock: Any) -> None:
+        self.clock = clock
+        self.model = PlanarModel()
+        self.q = np.array(PLANAR_Q_DES)
+        self.dq = np.zeros(3)
+        self.tau = np.zeros(3)
+        self.p0 = self.model.fk(self.q)
+        self._t = 0.0
+
+    def configure(self) -> None:
+        self.state = DeviceState.INACTIVE
+
+    def activate(self) -> None:
+        self.state = DeviceState.ACTIVE
+        self._t = self.clock.now()
+
+    def deactivate(self) -> None:
+        self.state = DeviceState.INACTIVE
+
+    def close(self) -> None:
+        self.state = DeviceState.CLOSED
+
+    def read(self) -> tuple[IoStatus, RobotState]:
+        dt = 1.0 / 2000.0
+        while self._t + dt <= self.clock.now() + 1e-12:
+            self._t += dt
+            w = 2.0 * math.pi * 0.5 * self._t
+            target = self.p0 + 0.03 * np.array([math.cos(w) - 1.0, 0.0, math.sin(w)])
+            f_hand = 200.0 * (target - self.model.fk(self.q))
+            ddq = (self.tau - self.model.gravity(self.q) - 0.5 * self.dq
+                   + self.model.jacobian(self.q).T @ f_hand) / np.asarray(INERTIA)
+            self.dq = self.dq + dt * ddq
+            self.q = self.q + dt * self.dq
+        return IoStatus.OK, RobotState(self.q.copy(), self.dq.copy(), self._t)
+
+    def write(self, tau_nm: np.ndarray) -> IoStatus:
+        if self.state is not DeviceState.ACTIVE:
+            return IoStatus.ERROR
+        self.tau = np.array(tau_nm, dtype=float)
+        return IoStatus.OK
+
+
+def make_planar_rig(clock: Any) -> Rig:
+    """The throwaway robot's module: its factory (a robot, its model, where the display plane is)."""
+    model = PlanarModel()
+    plane = DisplayPlane(center_w=model.fk(np.array(PLANAR_Q_DES)), u_w=np.array([1.0, 0.0, 0.0]),
+                         v_w=np.array([0.0, 0.0, 1.0]))
+    return Rig("planar3", PlanarArm(clock), SineEmg(1.0, clock, FS), robot_model=model,
+               display_plane=plane, q_des=np.array(PLANAR_Q_DES))
+
+
+PLANAR_SETTINGS = dict(kp=(40.0, 30.0, 15.0), kd=(2.0, 1.2, 0.4),
+                       safety=SafetyLimits(tau_limit_nm=(30.0, 20.0, 10.0), dq_fault_rad_s=(3.0, 3.0, 3.0)))
+
+
+@pytest.fixture
+def planar_robot() -> Iterator[None]:
+    # the one line that adds a robot:
+    rig_registry.register(RigKind("planar3", make_planar_rig, n_joints=3, help="planar 3-link test arm"))
+    yield
+    rig_registry.unregister("planar3")
+
+
+def test_robot_seam_a_registered_3_joint_arm_runs_a_headless_trial(planar_robot: None, tmp_path: Any) -> None:
+    from backend.cli import _write_rows
+
+    assert rig_registry.rig_joint_count("planar3") == 3 and rig_registry.rig_joint_count("sim") == 4
+    sess = HeadlessSession(rig="planar3", settings=TickSettings(**PLANAR_SETTINGS), settle_s=1.0)
+    try:
+        # the default exercise resists the hand: its force goes through the tick's Jᵀ F on 3 joints
+        run = _trial(sess, max_duration_s=4.0, exercise="resist")
+    finally:
+        sess.close()
+    lay = run.layout
+    assert lay.n_joints == 3 and lay == telemetry.layout(3, 0)
+    assert run.rows.shape[1] == telemetry.ROW_WIDTH - 3
+    for name in telemetry.JOINT_FIELDS:
+        assert lay.fields[name].stop - lay.fields[name].start == 3
+    q = run.column("q_rad")
+    assert q.shape == (run.rows.shape[0], 3)
+    assert np.ptp(q, axis=0).min() > 0.01  # the hand moved every joint
+    # the end-effector in the rows is the planar arm's analytic forward kinematics
+    l1, l2, l3 = LINKS_M
+    a1, a12, a123 = q[:, 0], q[:, 0] + q[:, 1], q.sum(axis=1)
+    x = l1 * np.cos(a1) + l2 * np.cos(a12) + l3 * np.cos(a123)
+    z = l1 * np.sin(a1) + l2 * np.sin(a12) + l3 * np.sin(a123)
+    c = PlanarModel().fk(np.array(PLANAR_Q_DES))
+    np.testing.assert_allclose(run.column("p_m"), np.column_stack([x - c[0], z - c[2]]), atol=1e-12)
+    assert np.isfinite(run.column("J")).all() and np.isfinite(run.column("tau_nm")).all()
+    assert (run.column("trial_id") == run.trial_id).all()
+    faults = int(SafetyFlag.ESTOP | SafetyFlag.VELOCITY_FAULT | SafetyFlag.WORKSPACE_FAULT | SafetyFlag.ROBOT_FAULT)
+    assert not (run.column("flags").astype(np.int64) & faults).any()
+    assert run.result["telemetry"]["n_joints"] == 3
+    np.testing.assert_array_equal(run.column("weights"), np.tile([1.0, 5.0, 3.0, 5.0], (q.shape[0], 1)))
+    # the export names three joints of each kind and holds the rows as recorded
+    out = tmp_path / "rows.csv"
+    _write_rows(out, run.rows, run.layout)
+    header = out.read_text().splitlines()[0].split(",")
+    assert [h for h in header if h.startswith("q") and h.endswith("_rad")] == ["q1_rad", "q2_rad", "q3_rad"]
+    assert "tau4_nm" not in header and len(header) == run.rows.shape[1]
+    back = np.loadtxt(out, delimiter=",", skiprows=1)
+    np.testing.assert_allclose(back[:, header.index("q3_rad")], q[:, 2], rtol=1e-8)
+
+
+def test_robot_seam_gains_and_limits_must_match_the_joint_count(planar_robot: None) -> None:
+    from backend.rt.tick import Tick
+    from core.clock import VirtualClock
+
+    rig = rig_registry.make_rig("planar3", clock=VirtualClock())
+    with pytest.raises(ConfigurationError, match=r"TickSettings\.kp has 4 values but the robot PlanarArm has 3 joints"):
+        Tick(rig, TickSettings())
+    bad = {**PLANAR_SETTINGS, "safety": SafetyLimits()}
+    with pytest.raises(ConfigurationError, match=r"TickSettings\.safety\.tau_limit_nm has 4 values .* 3 joints"):
+        Tick(rig, TickSettings(**bad))
+    rig.robot.n_joints = 2  # a driver that disagrees with its model
+    with pytest.raises(ConfigurationError, match=r"rig\.robot\.n_joints \(2, PlanarArm\) differs"):
+        Tick(rig, TickSettings(**PLANAR_SETTINGS))
+    with pytest.raises(rig_registry.RigSpecError, match=r"unknown option 'x' for rig 'planar3'"):
+        rig_registry.parse_rig_spec("planar3:x=1")
+
+
+def test_the_generic_joint_path_gives_the_wams_numbers() -> None:
+    from backend.rt.tick import _jdq
+    from hardware.wam.model import WamModel
+
+    model = WamModel()
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        q, dq = rng.uniform(-1.5, 1.5, 4), rng.uniform(-2.0, 2.0, 4)
+        j0, j1, j2 = model.jacobian(q).tolist()
+        d0, d1, d2, d3 = dq.tolist()
+        unrolled = (j0[0] * d0 + j0[1] * d1 + j0[2] * d2 + j0[3] * d3,
+                    j1[0] * d0 + j1[1] * d1 + j1[2] * d2 + j1[3] * d3,
+                    j2[0] * d0 + j2[1] * d1 + j2[2] * d2 + j2[3] * d3)
+        assert _jdq(j0, j1, j2, dq.tolist()) == unrolled  # bit for bit
+
+
+def test_rig_kinds_are_unregistered_after_the_seam_test() -> None:
+    assert "planar3" not in rig_registry.available_rigs()
+    with pytest.raises(rig_registry.RigSpecError, match="unknown rig 'planar3'"):
+        rig_registry.make_rig("planar3")
+
+
+# ------------------------------------------------------------------ the telemetry layout
+def test_the_default_layout_is_todays_column_for_column() -> None:
+    today = (("t_s", 1), ("emg_v", 4), ("act_v", 4), ("J", 1), ("J_f", 1), ("theta_rad", 1),
+             ("theta_hat_rad", 1), ("p_m", 2), ("p_des_m", 2), ("q_rad", 4), ("dq_rad_s", 4),
+             ("tau_nm", 4), ("flags", 1), ("trial_id", 1), ("converged", 1), ("weights", 4))
+    col, expected = 0, {}
+    for name, w in today:
+        expected[name] = slice(col, col + w)
+        col += w
+    assert expected == telemetry.FIELDS and telemetry.ROW_WIDTH == col == 36
+    assert telemetry.layout(4, 0) is telemetry.DEFAULT_LAYOUT
+    assert telemetry.COLUMN_NAMES[:2] == ("t_s", "emg_v[0]") and len(telemetry.COLUMN_NAMES) == 36
+    two = telemetry.layout(2, 3)
+    assert two.fields["tau_nm"] == slice(21, 23) and two.fields["obj_extra"] == slice(30, 33) and two.width == 33
+    assert telemetry.layout_from_dict(two.to_dict()) == two
+    with pytest.raises(ValueError, match="n_joints must be an integer >= 1"):
+        telemetry.layout(0)
+
+
+def test_an_objectives_extra_output_reaches_the_rows_and_the_export(sine_source: None, tmp_path: Any) -> None:
+    from backend.cli import _write_rows
+
+    sess = HeadlessSession(rig="sim:sine=1", fatigue=False, settle_s=1.0, settings=TickSettings(obj_extra_slots=2))
+    try:
+        run = _trial(sess, objective="cocontraction", objective_params={"lambda": 0.0}, max_duration_s=4.0)
+        plain = _trial(sess, max_duration_s=2.0)  # the weighted J has no extras: the slots are NaN
+    finally:
+        sess.close()
+    assert run.result["telemetry"]["obj_extra"] == ["cocontraction"]
+    cc = run.column("cocontraction")
+    ld, pm = ENV[MUSCLES.index("lateral_deltoid")], ENV[MUSCLES.index("pectoralis_major")]
+    late = run.column("t_s") > 3.0
+    np.testing.assert_allclose(cc[late], min(ld, pm), rtol=0.01)
+    assert cc[-1] == run.result["objective_outputs"]["cocontraction"]
+    assert np.isnan(run.rows[:, run.layout.fields["obj_extra"].start + 1]).all()  # the unused slot
+    assert np.isnan(plain.rows[:, plain.layout.fields["obj_extra"]]).all()
+    assert plain.result["telemetry"]["obj_extra"] == []
+    # every field before the slots is where the 4-joint layout has it
+    assert {k: v for k, v in run.layout.fields.items() if k != "obj_extra"} == telemetry.FIELDS
+    out = tmp_path / "rows.csv"
+    _write_rows(out, run.rows, run.layout, run.result["telemetry"]["obj_extra"])
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[-2:] == ["cocontraction", "obj_extra2"]
+    back = np.loadtxt(out, delimiter=",", skiprows=1)
+    np.testing.assert_allclose(back[:, header.index("cocontraction")], cc, rtol=1e-8)
+
+
+def test_a_rig_kind_by_module_path_and_the_rings_width_from_the_rig_string() -> None:
+    from backend.rt.process import RtClient
+    from core.clock import VirtualClock
+
+    rig_registry.register(RigKind("planar3m", "tests.test_seams:make_planar_rig", n_joints=3))
+    try:
+        rig = rig_registry.make_rig("planar3m", clock=VirtualClock())
+        assert isinstance(rig.robot, PlanarArm) and rig.robot.n_joints == 3
+        # the server sizes the ring before the RT process builds the rig
+        assert RtClient(rig="planar3m").layout == telemetry.layout(3, 0)
+        assert RtClient(rig="planar3m", obj_extra_slots=2).layout.width == telemetry.ROW_WIDTH - 3 + 2
+        assert RtClient(rig="sim").layout is telemetry.DEFAULT_LAYOUT
+        with pytest.raises(ValueError, match="already defined"):
+            rig_registry.register(RigKind("planar3m", make_planar_rig, n_joints=3))
+        with pytest.raises(ValueError, match="n_joints must be an integer >= 1"):
+            RigKind("arm0", make_planar_rig, n_joints=0)
+    finally:
+        rig_registry.unregister("planar3m")
+    rig_registry.register(RigKind("liar", make_planar_rig, n_joints=4))  # its robot has 3
+    try:
+        with pytest.raises(rig_registry.RigSpecError, match="registered with 4 joints but its robot PlanarArm has n_joints = 3"):
+            rig_registry.make_rig("liar", clock=VirtualClock())
+    finally:
+        rig_registry.unregister("liar")
+
+
+def test_the_rt_process_carries_the_objectives_extra_output_to_the_recording(tmp_path: Any) -> None:
+    """The live chain without HTTP: the server's ring sized with extra slots, the RT child's tick
+    filling them with the co-contraction term, the recorder storing them, the export naming them."""
+    import time
+
+    from backend.api.routes.trials import export_columns, export_matrix
+    from backend.db.models import Trial, TrialChunk
+    from backend.db.recorder import (
+        CHUNK_LAYOUT_EXTRA,
+        CHUNK_WIDTH,
+        TrialRecorder,
+        iter_trial_samples,
+    )
+    from backend.db.session import Database, upgrade
+    from backend.rt.process import RtClient
+
+    url = f"sqlite:///{tmp_path / 'rt.db'}"
+    upgrade(url)
+    db = Database(url)
+    with db.session() as s:
+        tr = Trial(config={"objective": "cocontraction"}, weights=[1, 5, 3, 5], esc={}, max_duration_s=3.0)
+        s.add(tr)
+        s.flush()
+        tid = tr.id
+    client = RtClient(rig="sim", time_scale=2.0, block=4, realtime=False, ring_seconds=10.0,
+                      obj_extra_slots=telemetry.OBJ_EXTRA_SLOTS)
+    lay = client.layout
+    assert lay == telemetry.layout(4, 2)
+    rec = TrialRecorder(db.sessionmaker, layout=lay)
+    client.start()
+    try:
+        cursor = client.write_count
+        ack = client.send({"type": "start_trial", "config": {
+            "trial_id": tid, "weights": [1, 5, 3, 5], "max_duration_s": 3.0, "stop_on_convergence": False,
+            "mode": "fixed", "objective": "cocontraction", "objective_params": {"lambda": 1.0}}})
+        assert ack["ok"], ack
+        ended: dict[str, Any] | None = None
+        deadline = time.monotonic() + 60.0
+        while ended is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+            rows, cursor, lost = client.read_new(cursor)
+            assert lost == 0 and rows.shape[1] == lay.width
+            rec.ingest(rows)
+            ended = next((e for e in client.poll_events() if e["type"] == "trial_ended"), None)
+        assert ended is not None, "the trial did not end"
+        time.sleep(0.2)
+        rows, cursor, _ = client.read_new(cursor)
+        rec.ingest(rows)
+    finally:
+        client.shutdown()
+    assert ended["result"]["telemetry"]["obj_extra"] == ["cocontraction"]
+    rec.flush()
+    with db.session() as s:
+        versions = set(s.scalars(select_chunk_versions(TrialChunk, tid)))
+        got = np.concatenate(list(iter_trial_samples(s, tid)))
+    # the REST export's header comes from the first chunk's slots and the trial's objective
+    from types import SimpleNamespace
+
+    from backend.api.routes.trials import trial_extra_outputs
+    assert trial_extra_outputs(SimpleNamespace(db=db), tid) == ("cocontraction",)  # type: ignore[arg-type]
+    db.dispose()
+    assert versions == {CHUNK_LAYOUT_EXTRA}
+    assert got.shape[1] == CHUNK_WIDTH + 2 and len(got) == pytest.approx(3.0 * FS, abs=8)
+    cc = got[:, CHUNK_WIDTH]
+    assert np.isfinite(cc).all() and (cc >= 0.0).all() and cc.max() > 0.0  # min(ld, pm) envelopes
+    assert np.isnan(got[:, CHUNK_WIDTH + 1]).all()
+    assert cc[-1] == ended["result"]["objective_outputs"]["cocontraction"]
+    header = [c for c, _ in export_columns(("cocontraction",))]
+    np.testing.assert_array_equal(export_matrix(got, 1)[:, header.index("cocontraction")], cc)
+
+
+def select_chunk_versions(model: Any, trial_id: int) -> Any:
+    from sqlalchemy import select
+
+    return select(model.layout_version).where(model.trial_id == trial_id)
+
+
+def test_the_lsl_channels_and_the_ws_frame_read_the_extra_slots_by_the_layout() -> None:
+    from types import SimpleNamespace
+
+    from backend.api.ws import build_frame
+    from hardware.lsl import TELEMETRY_CHANNELS, telemetry_channels, telemetry_columns
+
+    lay = telemetry.layout(3, 2)
+    assert telemetry_channels() == TELEMETRY_CHANNELS
+    chans = telemetry_channels(lay)
+    assert [c[0] for c in chans[-2:]] == ["obj_extra1", "obj_extra2"]
+    cols = telemetry_columns(lay)
+    assert list(cols[-2:]) == [lay.fields["obj_extra"].start, lay.fields["obj_extra"].start + 1]
+    # the channels before the joints sit where the WAM's layout has them
+    np.testing.assert_array_equal(cols[:-2], telemetry_columns())
+
+    row = np.zeros(lay.width)
+    f = lay.fields
+    row[f["trial_id"].start] = 7.0
+    row[f["converged"].start] = 1.0
+    row[f["flags"].start] = float(SafetyFlag.ESC_HOLD)
+    row[f["obj_extra"]] = [0.25, np.nan]
+    row[f["J"].start] = 0.5
+    snap = SimpleNamespace(trial=None, flags=0, estop=False, estop_reason=None, fault=None, rt_alive=True,
+                           display_message=None)
+    live = SimpleNamespace(layout=lay, snapshot=lambda: snap, ellipse_a_m=0.2, ellipse_b_m=0.06,
+                           rt=SimpleNamespace(latest=lambda: row, timing=lambda: {}))
+    frame = build_frame(live, 1)  # type: ignore[arg-type]
+    assert frame["J"] == 0.5 and frame["converged"] is True and frame["obj_extra"] == [0.25, None]
+    assert frame["safety"]["flags"] == ["ESC_HOLD"]
+
+
+def test_the_reports_read_the_extra_slots_of_a_layout_2_chunk(tmp_path: Any) -> None:
+    import zlib
+
+    from backend.db.recorder import CHUNK_WIDTH, chunk_source_columns, decode_chunk, encode_rows
+    from backend.reports import plot_trial
+    from backend.session_report import chunk_to_rows
+
+    lay = telemetry.layout(4, 2)
+    rng = np.random.default_rng(0)
+    rows = rng.uniform(0.0, 1e-3, (500, lay.width))
+    rows[:, lay.fields["t_s"].start] = np.arange(500) / FS
+    data = encode_rows(rows, chunk_source_columns(lay))
+    assert len(zlib.decompress(data)) == 500 * (CHUNK_WIDTH + 2) * 8
+    back = chunk_to_rows(decode_chunk(data, 500, layout_version=2))
+    assert back.shape == (500, lay.width)
+    np.testing.assert_array_equal(back[:, lay.fields["obj_extra"]], rows[:, lay.fields["obj_extra"]])
+    np.testing.assert_array_equal(back[:, lay.fields["J"].start], rows[:, lay.fields["J"].start])
+    assert (back[:, lay.fields["q_rad"]] == 0.0).all()  # joints are not recorded
+    png = plot_trial(back, tmp_path / "t.png", layout=lay, obj_extra=("cocontraction",))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
