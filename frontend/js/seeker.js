@@ -3,18 +3,19 @@
 // orientation effect), and the seeker's θ* with its band on the θ plot.
 
 import { h } from "./dom.js";
+import { settingsSchema } from "./settings.js";
 
-/** Built-in seekers (backend.control.seekers); the server accepts any registered name. */
-export const SEEKERS = [
-  { key: "model", label: "Model-based (default): fits J(θ), probes by its uncertainty" },
-  { key: "classic", label: "Classic ESC (the paper): uses the parameters below" },
-];
-
-/** The seeker picker for the trial form's "Advanced" section. */
+/** The seeker picker for the trial form's "Advanced" section: the registered seekers and the
+ *  default as the server declares them (GET /api/settings/schema), not a copy of the list. */
 export function seekerField(value, onChange) {
   const sel = h("select", { id: "trial-seeker", "data-field": "seeker", "data-testid": "trial-seeker" },
-    SEEKERS.map((s) => h("option", { value: s.key }, s.label)));
-  sel.value = value || "model";
+    value ? [h("option", { value }, value)] : []);
+  settingsSchema().then((schema) => {
+    const seekers = schema.seekers || { items: [] };
+    sel.replaceChildren(...seekers.items.map((s) => h("option", { value: s.name },
+      `${s.name}${s.name === seekers.default ? " (default)" : ""}: ${s.description}`)));
+    sel.value = value || seekers.default;
+  }).catch(() => { /* the form keeps the current choice; the server still applies its default */ });
   sel.addEventListener("change", () => onChange(sel.value));
   return h("div", { class: "field full" }, h("label", { for: "trial-seeker" }, "Seeker"), sel);
 }

@@ -51,3 +51,10 @@ def test_esc_form_shows_the_served_defaults_bounds_and_units(page: Any, server: 
     page.get_by_test_id("trial-esc-k").fill("250")
     page.get_by_role("button", name="Restore paper defaults").click()
     assert _num(page.get_by_test_id("trial-esc-k").input_value()) == 1000.0
+    # the seeker picker lists the registered seekers and selects the served default
+    seekers = schema["seekers"]
+    picker = page.get_by_test_id("trial-seeker")
+    expect(picker.locator("option")).to_have_count(len(seekers["items"]))
+    values = picker.locator("option").evaluate_all("els => els.map((e) => e.value)")
+    assert values == [s["name"] for s in seekers["items"]]
+    assert picker.input_value() == seekers["default"] == "model"  # the model-based seeker (issue 14)
