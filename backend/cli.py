@@ -244,7 +244,7 @@ def _add_esc_args(p: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------------------- commands
 def cmd_simulate(args: argparse.Namespace) -> int:
     from backend.rt.runner import HeadlessSession
-    from backend.rt.tick import TrialConfig, TrialConfigError
+    from backend.rt.trial import TrialConfig, TrialConfigError
 
     subject = _check_subject(args.subject)
     weights = _weights(args)

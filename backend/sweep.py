@@ -105,7 +105,7 @@ def parse_floats(text: str, name: str, lo: float | None = None, hi: float | None
 def build_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
     from backend.control.objective import validate_weights
     from backend.control.settings import setting
-    from backend.rt.tick import PAPER_ESC, TrialConfig, TrialConfigError
+    from backend.rt.trial import PAPER_ESC, TrialConfig, TrialConfigError
     from hardware.sim.profiles import ProfileError, load_profile
     from hardware.sim.profiles import list_profiles as list_subjects
 

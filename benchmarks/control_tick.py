@@ -170,7 +170,7 @@ def bench_seekers(n: int) -> dict[str, Any]:
     """Every built-in seeker's ``step(J, θ)`` alone, per sample (µs): median, p99, mean and max
     (the model seeker's once-per-revolution fit shows in the mean and the max)."""
     from backend.control.seekers import SeekerContext, build_seeker
-    from backend.rt.tick import PAPER_ESC
+    from backend.rt.trial import PAPER_ESC
 
     out: dict[str, Any] = {}
     clock = time.perf_counter_ns

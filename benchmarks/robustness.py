@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from backend.rt.runner import landscape, local_maxima_deg  # noqa: E402
-from backend.rt.tick import PAPER_ESC  # noqa: E402
+from backend.rt.trial import PAPER_ESC  # noqa: E402
 from backend.sweep import _run_jobs, parse_floats, parse_int_range  # noqa: E402
 
 

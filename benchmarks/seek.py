@@ -68,7 +68,7 @@ from backend.control.landscape_fit import (  # noqa: E402
 )
 from backend.control.seekers.synthetic import first_stay  # noqa: E402
 from backend.rt.runner import HeadlessSession  # noqa: E402
-from backend.rt.tick import PAPER_ESC  # noqa: E402
+from backend.rt.trial import PAPER_ESC  # noqa: E402
 from core.telemetry import FIELDS  # noqa: E402
 
 PAPER_WEIGHTS = ((1.0, 5.0, 3.0, 5.0), (3.0, 5.0, 1.0, 1.0), (1.0, 1.0, 5.0, 5.0))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend.rt.tick import PAPER_ESC  # noqa: E402
+from backend.rt.trial import PAPER_ESC  # noqa: E402
 from backend.sweep import open_client, run_grid  # noqa: E402
 
 TARGET = ">= 1.7x the trials per minute of one worker with 2 workers"

@@ -23,7 +23,7 @@ from backend.control.objectives import ObjectiveContext, ObjectiveParamError, Ob
 from backend.control.objectives.cocontraction import CoContractionObjective
 from backend.control.seekers import SeekerSpec
 from backend.rt.runner import HeadlessSession
-from backend.rt.tick import TrialConfig, TrialConfigError
+from backend.rt.trial import TrialConfig, TrialConfigError
 from core.constants import MUSCLES
 from core.telemetry import FIELDS
 from hardware import emg_sources

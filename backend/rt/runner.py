@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from backend.rt.tick import Tick, TickSettings, TrialConfig
+from backend.rt.tick import Tick, TickSettings
+from backend.rt.trial import TrialConfig
 from core.clock import VirtualClock
 from core.errors import InputError
 from core.telemetry import FIELDS, ROW_WIDTH

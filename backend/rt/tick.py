@@ -11,6 +11,11 @@ is 1 or the decimation, so robot I/O falls on the first sample of a block.
 Everything the loop obeys arrives through :meth:`Tick.command` (between steps); everything it
 produces goes into ``rows`` (telemetry, see :mod:`core.telemetry`) and the event list
 (:meth:`Tick.drain_events`). Nothing in :meth:`step` logs, blocks or touches a database.
+
+What a trial is and how it runs (configuration, objective, seeker, convergence, statistics, the
+probe schedule) lives in :mod:`backend.rt.trial`; the motion shaping (θ rate limiter, cursor
+ramp, soft engagement, interaction fade) in :mod:`backend.control.motion`. The tick owns the
+devices, the safety supervisor, the robot cycle, the EMG screening, the commands and the rows.
 """
 
 from __future__ import annotations
@@ -18,44 +23,27 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
 from backend.control import settings as trial_settings
-from backend.control.convergence import ConvergenceDetector
-from backend.control.emg import EmgChain, EmgChainConfig, Normalization
-from backend.control.esc import EscParams
-from backend.control.evidence import RevolutionLog, trial_evidence
-from backend.control.exercise import Exercise, ExerciseError, resolve_exercise
+from backend.control.emg import EmgChain, EmgChainConfig
+from backend.control.motion import CursorRamp, EngageProfile, InteractionFade
 from backend.control.objective import validate_weights
-from backend.control.objectives import (
-    DEFAULT_OBJECTIVE,
-    ObjectiveContext,
-    ObjectiveParamError,
-    TrialObjective,
-    build_objective,
-)
-from backend.control.objectives import get_spec as get_objective_spec
-from backend.control.objectives import validate_params as validate_objective_params
 from backend.control.robot import InteractionLaw, PdGravityController
-from backend.control.seekers import (
-    DEFAULT_SEEKER,
-    SeekerContext,
-    SeekerParamError,
-    build_seeker,
-    get_spec,
-    validate_params,
-)
 from backend.control.trajectory import Ellipse, EllipseTrajectory
 from backend.rt.safety import SafetyLimits, SafetySupervisor
-from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ, T_REV_S
-from core.errors import ConfigurationError, InputError
+from backend.rt.trial import RunningTrial, TrialConfig, TrialConfigError
+from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ
+from core.errors import ConfigurationError
 from core.geometry import DisplayPlane
 from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag
 from hardware.interfaces import DeviceState, IoStatus, Rig, SubjectHooks
 
+PI = math.pi
 HALF_PI = 0.5 * math.pi
 
 # Plain ints for the flag bits: IntFlag arithmetic costs microseconds per operation in the loop.
@@ -71,195 +59,6 @@ _ROW_ORDER = ("t_s", "emg_v", "act_v", "J", "J_f", "theta_rad", "theta_hat_rad",
 assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH
 assert all(FIELDS[a].stop == FIELDS[b].start for a, b in zip(_ROW_ORDER, _ROW_ORDER[1:], strict=False))
 assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop - FIELDS["p_m"].start == 2
-
-#: Paper's ESC parameters (a, ω1, ω_l, ω_h, k); the demodulation phase is ours (paper: none).
-#: Declared, with their bounds, in the settings model (backend.control.settings).
-PAPER_ESC: dict[str, float] = trial_settings.esc_defaults()
-
-ESC_FIELDS = trial_settings.ESC_NAMES
-
-
-class TrialConfigError(InputError, ValueError):
-    """A trial configuration field is invalid; ``field`` names it."""
-
-    def __init__(self, field_name: str, message: str) -> None:
-        super().__init__(f"{field_name}: {message}")
-        self.field = field_name
-
-
-@dataclass
-class TrialConfig:
-    """What one trial runs with. Angles in radians, times in seconds."""
-
-    trial_id: int = 1
-    weights: tuple[float, ...] = (1.0, 5.0, 3.0, 5.0)
-    theta0_rad: float = 0.0
-    max_duration_s: float = 120.0
-    stop_on_convergence: bool = True
-    t_rev_s: float = T_REV_S
-    esc: dict[str, float] = field(default_factory=lambda: dict(PAPER_ESC))
-    #: "esc" optimises θ; "fixed" holds θ = theta0 (no dither): landscape and calibration runs.
-    mode: str = "esc"
-    #: "volts": J from envelopes in volts (the paper); "mvc": from activations normalised by the
-    #: session's calibration (``normalization`` = {"rest_v": [4], "mvc_v": [4]}), with the ESC gain
-    #: already rescaled by the caller (k_mvc = k_volts · Σw(mvc − rest)/Σw).
-    objective_units: str = "volts"
-    normalization: dict[str, Any] | None = None
-    #: The exercise (backend.control.exercise): a preset name or a dict of fields; stored fully
-    #: resolved. None = the paper's ellipse with ``t_rev_s`` and no interaction (the tick's own
-    #: default; entry points resolve None to the default preset before building a config).
-    exercise: dict[str, Any] | str | None = None
-    #: mode "probe": {"orientations_rad": [...] in visiting order, "revolutions": R,
-    #: "settle_revolutions": S}; see Tick._probe_sample.
-    probe: dict[str, Any] | None = None
-    #: The seeker that optimises θ (registry backend.control.seekers) and its settings; ``esc``
-    #: holds the classic seeker's parameters. ``seeker_seed``: a landscape probe's result.
-    seeker: str = DEFAULT_SEEKER
-    seeker_params: dict[str, Any] = field(default_factory=dict)
-    seeker_seed: dict[str, Any] | None = None
-    #: What the seeker maximises (registry backend.control.objectives; default the paper's J)
-    #: and its settings.
-    objective: str = DEFAULT_OBJECTIVE
-    objective_params: dict[str, Any] = field(default_factory=dict)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrialConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise TrialConfigError(
-                sorted(unknown)[0], f"unknown field; accepted: {', '.join(sorted(known))}"
-            )
-        cfg = cls(**{k: v for k, v in d.items() if k != "esc"})
-        esc = dict(d.get("esc") or {})
-        for k in esc:
-            if k not in ESC_FIELDS:
-                raise TrialConfigError(f"esc.{k}", f"unknown ESC field; accepted: {', '.join(ESC_FIELDS)}")
-        cfg.esc = esc  # defaults filled in and checked by validate (the settings model)
-        cfg.validate()
-        return cfg
-
-    def validate(self) -> None:
-        try:
-            self.weights = tuple(float(w) for w in validate_weights(self.weights))
-        except ValueError as exc:
-            raise TrialConfigError("weights", str(exc)) from exc
-        try:
-            trial_settings.setting("theta0_deg").check(self.theta0_rad, rt=True)
-            trial_settings.setting("max_duration_s").check(self.max_duration_s)
-        except trial_settings.SettingError as exc:
-            raise TrialConfigError(exc.field, exc.message) from exc
-        if self.objective_units not in ("volts", "mvc"):
-            raise TrialConfigError(
-                "objective_units", f"must be 'volts' or 'mvc', got {self.objective_units!r}"
-            )
-        if self.objective_units == "mvc":
-            self.emg_normalization()
-        if self.mode not in ("esc", "fixed", "probe"):
-            raise TrialConfigError("mode", f"must be 'esc', 'fixed' or 'probe', got {self.mode!r}")
-        if self.exercise is not None:
-            try:
-                ex = resolve_exercise(self.exercise)
-            except ExerciseError as exc:
-                raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
-            self.exercise = ex.to_dict()
-            self.t_rev_s = ex.period_s
-        if self.mode == "probe":
-            self._validate_probe()
-        try:
-            trial_settings.setting("t_rev_s").check(self.t_rev_s)
-            self.esc = trial_settings.check_esc(self.esc, self.t_rev_s, k_scale=self._k_scale())
-        except trial_settings.SettingError as exc:
-            raise TrialConfigError(exc.field, exc.message) from exc
-        self.esc_params(1.0 / EMG_RATE_HZ)  # raises on invalid ESC parameters
-        try:
-            self.seeker_params = validate_params(self.seeker, self.seeker_params)
-        except SeekerParamError as exc:
-            raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
-        try:
-            self.objective_params = validate_objective_params(self.objective, self.objective_params)
-        except ObjectiveParamError as exc:
-            raise TrialConfigError(exc.field, str(exc).split(": ", 1)[1]) from exc
-
-    def _k_scale(self) -> float:
-        """S of a %MVC trial (its k is k_volts · S, S = Σw(mvc − rest)/Σw), 1 for volts."""
-        n = self.emg_normalization()
-        if n is None:
-            return 1.0
-        return trial_settings.mvc_k_scale(self.weights, n.rest_v, n.mvc_v)
-
-    def _validate_probe(self) -> None:
-        p = self.probe
-        if not isinstance(p, dict) or "orientations_rad" not in p:
-            raise TrialConfigError("probe", "mode 'probe' needs {'orientations_rad': [...], 'revolutions': R}")
-        try:
-            ths = [float(x) for x in p["orientations_rad"]]
-        except (TypeError, ValueError):
-            raise TrialConfigError("probe.orientations_rad", "must be a list of angles (rad)") from None
-        if not (5 <= len(ths) <= 36) or not all(math.isfinite(x) and -HALF_PI < x <= HALF_PI for x in ths):
-            raise TrialConfigError("probe.orientations_rad", "must hold 5..36 angles in (-pi/2, pi/2]")
-        revs = p.get("revolutions", 3)
-        settle = p.get("settle_revolutions", 1)
-        if isinstance(revs, bool) or not isinstance(revs, int) or not 1 <= revs <= 50:
-            raise TrialConfigError("probe.revolutions", f"must be an integer in 1..50, got {revs!r}")
-        if isinstance(settle, bool) or not isinstance(settle, int | float) or not 1 <= settle <= 10:
-            raise TrialConfigError("probe.settle_revolutions", f"must be in [1, 10] revolutions, got {settle!r}")
-        self.probe = {"orientations_rad": ths, "revolutions": int(revs), "settle_revolutions": float(settle)}
-
-    def exercise_settings(self) -> Exercise | None:
-        """The resolved exercise, or None (the paper's ellipse, no interaction)."""
-        return None if self.exercise is None else resolve_exercise(self.exercise)
-
-    def emg_normalization(self) -> Normalization | None:
-        """The EMG chain's normalisation for ``objective_units == "mvc"`` (None for volts)."""
-        if self.objective_units != "mvc":
-            return None
-        n = self.normalization
-        if not isinstance(n, dict) or "rest_v" not in n or "mvc_v" not in n:
-            raise TrialConfigError(
-                "normalization", "objective_units 'mvc' needs {'rest_v': [4 volts], 'mvc_v': [4 volts]}"
-            )
-        try:
-            return Normalization(np.asarray(n["rest_v"], dtype=float), np.asarray(n["mvc_v"], dtype=float))
-        except (ValueError, TypeError) as exc:
-            raise TrialConfigError("normalization", str(exc)) from exc
-
-    def esc_params(self, dt_s: float) -> EscParams:
-        try:
-            return EscParams(
-                a=self.esc["a"],
-                omega=self.esc["omega"],
-                omega_l=self.esc["omega_l"],
-                omega_h=self.esc["omega_h"],
-                k=self.esc["k"],
-                dt=dt_s,
-                theta0=self.theta0_rad,
-                phase=self.esc.get("phase", 0.0),
-                warmup_s=0.0,  # the tick starts the seeker only after its warm-up revolution(s)
-            )
-        except ValueError as exc:
-            raise TrialConfigError("esc", str(exc)) from exc
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "trial_id": self.trial_id,
-            "weights": list(self.weights),
-            "theta0_rad": self.theta0_rad,
-            "max_duration_s": self.max_duration_s,
-            "stop_on_convergence": self.stop_on_convergence,
-            "t_rev_s": self.t_rev_s,
-            "esc": dict(self.esc),
-            "mode": self.mode,
-            "objective_units": self.objective_units,
-            "normalization": self.normalization,
-            "exercise": self.exercise,
-            "probe": self.probe,
-            "seeker": self.seeker,
-            "seeker_params": dict(self.seeker_params),
-            "seeker_seed": self.seeker_seed,
-            "objective": self.objective,
-            "objective_params": dict(self.objective_params),
-        }
 
 
 @dataclass
@@ -303,17 +102,10 @@ class TickSettings:
 class Tick:
     """The loop body. See the module docstring."""
 
-    # per-trial accumulators (set by _reset_trial_stats)
-    t_trial: float
-    J: float
-    J_f: float
-    _track_sq: float
-    _track_n: int
-    _j_sum: float
-    _j_n: int
-    _samples: int
-    _emg_flagged: int
-    _converged_sent: bool
+    # the running trial's interaction work and peak force (set by _reset_interaction_stats)
+    _iwork: float
+    _iforce_max: float
+    _ip_prev: tuple[float, float]
 
     def __init__(self, rig: Rig, settings: TickSettings | None = None, block: int = 1) -> None:
         self.rig = rig
@@ -372,11 +164,11 @@ class Tick:
         self.safety = SafetySupervisor(s.safety)
         self.trajectory = EllipseTrajectory(s.ellipse)
 
+        # θ rate limit per sample (backend.control.motion.limit_theta, inlined in step)
         self._theta_step_max = s.theta_rate_limit_rad_s * self.dt
         self._emg_sat_v = s.safety.emg_saturation_v
         self._emg_timeout_s = s.safety.emg_timeout_s
-        self._ramp_rate = self.dt / s.cursor_ramp_s if s.cursor_ramp_s > 0 else 1.0
-        self._cursor_x = 0.0  # cursor speed as a fraction of the revolution speed
+        self._ramp = CursorRamp(self.dt, s.cursor_ramp_s)  # the cursor's speed (fast path in step)
         self.rows = np.zeros((block, ROW_WIDTH), dtype=np.float64)
         self.row = self.rows[-1]
         self.events: list[dict[str, Any]] = []
@@ -387,8 +179,7 @@ class Tick:
         self.q = self.q_des.copy()
         self.dq = np.zeros(4)
         self._engage_pending = s.engage_s > 0.0  # soft engagement at the next good robot read
-        self._engage_k = 0  # robot cycles into the engagement
-        self._engage_n = max(1, int(round(s.engage_s * s.robot_rate_hz)))
+        self._engage = EngageProfile(max(1, int(round(s.engage_s * s.robot_rate_hz))))
         self.tau = np.zeros(4)
         self._robot_part_l: list[float] = [0.0] * 12  # q, dq, τ as published in every row
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
@@ -407,29 +198,20 @@ class Tick:
         self.shutdown_requested = False
         self._sat_this_cycle = False
 
-        # trial state
+        # trial state: the configuration and the run (backend.rt.trial) while a trial runs; the
+        # last trial's J, J_f and θ̂ stay in the idle rows
         self.trial: TrialConfig | None = None
-        self.objective: TrialObjective | None = None
-        self.esc: Any = None  # the running seeker (backend.control.seekers.Seeker)
-        self._seek_raw = False  # the seeker takes the unfiltered revolution mean J
-        self._revlog: RevolutionLog | None = None
-        self.detector: ConvergenceDetector | None = None
-        self.theta_hat = 0.0
-        # exercise interaction (resist/assist): the law, its fade in [0, 1] and fade step per
-        # robot cycle (+ fading in, - fading out), the force delivered last cycle (display plane)
+        self.run: RunningTrial | None = None
+        self._J_last = self._J_f_last = 0.0
+        self._theta_hat_last = 0.0
+        # exercise interaction (resist/assist): the law, its fade (per robot cycle, + fading in,
+        # - fading out), the force delivered last cycle (display plane)
         self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
         self._u_l: list[float] = self._u.tolist()
         self._v_l: list[float] = self._v.tolist()
-        self._ifade = 0.0
-        self._ifade_step = 0.0
+        self._fade = InteractionFade()
         self.interaction_force_uv = [0.0, 0.0]
-        self._probe_theta: list[float] = []
-        self._probe_targets: list[float] = []
-        self._probe_done = False
-        self._reset_trial_stats()
-        self._esc_pending = False
-        self._esc_start_s = 0.0
-        self._conv_arm_s = 0.0
+        self._reset_interaction_stats()
         self.last_result: dict[str, Any] | None = None
 
         self._activate_devices()
@@ -460,14 +242,13 @@ class Tick:
         dt = self.dt
         block = self.block
         rows = self.rows
-        trial = self.trial
 
         # -- robot cycle (read, safety, control law, write) on the first sample of the block
         if self.k % self.decimation == 0:
             self._robot_cycle()
             if rig.display is not None:
                 rig.display.show(self.t_loop, self.p_des, self.theta)
-            trial = self.trial  # a safety trip in the robot cycle may have ended the trial
+        run = self.run  # after the robot cycle: a safety trip there may have ended the trial
 
         # -- EMG read
         status, samples = rig.emg.read(block)
@@ -519,11 +300,18 @@ class Tick:
         emg_l = self._emg_last_l
         act_l = self._act_l
         j_act = -1  # the last sample whose envelope was taken
-        if trial is not None:
-            # _check_trial_end's tests, evaluated here to skip the call on all other samples
+        if run is not None:
+            # the trial's id and weights change only between steps (commands)
+            trial = run.cfg
+            trial_id = trial.trial_id
+            weights = trial.weights
+            # RunningTrial.end_status's tests, evaluated here to skip the call on all other samples
             t_end = trial.max_duration_s - 0.5 * dt
-            det = self.detector if trial.stop_on_convergence else None
-            probe_on = bool(self._probe_targets)
+            det = run.detector if trial.stop_on_convergence else None
+            probe = run.probe
+            run_sample = run.sample
+        ramp = self._ramp
+        theta_lim = self._theta_step_max
         out: list[tuple[float, ...]] = []
         k = self.k
         for j in range(block):
@@ -543,41 +331,58 @@ class Tick:
             if t_loop - safety.last_emg_t > emg_timeout:
                 flags |= _F_EMG_TIMEOUT
             # The cursor speeds up smoothly when a trial starts and slows down smoothly when it
-            # ends: a dot that starts or stops dead jerks the subject's hand (and the robot).
-            x = self._cursor_x
-            if trial is not None:
-                if x < 1.0:
-                    x = min(1.0, x + self._ramp_rate)
-            elif x > 0.0:
-                x = max(0.0, x - self._ramp_rate)
-            if x > 0.0:
-                self._cursor_x = x
-                self.p_des = self.trajectory.step(dt * x * x * (3.0 - 2.0 * x), self.theta)
+            # ends (backend.control.motion.CursorRamp); at full speed in a trial, and at rest
+            # between trials, the ramp's step is known without calling it.
+            if run is not None and ramp.x >= 1.0:
+                self.p_des = self.trajectory.step(dt, self.theta)
                 self._p_des_l = self.p_des.tolist()
+            elif run is not None or not ramp.stopped:
+                adv = ramp.step(run is not None)
+                if not ramp.stopped:
+                    self.p_des = self.trajectory.step(adv, self.theta)
+                    self._p_des_l = self.p_des.tolist()
             p_des0, p_des1 = self._p_des_l
-            if trial is not None:
-                self._trial_sample(sample_ok and not (flags & (_F_EMG_TIMEOUT | _F_EMG_FAULT)), act_l)
-                flags |= self.flags
-                esc = self.esc
+            if run is not None:
+                theta = self.theta
+                theta_cmd = run_sample(sample_ok and not (flags & (_F_EMG_TIMEOUT | _F_EMG_FAULT)), act_l, theta)
+                # θ shown to the subject: rate-limited, on the π-periodic circle
+                # (backend.control.motion.limit_theta, inlined: same operations, same numbers)
+                diff = theta_cmd - theta
+                diff -= PI * round(diff / PI)
+                if diff > theta_lim:
+                    diff = theta_lim
+                    self.flags = rate_flag = _F_RATE
+                elif diff < -theta_lim:
+                    diff = -theta_lim
+                    self.flags = rate_flag = _F_RATE
+                else:
+                    self.flags = rate_flag = 0
+                theta += diff
+                if theta > HALF_PI:
+                    theta -= PI
+                elif theta <= -HALF_PI:
+                    theta += PI
+                self.theta = theta
+                flags |= rate_flag
+                esc = run.esc
                 if esc is not None and esc.holding:
                     flags |= _F_ESC_HOLD
-                    self._emg_flagged += 1
+                    run.esc_hold += 1
                 if j == 0:
                     # tracking error at the robot rate (P is updated there)
                     ex = p_uv0 - p_des0
                     ey = p_uv1 - p_des1
-                    self._track_sq += ex * ex + ey * ey
-                    self._track_n += 1
-                out.append((self.t_trial, *emg_l, *act_l, self.J, self.J_f,
-                            self.theta, self.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
-                            flags, trial.trial_id, 1.0 if self._converged_sent else 0.0,
-                            *trial.weights))
-                if self.t_trial >= t_end or (det is not None and det.converged) or (probe_on and self._probe_done):
+                    run.track_sq += ex * ex + ey * ey
+                    run.track_n += 1
+                out.append((run.t, *emg_l, *act_l, run.J, run.J_f,
+                            theta, run.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
+                            flags, trial_id, 1.0 if run.converged_sent else 0.0, *weights))
+                if run.t >= t_end or (det is not None and det.converged) or (probe is not None and probe.done):
                     self._check_trial_end()
-                    trial = self.trial
+                    run = self.run
             else:
-                out.append((t_loop, *emg_l, *act_l, self.J, self.J_f,
-                            self.theta, self.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
+                out.append((t_loop, *emg_l, *act_l, self._J_last, self._J_f_last,
+                            self.theta, self._theta_hat_last, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
                             flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
         if n_new:
             self.emg_last = samples[n_new - 1]
@@ -621,10 +426,10 @@ class Tick:
             tau = self.model.gravity(self.q)
             self._sat_this_cycle = safety.saturate(tau)
             self.tau[:] = tau
-            if self._ifade_step or self._ifade:
-                self._ifade = self._ifade_step = 0.0
+            if self._fade.active:
+                self._fade.reset()
                 self.interaction_force_uv = [0.0, 0.0]
-        elif self._ifade_step or self._ifade > 0.0:
+        elif self._fade.active:
             self._interaction_cycle(p_w, p_des_uv=self._p_des_l)
         elif self.controller.assist_enabled:
             p_des_w = self._c + self.p_des[0] * self._u + self.p_des[1] * self._v
@@ -634,19 +439,14 @@ class Tick:
             self.tau[:] = tau
         else:
             self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
-        if self._engage_k:
+        if self._engage.active:
             self._engage_step()
         self._robot_part_l = [*self.q.tolist(), *self.dq.tolist(), *self.tau.tolist()]
         rig.robot.write(self.tau)
 
     def _interaction_cycle(self, p_w: np.ndarray, p_des_uv: list[float]) -> None:
         """The exercise's interaction force this robot cycle (fade, law, Jᵀ F within the limits)."""
-        f = self._ifade + self._ifade_step
-        if f >= 1.0:
-            f, self._ifade_step = 1.0, 0.0
-        elif f <= 0.0:
-            f, self._ifade_step = 0.0, 0.0
-        self._ifade = f
+        gain = self._fade.step()
         j0, j1, j2 = self.model.jacobian(self.q).tolist()
         d0, d1, d2, d3 = self.dq.tolist()
         vx = j0[0] * d0 + j0[1] * d1 + j0[2] * d2 + j0[3] * d3
@@ -662,7 +462,7 @@ class Tick:
         if fu0 or fv0:
             self._iwork += fu0 * (pu - self._ip_prev[0]) + fv0 * (pv - self._ip_prev[1])
         self._ip_prev = (pu, pv)
-        fu, fv = self._ilaw.force(pu, pv, vu, vv, p_des_uv[0], p_des_uv[1], f * f * (3.0 - 2.0 * f))
+        fu, fv = self._ilaw.force(pu, pv, vu, vv, p_des_uv[0], p_des_uv[1], gain)
         if fu == 0.0 and fv == 0.0:
             self.interaction_force_uv = [0.0, 0.0]
             self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
@@ -685,177 +485,31 @@ class Tick:
         err = np.abs(self.q - self.q_des)[np.asarray(self.settings.kp) > 0.0]
         if err.size and float(err.max()) > 1e-3:  # already at the posture: nothing to blend
             self.controller.engage_from(self.q)
-            self._engage_k = 1
+            self._engage.start()
 
     def _engage_step(self) -> None:
-        """Advance the held posture in force one robot cycle along a quintic (zero velocity and
-        acceleration at both ends)."""
+        """Advance the held posture in force one robot cycle along the engagement profile
+        (backend.control.motion.EngageProfile: quintic, zero velocity and acceleration at both ends)."""
         if self.safety.latched:  # the safe state takes over; a reset starts a new engagement
-            self._engage_k = 0
+            self._engage.stop()
             return
-        x = self._engage_k / self._engage_n
-        if x >= 1.0:
-            self.controller.set_engage_fraction(1.0)
-            self._engage_k = 0
-            return
-        self.controller.set_engage_fraction(x * x * x * (10.0 + x * (-15.0 + 6.0 * x)))
-        self._engage_k += 1
-
-    def _trial_sample(self, sample_ok: bool, act: list[float]) -> None:
-        """One EMG period of the running trial; ``act`` the sample's activations (plain floats)."""
-        esc = self.esc
-        obj = self.objective
-        assert obj is not None and self.detector is not None
-        self.t_trial = t_trial = self.t_trial + self.dt
-        self._samples += 1
-        if sample_ok:
-            self.J, self.J_f = j, j_f = obj.step(act)
-            if obj.window_full:
-                self._j_sum += j
-                self._j_n += 1
-                if self._revlog is not None:
-                    self._revlog.add(t_trial, self.theta, j, self.theta_hat)
-        elif self._revlog is not None:
-            self._revlog.drop_partial()
-        if esc is None and self._esc_pending and t_trial >= self._esc_start_s and obj.window_full:
-            # The seeker starts once the window holds a whole revolution of motion: its
-            # filters then start at the steady state of a meaningful J (no start-up kick).
-            assert self.trial is not None
-            tr = self.trial
-            self.esc = esc = build_seeker(tr.seeker, SeekerContext(self.dt, tr.theta0_rad, tr.t_rev_s, tr.esc,
-                                                                   tr.seeker_seed), tr.seeker_params)
-            self._seek_raw = not esc.uses_filtered_j
-            self._esc_pending = False
-        if self._probe_targets:
-            theta_cmd = self._probe_sample(t_trial)
-        elif esc is None:  # fixed orientation, or the seeker has not started yet
-            theta_cmd = self.theta_hat
-        else:
-            # a missing or invalid sample holds the seeker: adaptation frozen, dither continues
-            theta_cmd = esc.step((self.J if self._seek_raw else self.J_f) if sample_ok else math.nan, self.theta)
-            self.theta_hat = esc.theta_hat
-        # θ shown to the subject: rate-limited, on the π-periodic circle
-        diff = theta_cmd - self.theta
-        diff -= math.pi * round(diff / math.pi)
-        lim = self._theta_step_max
-        if diff > lim:
-            diff = lim
-            self.flags = _F_RATE
-        elif diff < -lim:
-            diff = -lim
-            self.flags = _F_RATE
-        else:
-            self.flags = 0
-        th = self.theta + diff
-        if th > HALF_PI:
-            th -= math.pi
-        elif th <= -HALF_PI:
-            th += math.pi
-        self.theta = th
-        # The criterion watches the seeker once its gradient estimate has had one low-pass time
-        # constant (1/ω_l) to respond: before that, θ̂ standing still says nothing about an optimum.
-        if (esc is not None and t_trial >= self._conv_arm_s
-                and self.detector.update(t_trial, self.theta_hat) and not self._converged_sent):
-            self._converged_sent = True
-            det = self.detector
-            self._event(
-                "converged",
-                trial_id=self.trial.trial_id if self.trial else 0,
-                t_s=self.t_trial,
-                solution_rad=det.solution_rad,
-                declared_at_s=det.declared_at_s,
-                window_start_s=det.window_start_s,
-            )
-
-    def _probe_init(self, cfg: TrialConfig) -> None:
-        """Mode "probe": hold θ at each orientation in turn; measure whole revolutions of J."""
-        self._probe_theta = []
-        self._probe_t: list[float] = []
-        self._probe_j: list[float] = []
-        self._probe_i = 0
-        self._probe_phase = 0  # 0 moving to the target, 1 settling, 2 measuring
-        self._probe_mark = 0.0
-        self._probe_count = 0
-        self._probe_done = False
-        if cfg.mode != "probe" or not cfg.probe:
-            self._probe_targets: list[float] = []
-            return
-        self._probe_targets = list(cfg.probe["orientations_rad"])
-        self._probe_revs = int(cfg.probe["revolutions"])
-        self._probe_settle_s = float(cfg.probe["settle_revolutions"]) * cfg.t_rev_s
-        self._probe_done = False
-        self.theta_hat = self._probe_targets[0]
-
-    def _probe_sample(self, t_trial: float) -> float:
-        """θ command of the probe at ``t_trial``; records one (θ, t, J) per measured revolution.
-
-        An orientation is reached when the rate-limited θ shown equals it; the subject then
-        tracks ``settle_revolutions`` there (the objective's window then holds only this
-        orientation) before ``revolutions`` whole revolutions are each recorded as the window's
-        mean J at the revolution's end."""
-        i = self._probe_i
-        targets = self._probe_targets
-        if i >= len(targets):
-            return self.theta_hat
-        target = targets[i]
-        ph = self._probe_phase
-        if ph == 0:
-            d = target - self.theta
-            d -= math.pi * round(d / math.pi)
-            if abs(d) < 1e-9:
-                self._probe_phase = 1
-                self._probe_mark = t_trial + self._probe_settle_s
-        elif ph == 1:
-            if t_trial >= self._probe_mark - 0.5 * self.dt:
-                self._probe_phase = 2
-                self._probe_mark = t_trial + self.trial.t_rev_s if self.trial else t_trial
-                self._probe_count = 0
-        elif t_trial >= self._probe_mark - 0.5 * self.dt:
-            obj = self.objective
-            if obj is not None and obj.window_full and math.isfinite(self.J):
-                self._probe_theta.append(target)
-                self._probe_t.append(t_trial)
-                self._probe_j.append(self.J)
-            self._probe_count += 1
-            self._probe_mark += self.trial.t_rev_s if self.trial else 0.0
-            if self._probe_count >= self._probe_revs:
-                self._probe_i = i = i + 1
-                self._probe_phase = 0
-                if i >= len(targets):
-                    self._probe_done = True
-                    return self.theta_hat
-                self.theta_hat = targets[i]
-                return targets[i]
-        return target
+        self.controller.set_engage_fraction(self._engage.step())
 
     def _check_trial_end(self) -> None:
-        trial = self.trial
-        if trial is None:
+        run = self.run
+        if run is None:
             return
-        det = self.detector
-        if trial.stop_on_convergence and det is not None and det.converged:
-            self._end_trial("converged")
-        elif (self._probe_targets and self._probe_i >= len(self._probe_targets)) or (
-            self.t_trial >= trial.max_duration_s - 0.5 * self.dt
-        ):
-            self._end_trial("completed")
+        status = run.end_status()
+        if status is not None:
+            self._end_trial(status)
 
     # ------------------------------------------------------------------ trial lifecycle
     def _start_trial(self, cfg: TrialConfig) -> None:
         s = self.settings
+        run = RunningTrial(cfg, s, self._event)
         self.trial = cfg
+        self.run = run
         self.chain.set_normalization(cfg.emg_normalization())
-        self.objective = build_objective(cfg.objective, ObjectiveContext(
-            cfg.weights, s.emg_rate_hz, cfg.t_rev_s, s.output_cutoff_hz, cfg.objective_units), cfg.objective_params)
-        self.esc = None
-        self._esc_pending = cfg.mode == "esc"
-        self._esc_start_s = cfg.t_rev_s * self.settings.esc_start_revolutions
-        self._conv_arm_s = self._esc_start_s + (
-            get_spec(cfg.seeker).arm_delay_s(cfg.esc, cfg.seeker_params) if self.settings.convergence_arm_after_lpf else 0.0
-        )
-        self._revlog = RevolutionLog(int(round(cfg.t_rev_s * s.emg_rate_hz)), cfg.theta0_rad) \
-            if cfg.mode == "esc" else None
-        self.detector = ConvergenceDetector(band_rad=s.convergence_band_rad, hold_s=s.convergence_hold_s)
         ex = cfg.exercise_settings()
         ellipse = replace(s.ellipse, period_s=cfg.t_rev_s)
         old_law = self._ilaw
@@ -866,96 +520,83 @@ class Tick:
         else:
             self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
         fade_s = max(ex.fade_s if ex is not None else 0.5, 0.5)
-        self._ifade_dt = 1.0 / (fade_s * s.robot_rate_hz)
+        fade_in = 1.0 / (fade_s * s.robot_rate_hz)
         # Fading out takes at least the cursor's slow-down: the subject's learned push along the
         # cursor's velocity then dies away with the force it was pushing against.
-        self._ifade_dt_out = 1.0 / (max(fade_s, s.cursor_ramp_s) * s.robot_rate_hz)
+        self._fade_out_rate = 1.0 / (max(fade_s, s.cursor_ramp_s) * s.robot_rate_hz)
         law_key = lambda w: (w.kind, w.damping, w.stiffness, w.cap_n, w.far_m)  # noqa: E731
         if law_key(old_law) != law_key(self._ilaw):
             # A different law fades in from nothing (the previous one, if still fading out, is
             # replaced at once); the same law (back-to-back trials) carries on from where its
             # fade is: dropping a resistance the subject pushes against would make the hand lurch.
-            self._ifade = 0.0
+            self._fade.reset()
             self.interaction_force_uv = [0.0, 0.0]
-        self._ifade_step = self._ifade_dt if self._ilaw.active else 0.0
-        self._probe_init(cfg)
+        self._fade.set_rate(fade_in if self._ilaw.active else 0.0)
         old = self.trajectory.ellipse
         self.trajectory = EllipseTrajectory(ellipse, self.trajectory.phase_rad)
         if (old.semi_major_m, old.semi_minor_m) != (ellipse.semi_major_m, ellipse.semi_minor_m):
             self.trajectory.start_morph(old.semi_major_m, old.semi_minor_m, 2.0)
-        # self.theta (what the subject sees) is not set: the rate limiter turns the ellipse to θ0,
-        # so the cursor never jumps under the subject's hand
-        self.theta_hat = cfg.theta0_rad
-        self._reset_trial_stats()
+        self._reset_interaction_stats()
         self.flags = 0
         self._event("trial_started", trial_id=cfg.trial_id, config=cfg.to_dict())
 
-    def _reset_trial_stats(self) -> None:
-        """Per-trial accumulators (time, J, tracking, convergence event) back to zero."""
-        self.t_trial = 0.0
-        self.J = self.J_f = 0.0
-        self._track_sq = 0.0
-        self._track_n = 0
-        self._j_sum = 0.0
-        self._j_n = 0
-        self._samples = 0
-        self._emg_flagged = 0
-        self._converged_sent = False
+    def _reset_interaction_stats(self) -> None:
+        """The trial's interaction work and peak force (measured by the robot cycle) back to zero."""
         self._iwork = 0.0
         self._iforce_max = 0.0
         self._ip_prev = (0.0, 0.0)
 
     def _end_trial(self, status: str) -> None:
-        cfg = self.trial
-        if cfg is None:
+        cfg, run = self.trial, self.run
+        if cfg is None or run is None:
             return
-        det = self.detector
-        converged = bool(det is not None and det.converged)
-        result: dict[str, Any] = {
-            "solution_rad": det.solution_rad if converged and det is not None else None,
-            "convergence_time_s": det.declared_at_s if converged and det is not None else None,
-            "converged": converged,
-            "final_theta_rad": self.theta_hat,
-            "rms_tracking_error_m": math.sqrt(self._track_sq / self._track_n) if self._track_n else None,
-            "mean_J": self._j_sum / self._j_n if self._j_n else None,
-            "duration_s": self.t_trial,
-            "samples": self._samples,
-            "esc_hold_samples": self._emg_flagged,
-            "objective": cfg.objective,
-        }
-        extra = get_objective_spec(cfg.objective).outputs[2:]  # outputs beyond J, J_f: last values
-        if extra and self.objective is not None:
-            result["objective_outputs"] = {o.name: float(getattr(self.objective, o.name, math.nan)) for o in extra}
-        if self._revlog is not None:
-            result["seeker"] = cfg.seeker
-            result["evidence"] = trial_evidence(self._revlog, cfg.theta0_rad, result["solution_rad"],
-                                                self.theta_hat, converged)
-            est = self.esc.estimate() if self.esc is not None else None
-            if est is not None:
-                result["seeker_estimate"] = est
-            self._revlog = None
-        if cfg.exercise is not None:
-            result["exercise"] = cfg.exercise
-            result["interaction_work_j"] = self._iwork
-            result["interaction_force_max_n"] = self._iforce_max
-        if cfg.mode == "probe":
-            result["probe"] = {
-                "theta_rad": list(self._probe_theta),
-                "t_s": list(self._probe_t),
-                "J": list(self._probe_j),
-                "orientations_rad": list(cfg.probe["orientations_rad"]) if cfg.probe else [],
-                "complete": self._probe_i >= len(self._probe_targets),
-            }
-        if self._ifade_step > 0.0 or self._ifade > 0.0:
-            self._ifade_step = -self._ifade_dt_out  # fade the interaction out after the trial
+        result = run.result(interaction=(self._iwork, self._iforce_max))
+        if self._fade.rate > 0.0 or self._fade.value > 0.0:
+            self._fade.set_rate(-self._fade_out_rate)  # fade the interaction out after the trial
         self._event("trial_ended", trial_id=cfg.trial_id, status=status, result=result)
         if cfg.objective_units != "volts":
             self.chain.set_normalization(None)  # idle rows and calibrations stay in volts
+        self._J_last, self._J_f_last, self._theta_hat_last = run.J, run.J_f, run.theta_hat
         self.trial = None
-        self.objective = None
-        self.esc = None
+        self.run = None
         self.last_result = {"trial_id": cfg.trial_id, "status": status, **result}
         self.flags = 0
+
+    # the running trial's state, for readers outside the loop (the loop reads self.run)
+    @property
+    def objective(self) -> Any:
+        """The running trial's objective (None between trials)."""
+        return None if self.run is None else self.run.objective
+
+    @property
+    def esc(self) -> Any:
+        """The running trial's seeker once it has started (None before and between trials)."""
+        return None if self.run is None else self.run.esc
+
+    @property
+    def detector(self) -> Any:
+        """The running trial's convergence detector (None between trials)."""
+        return None if self.run is None else self.run.detector
+
+    @property
+    def t_trial(self) -> float:
+        """Time into the running trial (s); 0 between trials."""
+        return 0.0 if self.run is None else self.run.t
+
+    @property
+    def J(self) -> float:
+        """The objective's J: the running trial's, else the last trial's (0 before any)."""
+        return self._J_last if self.run is None else self.run.J
+
+    @property
+    def J_f(self) -> float:
+        """The objective's filtered J: the running trial's, else the last trial's."""
+        return self._J_f_last if self.run is None else self.run.J_f
+
+    @property
+    def theta_hat(self) -> float:
+        """The seeker's estimate θ̂ (rad): the running trial's, else the last trial's."""
+        return self._theta_hat_last if self.run is None else self.run.theta_hat
 
     def _on_safety_trip(self) -> None:
         self._event("fault" if self.safety.latched_flags & ~SafetyFlag.ESTOP else "estop",
@@ -987,147 +628,133 @@ class Tick:
 
     def _command(self, cmd: dict[str, Any]) -> dict[str, Any]:
         kind = cmd.get("type")
-        if kind == "start_trial":
-            if self.trial is not None:
-                return {"ok": False, "error": f"trial {self.trial.trial_id} is running"}
-            if self.safety.latched:
-                return {"ok": False, "error": f"e-stop latched ({self.safety.reason}); reset first"}
-            if self.rig.emg.state is DeviceState.FAULT:
-                return {"ok": False, "error": f"EMG source faulted ({self.rig.emg.fault_reason() or 'unknown'}); "
-                        "fix it and reset first"}
-            cfg = TrialConfig.from_dict(dict(cmd.get("config") or {}))
-            self._start_trial(cfg)
-            return {"ok": True, "trial_id": cfg.trial_id}
-        if kind == "stop":
-            if self.trial is None:
-                return {"ok": False, "error": "no trial running"}
-            tid = cmd.get("trial_id")
-            if tid is not None and int(tid) != self.trial.trial_id:
-                return {"ok": False, "error": f"trial {tid} is not the running trial ({self.trial.trial_id})"}
-            tid = self.trial.trial_id
-            self._end_trial("stopped")
-            return {"ok": True, "trial_id": tid}
-        if kind == "set_weights":
-            if self.trial is None or self.objective is None:
-                return {"ok": False, "error": "no trial running"}
-            try:
-                w = validate_weights(cmd.get("weights"))
-            except ValueError as exc:
-                raise TrialConfigError("weights", str(exc)) from exc
-            self.objective.set_weights(w)
-            self.trial.weights = tuple(float(x) for x in w)
-            self._event("weights", trial_id=self.trial.trial_id, weights=list(self.trial.weights))
-            return {"ok": True, "weights": list(self.trial.weights)}
-        if kind == "estop":
-            reason = str(cmd.get("reason") or "e-stop")
-            # the RT loop's own overrun e-stop is told apart from a user's by its flag
-            flag = SafetyFlag.OVERRUN_FAULT if cmd.get("cause") == "overrun" else SafetyFlag.ESTOP
-            if self.safety.trip(reason, flag):
-                self._on_safety_trip()
-            return {"ok": True, "estop": True}
-        if kind == "reset":
-            causes = self._causes_present()
-            ok, err = self.safety.reset(causes)
-            if not ok:
-                return {"ok": False, "error": err}
-            self.fault = None
-            self.flags = 0
-            if self.rig.robot.state is DeviceState.INACTIVE:
-                self.rig.robot.activate()
-            # the arm has drifted under gravity support: take it back to the posture softly
-            self._engage_pending = self.settings.engage_s > 0.0
-            self._engage_k = 0
-            self._event("reset")
-            return {"ok": True, "estop": False}
-        if kind == "display":
-            msg = cmd.get("message")
-            self.display_message = None if msg is None else str(msg)[:200]
-            return {"ok": True, "message": self.display_message}
-        if kind == "status":
-            return {"ok": True, "status": self.status}
-        if kind == "subject":
-            return self._subject_command(cmd)
-        if kind == "shutdown":
-            if self.trial is not None:
-                self._end_trial("aborted")
-            self.safety.trip("shutdown", SafetyFlag.ESTOP)
-            self.shutdown_requested = True
-            return {"ok": True}
-        return {
-            "ok": False,
-            "error": f"unknown command type {kind!r}; accepted: start_trial, stop, set_weights, "
-            "estop, reset, display, status, subject, shutdown",
-        }
+        handler = self.COMMANDS.get(kind) if isinstance(kind, str) else None
+        if handler is None:
+            return {"ok": False, "error": f"unknown command type {kind!r}; accepted: {', '.join(self.COMMANDS)}"}
+        return handler(self, cmd)
 
-    def _subject_command(self, cmd: dict[str, Any]) -> dict[str, Any]:
+    def _cmd_start_trial(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        if self.trial is not None:
+            return {"ok": False, "error": f"trial {self.trial.trial_id} is running"}
+        if self.safety.latched:
+            return {"ok": False, "error": f"e-stop latched ({self.safety.reason}); reset first"}
+        if self.rig.emg.state is DeviceState.FAULT:
+            return {"ok": False, "error": f"EMG source faulted ({self.rig.emg.fault_reason() or 'unknown'}); "
+                    "fix it and reset first"}
+        cfg = TrialConfig.from_dict(dict(cmd.get("config") or {}))
+        self._start_trial(cfg)
+        return {"ok": True, "trial_id": cfg.trial_id}
+
+    def _cmd_stop(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        if self.trial is None:
+            return {"ok": False, "error": "no trial running"}
+        tid = cmd.get("trial_id")
+        if tid is not None and int(tid) != self.trial.trial_id:
+            return {"ok": False, "error": f"trial {tid} is not the running trial ({self.trial.trial_id})"}
+        tid = self.trial.trial_id
+        self._end_trial("stopped")
+        return {"ok": True, "trial_id": tid}
+
+    def _cmd_set_weights(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        if self.trial is None or self.run is None:
+            return {"ok": False, "error": "no trial running"}
+        try:
+            w = validate_weights(cmd.get("weights"))
+        except ValueError as exc:
+            raise TrialConfigError("weights", str(exc)) from exc
+        self.run.objective.set_weights(w)
+        self.trial.weights = tuple(float(x) for x in w)
+        self._event("weights", trial_id=self.trial.trial_id, weights=list(self.trial.weights))
+        return {"ok": True, "weights": list(self.trial.weights)}
+
+    def _cmd_estop(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        reason = str(cmd.get("reason") or "e-stop")
+        # the RT loop's own overrun e-stop is told apart from a user's by its flag
+        flag = SafetyFlag.OVERRUN_FAULT if cmd.get("cause") == "overrun" else SafetyFlag.ESTOP
+        if self.safety.trip(reason, flag):
+            self._on_safety_trip()
+        return {"ok": True, "estop": True}
+
+    def _cmd_reset(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        cause = self._cause_present()
+        ok, err = self.safety.reset(None if cause is None else cause.refusal)
+        if not ok:
+            return {"ok": False, "error": err}
+        self.fault = None
+        self.flags = 0
+        if self.rig.robot.state is DeviceState.INACTIVE:
+            self.rig.robot.activate()
+        # the arm has drifted under gravity support: take it back to the posture softly
+        self._engage_pending = self.settings.engage_s > 0.0
+        self._engage.reset()
+        self._event("reset")
+        return {"ok": True, "estop": False}
+
+    def _cmd_display(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        msg = cmd.get("message")
+        self.display_message = None if msg is None else str(msg)[:200]
+        return {"ok": True, "message": self.display_message}
+
+    def _cmd_status(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        return {"ok": True, "status": self.status}
+
+    def _cmd_subject(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """Simulated rigs only: ask the simulated subject to do something a real person is asked
         to do (contract a muscle for an MVC capture, rest, come back rested the next day)."""
         subj = self._subject
         if subj is None:
             return {"ok": False, "error": "this rig has no simulated subject; ask the person"}
         action = cmd.get("action")
-        if action == "effort":
-            muscle = cmd.get("muscle")
-            level = float(cmd.get("level", 1.0))
-            if not (0.0 <= level <= 1.0):
-                raise TrialConfigError("level", f"must be in [0, 1], got {level}")
-            subj.set_effort_override(muscle, level)
-            return {"ok": True, "muscle": muscle, "level": level}
-        if action == "clear_fatigue":
-            subj.clear_fatigue()
-            return {"ok": True}
-        if action == "rest":
-            subj.rest(float(cmd.get("duration_s", 0.0)))
-            return {"ok": True}
-        return {"ok": False, "error": f"unknown subject action {action!r}; accepted: effort, clear_fatigue, rest"}
+        handler = _SUBJECT_ACTIONS.get(action) if isinstance(action, str) else None
+        if handler is None:
+            return {"ok": False, "error": f"unknown subject action {action!r}; accepted: {', '.join(_SUBJECT_ACTIONS)}"}
+        return handler(subj, cmd)
+
+    def _cmd_shutdown(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        if self.trial is not None:
+            self._end_trial("aborted")
+        self.safety.trip("shutdown", SafetyFlag.ESTOP)
+        self.shutdown_requested = True
+        return {"ok": True}
+
+    #: Every command :meth:`command` accepts (``cmd["type"]``) and its handler; the unknown-command
+    #: error lists these names, in this order.
+    COMMANDS: ClassVar[dict[str, Callable[[Tick, dict[str, Any]], dict[str, Any]]]] = {
+        "start_trial": _cmd_start_trial,
+        "stop": _cmd_stop,
+        "set_weights": _cmd_set_weights,
+        "estop": _cmd_estop,
+        "reset": _cmd_reset,
+        "display": _cmd_display,
+        "status": _cmd_status,
+        "subject": _cmd_subject,
+        "shutdown": _cmd_shutdown,
+    }
+
+    # ------------------------------------------------------------------ safe state
+    def _cause_present(self) -> ResetCause | None:
+        """The first of :data:`RESET_CAUSES` still present (it refuses a reset), or None."""
+        for check in RESET_CAUSES:
+            cause = check(self)
+            if cause is not None:
+                return cause
+        return None
 
     def _causes_present(self) -> str | None:
-        robot = self.rig.robot
-        if robot.state is DeviceState.FAULT:
-            return f"robot still faulted ({robot.fault_reason() or 'unknown'})"
-        if self.rig.emg.state is DeviceState.FAULT:
-            return f"EMG source still faulted ({self.rig.emg.fault_reason() or 'unknown'})"
-        if np.any(np.abs(self.dq) > np.asarray(self.settings.safety.dq_fault_rad_s)):
-            return "a joint still moves faster than its limit"
-        r = math.hypot(self.p_uv[0], self.p_uv[1])
-        if r > self.settings.safety.workspace_radius_m:
-            return f"end-effector still outside the workspace ({r:.2f} m from centre)"
-        if abs(self.depth_m) > self.settings.safety.workspace_depth_m:
-            return f"end-effector still {self.depth_m:+.2f} m off the display plane"
-        return None
+        """Why a reset is refused now (the first cause still present), or None."""
+        cause = self._cause_present()
+        return None if cause is None else cause.refusal
 
     def _recovery(self) -> dict[str, Any] | None:
         """What the person must do to get out of the safe state: ``{"message": str, "distance_m":
         float | None}`` (distance still to cover before a reset is accepted), None when nothing is
-        latched. Computed from the latest robot read, so it is live; the same causes, in the same
-        order, as :meth:`_causes_present` refuses a reset for."""
+        latched. Computed from the latest robot read, so it is live; the advice of the cause that
+        refuses a reset (:data:`RESET_CAUSES`), or a general one when none is present."""
         if not self.safety.latched:
             return None
-        limits = self.settings.safety
-        sim = " (the simulated subject is bringing it back)" if self.rig.simulated else ""
-        robot = self.rig.robot
-        if robot.state is DeviceState.FAULT:
-            return {"message": f"the robot reports a fault ({robot.fault_reason() or 'unknown'}): "
-                    "release the pendant stop or power-cycle the arm, then reset", "distance_m": None}
-        if self.rig.emg.state is DeviceState.FAULT:
-            return {"message": f"the EMG source reports a fault ({self.rig.emg.fault_reason() or 'unknown'}): "
-                    "reconnect the sensors, then reset", "distance_m": None}
-        dq_lim = np.asarray(limits.dq_fault_rad_s)
-        if np.any(np.abs(self.dq) > dq_lim):
-            return {"message": "the arm is still moving fast: let it come to rest, then reset",
-                    "distance_m": None}
-        r = math.hypot(self.p_uv[0], self.p_uv[1])
-        if r > limits.workspace_radius_m:
-            to_go = r - limits.workspace_radius_m
-            return {"message": f"guide the handle back towards the centre of the ellipse, {to_go:.2f} m "
-                    f"to go ({r:.2f} m from centre, reset allowed within {limits.workspace_radius_m:.2f} m)"
-                    + sim, "distance_m": to_go}
-        depth = abs(self.depth_m)
-        if depth > limits.workspace_depth_m:
-            to_go = depth - limits.workspace_depth_m
-            return {"message": f"guide the arm back to the plane, {to_go:.2f} m to go ({self.depth_m:+.2f} m "
-                    f"off the plane, reset allowed within {limits.workspace_depth_m:.2f} m)" + sim,
-                    "distance_m": to_go}
+        cause = self._cause_present()
+        if cause is not None:
+            return {"message": cause.advice, "distance_m": cause.distance_m}
         return {"message": f"safe state ({self.safety.reason}): check the subject and the arm, then "
                 "reset", "distance_m": None}
 
@@ -1155,6 +782,108 @@ class Tick:
             "t_loop_s": self.t_loop,
             "theta_rad": self.theta,
         }
+
+
+# ---------------------------------------------------------------------- subject actions
+def _subject_effort(subj: SubjectHooks, cmd: dict[str, Any]) -> dict[str, Any]:
+    muscle = cmd.get("muscle")
+    level = float(cmd.get("level", 1.0))
+    if not (0.0 <= level <= 1.0):
+        raise TrialConfigError("level", f"must be in [0, 1], got {level}")
+    subj.set_effort_override(muscle, level)
+    return {"ok": True, "muscle": muscle, "level": level}
+
+
+def _subject_clear_fatigue(subj: SubjectHooks, cmd: dict[str, Any]) -> dict[str, Any]:
+    subj.clear_fatigue()
+    return {"ok": True}
+
+
+def _subject_rest(subj: SubjectHooks, cmd: dict[str, Any]) -> dict[str, Any]:
+    subj.rest(float(cmd.get("duration_s", 0.0)))
+    return {"ok": True}
+
+
+#: The simulated subject's actions (``{"type": "subject", "action": ...}``) and their handlers.
+_SUBJECT_ACTIONS: dict[str, Callable[[SubjectHooks, dict[str, Any]], dict[str, Any]]] = {
+    "effort": _subject_effort,
+    "clear_fatigue": _subject_clear_fatigue,
+    "rest": _subject_rest,
+}
+
+
+# ---------------------------------------------------------------------- causes of the safe state
+class ResetCause(NamedTuple):
+    """A cause that keeps the safe state: why a reset is refused, what the person must do, and
+    the distance (m) still to cover when the cause is a distance."""
+
+    refusal: str
+    advice: str
+    distance_m: float | None = None
+
+
+def _robot_fault(tick: Tick) -> ResetCause | None:
+    robot = tick.rig.robot
+    if robot.state is not DeviceState.FAULT:
+        return None
+    why = robot.fault_reason() or "unknown"
+    return ResetCause(f"robot still faulted ({why})",
+                      f"the robot reports a fault ({why}): release the pendant stop or power-cycle the arm, "
+                      "then reset")
+
+
+def _emg_fault(tick: Tick) -> ResetCause | None:
+    emg = tick.rig.emg
+    if emg.state is not DeviceState.FAULT:
+        return None
+    why = emg.fault_reason() or "unknown"
+    return ResetCause(f"EMG source still faulted ({why})",
+                      f"the EMG source reports a fault ({why}): reconnect the sensors, then reset")
+
+
+def _joint_speed(tick: Tick) -> ResetCause | None:
+    if not np.any(np.abs(tick.dq) > np.asarray(tick.settings.safety.dq_fault_rad_s)):
+        return None
+    return ResetCause("a joint still moves faster than its limit",
+                      "the arm is still moving fast: let it come to rest, then reset")
+
+
+def _sim_note(tick: Tick) -> str:
+    return " (the simulated subject is bringing it back)" if tick.rig.simulated else ""
+
+
+def _workspace_radius(tick: Tick) -> ResetCause | None:
+    lim = tick.settings.safety.workspace_radius_m
+    r = math.hypot(tick.p_uv[0], tick.p_uv[1])
+    if not r > lim:
+        return None
+    to_go = r - lim
+    return ResetCause(f"end-effector still outside the workspace ({r:.2f} m from centre)",
+                      f"guide the handle back towards the centre of the ellipse, {to_go:.2f} m to go "
+                      f"({r:.2f} m from centre, reset allowed within {lim:.2f} m)" + _sim_note(tick), to_go)
+
+
+def _depth(tick: Tick) -> ResetCause | None:
+    lim = tick.settings.safety.workspace_depth_m
+    depth = abs(tick.depth_m)
+    if not depth > lim:
+        return None
+    to_go = depth - lim
+    return ResetCause(f"end-effector still {tick.depth_m:+.2f} m off the display plane",
+                      f"guide the arm back to the plane, {to_go:.2f} m to go ({tick.depth_m:+.2f} m off the "
+                      f"plane, reset allowed within {lim:.2f} m)" + _sim_note(tick), to_go)
+
+
+#: What refuses a reset, in the order it is checked (the first present one is reported): robot
+#: fault, EMG fault, joint speed, workspace radius, depth off the display plane. Each check gives
+#: both the refusal text and the recovery advice (:attr:`Tick.status` ``recovery``).
+RESET_CAUSES: tuple[Callable[[Tick], ResetCause | None], ...] = (
+    _robot_fault,
+    _emg_fault,
+    _joint_speed,
+    _workspace_radius,
+    _depth,
+)
 
 
 def build_tick(rig: str = "sim", clock: Any = None, time_scale: float = 1.0, block: int = 1,

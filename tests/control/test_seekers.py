@@ -24,7 +24,7 @@ from backend.control.seekers import (
 )
 from backend.control.seekers.model import ModelSeeker, predicted_time_s
 from backend.control.seekers.synthetic import Landscape, run_synthetic, time_to_success
-from backend.rt.tick import PAPER_ESC
+from backend.rt.trial import PAPER_ESC
 
 DATA = Path(__file__).parent / "data" / "classic_esc_series.json"
 DT = 5e-4

@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from backend.api.schemas import EscIn, TrialCreate
 from backend.control import settings as S
 from backend.protocols.schema import EscSettings, ProbeSettings, TrialDefaults
-from backend.rt.tick import PAPER_ESC, TrialConfig, TrialConfigError
+from backend.rt.trial import PAPER_ESC, TrialConfig, TrialConfigError
 
 UP, DOWN = math.inf, -math.inf
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from backend.rt.runner import HeadlessSession
-from backend.rt.tick import TickSettings, TrialConfig
+from backend.rt.tick import TickSettings
+from backend.rt.trial import TrialConfig
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::UserWarning")]
 

@@ -12,12 +12,14 @@ from the code before the tick was split into ``backend/rt/trial.py`` and ``backe
 
 The reference holds, per telemetry field, a SHA-256 of the field's columns over all rows, and
 every 1000th row for a readable first difference; events and replies as JSON (floats written with
-``repr``, which round-trips exactly). The compiled kernels and the pure-Python reference paths
-differ in the last bits (see test_kernels_trial), so there is one reference per path.
+``repr``, which round-trips exactly). Keys added to events, replies or results since are allowed;
+every value the reference holds must be equal. The compiled kernels and the pure-Python reference
+paths differ in the last bits (see test_kernels_trial), so there is one reference per path.
 
-Regenerate (only when a change of behaviour is intended, or numpy/numba change the last bits):
-``PYTHONPATH=. python tests/rt/test_tick_golden.py --write`` (kernels on) and again with
-``MYOSEEK_KERNELS=0``.
+Regenerate only when a change of behaviour is intended (or numpy/numba change the last bits),
+from the code whose behaviour is the reference: ``python tests/rt/test_tick_golden.py --write``
+(kernels on) and again with ``MYOSEEK_KERNELS=0``; to record from another checkout of the code,
+``MYOSEEK_GOLDEN_BASE=1 PYTHONPATH=<that checkout> python tests/rt/test_tick_golden.py --write``.
 """
 
 from __future__ import annotations
@@ -34,11 +36,11 @@ import numpy as np
 if __name__ == "__main__" and "MYOSEEK_GOLDEN_BASE" not in __import__("os").environ:
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a script
 
-from core import jit as _jit
 from backend.rt.runner import HeadlessSession
-from core.telemetry import FIELDS
 from backend.rt.safety import SafetyLimits
 from backend.rt.tick import TickSettings
+from core import jit as _jit
+from core.telemetry import FIELDS
 from hardware.interfaces import DeviceState
 
 DATA = Path(__file__).with_name("data")
@@ -209,10 +211,21 @@ def test_rows_events_and_replies_are_bit_identical_to_the_reference() -> None:
             raise AssertionError(f"telemetry field {name!r} differs from the reference ({where})")
     # JSON round trip of today's log so that both sides compare as the same types
     got_log = json.loads(json.dumps(log))
+    assert len(got_log) == len(ref["log"])
     for i, (g, w) in enumerate(zip(got_log, ref["log"], strict=True)):
-        assert json.dumps(g, sort_keys=True) == json.dumps(w, sort_keys=True), \
-            f"log entry {i} differs: {g!r} != {w!r}"
+        assert _contains(g, w), f"log entry {i} differs: {g!r} != {w!r}"
 
+
+def _contains(got: Any, want: Any) -> bool:
+    """``got`` equals ``want`` exactly, except that dicts in ``got`` may hold keys ``want`` has not
+    (fields added to events and results later); NaN equals NaN."""
+    if isinstance(want, dict):
+        return isinstance(got, dict) and all(k in got and _contains(got[k], v) for k, v in want.items())
+    if isinstance(want, list):
+        return isinstance(got, list) and len(got) == len(want) and all(map(_contains, got, want))
+    if isinstance(want, float) and math.isnan(want):
+        return isinstance(got, float) and math.isnan(got)
+    return type(got) is type(want) and got == want
 
 if __name__ == "__main__":
     if "--write" in sys.argv:

@@ -9,7 +9,7 @@ import numpy as np
 
 from backend.control.esc import EscParams, ExtremumSeeker
 from backend.control.seekers import SeekerSpec, register
-from backend.rt.tick import PAPER_ESC
+from backend.rt.trial import PAPER_ESC
 from core.telemetry import FIELDS
 from tests.rt.test_tick import make_tick, run, start
 
