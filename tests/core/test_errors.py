@@ -84,7 +84,7 @@ def test_the_allow_list_names_classes_that_exist(classes) -> None:
 
 
 @pytest.mark.parametrize(("name", "builtin"), [
-    ("backend.rt.tick.TrialConfigError", ValueError),
+    ("backend.rt.trial.TrialConfigError", ValueError),
     ("backend.control.objective.WeightsError", ValueError),
     ("backend.rt.process.RtStartError", RuntimeError),
     ("hardware.sim.myoarm.MyoArmUnavailable", ImportError),
