@@ -1,6 +1,6 @@
 """The landscape probe: measure what the ellipse's orientation does to J for this subject.
 
-A probe is one trial in mode ``probe`` (see :class:`backend.rt.tick.Tick`): θ is held at ``N``
+A probe is one trial in mode ``probe`` (see :class:`backend.rt.trial.ProbeSchedule`): θ is held at ``N``
 orientations spread over the half-turn, visited in the order that best separates a slow drift
 (fatigue, warm-up) from the orientation effect (:func:`~backend.control.landscape_fit.probe_orientations`).
 At each, the subject tracks ``settle_revolutions`` after θ has reached it through the rate

@@ -12,7 +12,8 @@ per sample is the same (the ESC, the rate limiter, the interaction law and the t
 on every sample).
 
 Prints the median over the repeats of µs per EMG sample for each block size (and the best
-repeat); ``--json`` prints one JSON object.
+repeat), wall-clock and CPU time of the process (the CPU time is the steadier number on a shared
+machine); ``--json`` prints one JSON object.
 
 Usage: ``python benchmarks/tick_step.py [--seconds S] [--repeats R] [--json]``
 """
@@ -110,8 +111,9 @@ def record(seconds: float) -> tuple[list[RobotState], np.ndarray, Rig]:
     return states, np.ascontiguousarray(np.concatenate(blocks)), rig
 
 
-def time_replay(states: list[RobotState], emg: np.ndarray, sim_rig: Rig, seconds: float, block: int) -> float:
-    """µs per EMG sample of Tick.step over ``seconds`` of the trial."""
+def time_replay(states: list[RobotState], emg: np.ndarray, sim_rig: Rig, seconds: float,
+                block: int) -> tuple[float, float]:
+    """(wall, CPU) µs per EMG sample of Tick.step over ``seconds`` of the trial."""
     rig = Rig(name="replay", robot=_ReplayRobot(states), emg=_ReplayEmg(emg), simulated=True,
               robot_model=sim_rig.robot_model, display_plane=sim_rig.display_plane, q_des=sim_rig.q_des)
     tick = Tick(rig, TickSettings(), block=block)
@@ -124,14 +126,16 @@ def time_replay(states: list[RobotState], emg: np.ndarray, sim_rig: Rig, seconds
     gc.collect()
     gc.disable()
     try:
+        c0 = time.process_time()
         t0 = time.perf_counter()
         for _ in range(n):
             step()
         wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
     finally:
         gc.enable()
     assert tick.trial is not None, "the trial ended early"
-    return 1e6 * wall / (n * block)
+    return 1e6 * wall / (n * block), 1e6 * cpu / (n * block)
 
 
 def main() -> int:
@@ -144,16 +148,20 @@ def main() -> int:
     states, emg, sim_rig = record(args.seconds + 1.0)
     out: dict[str, Any] = {"seconds": args.seconds, "repeats": args.repeats, "kernels_load_s": round(load_s, 3)}
     for block in (4, 1):
-        us = [time_replay(states, emg, sim_rig, args.seconds, block) for _ in range(args.repeats)]
-        out[f"block{block}_us_per_sample_median"] = round(statistics.median(us), 3)
-        out[f"block{block}_us_per_sample_best"] = round(min(us), 3)
-        out[f"block{block}_us_per_sample_all"] = [round(u, 3) for u in us]
+        runs = [time_replay(states, emg, sim_rig, args.seconds, block) for _ in range(args.repeats)]
+        for i, kind in enumerate(("us", "cpu_us")):
+            us = [r[i] for r in runs]
+            out[f"block{block}_{kind}_per_sample_median"] = round(statistics.median(us), 3)
+            out[f"block{block}_{kind}_per_sample_best"] = round(min(us), 3)
+            out[f"block{block}_{kind}_per_sample_all"] = [round(u, 3) for u in us]
     if args.json:
         print(json.dumps(out))
     else:
         for block in (4, 1):
-            print(f"Tick.step, block {block}: median {out[f'block{block}_us_per_sample_median']} µs per EMG "
-                  f"sample (best {out[f'block{block}_us_per_sample_best']}; runs {out[f'block{block}_us_per_sample_all']})")
+            b = f"block{block}"
+            print(f"Tick.step, block {block}: median {out[f'{b}_us_per_sample_median']} µs per EMG sample "
+                  f"(best {out[f'{b}_us_per_sample_best']}), CPU {out[f'{b}_cpu_us_per_sample_median']} µs "
+                  f"(best {out[f'{b}_cpu_us_per_sample_best']})")
     return 0
 
 

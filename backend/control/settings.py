@@ -3,7 +3,7 @@
 A :class:`Setting` is a name, a default, bounds (each end inclusive or exclusive), a unit and a
 description. Everything that starts or checks a trial reads them from here:
 
-* the tick (:mod:`backend.rt.tick`: ``PAPER_ESC`` and ``TrialConfig.validate``),
+* the trial configuration the tick runs (:mod:`backend.rt.trial`: ``PAPER_ESC`` and ``TrialConfig.validate``),
 * the REST schemas (:mod:`backend.api.schemas`: ``EscIn``, ``TrialCreate``) and the protocol
   schema (:mod:`backend.protocols.schema`: ``EscSettings``, ``TrialDefaults``, ``SetStep``) through
   :meth:`Setting.field_kwargs` and the cross-field rules :func:`check_esc`,

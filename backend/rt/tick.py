@@ -78,7 +78,7 @@ class TickSettings:
     #: must hold whole revolutions of motion before J means anything).
     esc_start_revolutions: float = 1.0
     #: Arm the convergence criterion one ESC low-pass time constant (1/ω_l) after the seeker
-    #: starts (see Tick._trial_sample); False arms it at once.
+    #: starts (see backend.rt.trial.RunningTrial.sample); False arms it at once.
     convergence_arm_after_lpf: bool = True
     convergence_band_rad: float = math.radians(10.0)
     convergence_hold_s: float = 10.0
@@ -97,6 +97,9 @@ class TickSettings:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.engage_s) and self.engage_s >= 0.0):
             raise ValueError(f"engage_s must be a finite number of seconds >= 0 (0 = off), got {self.engage_s!r}")
+        if not (math.isfinite(self.cursor_ramp_s) and self.cursor_ramp_s >= 0.0):
+            raise ValueError(f"cursor_ramp_s must be a finite number of seconds >= 0 (0 = no ramp), "
+                             f"got {self.cursor_ramp_s!r}")
 
 
 class Tick:

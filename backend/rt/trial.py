@@ -96,7 +96,7 @@ class TrialConfig:
     #: default; entry points resolve None to the default preset before building a config).
     exercise: dict[str, Any] | str | None = None
     #: mode "probe": {"orientations_rad": [...] in visiting order, "revolutions": R,
-    #: "settle_revolutions": S}; see Tick._probe_sample.
+    #: "settle_revolutions": S}; see ProbeSchedule.
     probe: dict[str, Any] | None = None
     #: The seeker that optimises θ (registry backend.control.seekers) and its settings; ``esc``
     #: holds the classic seeker's parameters. ``seeker_seed``: a landscape probe's result.
