@@ -24,7 +24,8 @@ from backend.control.objectives.cocontraction import CoContractionObjective
 from backend.control.seekers import SeekerSpec
 from backend.rt.runner import HeadlessSession
 from backend.rt.safety import SafetyLimits
-from backend.rt.tick import TickSettings, TrialConfig, TrialConfigError
+from backend.rt.tick import TickSettings
+from backend.rt.trial import TrialConfig, TrialConfigError
 from core import telemetry
 from core.constants import MUSCLES
 from core.errors import ConfigurationError
