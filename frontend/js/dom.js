@@ -1,6 +1,6 @@
 // Small DOM helpers, formatting, and the shared names of the console (muscles, priorities).
 
-/** Muscle order everywhere (backend.control.constants.MUSCLES), labels and plot colours. */
+/** Muscle order everywhere (core.constants.MUSCLES), labels and plot colours. */
 export const MUSCLES = [
   { key: "lateral_deltoid", label: "Lateral deltoid", color: "#0072b2" },
   { key: "anterior_deltoid", label: "Anterior deltoid", color: "#d55e00" },
