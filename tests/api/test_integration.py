@@ -38,6 +38,14 @@ def test_trial_over_rest_converges_is_stored_and_exported_at_2khz(db_url: str) -
         expected = trial["duration_s"] * 2000.0
         assert abs(n - expected) <= 0.01 * expected, (n, expected)
         assert trial["n_samples"] == n
-        st = client.get("/api/status", headers=h).json()
-        # the loop has run longer (loop time) than the trial it recorded
-        assert st["rt"]["alive"] is True and st["rt"]["timing"]["t_loop_s"] * 2000.0 > n
+        # the loop has run longer (loop time) than the trial it recorded; the RT publishes its
+        # timing record every 0.5 s, so a reading may lag the trial's end: ask again until a
+        # fresh one is in (the loop keeps running, so it must come within a few seconds)
+        deadline = time.monotonic() + 5.0
+        while True:
+            st = client.get("/api/status", headers=h).json()
+            assert st["rt"]["alive"] is True
+            if st["rt"]["timing"]["t_loop_s"] * 2000.0 > n or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+        assert st["rt"]["timing"]["t_loop_s"] * 2000.0 > n
