@@ -52,6 +52,7 @@ from backend.db.models import (
 )
 from backend.db.recorder import TrialRecorder
 from backend.db.session import Database
+from backend.protocols.engine import deg_or_none, finite_or_none, probe_report
 from backend.settings import Settings
 from core.errors import DeviceError, InputError, MyoSeekError
 from core.telemetry import DEFAULT_LAYOUT, FIELDS, SafetyFlag, TelemetryLayout
@@ -147,25 +148,6 @@ def add_audit(s: Session, actor: Principal | str | None, action: str, target: st
                      details=details or {}, ip=ip))
 
 
-def _finite(x: Any) -> float | None:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
-def _probe_report(result: dict[str, Any], status: str = "completed",
-                  fault: str | None = None) -> dict[str, Any]:
-    """The probe's fitted landscape for the trial's config JSON (:func:`backend.protocols.engine.probe_report`)."""
-    from backend.protocols.engine import probe_report
-
-    return probe_report(result, status, fault)
-
-
-def _deg(x_rad: Any) -> float | None:
-    v = _finite(x_rad)
-    return None if v is None else math.degrees(v)
 
 
 # ------------------------------------------------------------------------------------ RT access
@@ -708,8 +690,8 @@ class LiveService:
         kind = ev.get("type")
         if kind == "converged":
             tid = int(ev["trial_id"])
-            sol = _deg(ev.get("solution_rad"))
-            tconv = _finite(ev.get("declared_at_s", ev.get("t_s")))
+            sol = deg_or_none(ev.get("solution_rad"))
+            tconv = finite_or_none(ev.get("declared_at_s", ev.get("t_s")))
             with self.db.session() as s:
                 s.execute(update(Trial).where(Trial.id == tid).values(
                     converged=True, solution_deg=sol, convergence_time_s=tconv))
@@ -753,24 +735,24 @@ class LiveService:
         if status not in TRIAL_FINAL_STATUSES:
             status = "aborted"
         r = ev.get("result") or {}
-        rms_m = _finite(r.get("rms_tracking_error_m"))
+        rms_m = finite_or_none(r.get("rms_tracking_error_m"))
         values: dict[str, Any] = {
             "status": status,
             "ended_at": utcnow(),
             "converged": bool(r.get("converged", False)),
-            "final_theta_deg": _deg(r.get("final_theta_rad")),
+            "final_theta_deg": deg_or_none(r.get("final_theta_rad")),
             "rms_tracking_error_cm": None if rms_m is None else rms_m * 100.0,
-            "mean_J": _finite(r.get("mean_J")),
-            "duration_s": _finite(r.get("duration_s")),
+            "mean_J": finite_or_none(r.get("mean_J")),
+            "duration_s": finite_or_none(r.get("duration_s")),
         }
         if r.get("converged"):
-            values["solution_deg"] = _deg(r.get("solution_rad"))
-            values["convergence_time_s"] = _finite(r.get("convergence_time_s"))
+            values["solution_deg"] = deg_or_none(r.get("solution_rad"))
+            values["convergence_time_s"] = finite_or_none(r.get("convergence_time_s"))
         if status == "aborted":
             values["fault"] = self._last_fault_reason or "aborted by the real-time process"
         extra = {k: r[k] for k in ("seeker", "evidence") if r.get(k) is not None}
         if r.get("probe") is not None:  # probe trials: the fitted landscape, in the config JSON
-            extra["probe_result"] = _probe_report(r, status, values.get("fault"))
+            extra["probe_result"] = probe_report(r, status, values.get("fault"))
         with self._lock:  # the live view ends now, even while the database write waits
             if self._trial is not None and self._trial.id == tid:
                 self._trial.status = status
@@ -1038,7 +1020,7 @@ class LiveService:
         if trial.status == "running":
             row = self.rt.latest()
             if row is not None and int(row[self._tid]) == trial.id:
-                theta_deg = _deg(row[_THETA_HAT])
+                theta_deg = deg_or_none(row[_THETA_HAT])
                 t_s = float(row[_T])
         cfg = trial.config or {}
         return TrialPublic(

@@ -293,6 +293,22 @@ def rt_trial_config(spec: Mapping[str, Any], trial_id: int) -> dict[str, Any]:
     return out
 
 
+def finite_or_none(x: Any) -> float | None:
+    """``x`` as a float, or None when it is missing, not a number or not finite (a trial result's
+    values as stored and reported: NaN and inf never reach JSON or the database)."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def deg_or_none(x_rad: Any) -> float | None:
+    """An angle in radians as degrees, or None (see :func:`finite_or_none`)."""
+    v = finite_or_none(x_rad)
+    return None if v is None else math.degrees(v)
+
+
 def trial_summary(trial_id: int | None, status: str, weights: list[float],
                   solution_deg: float | None, convergence_time_s: float | None, converged: bool,
                   rms_tracking_error_cm: float | None, mean_J: float | None,

@@ -25,6 +25,8 @@ from backend.protocols.engine import (
     RunContext,
     RunEngine,
     RunPause,
+    deg_or_none,
+    finite_or_none,
     mvc_trial_payload,
     plan_steps,
     probe_report,
@@ -42,17 +44,6 @@ KEEP_S = 30.0
 _FINAL = ("converged", "completed", "stopped", "aborted", "interrupted")
 
 
-def _finite(x: Any) -> float | None:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
-def _deg(x: Any) -> float | None:
-    v = _finite(x)
-    return None if v is None else math.degrees(v)
 
 
 class HeadlessPort:
@@ -153,14 +144,14 @@ class HeadlessPort:
             status = "aborted"
         r = ev.get("result") or {}
         fault = (self._fault.get(trial_id) or "aborted") if status == "aborted" else None
-        rms_m = _finite(r.get("rms_tracking_error_m"))
+        rms_m = finite_or_none(r.get("rms_tracking_error_m"))
         converged = bool(r.get("converged", False))
         return status, trial_summary(
             trial_id, status, list(self._configs[trial_id]["weights"]),
-            _deg(r.get("solution_rad")) if converged else None,
-            _finite(r.get("convergence_time_s")) if converged else None, converged,
-            None if rms_m is None else rms_m * 100.0, _finite(r.get("mean_J")),
-            _finite(r.get("duration_s")), _deg(r.get("final_theta_rad")), fault,
+            deg_or_none(r.get("solution_rad")) if converged else None,
+            finite_or_none(r.get("convergence_time_s")) if converged else None, converged,
+            None if rms_m is None else rms_m * 100.0, finite_or_none(r.get("mean_J")),
+            finite_or_none(r.get("duration_s")), deg_or_none(r.get("final_theta_rad")), fault,
             seeker=r.get("seeker"), evidence=r.get("evidence"),
             probe_result=probe_report(r, status, fault) if r.get("probe") is not None else None)
 

@@ -370,6 +370,7 @@ class Tick:
             x_idle = self._extra_idle
             x_names = self._extra_names
             x_pad = x_idle[len(x_names):]
+            x_live = bool(x_names)  # the running objective declares extra outputs
         k = self.k
         for j in range(block):
             k += 1
@@ -432,11 +433,13 @@ class Tick:
                     run.track_sq += ex * ex + ey * ey
                     run.track_n += 1
                 if nx:
-                    obj = run.objective
+                    # the slots: the objective's extra outputs, NaN padding; all NaN (a constant,
+                    # nothing built per sample) when it declares none, as the paper's J
+                    x_vals = (*[getattr(run.objective, n) for n in x_names], *x_pad) if x_live else x_idle
                     out.append((run.t, *emg_l, *act_l, run.J, run.J_f,
                                 theta, run.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
                                 flags, trial_id, 1.0 if run.converged_sent else 0.0, *weights,
-                                *[getattr(obj, n) for n in x_names], *x_pad))
+                                *x_vals))
                 else:
                     out.append((run.t, *emg_l, *act_l, run.J, run.J_f,
                                 theta, run.theta_hat, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
