@@ -4,8 +4,10 @@
   ``hardware.wam.model.WamModel``), from the recursive Newton-Euler algorithm (mass matrix column by
   column, bias torque with gravity) and a Cholesky solve; reference ``pinocchio.aba`` on the same
   model. Agrees to rounding (relative 1e-12, tests/hardware/test_sim_kernels.py), not bit for bit.
+- :func:`articulated_dynamics`: the same ddq by the articulated-body algorithm (what
+  ``pinocchio.aba`` runs), a third of :func:`forward_dynamics`'s cost; agrees to rounding.
 - :func:`rk4_free_steps`: :meth:`hardware.sim.wam.SimWam._rk4_free` over ``substeps`` sub-steps,
-  the same arithmetic term by term, with :func:`forward_dynamics` in place of ``pinocchio.aba``;
+  the same arithmetic term by term, with :func:`articulated_dynamics` in place of ``pinocchio.aba``;
   it gives up (returns False) where the reference would switch to its joint-stop path.
 - :func:`fatigue_step`: :meth:`hardware.sim.fatigue.ThreeCompartmentFatigue.step`, element by
   element with the same operations (NaN propagates as in numpy): bit-identical.
@@ -203,13 +205,202 @@ def forward_dynamics(par: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.ndar
         out[i] = rhs[i]
 
 
+
+def aba_workspace(n: int) -> np.ndarray:
+    """Scratch for :func:`articulated_dynamics` on ``n`` joints: one (n, 64) array per joint row
+    (transform 6x6 pieces, bias, articulated inertia and force); see the kernel."""
+    return np.empty((n + 1, 112))
+
+
+@njit(cache=True, nogil=True)
+def articulated_dynamics(par: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                         out: np.ndarray, ws: np.ndarray) -> None:
+    """ddq (into ``out``) for generalized torque ``tau``: Featherstone's articulated-body
+    algorithm (what ``pinocchio.aba`` runs) on the chain of :func:`chain_params`, armature added
+    to the joint inertia ``D_i``; one O(n) pass each way instead of the n + 1 RNEA passes and the
+    Cholesky of :func:`forward_dynamics`. Same model, other operation order: agrees with
+    ``pinocchio.aba`` to rounding (tests/hardware/test_sim_kernels.py). ``ws`` from
+    :func:`aba_workspace`. Spatial vectors are (linear, angular) in joint frames, as Pinocchio's.
+
+    Per joint row of ``ws``: [0:9] rotation R (parent -> joint, row-major), [9:12] p,
+    [12:18] v, [18:24] bias acceleration c, [24:30] bias force pA, [30:66] articulated inertia
+    IA (6x6 row-major), [66:72] U = IA·S, [72:78] acceleration, [78] D, [79] u.
+    The last row [0:36] is scratch for the 6x6 products."""
+    n = q.shape[0]
+    tmp = ws[n]
+    # pass 1: kinematics, bias terms, rigid inertias
+    for i in range(n):
+        w = ws[i]
+        c, s = math.cos(q[i]), math.sin(q[i])
+        for r in range(3):
+            p0 = par[i, 3 * r]
+            p1 = par[i, 3 * r + 1]
+            w[3 * r] = p0 * c + p1 * s
+            w[3 * r + 1] = -p0 * s + p1 * c
+            w[3 * r + 2] = par[i, 3 * r + 2]
+            w[9 + r] = par[i, 9 + r]
+        # v_i = X_i v_parent + S qd_i, X^-1 act: (R^T (v - p x w), R^T w)
+        if i == 0:
+            for k in range(6):
+                w[12 + k] = 0.0
+        else:
+            pv = ws[i - 1]
+            px, py, pz = w[9], w[10], w[11]
+            lx = pv[12] - (py * pv[17] - pz * pv[16])
+            ly = pv[13] - (pz * pv[15] - px * pv[17])
+            lz = pv[14] - (px * pv[16] - py * pv[15])
+            for k in range(3):
+                w[12 + k] = w[k] * lx + w[3 + k] * ly + w[6 + k] * lz
+                w[15 + k] = w[k] * pv[15] + w[3 + k] * pv[16] + w[6 + k] * pv[17]
+        qd = v[i]
+        # c_i = v_i x (S qd) (zero for the first joint: its parent is at rest)
+        w[18] = w[13] * qd
+        w[19] = -w[12] * qd
+        w[20] = 0.0
+        w[21] = w[16] * qd
+        w[22] = -w[15] * qd
+        w[23] = 0.0
+        w[17] += qd
+        # spatial inertia about the joint origin, 6x6: [[m E, -m[c]x], [m[c]x, Ic - m[c]x[c]x]]
+        m = par[i, 12]
+        cx, cy, cz = par[i, 13], par[i, 14], par[i, 15]
+        ia = w[30:66]
+        for k in range(36):
+            ia[k] = 0.0
+        ia[0] = m
+        ia[7] = m
+        ia[14] = m
+        # -m [c]x in the top right block, m [c]x in the bottom left
+        ia[4] = m * cz
+        ia[5] = -m * cy
+        ia[9] = -m * cz
+        ia[11] = m * cx
+        ia[15] = m * cy
+        ia[16] = -m * cx
+        ia[19] = -m * cz
+        ia[20] = m * cy
+        ia[24] = m * cz
+        ia[26] = -m * cx
+        ia[30] = -m * cy
+        ia[31] = m * cx
+        # Ic - m [c]x [c]x = Ic + m (|c|^2 E - c c^T)
+        cc = cx * cx + cy * cy + cz * cz
+        cv = (cx, cy, cz)
+        for r in range(3):
+            for k in range(3):
+                val = par[i, 16 + 3 * r + k] - m * cv[r] * cv[k]
+                if r == k:
+                    val += m * cc
+                ia[6 * (3 + r) + 3 + k] = val
+        # pA = v x* (I v)
+        for r in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += ia[6 * r + k] * w[12 + k]
+            tmp[r] = acc
+        vx, vy, vz, wx, wy, wz = w[12], w[13], w[14], w[15], w[16], w[17]
+        hx, hy, hz, nx, ny, nz = tmp[0], tmp[1], tmp[2], tmp[3], tmp[4], tmp[5]
+        w[24] = wy * hz - wz * hy
+        w[25] = wz * hx - wx * hz
+        w[26] = wx * hy - wy * hx
+        w[27] = (wy * nz - wz * ny) + (vy * hz - vz * hy)
+        w[28] = (wz * nx - wx * nz) + (vz * hx - vx * hz)
+        w[29] = (wx * ny - wy * nx) + (vx * hy - vy * hx)
+    # pass 2: articulated inertias and bias forces, tip to base
+    for i in range(n - 1, -1, -1):
+        w = ws[i]
+        ia = w[30:66]
+        for r in range(6):
+            w[66 + r] = ia[6 * r + 5]  # U = IA S, S = e_5
+        d = w[71] + par[i, 25]
+        u = tau[i] - w[29]
+        w[78] = d
+        w[79] = u
+        if i == 0:
+            break
+        # Ia = IA - U U^T / D, pa = pA + Ia c + U u / D
+        inv_d = 1.0 / d
+        for r in range(6):
+            for k in range(6):
+                ia[6 * r + k] -= w[66 + r] * w[66 + k] * inv_d
+        for r in range(6):
+            acc = w[24 + r] + w[66 + r] * (u * inv_d)
+            for k in range(6):
+                acc += ia[6 * r + k] * w[18 + k]
+            tmp[6 + r] = acc
+        # to the parent: f_parent = X^T f = (R fl, R fn + p x (R fl)); IA_parent += X^T Ia X.
+        # X (6x6) = [[R^T, -R^T [p]x], [0, R^T]], written into tmp[12:48].
+        px, py, pz = w[9], w[10], w[11]
+        x = tmp[12:48]
+        for r in range(3):
+            for k in range(3):
+                rt = w[3 * k + r]  # (R^T)[r, k]
+                x[6 * r + k] = rt
+                x[6 * (3 + r) + 3 + k] = rt
+                x[6 * (3 + r) + k] = 0.0
+            # -(R^T [p]x)[r, :] ; [p]x = [[0, -pz, py], [pz, 0, -px], [-py, px, 0]]
+            a0, a1, a2 = w[r], w[3 + r], w[6 + r]  # row r of R^T
+            x[6 * r + 3] = -(a1 * pz - a2 * py)
+            x[6 * r + 4] = -(-a0 * pz + a2 * px)
+            x[6 * r + 5] = -(a0 * py - a1 * px)
+        par_w = ws[i - 1]
+        # T = Ia X (into tmp[48:84]), then IA_parent += X^T T
+        t = tmp[48:84]
+        for r in range(6):
+            for k in range(6):
+                acc = 0.0
+                for l in range(6):
+                    acc += ia[6 * r + l] * x[6 * l + k]
+                t[6 * r + k] = acc
+        for r in range(6):
+            for k in range(6):
+                acc = 0.0
+                for l in range(6):
+                    acc += x[6 * l + r] * t[6 * l + k]
+                par_w[30 + 6 * r + k] += acc
+        fl0, fl1, fl2 = tmp[6], tmp[7], tmp[8]
+        fn0, fn1, fn2 = tmp[9], tmp[10], tmp[11]
+        rx = w[0] * fl0 + w[1] * fl1 + w[2] * fl2
+        ry = w[3] * fl0 + w[4] * fl1 + w[5] * fl2
+        rz = w[6] * fl0 + w[7] * fl1 + w[8] * fl2
+        par_w[24] += rx
+        par_w[25] += ry
+        par_w[26] += rz
+        par_w[27] += w[0] * fn0 + w[1] * fn1 + w[2] * fn2 + (py * rz - pz * ry)
+        par_w[28] += w[3] * fn0 + w[4] * fn1 + w[5] * fn2 + (pz * rx - px * rz)
+        par_w[29] += w[6] * fn0 + w[7] * fn1 + w[8] * fn2 + (px * ry - py * rx)
+    # pass 3: accelerations, base to tip; the base accelerates against gravity
+    for i in range(n):
+        w = ws[i]
+        if i == 0:
+            for k in range(6):
+                tmp[k] = 0.0
+            for k in range(3):
+                tmp[k] = -par[n, k]
+        else:
+            for k in range(6):
+                tmp[k] = ws[i - 1][72 + k]
+        px, py, pz = w[9], w[10], w[11]
+        lx = tmp[0] - (py * tmp[5] - pz * tmp[4])
+        ly = tmp[1] - (pz * tmp[3] - px * tmp[5])
+        lz = tmp[2] - (px * tmp[4] - py * tmp[3])
+        for k in range(3):
+            w[72 + k] = w[k] * lx + w[3 + k] * ly + w[6 + k] * lz + w[18 + k]
+            w[75 + k] = w[k] * tmp[3] + w[3 + k] * tmp[4] + w[6 + k] * tmp[5] + w[21 + k]
+        ut_a = 0.0
+        for k in range(6):
+            ut_a += w[66 + k] * w[72 + k]
+        qdd = (w[79] - ut_a) / w[78]
+        out[i] = qdd
+        w[77] += qdd
+
+
 @njit(cache=True, nogil=True)
 def _acc(par: np.ndarray, x: np.ndarray, w: np.ndarray, tau: np.ndarray, b: np.ndarray,
-         fc: np.ndarray, inv: float, f: np.ndarray, out: np.ndarray, rot: np.ndarray,
-         pos: np.ndarray, sp: np.ndarray, vec: np.ndarray) -> None:
+         fc: np.ndarray, inv: float, f: np.ndarray, out: np.ndarray, ws: np.ndarray) -> None:
     for j in range(x.shape[0]):
         f[j] = tau[j] - b[j] * w[j] - fc[j] * math.tanh(w[j] * inv)
-    forward_dynamics(par, x, w, f, out, rot, pos, sp, vec)
+    articulated_dynamics(par, x, w, f, out, ws)
 
 
 def integrator_params(pin_model: Any, friction_viscous: np.ndarray,
@@ -242,7 +433,7 @@ def rk4_free_steps(par: np.ndarray, qv: np.ndarray, tau: np.ndarray, h: float,
     q_max = par[n + 4]
     inv = par[n + 5, 0]
     joint_stops = par[n + 5, 1] != 0.0
-    rot, pos, sp, vec = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((3 * n + 4, 6)), np.empty((n + 7, n))
+    ws = np.empty((n + 1, 112))
     w = np.empty((11, n))
     q0, v0, f, a1, a2, a3, a4, x, v2, v3, v4 = (w[0], w[1], w[2], w[3], w[4], w[5], w[6],
                                                 w[7], w[8], w[9], w[10])
@@ -257,19 +448,19 @@ def rk4_free_steps(par: np.ndarray, qv: np.ndarray, tau: np.ndarray, h: float,
                 reach = abs(v0[j]) * h + 0.01
                 if q0[j] - q_min[j] < reach or q_max[j] - q0[j] < reach:
                     return False
-        _acc(par, q0, v0, tau, b, fc, inv, f, a1, rot, pos, sp, vec)
+        _acc(par, q0, v0, tau, b, fc, inv, f, a1, ws)
         for j in range(n):
             v2[j] = v0[j] + half * a1[j]
             x[j] = q0[j] + half * v0[j]
-        _acc(par, x, v2, tau, b, fc, inv, f, a2, rot, pos, sp, vec)
+        _acc(par, x, v2, tau, b, fc, inv, f, a2, ws)
         for j in range(n):
             v3[j] = v0[j] + half * a2[j]
             x[j] = q0[j] + half * v2[j]
-        _acc(par, x, v3, tau, b, fc, inv, f, a3, rot, pos, sp, vec)
+        _acc(par, x, v3, tau, b, fc, inv, f, a3, ws)
         for j in range(n):
             v4[j] = v0[j] + h * a3[j]
             x[j] = q0[j] + h * v3[j]
-        _acc(par, x, v4, tau, b, fc, inv, f, a4, rot, pos, sp, vec)
+        _acc(par, x, v4, tau, b, fc, inv, f, a4, ws)
         for j in range(n):
             qn = q0[j] + sixth * (v0[j] + 2.0 * (v2[j] + v3[j]) + v4[j])
             v0[j] = v0[j] + sixth * (a1[j] + 2.0 * (a2[j] + a3[j]) + a4[j])
@@ -334,5 +525,7 @@ def warm() -> None:
     rk4_free_steps(par, np.array([NOMINAL_Q, np.zeros(4)], dtype=float), np.zeros(4), 1e-3, 1)
     forward_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),
                      np.empty(4), *workspace(4))
+    articulated_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),
+                         np.empty(4), aba_workspace(4))
     one = np.ones(2)
     fatigue_step(one, one, one, one, one, one, 1.0, 1.0, 1, 0.1)

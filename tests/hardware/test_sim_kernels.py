@@ -29,6 +29,24 @@ def test_forward_dynamics_matches_pinocchio_aba(armature: bool) -> None:
         np.testing.assert_allclose(out, want, rtol=0, atol=1e-12 * np.abs(want).max())
 
 
+@pytest.mark.parametrize("armature", [True, False])
+def test_articulated_dynamics_matches_pinocchio_aba(armature: bool) -> None:
+    """The articulated-body kernel the RK4 step runs: pinocchio.aba to rounding (measured
+    ~3e-15 relative), and the RNEA + Cholesky kernel likewise."""
+    model = WamModel(armature=armature)
+    par = kn.chain_params(model.pin_model)
+    ws = kn.aba_workspace(4)
+    rng = np.random.default_rng(14)
+    out, out2 = np.empty(4), np.empty(4)
+    for _ in range(300):
+        q, v, tau = rng.uniform(-2.5, 2.5, 4), rng.uniform(-4, 4, 4), rng.uniform(-25, 25, 4)
+        want = pin.aba(model.pin_model, model.pin_data, q, v, tau)
+        kn.articulated_dynamics(par, q, v, tau, out, ws)
+        np.testing.assert_allclose(out, want, rtol=0, atol=1e-12 * np.abs(want).max())
+        kn.forward_dynamics(par, q, v, tau, out2, *kn.workspace(4))
+        np.testing.assert_allclose(out, out2, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
 def test_forward_dynamics_sees_gravity_and_armature() -> None:
     """A wrong gravity sign or a dropped armature would not pass for the same torque."""
     with_arm, without = WamModel(armature=True), WamModel(armature=False)
