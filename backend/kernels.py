@@ -25,8 +25,10 @@ def warm_up() -> float:
     from backend.control import _kernels as control_kernels
     from hardware.sim import _kernels as sim_kernels
     from hardware.sim import _static_opt
+    from hardware.sim import _subject_kernels as subject_kernels
 
     control_kernels.warm()
     sim_kernels.warm()
     _static_opt.warm()
+    subject_kernels.warm()
     return time.perf_counter() - t0

@@ -101,6 +101,7 @@ from typing import Any
 
 import numpy as np
 
+from core import jit
 from core.constants import MUSCLES
 from core.errors import ConfigurationError
 from hardware.sim.arm import Arm, ArmError, segment_parameters
@@ -384,9 +385,17 @@ class SimSubject:
         p = np.asarray(hand_w, dtype=float)
         if p.shape != (3,) or not np.isfinite(p).all():
             raise SubjectError(f"hand_w must be 3 finite values (m, world), got {hand_w!r}")
+        if self.__dict__.get("_trk_live"):
+            self._track_unpack()  # what was learned persists: take it back from the kernel state
+        # The compiled per-period force (hardware.sim._subject_kernels.track_force) runs from
+        # this reset on when the kernels are on; its state is one array (see _track_pack).
+        self._trk_on = jit.ENABLED
+        self._trk_live = False
         self._seed = int(seed)
         self._rng = np.random.default_rng(self._seed)
-        self._noise_buf = self._rng.standard_normal(4096).tolist()
+        self._noise_buf: list[float] | np.ndarray = self._rng.standard_normal(4096)
+        if not self._trk_on:
+            self._noise_buf = self._noise_buf.tolist()
         self._noise_i = 0
         self._nu = 0.0
         self._nv = 0.0
@@ -396,10 +405,15 @@ class SimSubject:
         # What was seen: a fixed ring of the last _HISTORY_CAP views, each slot stored twice
         # (at i and i + cap) so that the window is one contiguous, time-sorted slice for bisect.
         # Preallocated: no growth, however long the trial.
+        # (Rows of one array when the kernels are on: the compiled force reads them.)
         cap = _HISTORY_CAP
-        self._ht: list[float] = [0.0] * (2 * cap)
-        self._hu: list[float] = [0.0] * (2 * cap)
-        self._hv: list[float] = [0.0] * (2 * cap)
+        if self._trk_on:
+            self._hist = np.zeros((3, 2 * cap))
+            self._ht, self._hu, self._hv = self._hist  # type: ignore[assignment]
+        else:
+            self._ht: list[float] = [0.0] * (2 * cap)
+            self._hu: list[float] = [0.0] * (2 * cap)
+            self._hv: list[float] = [0.0] * (2 * cap)
         self._h_start = 0  # physical index of the oldest view in the window
         self._h_n = 0  # views in the window (<= cap)
         hold = self._to_uv(p)
@@ -408,7 +422,6 @@ class SimSubject:
         self._seen_v = 0.0
         self._seen_a = 0.0
         self._seen_t = -math.inf
-        #: How many times since the reset an intended speed or acceleration was capped.
         self.intent_capped = 0
         self._force_w = np.zeros(3)
         self._fu = 0.0
@@ -510,11 +523,43 @@ class SimSubject:
         world frame."""
         t = float(t_s)
         dt = float(dt_s)
+        hx, hy, hz = float(hand_w[0]), float(hand_w[1]), float(hand_w[2])
+        vx, vy, vz = float(hand_vel_w[0]), float(hand_vel_w[1]), float(hand_vel_w[2])
+        if self._trk_on and not self._effort_on:
+            f = self._track_compiled(t, dt, hx, hy, hz, vx, vy, vz)
+        else:
+            f = self._track(t, dt, hx, hy, hz, vx, vy, vz)
+        self._force_w = f
+        if self._stepped and dt > 0.0:
+            pvx, pvy, pvz = self._hand_prev_v
+            ax, ay, az = (vx - pvx) / dt, (vy - pvy) / dt, (vz - pvz) / dt
+            self._hand_acc = math.sqrt(ax * ax + ay * ay + az * az)
+        self._hand_prev_v = (vx, vy, vz)
+        if dt != self._ck_dt:
+            # EMG calls per muscle update (one per robot period), for the EMG chunks.
+            self._ck_dt = dt
+            self._ck_calls = int(self._ms_period / dt + 1e-6) if dt > 0.0 else 1
+        if not self._stepped:
+            self._stepped = True
+            self._t_ms = t
+            self._t_ms_prev = t - self._ms_period
+            self._emg_t = t - dt
+            self._ramp_update()
+        elif t - self._t_ms >= self._ms_period - 1e-9:
+            self._muscle_update(t, (hx, hy, hz), f)
+        self._t = t
+        return f
+
+    def _track(
+        self, t: float, dt: float, hx: float, hy: float, hz: float, vx: float, vy: float, vz: float
+    ) -> np.ndarray:
+        """The hand force (3,) N, world, of one period (:meth:`step`'s force law, module doc) for
+        the hand at ``(hx, hy, hz)`` moving at ``(vx, vy, vz)`` (world, m and m/s)."""
+        if self._trk_live:
+            self._track_unpack()
         c = self._c
         eu, ev = self._cu, self._cv
-        hx, hy, hz = float(hand_w[0]), float(hand_w[1]), float(hand_w[2])
         px, py, pz = hx - c[0], hy - c[1], hz - c[2]
-        vx, vy, vz = float(hand_vel_w[0]), float(hand_vel_w[1]), float(hand_vel_w[2])
         pu = px * eu[0] + py * eu[1] + pz * eu[2]
         pv = px * ev[0] + py * ev[1] + pz * ev[2]
         vu = vx * eu[0] + vy * eu[1] + vz * eu[2]
@@ -545,26 +590,85 @@ class SimSubject:
             if v_ret > _DEPTH_RETURN_SPEED_M_S or v_ret < -_DEPTH_RETURN_SPEED_M_S:
                 v_ret = math.copysign(_DEPTH_RETURN_SPEED_M_S, v_ret)
             f += (_DEPTH_RETURN_GAIN_NS_M * (v_ret - vn)) * np.array(en)
-        self._force_w = f
-        if self._stepped and dt > 0.0:
-            pvx, pvy, pvz = self._hand_prev_v
-            ax, ay, az = (vx - pvx) / dt, (vy - pvy) / dt, (vz - pvz) / dt
-            self._hand_acc = math.sqrt(ax * ax + ay * ay + az * az)
-        self._hand_prev_v = (vx, vy, vz)
-        if dt != self._ck_dt:
-            # EMG calls per muscle update (one per robot period), for the EMG chunks.
-            self._ck_dt = dt
-            self._ck_calls = int(self._ms_period / dt + 1e-6) if dt > 0.0 else 1
-        if not self._stepped:
-            self._stepped = True
-            self._t_ms = t
-            self._t_ms_prev = t - self._ms_period
-            self._emg_t = t - dt
-            self._ramp_update()
-        elif t - self._t_ms >= self._ms_period - 1e-9:
-            self._muscle_update(t, (hx, hy, hz), f)
-        self._t = t
         return f
+
+    def _track_compiled(
+        self, t: float, dt: float, hx: float, hy: float, hz: float, vx: float, vy: float, vz: float
+    ) -> np.ndarray:
+        """:meth:`_track` outside an effort override through
+        ``hardware.sim._subject_kernels.track_force`` (equal to rounding)."""
+        if not self._trk_live:
+            self._track_pack()
+        i = self._noise_i
+        buf = self._noise_buf
+        if i + 2 > len(buf):
+            buf = self._noise_buf = self._rng.standard_normal(4096)
+            i = 0
+        self._noise_i = i + 2
+        f = np.empty(3)
+        self._trk_fn(self._trk, self._hist, buf, i, self._h_start, self._h_n, t, dt,
+                     hx, hy, hz, vx, vy, vz, f)
+        return f
+
+    def _track_pack(self) -> None:
+        """Hand the per-period state to the compiled force: one array, layout in
+        ``hardware.sim._subject_kernels``; the attributes are stale until :meth:`_track_unpack`."""
+        from hardware.sim import _subject_kernels as sk
+
+        st = np.zeros(sk.SIZE)
+        st[sk.C : sk.C + 3] = self._c
+        st[sk.EU : sk.EU + 3] = self._cu
+        st[sk.EV : sk.EV + 3] = self._cv
+        st[sk.EN : sk.EN + 3] = self._cn
+        st[sk.DELAY] = self._delay
+        st[sk.FIT : sk.FIT + 15] = [x for row in self._fit for x in row]
+        st[sk.FIT_C : sk.FIT_C + 10] = [x for row in self._fit_c for x in row]
+        st[sk.K], st[sk.B], st[sk.M_INT] = self._k, self._b, self._m_int
+        st[sk.NOISE_FLOOR], st[sk.NOISE_FRAC] = self._noise_floor, self._noise_frac
+        st[sk.NOISE_BW] = self._noise_bw
+        st[sk.HOLD_U], st[sk.HOLD_V] = self._hold_u, self._hold_v
+        st[sk.SEEN_V], st[sk.SEEN_A], st[sk.SEEN_T] = self._seen_v, self._seen_a, self._seen_t
+        st[sk.AD_B] = self._ad_b
+        st[sk.AD_S : sk.AD_S + 5] = self._ad_s
+        if self._ad_prev is not None:
+            st[sk.AD_PREV_U], st[sk.AD_PREV_V] = self._ad_prev
+            st[sk.AD_PREV_SET] = 1.0
+        st[sk.FU], st[sk.FV], st[sk.NU], st[sk.NV] = self._fu, self._fv, self._nu, self._nv
+        st[sk.NOISE_DT], st[sk.NOISE_RHO] = self._noise_dt, self._noise_rho
+        st[sk.NOISE_IN] = self._noise_in
+        st[sk.INTENT_CAPPED] = self._intent_capped
+        if not isinstance(self._noise_buf, np.ndarray):
+            self._noise_buf = np.array(self._noise_buf, dtype=float)
+        self._trk = st
+        self._trk_fn = sk.track_force
+        self._trk_live = True
+
+    def _track_unpack(self) -> None:
+        """Take the per-period state back from the compiled force's array (the reference path,
+        the effort override and the read-outs use the attributes)."""
+        from hardware.sim import _subject_kernels as sk
+
+        st = self._trk.tolist()
+        self._trk_live = False
+        self._seen_v, self._seen_a, self._seen_t = st[sk.SEEN_V], st[sk.SEEN_A], st[sk.SEEN_T]
+        self._ad_b = st[sk.AD_B]
+        self._ad_s = st[sk.AD_S : sk.AD_S + 5]
+        self._ad_prev = (st[sk.AD_PREV_U], st[sk.AD_PREV_V]) if st[sk.AD_PREV_SET] else None
+        self._fu, self._fv, self._nu, self._nv = st[sk.FU], st[sk.FV], st[sk.NU], st[sk.NV]
+        self._noise_dt, self._noise_rho = st[sk.NOISE_DT], st[sk.NOISE_RHO]
+        self._noise_in = st[sk.NOISE_IN]
+        self._intent_capped = int(st[sk.INTENT_CAPPED])
+
+    @property
+    def intent_capped(self) -> int:
+        """How many times since the reset an intended speed or acceleration was capped."""
+        if self._trk_live:
+            self._track_unpack()
+        return self._intent_capped
+
+    @intent_capped.setter
+    def intent_capped(self, n: int) -> None:
+        self._intent_capped = int(n)
 
     def emg(self, n_samples: int) -> np.ndarray:
         """EMG (n, 4) volts of the measured muscles for the ``n_samples`` EMG samples that follow
@@ -730,6 +834,8 @@ class SimSubject:
     def _intended(self, t: float) -> tuple[float, float, float, float, float, float]:
         """Intended position, velocity and acceleration (display plane) at ``t``: the cubic fit
         of the delayed target, linearly interpolated between views, extrapolated and guarded."""
+        if self._trk_live:
+            self._track_unpack()
         n = self._h_n
         if not n:
             return self._hold_u, self._hold_v, 0.0, 0.0, 0.0, 0.0
@@ -865,6 +971,8 @@ class SimSubject:
     def adaptation(self) -> dict[str, float]:
         """What the subject has learned of the robot: the feedforward damping B_ff (N·s/m), the
         estimated damping B̂ (N·s/m) and mass mismatch μ (kg)."""
+        if self._trk_live:
+            self._track_unpack()
         st = self._ad_s
         det = st[0] * st[2] - st[1] * st[1]
         bv = (st[3] * st[2] - st[4] * st[1]) / det if det > 0 else 0.0

@@ -158,3 +158,58 @@ def test_compiled_static_optimisation_matches_the_reference(monkeypatch) -> None
             n_infeasible += 0 if ref.feasible else 1
     assert n_bound > 0  # the bounds (and so the line search) were exercised
     assert 0 < n_infeasible < 120
+
+
+def _subject_run(compiled: bool, n: int = 3000) -> tuple[np.ndarray, int, dict]:
+    import math
+
+    from hardware.sim.subject import load_subject
+
+    s = load_subject("default")
+    c = s.center_w
+    s.reset(c, 3)
+    s._trk_on = compiled  # only the per-period force differs between the two runs
+    dt = 0.002
+    out = []
+    for k in range(n):
+        t = (k + 1) * dt
+        p = math.pi * t
+        kink = 0.0 if t < 3.0 else 0.8  # the seen path kinks: the caps bind
+        hand = c + np.array([0.01 * math.sin(3 * p), 0.15 * math.cos(p), 0.06 * math.sin(p)])
+        if k > 2500:
+            hand[0] += 0.2  # off the display plane: the depth-return term acts
+        vel = np.array([0.0, -0.15 * math.pi * math.sin(p), 0.06 * math.pi * math.cos(p)])
+        s.see(t, np.array([0.15 * math.cos(p + kink), 0.06 * math.sin(p)]), 0.0)
+        if k == 1000:
+            s.set_effort_override("biceps_brachii", 0.5)  # the reference's effort path
+        if k == 1200:
+            s.set_effort_override(None)
+        f = s.step(t, dt, hand, vel)
+        out.append(np.concatenate([f, s.activations]))
+    return np.array(out), s.intent_capped, s.adaptation
+
+
+def test_compiled_subject_force_equals_the_reference() -> None:
+    """track_force (intended trajectory, caps, impedance, adaptation, motor noise, depth
+    return) against SimSubject._track: equal on this run (measured bit for bit; the documented
+    tolerance is rounding, 1e-12 of the force scale, since exp/hypot are libm's in the kernel),
+    through an effort override and its release, which hand the state back and forth."""
+    ref, cap_ref, ad_ref = _subject_run(False)
+    fast, cap_fast, ad_fast = _subject_run(True)
+    assert cap_ref > 0 and cap_fast == cap_ref
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    for k, v in ad_ref.items():
+        assert abs(ad_fast[k] - v) <= 1e-12 * (1.0 + abs(v))
+
+
+def test_subject_kernel_constants_are_the_reference_constants() -> None:
+    from hardware.sim import _subject_kernels as sk
+    from hardware.sim import subject as ref
+
+    for name in ("FIT_SPACING_S", "FIT_N", "SEEN_HOLD_S", "SEEN_VEL_GAIN", "SEEN_VEL_MARGIN_M_S",
+                 "SEEN_ACC_GAIN", "SEEN_ACC_MARGIN_M_S2", "MAX_TARGET_OFFSET_M",
+                 "MAX_TARGET_ACC_M_S2", "MAX_TARGET_VEL_M_S", "DEPTH_RETURN_SPEED_M_S",
+                 "DEPTH_RETURN_TAU_S", "DEPTH_RETURN_GAIN_NS_M", "ADAPT_TAU_S",
+                 "ADAPT_B_DEAD_NS_M", "ADAPT_B_MAX_NS_M"):
+        assert getattr(sk, name) == getattr(ref, "_" + name), name
+    assert sk.DEPTH_COMFORT_M == ref.DEPTH_COMFORT_M
