@@ -24,6 +24,7 @@ def warm_up() -> float:
     t0 = time.perf_counter()
     from backend.control import _kernels as control_kernels
     from hardware.sim import _kernels as sim_kernels
+    from hardware.sim import _muscle_kernels as muscle_kernels
     from hardware.sim import _static_opt
     from hardware.sim import _subject_kernels as subject_kernels
 
@@ -31,4 +32,5 @@ def warm_up() -> float:
     sim_kernels.warm()
     _static_opt.warm()
     subject_kernels.warm()
+    muscle_kernels.warm()
     return time.perf_counter() - t0

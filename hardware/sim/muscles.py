@@ -658,12 +658,18 @@ class ActivationDynamics:
 
     def step(self, u: np.ndarray, dt_s: float) -> np.ndarray:
         """Advance by ``dt_s`` with excitation ``u`` (n,) in [0, 1]; returns the activations."""
+        k_act, k_deact = self.gains(dt_s)
+        d = u - self.a
+        self.a = self.a + d * np.where(d > 0.0, k_act, k_deact)
+        return self.a
+
+    def gains(self, dt_s: float) -> tuple[float, float]:
+        """The fractions ``(1 − e^(−dt/τ_act), 1 − e^(−dt/τ_deact))`` of the gap closed in a
+        step of ``dt_s`` (> 0) while activating and deactivating."""
         if dt_s != self._dt:
             if not dt_s > 0.0:
                 raise MuscleError(f"dt_s must be > 0, got {dt_s!r}")
             self._dt = dt_s
             self._k_act = 1.0 - math.exp(-dt_s / self.tau_act_s)
             self._k_deact = 1.0 - math.exp(-dt_s / self.tau_deact_s)
-        d = u - self.a
-        self.a = self.a + d * np.where(d > 0.0, self._k_act, self._k_deact)
-        return self.a
+        return self._k_act, self._k_deact

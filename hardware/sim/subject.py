@@ -363,6 +363,8 @@ class SimSubject:
         four joints, activation dynamics, the muscle-update period, the force-velocity switch and
         the fatigue model, all from ``profile``."""
         self._opt = StaticOptimizer(n_dof=4)
+        # The compiled muscle update (_muscle_compiled) implements the built-in body's _solve only.
+        self._fused_muscles = type(self)._solve is SimSubject._solve
         mu = profile.muscle
         self._act = ActivationDynamics(n_muscles, mu.activation_tau_s, mu.deactivation_tau_s)
         self._ms_period = 1.0 / mu.update_rate_hz
@@ -1064,6 +1066,9 @@ class SimSubject:
         self._dq = dq
         self._q = q
         self._tau = self.arm.joint_torques(np.array(q), np.array(dq), np.array(ddq), force_w)
+        if (jit.ENABLED and self._fused_muscles and self._effort_drive is None and dt > 0.0
+                and self._muscle_compiled(t, q, dq, dt)):
+            return
         rc = self._fatigue.residual_capacity
         u = self._solve(q, self._tau, dq, rc)
         drive = self._effort_drive
@@ -1081,6 +1086,44 @@ class SimSubject:
             self._freq_scale = self._channel_freq_scale()
         self._ramp_update()
 
+
+    def _muscle_compiled(
+        self, t: float, q: tuple[float, ...], dq: tuple[float, ...], dt: float
+    ) -> bool:
+        """The rest of :meth:`_muscle_update` after the inverse dynamics, without an effort
+        override, through ``hardware.sim._muscle_kernels.muscle_step`` (equal to rounding);
+        False, nothing changed, where the kernel hands the update back to the reference."""
+        from hardware.sim._muscle_kernels import muscle_step
+
+        act, fat, opt = self._act, self._fatigue, self._opt
+        k_act, k_deact = act.gains(dt)
+        fatigue_on = fat.enabled
+        n_sub = max(1, math.ceil(dt / fat._h_max))
+        it, feasible, a, m_r, m_a, m_f, ch, fsc, r0, dr = muscle_step(
+            np.array(q), np.array(dq), jit.kernel_array(self._tau), self.muscle_geometry._map_t,
+            self._neg_inv_vmax, self._fmax, self._use_fv, opt._lam, opt.eps_rel, opt.tol_nm,
+            opt.max_iter, act.a, k_act, k_deact, fatigue_on, fat.m_r, fat.m_a, fat.m_f,
+            fat.fatigue_rate, fat.recovery_rate, fat.develop_gain, fat.relax_gain, n_sub,
+            dt / n_sub, self._mix, self.profile.emg.fatigue_mdf_drop, self._emg.gains_v,
+            self._emg.amplitude_exponent == 1.0, self._ch_cur,
+        )
+        if it < 0:
+            return False
+        if not feasible:
+            self.infeasible_count += 1
+        act.a = a
+        if fatigue_on:
+            fat.m_r, fat.m_a, fat.m_f = m_r, m_a, m_f
+            self._freq_scale = fsc
+        self._muscle_a = a
+        self._ch_prev = self._ch_cur
+        self._ch_cur = ch
+        self._t_ms_prev = self._t_ms
+        self._t_ms = t
+        self._ramp_a0, self._ramp_da = r0, dr
+        self._ramp_inv_s = 1.0 / (self._t_ms - self._t_ms_prev)
+        self._ck = None
+        return True
 
 # --- loading --------------------------------------------------------------------------------
 def list_subjects() -> list[str]:

@@ -213,3 +213,61 @@ def test_subject_kernel_constants_are_the_reference_constants() -> None:
                  "ADAPT_B_DEAD_NS_M", "ADAPT_B_MAX_NS_M"):
         assert getattr(sk, name) == getattr(ref, "_" + name), name
     assert sk.DEPTH_COMFORT_M == ref.DEPTH_COMFORT_M
+
+
+def test_compiled_moment_arms_match_the_muscle_geometry() -> None:
+    from hardware.sim import _muscle_kernels as mk
+    from hardware.sim.subject import load_subject
+
+    s = load_subject("default")
+    rng = np.random.default_rng(15)
+    r = np.empty((4, len(s.muscle_names)))
+    for _ in range(200):
+        q = rng.uniform(-1.2, 1.2, 4)
+        q[3] = rng.uniform(0.2, 2.4)
+        want = s.muscle_geometry.moment_arms(q, s.arm.humerus_rotation_t(q), s.arm.joint_axes_t(q))
+        mk.moment_arms(q, s.muscle_geometry._map_t, r)
+        np.testing.assert_allclose(r, want, rtol=0, atol=1e-15)
+
+
+def _muscle_run(fused: bool, n: int = 2500) -> tuple[np.ndarray, int]:
+    import math
+
+    from hardware.sim.subject import load_subject
+
+    s = load_subject("default")
+    s._fused_muscles = fused  # only the muscle update differs between the two runs
+    c = s.center_w
+    s.reset(c, 3)
+    s._fatigue.fatigue_rate = s._fatigue.fatigue_rate * 200.0  # fatigue within seconds
+    dt = 0.002
+    out = []
+    for k in range(n):
+        t = (k + 1) * dt
+        p = math.pi * t
+        hand = c + np.array([0.01 * math.sin(3 * p), 0.15 * math.cos(p), 0.06 * math.sin(p)])
+        vel = np.array([0.0, -0.15 * math.pi * math.sin(p), 0.06 * math.pi * math.cos(p)])
+        s.see(t, np.array([0.15 * math.cos(p), 0.06 * math.sin(p)]), 0.0)
+        if k == 1000:
+            s.set_effort_override("anterior_deltoid", 0.7)  # the reference runs the update
+        if k == 1300:
+            s.set_effort_override(None)
+        f = s.step(t, dt, hand, vel)
+        out.append(np.concatenate([f, s.activations, s.muscle_activations, s._fatigue.m_r,
+                                   s._fatigue.m_f, s._freq_scale, s._ramp_a0, s._ramp_da,
+                                   [s._ramp_inv_s]]))
+    return np.array(out), s.infeasible_count
+
+
+def test_compiled_muscle_update_follows_the_reference() -> None:
+    """muscle_step (moment arms, force-velocity, static optimisation, activation, fatigue,
+    channel mix, frequency scale, EMG ramp) against the reference update over 5 s with fast
+    fatigue and an effort override: the static optimisation's tolerance (activations within
+    1e-7, measured ~1e-9), everything else follows within the same."""
+    ref, inf_ref = _muscle_run(False)
+    fast, inf_fast = _muscle_run(True)
+    assert inf_fast == inf_ref
+    assert ref.shape[1] == 3 + 4 + 17 * 3 + 4 * 3 + 1
+    assert ref[-1, 7 + 34 : 7 + 51].max() > 1e-3  # M_F: fatigue developed
+    scale = 1.0 + np.abs(ref).max(axis=0)
+    assert (np.abs(fast - ref) <= 1e-7 * scale).all(), np.abs(fast - ref).max(axis=0)
