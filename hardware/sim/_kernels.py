@@ -421,6 +421,16 @@ def integrator_params(pin_model: Any, friction_viscous: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
+def rk4_free_steps_from(par: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
+                        h: float, substeps: int, qv: np.ndarray) -> bool:
+    """:func:`rk4_free_steps` from ``(q, dq)`` into a new ``qv`` (2, n) (inputs untouched)."""
+    for j in range(q.shape[0]):
+        qv[0, j] = q[j]
+        qv[1, j] = dq[j]
+    return rk4_free_steps(par, qv, tau, h, substeps)
+
+
+@njit(cache=True, nogil=True)
 def rk4_free_steps(par: np.ndarray, qv: np.ndarray, tau: np.ndarray, h: float,
                    substeps: int) -> bool:
     """``substeps`` RK4 steps of ``h`` s on ``qv`` = (q, dq) (2, n), in place; ``par`` from
@@ -523,6 +533,8 @@ def warm() -> None:
     par = integrator_params(model.pin_model, np.zeros(4), np.zeros(4), 1.0, True,
                             np.full(4, -10.0), np.full(4, 10.0))
     rk4_free_steps(par, np.array([NOMINAL_Q, np.zeros(4)], dtype=float), np.zeros(4), 1e-3, 1)
+    rk4_free_steps_from(par, np.array(NOMINAL_Q, dtype=float), np.zeros(4), np.zeros(4), 1e-3, 1,
+                        np.empty((2, 4)))
     forward_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),
                      np.empty(4), *workspace(4))
     articulated_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),

@@ -199,6 +199,11 @@ _EFFORT_COMPARTMENTS: dict[str, tuple[str, ...]] = {
 #: about three deactivation time constants, so that force and muscles settle together.
 _RELEASE_BLEND_S = 0.15
 
+#: The compiled kernels once loaded (their modules import numba): ``_subject_kernels.track_force``
+#: and ``_muscle_kernels.muscle_step``.
+_track_force: Any = None
+_muscle_step: Any = None
+
 
 class SubjectError(ConfigurationError, ValueError):
     """Bad simulated-subject parameters or inputs."""
@@ -608,7 +613,12 @@ class SimSubject:
             i = 0
         self._noise_i = i + 2
         f = np.empty(3)
-        self._trk_fn(self._trk, self._hist, buf, i, self._h_start, self._h_n, t, dt,
+        global _track_force
+        if _track_force is None:
+            from hardware.sim._subject_kernels import track_force
+
+            _track_force = track_force
+        _track_force(self._trk, self._hist, buf, i, self._h_start, self._h_n, t, dt,
                      hx, hy, hz, vx, vy, vz, f)
         return f
 
@@ -642,7 +652,6 @@ class SimSubject:
         if not isinstance(self._noise_buf, np.ndarray):
             self._noise_buf = np.array(self._noise_buf, dtype=float)
         self._trk = st
-        self._trk_fn = sk.track_force
         self._trk_live = True
 
     def _track_unpack(self) -> None:
@@ -1093,8 +1102,12 @@ class SimSubject:
         """The rest of :meth:`_muscle_update` after the inverse dynamics, without an effort
         override, through ``hardware.sim._muscle_kernels.muscle_step`` (equal to rounding);
         False, nothing changed, where the kernel hands the update back to the reference."""
-        from hardware.sim._muscle_kernels import muscle_step
+        global _muscle_step
+        muscle_step = _muscle_step
+        if muscle_step is None:
+            from hardware.sim._muscle_kernels import muscle_step
 
+            _muscle_step = muscle_step
         act, fat, opt = self._act, self._fatigue, self._opt
         k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -74,6 +75,10 @@ LIBBARRETT_TAU_LIMIT_NM: tuple[float, ...] = (25.0, 20.0, 15.0, 15.0)
 #: The paper's controller: PD on J3, J4 only (zero gains on J1, J2), gravity compensation on all.
 PAPER_KP: tuple[float, ...] = (0.0, 0.0, LIBBARRETT_KP[2], LIBBARRETT_KP[3])
 PAPER_KD: tuple[float, ...] = (0.0, 0.0, LIBBARRETT_KD[2], LIBBARRETT_KD[3])
+
+
+#: ``hardware.sim._kernels.rk4_free_steps_from`` once loaded (the module imports numba).
+_rk4_from: Any = None
 
 
 class SimWamError(ConfigurationError, ValueError):
@@ -251,17 +256,23 @@ class SimWam:
     ) -> WamSimState | None:
         """:meth:`step_generalized` through ``hardware.sim._kernels.rk4_free_steps`` (equal to
         the reference to rounding); None near the joint stops, where the reference path runs."""
-        from hardware.sim import _kernels as kn
+        global _rk4_from
+        fn = _rk4_from
+        if fn is None:
+            from hardware.sim import _kernels as kn
 
+            fn = _rk4_from = kn.rk4_free_steps_from
         par = self.__dict__.get("_kconst")
         if par is None:
+            from hardware.sim import _kernels as kn
+
             par = self._kconst = kn.integrator_params(
                 self._pm, self.friction_viscous, self.friction_coulomb,
                 self.coulomb_velocity_scale_rad_s, self.joint_stops, self._q_min, self._q_max,
             )
-        qv = np.array((state.q, state.dq), dtype=float)
-        tau = jit.kernel_array(tau_total_nm)
-        if kn.rk4_free_steps(par, qv, tau, h, self.substeps):
+        qv = np.empty((2, 4))
+        if fn(par, jit.kernel_array(state.q), jit.kernel_array(state.dq),
+              jit.kernel_array(tau_total_nm), h, self.substeps, qv):
             return WamSimState(q=qv[0], dq=qv[1])
         return None
 
