@@ -23,6 +23,7 @@ def warm_up() -> float:
         return 0.0
     t0 = time.perf_counter()
     from backend.control import _kernels as control_kernels
+    from hardware.sim import _emg_kernels as emg_kernels
     from hardware.sim import _kernels as sim_kernels
     from hardware.sim import _muscle_kernels as muscle_kernels
     from hardware.sim import _static_opt
@@ -33,4 +34,5 @@ def warm_up() -> float:
     _static_opt.warm()
     subject_kernels.warm()
     muscle_kernels.warm()
+    emg_kernels.warm()
     return time.perf_counter() - t0

@@ -9,6 +9,9 @@
   same order. ``math.exp``/``math.hypot`` are the C library's here and CPython's own in the
   reference, so results agree to rounding, not always bit for bit
   (tests/hardware/test_sim_kernels.py).
+- :func:`ramp_chunk`: the EMG chunk ``SimSubject.emg`` computes at the first call after a muscle
+  update (the ramp fractions of the next calls and ``EmgSynth.peek_ramp``, amplitude exponent 1,
+  the default): bit-identical.
 
 The subject's per-period state lives in one float64 array (layout below, filled by
 ``SimSubject._track_pack``) while the kernel runs; the reference reads it back into attributes
@@ -272,3 +275,28 @@ def warm() -> None:
     hist[0] = np.arange(8) * 0.002
     track_force(st, hist, np.zeros(4), 0, 0, 8, 0.5, 0.002, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                 np.empty(3))
+    z = np.zeros(4)
+    ramp_chunk(0.0, 5e-4, 4, 2, 0.008, -0.008, 125.0, z, z, np.zeros((8, 4)), np.zeros((8, 4)),
+               np.empty((8, 4)), np.empty(3))
+
+
+@njit(cache=True, nogil=True)
+def ramp_chunk(t0: float, dt: float, n: int, calls: int, period: float, t_prev: float,
+               inv: float, r0: np.ndarray, dr: np.ndarray, noise: np.ndarray, floor: np.ndarray,
+               chunk: np.ndarray, t0s: np.ndarray) -> None:
+    """The EMG chunk of ``SimSubject.emg`` (``_ramp_fractions`` of the next ``calls`` calls of
+    ``n`` samples from ``t0``, then ``EmgSynth.peek_ramp`` with amplitude exponent 1): the start
+    times of the calls into ``t0s`` (calls + 1), the samples of the first ``len(chunk)`` into
+    ``chunk`` from the noise block slices ``noise`` and ``floor``. The same operations in the
+    same order: bit-identical."""
+    t0s[0] = t0
+    for i in range(calls):
+        t0s[i + 1] = t0s[i] + dt * n
+    ch = chunk.shape[1]
+    for row in range(chunk.shape[0]):
+        i = row // n
+        k = row - i * n + 1
+        x = (t0s[i] + dt * k - period - t_prev) * inv
+        fr = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+        for j in range(ch):
+            chunk[row, j] = (r0[j] + fr * dr[j]) * noise[row, j] + floor[row, j]

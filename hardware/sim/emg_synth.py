@@ -30,10 +30,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from scipy import signal
 
+from core import jit
 from core.errors import ConfigurationError
 
 __all__ = ["EmgSynth", "EmgSynthError", "shaping_sos"]
@@ -69,12 +71,18 @@ def shaping_sos(fs_hz: float, f_low_hz: float, f_high_hz: float) -> np.ndarray:
     )
 
 
+#: ``hardware.sim._emg_kernels.impulse_energy`` once loaded (the module imports numba).
+_impulse_energy: Any = None
+
+
 def _unit_gain(sos: np.ndarray) -> float:
     """RMS of the filter's output for unit-variance white input (sqrt of impulse energy).
 
     The impulse response is summed over 4096 samples, or over the shortest power of two
     (>= 256) past which the slowest pole has decayed by e^-45 (the tail's energy is then below
-    e^-90 of the total, far below rounding, and the pairwise sum of the kept head is the same)."""
+    e^-90 of the total, far below rounding, and the pairwise sum of the kept head is the same).
+    With the kernels on, ``hardware.sim._emg_kernels.impulse_energy`` does the filtering and
+    the sum (bit-identical)."""
     pole = 0.0
     for sec in sos:
         a1, a2 = float(sec[4]), float(sec[5])
@@ -90,6 +98,13 @@ def _unit_gain(sos: np.ndarray) -> float:
         need = 45.0 / -math.log(pole)
         while n > 256 and n / 2 >= need:
             n //= 2
+    if jit.ENABLED:
+        global _impulse_energy
+        if _impulse_energy is None:
+            from hardware.sim._emg_kernels import impulse_energy
+
+            _impulse_energy = impulse_energy
+        return float(math.sqrt(_impulse_energy(jit.kernel_array(sos), n)))
     imp = np.zeros(n)
     imp[0] = 1.0
     h = signal.sosfilt(sos, imp)
@@ -398,6 +413,18 @@ class EmgSynth:
         if self.amplitude_exponent != 1.0:
             ramp = np.minimum(np.maximum(ramp, 0.0), 1.0) ** self.amplitude_exponent * self.gains_v
         return ramp * self._buf[p : p + n] + self._floor[p : p + n]
+
+    def peek_blocks(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Views of the next ``n`` samples of the current block, shaped noise and noise floor
+        (n, ch) each, not consumed (what :meth:`peek_ramp` combines; the subject's compiled
+        chunk reads them). Needs :attr:`chunkable` and ``n <= samples_in_block(n)``."""
+        p = self._pos
+        if not self.chunkable or p + n > self.block:
+            raise EmgSynthError(
+                f"peek_blocks needs {n} samples within the current block ({self.block - p} left) "
+                "and no mains hum or motion artefacts"
+            )
+        return self._buf[p : p + n], self._floor[p : p + n]
 
     def consume(self, n: int) -> None:
         """Mark ``n`` samples of the current block (computed by :meth:`peek_ramp`) as used."""

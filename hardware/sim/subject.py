@@ -200,9 +200,10 @@ _EFFORT_COMPARTMENTS: dict[str, tuple[str, ...]] = {
 _RELEASE_BLEND_S = 0.15
 
 #: The compiled kernels once loaded (their modules import numba): ``_subject_kernels.track_force``
-#: and ``_muscle_kernels.muscle_step``.
+#: and ``ramp_chunk``, ``_muscle_kernels.muscle_step``.
 _track_force: Any = None
 _muscle_step: Any = None
+_ramp_chunk: Any = None
 
 
 class SubjectError(ConfigurationError, ValueError):
@@ -700,6 +701,10 @@ class SimSubject:
         self._ck = None
         dt = self._emg_dt
         t0 = self._emg_t
+        if self._ck_allowed and self._ck_calls > 1 and jit.ENABLED:
+            out = self._emg_chunk_compiled(t0, n)
+            if out is not None:
+                return out
         frac = self._ramp_fractions(t0, n)
         if self._ck_allowed and self._ck_calls > 1:
             # Compute the EMG of this and the next calls at once (same numbers, sample by sample,
@@ -726,6 +731,37 @@ class SimSubject:
         return self._emg._generate_ramp(
             frac, self._ramp_a0, self._ramp_da, self._freq_scale, self._hand_acc
         )
+
+    def _emg_chunk_compiled(self, t0: float, n: int) -> np.ndarray | None:
+        """:meth:`emg`'s chunk through ``hardware.sim._subject_kernels.ramp_chunk``
+        (bit-identical); None where the chunk would not span two calls or the amplitude exponent
+        is not 1 (the reference decides)."""
+        syn = self._emg
+        if syn.amplitude_exponent != 1.0:
+            return None
+        m_calls = self._ck_calls
+        m = syn.samples_in_block(m_calls * n) // n
+        if m <= 1:
+            return None
+        global _ramp_chunk
+        if _ramp_chunk is None:
+            from hardware.sim._subject_kernels import ramp_chunk
+
+            _ramp_chunk = ramp_chunk
+        noise, floor = syn.peek_blocks(m * n)
+        chunk = np.empty((m * n, noise.shape[1]))
+        t0s = np.empty(m_calls + 1)
+        _ramp_chunk(t0, self._emg_dt, n, m_calls, self._ms_period, self._t_ms_prev,
+                    self._ramp_inv_s, self._ramp_a0, self._ramp_da, noise, floor, chunk, t0s)
+        t0l = t0s.tolist()
+        self._ck = chunk
+        self._ck_n = n
+        self._ck_m = m
+        self._ck_i = 1
+        self._ck_t0 = t0l
+        self._emg_t = t0l[1]
+        syn.consume(n)
+        return chunk[:n]
 
     def _ramp_fractions(self, t0: float, n: int) -> list[float]:
         """Ramp fractions of the ``n`` samples after ``t0``: channel activations are interpolated

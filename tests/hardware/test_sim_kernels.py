@@ -271,3 +271,72 @@ def test_compiled_muscle_update_follows_the_reference() -> None:
     assert ref[-1, 7 + 34 : 7 + 51].max() > 1e-3  # M_F: fatigue developed
     scale = 1.0 + np.abs(ref).max(axis=0)
     assert (np.abs(fast - ref) <= 1e-7 * scale).all(), np.abs(fast - ref).max(axis=0)
+
+
+def test_compiled_impulse_energy_is_bit_identical_to_sosfilt_and_sum() -> None:
+    """impulse_energy (the EMG shaping filter's unit gain) against scipy's sosfilt then
+    np.sum, bit for bit, over the lengths _unit_gain uses and odd ones."""
+    from scipy import signal
+
+    from hardware.sim import _emg_kernels as ek
+    from hardware.sim.emg_synth import shaping_sos
+
+    rng = np.random.default_rng(16)
+    for _ in range(300):
+        s = rng.uniform(0.3, 1.0)
+        sos = shaping_sos(2000.0, 60.0 * s, 120.0 * s)
+        for n in (7, 100, 129, 256, 300, 1024, 4096):
+            imp = np.zeros(n)
+            imp[0] = 1.0
+            h = signal.sosfilt(sos, imp)
+            assert ek.impulse_energy(sos, n) == float(np.sum(h * h))
+
+
+@pytest.mark.parametrize("exponent", [1.0, 1.4])
+def test_compiled_emg_chunks_are_bit_identical(exponent: float, monkeypatch) -> None:
+    """SimSubject.emg with the compiled chunk and unit gain equals the reference stream bit for
+    bit (fatigue shifting the spectrum, so the filters are redesigned along the way). With an
+    amplitude exponent other than 1 the chunk is the reference's (numpy's and libm's pow may
+    differ in the last bit)."""
+    import math
+
+    from hardware.sim.subject import load_subject
+
+    from scipy import signal
+
+    from hardware.sim import emg_synth
+    from hardware.sim.subject import SimSubject
+
+    def reference_energy(sos: np.ndarray, n: int) -> float:
+        imp = np.zeros(n)
+        imp[0] = 1.0
+        h = signal.sosfilt(sos, imp)
+        return float(np.sum(h * h))
+
+    def run(compiled: bool) -> np.ndarray:
+        # Kernels on in both runs (the muscle side stays the same); the reference run swaps
+        # the two EMG kernels for the reference code.
+        monkeypatch.setattr(jit, "ENABLED", True)
+        if not compiled:
+            monkeypatch.setattr(emg_synth, "_impulse_energy", reference_energy)
+            monkeypatch.setattr(SimSubject, "_emg_chunk_compiled", lambda self, t0, n: None)
+        s = load_subject("default")
+        s._emg.amplitude_exponent = exponent
+        s._fatigue.fatigue_rate = s._fatigue.fatigue_rate * 200.0
+        c = s.center_w
+        s.reset(c, 3)
+        out = []
+        for k in range(2000):
+            t = (k + 1) * 0.002
+            p = math.pi * t
+            hand = c + np.array([0.0, 0.15 * math.cos(p), 0.06 * math.sin(p)])
+            vel = np.array([0.0, -0.15 * math.pi * math.sin(p), 0.06 * math.pi * math.cos(p)])
+            s.see(t, np.array([0.15 * math.cos(p), 0.06 * math.sin(p)]), 0.0)
+            s.step(t, 0.002, hand, vel)
+            out.append(s.emg(4).copy())
+        assert np.abs(s._emg._scale - 1.0).max() > 1e-3  # the spectrum moved
+        return np.concatenate(out)
+
+    fast = run(True)
+    ref = run(False)
+    np.testing.assert_array_equal(fast, ref)

@@ -1,0 +1,109 @@
+"""Compiled kernels for the EMG synthesis (numba, ``cache=True``), beside their references in
+:mod:`hardware.sim.emg_synth`.
+
+- :func:`impulse_energy`: the sum of squares of a second-order-section cascade's impulse response
+  over ``n`` samples, what ``emg_synth._unit_gain`` gets from ``scipy.signal.sosfilt`` and
+  ``np.sum``: the same direct-form-II-transposed recursion as scipy's compiled ``_sosfilt`` and
+  numpy's pairwise summation (blocks of 8 accumulators up to 128 elements, halves above), so the
+  result is bit-identical (tests/hardware/test_sim_kernels.py). The subject redesigns the
+  shaping filter of every channel whose fatigue-shifted spectrum moved, up to every 128 ms block.
+
+Import this module only when a kernel is about to run (it imports numba).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
+    # numpy's pairwise_sum on a leaf (n <= 128; numpy/_core/src/umath/loops_utils.h.src)
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    end = n - (n % 8)
+    while i < end:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True, nogil=True)
+def _pairwise_sum(a: np.ndarray, n: int) -> float:
+    """numpy's pairwise summation of ``a[:n]``: above 128 elements, the sum of the two halves
+    (the first rounded down to a multiple of 8), each summed the same way. Iterative (a
+    recursive kernel does not load from numba's cache reliably): a post-order walk."""
+    if n <= 128:
+        return _block_sum(a, 0, n)
+    stack_lo = np.empty(64, dtype=np.int64)
+    stack_n = np.empty(64, dtype=np.int64)
+    stack_seen = np.zeros(64, dtype=np.int64)
+    vals = np.empty(64)
+    top = 0
+    nv = 0
+    stack_lo[0] = 0
+    stack_n[0] = n
+    stack_seen[0] = 0
+    while top >= 0:
+        lo, m = stack_lo[top], stack_n[top]
+        if m <= 128:
+            vals[nv] = _block_sum(a, lo, m)
+            nv += 1
+            top -= 1
+        elif stack_seen[top] == 0:
+            stack_seen[top] = 1
+            n2 = m // 2
+            n2 -= n2 % 8
+            # push the right half, then the left (the left is summed first)
+            stack_lo[top + 1], stack_n[top + 1], stack_seen[top + 1] = lo + n2, m - n2, 0
+            stack_lo[top + 2], stack_n[top + 2], stack_seen[top + 2] = lo, n2, 0
+            top += 2
+        else:
+            # both halves done: vals holds ..., left, right (the left was finished first)
+            left = vals[nv - 2]
+            right = vals[nv - 1]
+            nv -= 2
+            vals[nv] = left + right
+            nv += 1
+            top -= 1
+    return vals[0]
+
+
+@njit(cache=True, nogil=True)
+def impulse_energy(sos: np.ndarray, n: int) -> float:
+    """``np.sum(h * h)`` for ``h = scipy.signal.sosfilt(sos, unit impulse of n samples)``."""
+    n_sec = sos.shape[0]
+    zi = np.zeros((n_sec, 2))
+    sq = np.empty(n)
+    for k in range(n):
+        x = 1.0 if k == 0 else 0.0
+        for s in range(n_sec):
+            y = sos[s, 0] * x + zi[s, 0]
+            zi[s, 0] = sos[s, 1] * x - sos[s, 4] * y + zi[s, 1]
+            zi[s, 1] = sos[s, 2] * x - sos[s, 5] * y
+            x = y
+        sq[k] = x * x
+    return _pairwise_sum(sq, n)
+
+
+def warm() -> None:
+    """Load (or compile, the first time on a machine) every kernel of this module."""
+    impulse_energy(np.array([[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]]), 256)
