@@ -421,6 +421,21 @@ def integrator_params(pin_model: Any, friction_viscous: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
+def rk4_free_steps_force(par: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
+                         force: np.ndarray, jac: np.ndarray, h: float, substeps: int,
+                         qv: np.ndarray, tau_total: np.ndarray) -> bool:
+    """:func:`rk4_free_steps_from` for the generalized torque ``tau + force·jac`` (the hand force
+    (3,) through the end-effector Jacobian (3, n), as ``SimRobot`` sums it), written into
+    ``tau_total`` (n,) too: the rig's period in one call."""
+    n = q.shape[0]
+    for j in range(n):
+        tau_total[j] = tau[j] + (force[0] * jac[0, j] + force[1] * jac[1, j] + force[2] * jac[2, j])
+        qv[0, j] = q[j]
+        qv[1, j] = dq[j]
+    return rk4_free_steps(par, qv, tau_total, h, substeps)
+
+
+@njit(cache=True, nogil=True)
 def rk4_free_steps_from(par: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
                         h: float, substeps: int, qv: np.ndarray) -> bool:
     """:func:`rk4_free_steps` from ``(q, dq)`` into a new ``qv`` (2, n) (inputs untouched)."""
@@ -535,6 +550,8 @@ def warm() -> None:
     rk4_free_steps(par, np.array([NOMINAL_Q, np.zeros(4)], dtype=float), np.zeros(4), 1e-3, 1)
     rk4_free_steps_from(par, np.array(NOMINAL_Q, dtype=float), np.zeros(4), np.zeros(4), 1e-3, 1,
                         np.empty((2, 4)))
+    rk4_free_steps_force(par, np.array(NOMINAL_Q, dtype=float), np.zeros(4), np.zeros(4),
+                         np.zeros(3), np.zeros((3, 4)), 1e-3, 1, np.empty((2, 4)), np.empty(4))
     forward_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),
                      np.empty(4), *workspace(4))
     articulated_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),

@@ -475,7 +475,7 @@ class SimRobot(Robot):
             self._go_fault(f"subject model returned an invalid hand force {force!r}")
             force = np.zeros(3)
         self.hand_force_w = force
-        self._wam = self.sim.step_generalized(w, tau + force.dot(jac), T)
+        self._wam = self.sim.step_with_force(w, tau, force, jac, T)
         self._k += 1
         self._t = self._t0 + self._k * T
         due = int(math.floor(self._k * self._emg_per_period + 1e-9))

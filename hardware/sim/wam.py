@@ -77,8 +77,10 @@ PAPER_KP: tuple[float, ...] = (0.0, 0.0, LIBBARRETT_KP[2], LIBBARRETT_KP[3])
 PAPER_KD: tuple[float, ...] = (0.0, 0.0, LIBBARRETT_KD[2], LIBBARRETT_KD[3])
 
 
-#: ``hardware.sim._kernels.rk4_free_steps_from`` once loaded (the module imports numba).
+#: ``hardware.sim._kernels.rk4_free_steps_from`` and ``rk4_free_steps_force`` once loaded (the
+#: module imports numba; the first compiled step loads them).
 _rk4_from: Any = None
+_rk4_force: Any = None
 
 
 class SimWamError(ConfigurationError, ValueError):
@@ -251,17 +253,39 @@ class SimWam:
                 ql, vl = self._rk4_free(ql, vl, tl, h)
         return WamSimState(q=np.array(ql), dq=np.array(vl))
 
+    def step_with_force(
+        self, state: WamSimState, tau_nm: np.ndarray, force_w: np.ndarray, jac: np.ndarray,
+        dt_s: float | None = None,
+    ) -> WamSimState:
+        """:meth:`step_generalized` with ``τ + Fᵀ·J`` (``force_w`` (3,) N world, ``jac`` the
+        end-effector Jacobian (3, 4) at ``state.q``) summed here: the simulated rig's period.
+        With the kernels on, the sum and the RK4 step are one compiled call (the sum in index
+        order, the reference's ``force.dot(jac)`` to rounding). No input checks: ``state`` and
+        ``jac`` as the rig has them (float64 arrays: ``WamModel.fk_jacobian``'s, a step's)."""
+        if jit.ENABLED and self.__dict__.get("_kconst") is not None and _rk4_force is not None:
+            h_total = self.dt_s if dt_s is None else dt_s
+            if h_total > 0.0 and math.isfinite(h_total):
+                qv = np.empty((2, 4))
+                tau_total = np.empty(4)
+                if _rk4_force(self._kconst, state.q, state.dq, jit.kernel_array(tau_nm),
+                              jit.kernel_array(force_w), jac, h_total / self.substeps,
+                              self.substeps, qv, tau_total):
+                    return WamSimState(q=qv[0], dq=qv[1])
+                return self.step_generalized(state, tau_total, dt_s)
+        return self.step_generalized(state, tau_nm + force_w.dot(jac), dt_s)
+
     def _step_compiled(
         self, state: WamSimState, tau_total_nm: np.ndarray, h: float
     ) -> WamSimState | None:
         """:meth:`step_generalized` through ``hardware.sim._kernels.rk4_free_steps`` (equal to
         the reference to rounding); None near the joint stops, where the reference path runs."""
-        global _rk4_from
+        global _rk4_from, _rk4_force
         fn = _rk4_from
         if fn is None:
             from hardware.sim import _kernels as kn
 
             fn = _rk4_from = kn.rk4_free_steps_from
+            _rk4_force = kn.rk4_free_steps_force
         par = self.__dict__.get("_kconst")
         if par is None:
             from hardware.sim import _kernels as kn

@@ -340,3 +340,38 @@ def test_compiled_emg_chunks_are_bit_identical(exponent: float, monkeypatch) -> 
     fast = run(True)
     ref = run(False)
     np.testing.assert_array_equal(fast, ref)
+
+
+def test_step_with_force_follows_the_reference_sum(monkeypatch) -> None:
+    """SimWam.step_with_force (τ + FᵀJ summed in the compiled step) against the reference
+    step_generalized(τ + F·J): a trajectory under random torques and hand forces within 1e-10,
+    and the joint-stop hand-over still takes the reference's path."""
+    model = WamModel()
+    sim = SimWam(model)
+    rng = np.random.default_rng(17)
+    inputs = [(rng.uniform(-6, 6, 4), rng.uniform(-20, 20, 3)) for _ in range(1500)]
+    trajs = []
+    for fused in (False, True):
+        monkeypatch.setattr(jit, "ENABLED", True)
+        st = WamSimState(q=np.array(NOMINAL_Q, float), dq=np.zeros(4))
+        sim.step_generalized(st, np.zeros(4))  # loads the kernels
+        out = []
+        for tau, f in inputs:
+            _, jac = model.fk_jacobian(st.q)
+            st = sim.step_with_force(st, tau, f, jac) if fused else sim.step_generalized(
+                st, tau + f.dot(jac))
+            out.append(np.concatenate([st.q, st.dq]))
+        trajs.append(np.array(out))
+    ref, fast = trajs
+    assert np.abs(ref[-1] - ref[0]).max() > 0.1
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-10)
+    q0 = np.array(NOMINAL_Q, float)
+    q0[1] = float(model.q_max[1]) + 0.002
+    st = WamSimState(q=q0, dq=np.zeros(4))
+    _, jac = model.fk_jacobian(q0)
+    f = np.array([1.0, -2.0, 3.0])
+    a = sim.step_with_force(st, np.ones(4), f, jac)
+    monkeypatch.setattr(jit, "ENABLED", False)
+    b = sim.step_generalized(st, np.ones(4) + f.dot(jac))
+    np.testing.assert_allclose(np.concatenate([a.q, a.dq]), np.concatenate([b.q, b.dq]),
+                               rtol=0, atol=1e-12)
