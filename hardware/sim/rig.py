@@ -197,9 +197,9 @@ class SimEmg(EmgSource):
             return IoStatus.OK, self._empty
         limit = self.clock.now() + self._tol_s
         head, cap = self._head, self._cap
-        newest = head + count - 1
-        if self._ascending and float(self._t[newest if newest < cap else newest - cap]) <= limit:
-            n = count  # the newest buffered sample is due, and so are all before it
+        if self._ascending and self._last_push_t <= limit:
+            # The newest buffered sample (the last pushed) is due, and so are all before it.
+            n = count
         else:
             first = min(count, cap - head)
             n = int(np.searchsorted(self._t[head : head + first], limit, side="right"))
@@ -212,15 +212,15 @@ class SimEmg(EmgSource):
         end = head + n
         if end <= cap:
             out = self._x[head:end].copy()
-            last = self._t[end - 1]
+            last = self._last_push_t if n == count else float(self._t[end - 1])
         else:
             out = np.concatenate((self._x[head:], self._x[: end - cap]))
-            last = self._t[end - cap - 1]
+            last = self._last_push_t if n == count else float(self._t[end - cap - 1])
         self._head = end % cap
         self._count = count - n
         if self._count == 0:
             self._ascending = True
-        self.last_sample_t_s = float(last)
+        self.last_sample_t_s = last
         return IoStatus.OK, out
 
     def push(self, stamps_s: np.ndarray, emg_v: np.ndarray) -> None:
