@@ -200,10 +200,11 @@ _EFFORT_COMPARTMENTS: dict[str, tuple[str, ...]] = {
 _RELEASE_BLEND_S = 0.15
 
 #: The compiled kernels once loaded (their modules import numba): ``_subject_kernels.track_force``
-#: and ``ramp_chunk``, ``_muscle_kernels.muscle_step``.
+#: and ``ramp_chunk``, ``_muscle_kernels.muscle_step`` and ``arm_update``.
 _track_force: Any = None
 _muscle_step: Any = None
 _ramp_chunk: Any = None
+_arm_update: Any = None
 
 
 class SubjectError(ConfigurationError, ValueError):
@@ -1081,39 +1082,41 @@ class SimSubject:
         hx, hy, hz = float(hand_w[0]), float(hand_w[1]), float(hand_w[2])
         dt = t - self._t_ms
         q: tuple[float, ...]
-        try:
-            q = self.arm.ik_xyz(hx, hy, hz)
-        except ArmError:
-            self.ik_failures += 1
-            q = self._q
-        # Filtered finite differences (first order, 10 Hz): the inertial torques are small and
-        # slow next to gravity, so a few tens of ms of lag do not matter.
-        if dt != self._fd_dt:
-            self._fd_dt = dt
-            self._fd_alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * dt)
-        al = self._fd_alpha
-        q0, q1, q2, q3 = q
-        p0, p1, p2, p3 = self._q
-        d0, d1, d2, d3 = self._dq
-        e0, e1, e2, e3 = self._ddq
-        n0 = d0 + al * ((q0 - p0) / dt - d0)
-        n1 = d1 + al * ((q1 - p1) / dt - d1)
-        n2 = d2 + al * ((q2 - p2) / dt - d2)
-        n3 = d3 + al * ((q3 - p3) / dt - d3)
-        dq = (n0, n1, n2, n3)
-        ddq = (
-            e0 + al * ((n0 - d0) / dt - e0),
-            e1 + al * ((n1 - d1) / dt - e1),
-            e2 + al * ((n2 - d2) / dt - e2),
-            e3 + al * ((n3 - d3) / dt - e3),
-        )
-        self._ddq = ddq
-        self._dq = dq
-        self._q = q
-        self._tau = self.arm.joint_torques(np.array(q), np.array(dq), np.array(ddq), force_w)
-        if (jit.ENABLED and self._fused_muscles and self._effort_drive is None and dt > 0.0
-                and self._muscle_compiled(t, q, dq, dt)):
-            return
+        if jit.ENABLED and self._fused_muscles and dt > 0.0:
+            q, dq = self._arm_compiled(dt, hx, hy, hz, force_w)
+            if self._effort_drive is None and self._muscle_compiled(t, q, dq, dt):
+                return
+        else:
+            try:
+                q = self.arm.ik_xyz(hx, hy, hz)
+            except ArmError:
+                self.ik_failures += 1
+                q = self._q
+            # Filtered finite differences (first order, 10 Hz): the inertial torques are small and
+            # slow next to gravity, so a few tens of ms of lag do not matter.
+            if dt != self._fd_dt:
+                self._fd_dt = dt
+                self._fd_alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * dt)
+            al = self._fd_alpha
+            q0, q1, q2, q3 = q
+            p0, p1, p2, p3 = self._q
+            d0, d1, d2, d3 = self._dq
+            e0, e1, e2, e3 = self._ddq
+            n0 = d0 + al * ((q0 - p0) / dt - d0)
+            n1 = d1 + al * ((q1 - p1) / dt - d1)
+            n2 = d2 + al * ((q2 - p2) / dt - d2)
+            n3 = d3 + al * ((q3 - p3) / dt - d3)
+            dq = (n0, n1, n2, n3)
+            ddq = (
+                e0 + al * ((n0 - d0) / dt - e0),
+                e1 + al * ((n1 - d1) / dt - e1),
+                e2 + al * ((n2 - d2) / dt - e2),
+                e3 + al * ((n3 - d3) / dt - e3),
+            )
+            self._ddq = ddq
+            self._dq = dq
+            self._q = q
+            self._tau = self.arm.joint_torques(np.array(q), np.array(dq), np.array(ddq), force_w)
         rc = self._fatigue.residual_capacity
         u = self._solve(q, self._tau, dq, rc)
         drive = self._effort_drive
@@ -1131,6 +1134,35 @@ class SimSubject:
             self._freq_scale = self._channel_freq_scale()
         self._ramp_update()
 
+
+    def _arm_compiled(
+        self, dt: float, hx: float, hy: float, hz: float, force_w: np.ndarray
+    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The start of :meth:`_muscle_update` (inverse kinematics, filtered differences, joint
+        torques) through ``hardware.sim._muscle_kernels.arm_update`` (IK bit-identical, torques
+        to rounding of ``Arm.joint_torques``); returns ``(q, dq)``."""
+        global _arm_update
+        if _arm_update is None:
+            from hardware.sim._muscle_kernels import arm_update
+
+            _arm_update = arm_update
+        par = self.__dict__.get("_arm_par")
+        if par is None:
+            from hardware.sim._muscle_kernels import arm_params
+
+            par = self._arm_par = arm_params(self.arm)
+        if dt != self._fd_dt:
+            self._fd_dt = dt
+            self._fd_alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * dt)
+        st = np.array((self._q, self._dq, self._ddq, self._q))
+        if not _arm_update(par, hx, hy, hz, dt, self._fd_alpha, st, jit.kernel_array(force_w)):
+            self.ik_failures += 1
+        q, dq, ddq = st[:3].tolist()
+        self._q = tuple(q)
+        self._dq = tuple(dq)
+        self._ddq = tuple(ddq)
+        self._tau = st[3]
+        return self._q, self._dq
 
     def _muscle_compiled(
         self, t: float, q: tuple[float, ...], dq: tuple[float, ...], dt: float

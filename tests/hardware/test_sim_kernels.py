@@ -375,3 +375,38 @@ def test_step_with_force_follows_the_reference_sum(monkeypatch) -> None:
     b = sim.step_generalized(st, np.ones(4) + f.dot(jac))
     np.testing.assert_allclose(np.concatenate([a.q, a.dq]), np.concatenate([b.q, b.dq]),
                                rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("profile", ["default", "left_fatigable"])
+def test_compiled_arm_matches_the_arm(profile: str) -> None:
+    """_muscle_kernels._ik against Arm.ik_xyz (bit for bit, failures included) and _arm_torques
+    against Arm.joint_torques (Pinocchio's RNEA + frame Jacobian; 1e-12 relative, measured
+    ~7e-16), right and left arms."""
+    from hardware.sim import _muscle_kernels as mk
+    from hardware.sim.arm import ArmError
+    from hardware.sim.subject import load_subject
+
+    s = load_subject(profile)
+    par = mk.arm_params(s.arm)
+    rng = np.random.default_rng(18)
+    c = s.center_w
+    n_fail = 0
+    q = np.empty(4)
+    tau = np.empty(4)
+    for _ in range(400):
+        h = c + rng.uniform(-0.25, 0.25, 3)
+        try:
+            want_q = np.array(s.arm.ik_xyz(*h))
+        except ArmError:
+            want_q = None
+        ok = mk._ik(par, float(h[0]), float(h[1]), float(h[2]), q)
+        assert ok == (want_q is not None)
+        if not ok:
+            n_fail += 1
+            continue
+        np.testing.assert_array_equal(q, want_q)
+        dq, ddq, f = rng.uniform(-2, 2, 4), rng.uniform(-5, 5, 4), rng.uniform(-30, 30, 3)
+        want = s.arm.joint_torques(want_q, dq, ddq, f)
+        mk._arm_torques(par, q, dq, ddq, f, tau)
+        np.testing.assert_allclose(tau, want, rtol=0, atol=1e-12 * np.abs(want).max())
+    assert n_fail > 0  # some points out of reach
