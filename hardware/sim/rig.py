@@ -256,6 +256,27 @@ class SimEmg(EmgSource):
             self._x[: n - first] = emg_v[first:]
         self._count += n
 
+    def push_from(self, base_s: float, offsets_s: np.ndarray, emg_v: np.ndarray) -> None:
+        """:meth:`push` of ``emg_v`` (n, n_channels) stamped ``base_s + offsets_s[:n]``: the
+        robot's per-period call. Without injected faults, and when the samples fit in the ring
+        without wrapping, the stamps are computed straight into it (the same sums)."""
+        n = emg_v.shape[0]
+        count, cap = self._count, self._cap
+        tail = self._head + count
+        if tail >= cap:
+            tail -= cap
+        if (self._any_fault or self.state is not DeviceState.ACTIVE or n == 0
+                or n > cap - count or tail + n > cap):
+            self.push(base_s + offsets_s[:n], emg_v)
+            return
+        t = self._t[tail : tail + n]
+        np.add(base_s, offsets_s[:n], out=t)
+        if count and t[0] < self._last_push_t:
+            self._ascending = False  # e.g. the robot's time restarted: read() searches
+        self._last_push_t = float(t[n - 1])
+        self._x[tail : tail + n] = emg_v
+        self._count = count + n
+
     def _apply_faults(self, stamps: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         f = self.faults
         x = np.array(x, dtype=float)
@@ -487,9 +508,9 @@ class SimRobot(Robot):
                     f"subject model returned EMG of shape {x.shape}, expected ({n}, {self.emg.n_channels})"
                 )
                 x = np.full((n, self.emg.n_channels), np.nan)
-            stamps = (self._t0 + self._emg_count * self._emg_dt) + self._stamp_offsets[:n]
+            base = self._t0 + self._emg_count * self._emg_dt
             self._emg_count = due
-            self.emg.push(stamps, x)
+            self.emg.push_from(base, self._stamp_offsets, x)
         if self.self_paced:
             self.clock.set(self._t)  # type: ignore[attr-defined]
 

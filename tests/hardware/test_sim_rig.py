@@ -470,3 +470,43 @@ def test_registry_sim_with_the_built_in_subject() -> None:
     x = np.concatenate(got)
     assert x.shape == (1000, 4) and np.isfinite(x).all()  # 2 kHz for 0.5 s, volts
     assert rig.robot.state is DeviceState.ACTIVE and rig.robot.fault_reason() is None
+
+
+@pytest.mark.parametrize("faults", [None, SimFaults(emg_nan_s=(0.01, 0.02))])
+def test_emg_push_from_equals_push(faults) -> None:
+    """SimEmg.push_from (the robot's per-period call, stamps computed into the ring) leaves the
+    source exactly as push(base + offsets) does: a small ring that wraps and overflows, a time
+    restart, and injected faults (which take push's path)."""
+    from hardware.sim.rig import SimEmg
+
+    rng = np.random.default_rng(3)
+    offsets = np.arange(1, 6) * 5e-4
+    sources = []
+    for fused in (False, True):
+        clock = VirtualClock()
+        src = SimEmg(clock, 2000.0, 4, faults, buffer_s=0.01)  # 20 samples: wraps
+        src.start()
+        rng = np.random.default_rng(3)
+        got = []
+        base = 0.0
+        for k in range(60):
+            n = int(rng.integers(1, 6))
+            x = rng.standard_normal((n, 4))
+            if k == 30:
+                base = 0.0  # the robot's time restarted
+            if fused:
+                src.push_from(base, offsets, x)
+            else:
+                src.push(base + offsets[:n], x)
+            base += n * 5e-4
+            if k % 3 == 0:
+                clock.set(base - 1e-3)
+                status, out = src.read()
+                got.append((status, out.copy(), src.last_sample_t_s))
+        sources.append((got, src.overflow_count, src.pending, src._ascending))
+    (ga, oa, pa, aa), (gb, ob, pb, ab) = sources
+    assert (oa, pa, aa) == (ob, pb, ab) and oa > 0
+    for (s1, x1, t1), (s2, x2, t2) in zip(ga, gb, strict=True):
+        assert s1 == s2
+        np.testing.assert_array_equal(x1, x2)
+        assert t1 == t2 or (math.isnan(t1) and math.isnan(t2))
