@@ -420,6 +420,81 @@ def integrator_params(pin_model: Any, friction_viscous: np.ndarray,
     return np.ascontiguousarray(np.vstack([chain, extra]))
 
 
+def ee_point(pin_model: Any, frame_id: int) -> np.ndarray:
+    """The end-effector point (3,) in its parent joint's frame, for :func:`ee_kinematics`."""
+    frame = pin_model.frames[frame_id]
+    parent = frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent
+    if parent != pin_model.njoints - 1:
+        raise ValueError("ee_kinematics needs the end-effector on the last joint")
+    return np.array(frame.placement.translation, dtype=float)
+
+
+@njit(cache=True, nogil=True)
+def ee_kinematics(par: np.ndarray, ee: np.ndarray, q: np.ndarray, dq: np.ndarray,
+                  kin: np.ndarray) -> None:
+    """End-effector position, linear Jacobian (world-aligned) and velocity of the chain of
+    :func:`chain_params` at ``(q, dq)`` into ``kin`` (18,): ``[p (3), J (3x4 row-major), J·dq
+    (3)]`` — what ``WamModel.fk_jacobian`` gives from Pinocchio (frame placement, then
+    ``J_i = z_i x (p − o_i)`` for the revolute-z joints), to rounding."""
+    n = q.shape[0]
+    rw = np.empty((n, 3, 3))
+    ow = np.empty((n, 3))
+    for i in range(n):
+        c, s = math.cos(q[i]), math.sin(q[i])
+        # joint placement R_i·Rz(q_i), p_i, composed onto the parent's world pose
+        loc = np.empty((3, 3))
+        for r in range(3):
+            p0 = par[i, 3 * r]
+            p1 = par[i, 3 * r + 1]
+            loc[r, 0] = p0 * c + p1 * s
+            loc[r, 1] = -p0 * s + p1 * c
+            loc[r, 2] = par[i, 3 * r + 2]
+        if i == 0:
+            for r in range(3):
+                ow[i, r] = par[i, 9 + r]
+                for k in range(3):
+                    rw[i, r, k] = loc[r, k]
+        else:
+            for r in range(3):
+                ow[i, r] = (ow[i - 1, r] + rw[i - 1, r, 0] * par[i, 9] + rw[i - 1, r, 1] * par[i, 10]
+                            + rw[i - 1, r, 2] * par[i, 11])
+                for k in range(3):
+                    rw[i, r, k] = (rw[i - 1, r, 0] * loc[0, k] + rw[i - 1, r, 1] * loc[1, k]
+                                   + rw[i - 1, r, 2] * loc[2, k])
+    last = n - 1
+    for r in range(3):
+        kin[r] = ow[last, r] + rw[last, r, 0] * ee[0] + rw[last, r, 1] * ee[1] + rw[last, r, 2] * ee[2]
+    for r in range(3):
+        kin[15 + r] = 0.0
+    for i in range(n):
+        zx, zy, zz = rw[i, 0, 2], rw[i, 1, 2], rw[i, 2, 2]
+        dx, dy, dz = kin[0] - ow[i, 0], kin[1] - ow[i, 1], kin[2] - ow[i, 2]
+        jx = zy * dz - zz * dy
+        jy = zz * dx - zx * dz
+        jz = zx * dy - zy * dx
+        kin[3 + i] = jx
+        kin[3 + n + i] = jy
+        kin[3 + 2 * n + i] = jz
+    for r in range(3):
+        v = 0.0
+        for i in range(n):
+            v += kin[3 + r * n + i] * dq[i]
+        kin[15 + r] = v
+
+
+@njit(cache=True, nogil=True)
+def rk4_free_steps_kin(par: np.ndarray, ee: np.ndarray, q: np.ndarray, dq: np.ndarray,
+                       tau: np.ndarray, force: np.ndarray, jac: np.ndarray, h: float,
+                       substeps: int, qv: np.ndarray, tau_total: np.ndarray,
+                       kin: np.ndarray) -> bool:
+    """:func:`rk4_free_steps_force`, then :func:`ee_kinematics` of the new state into ``kin``
+    (the next period's hand position, Jacobian and velocity) when the step was taken."""
+    if not rk4_free_steps_force(par, q, dq, tau, force, jac, h, substeps, qv, tau_total):
+        return False
+    ee_kinematics(par, ee, qv[0], qv[1], kin)
+    return True
+
+
 @njit(cache=True, nogil=True)
 def rk4_free_steps_force(par: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
                          force: np.ndarray, jac: np.ndarray, h: float, substeps: int,
@@ -552,6 +627,10 @@ def warm() -> None:
                         np.empty((2, 4)))
     rk4_free_steps_force(par, np.array(NOMINAL_Q, dtype=float), np.zeros(4), np.zeros(4),
                          np.zeros(3), np.zeros((3, 4)), 1e-3, 1, np.empty((2, 4)), np.empty(4))
+    ee = ee_point(model.pin_model, model.ee_frame_id)
+    rk4_free_steps_kin(par, ee, np.array(NOMINAL_Q, dtype=float), np.zeros(4), np.zeros(4),
+                       np.zeros(3), np.zeros((3, 4)), 1e-3, 1, np.empty((2, 4)), np.empty(4),
+                       np.empty(18))
     forward_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),
                      np.empty(4), *workspace(4))
     articulated_dynamics(chain_params(model.pin_model), np.zeros(4), np.zeros(4), np.zeros(4),

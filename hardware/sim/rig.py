@@ -361,6 +361,9 @@ class SimRobot(Robot):
         if seed is not None:
             self.seed = int(seed)
         self._wam = WamSimState(q=q, dq=np.zeros(4))
+        # Kinematics of the state _kin_of (see _run_period), when the last step computed them.
+        self._kin: np.ndarray | None = None
+        self._kin_of: WamSimState | None = None
         self._t0 = float(self.clock.now())
         self._t = self._t0
         self._k = 0
@@ -489,14 +492,21 @@ class SimRobot(Robot):
         model, w = self.model, self._wam
         t, T = self._t, self.period_s
         self._t_view = t
-        hand_w, jac = model.fk_jacobian(w.q)
-        force = np.asarray(self.subject.step(t, T, hand_w, jac.dot(w.dq)), dtype=float)
+        kin = self._kin
+        if kin is not None and self._kin_of is w:
+            # The end-effector kinematics of this state, from the compiled step that made it.
+            hand_w, jac, hand_v = kin[0:3], kin[3:15].reshape(3, 4), kin[15:18]
+        else:
+            hand_w, jac = model.fk_jacobian(w.q)
+            hand_v = jac.dot(w.dq)
+        force = np.asarray(self.subject.step(t, T, hand_w, hand_v), dtype=float)
         if force.shape != (3,) or not all(map(math.isfinite, force.tolist())):
             # A broken subject model must not blow up the arm: no force, and say so.
             self._go_fault(f"subject model returned an invalid hand force {force!r}")
             force = np.zeros(3)
         self.hand_force_w = force
-        self._wam = self.sim.step_with_force(w, tau, force, jac, T)
+        self._wam, self._kin = self.sim.step_rig(w, tau, force, jac, T)
+        self._kin_of = self._wam
         self._k += 1
         self._t = self._t0 + self._k * T
         due = int(math.floor(self._k * self._emg_per_period + 1e-9))

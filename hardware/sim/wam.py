@@ -77,10 +77,10 @@ PAPER_KP: tuple[float, ...] = (0.0, 0.0, LIBBARRETT_KP[2], LIBBARRETT_KP[3])
 PAPER_KD: tuple[float, ...] = (0.0, 0.0, LIBBARRETT_KD[2], LIBBARRETT_KD[3])
 
 
-#: ``hardware.sim._kernels.rk4_free_steps_from`` and ``rk4_free_steps_force`` once loaded (the
+#: ``hardware.sim._kernels.rk4_free_steps_from`` and ``rk4_free_steps_kin`` once loaded (the
 #: module imports numba; the first compiled step loads them).
 _rk4_from: Any = None
-_rk4_force: Any = None
+_rk4_kin: Any = None
 
 
 class SimWamError(ConfigurationError, ValueError):
@@ -262,30 +262,40 @@ class SimWam:
         With the kernels on, the sum and the RK4 step are one compiled call (the sum in index
         order, the reference's ``force.dot(jac)`` to rounding). No input checks: ``state`` and
         ``jac`` as the rig has them (float64 arrays: ``WamModel.fk_jacobian``'s, a step's)."""
-        if jit.ENABLED and self.__dict__.get("_kconst") is not None and _rk4_force is not None:
+        return self.step_rig(state, tau_nm, force_w, jac, dt_s)[0]
+
+    def step_rig(
+        self, state: WamSimState, tau_nm: np.ndarray, force_w: np.ndarray, jac: np.ndarray,
+        dt_s: float | None = None,
+    ) -> tuple[WamSimState, np.ndarray | None]:
+        """:meth:`step_with_force`, plus the end-effector kinematics of the new state when the
+        compiled step ran (else None): ``[p (3), J (3x4 row-major), J·dq (3)]``, what
+        ``WamModel.fk_jacobian`` and ``J·dq`` give, to rounding (``_kernels.ee_kinematics``)."""
+        if jit.ENABLED and _rk4_kin is not None and self.__dict__.get("_kconst") is not None:
             h_total = self.dt_s if dt_s is None else dt_s
             if h_total > 0.0 and math.isfinite(h_total):
                 qv = np.empty((2, 4))
                 tau_total = np.empty(4)
-                if _rk4_force(self._kconst, state.q, state.dq, jit.kernel_array(tau_nm),
-                              jit.kernel_array(force_w), jac, h_total / self.substeps,
-                              self.substeps, qv, tau_total):
-                    return WamSimState(q=qv[0], dq=qv[1])
-                return self.step_generalized(state, tau_total, dt_s)
-        return self.step_generalized(state, tau_nm + force_w.dot(jac), dt_s)
+                kin = np.empty(18)
+                if _rk4_kin(self._kconst, self._kee, state.q, state.dq,
+                            jit.kernel_array(tau_nm), jit.kernel_array(force_w), jac,
+                            h_total / self.substeps, self.substeps, qv, tau_total, kin):
+                    return WamSimState(q=qv[0], dq=qv[1]), kin
+                return self.step_generalized(state, tau_total, dt_s), None
+        return self.step_generalized(state, tau_nm + force_w.dot(jac), dt_s), None
 
     def _step_compiled(
         self, state: WamSimState, tau_total_nm: np.ndarray, h: float
     ) -> WamSimState | None:
         """:meth:`step_generalized` through ``hardware.sim._kernels.rk4_free_steps`` (equal to
         the reference to rounding); None near the joint stops, where the reference path runs."""
-        global _rk4_from, _rk4_force
+        global _rk4_from, _rk4_kin
         fn = _rk4_from
         if fn is None:
             from hardware.sim import _kernels as kn
 
             fn = _rk4_from = kn.rk4_free_steps_from
-            _rk4_force = kn.rk4_free_steps_force
+            _rk4_kin = kn.rk4_free_steps_kin
         par = self.__dict__.get("_kconst")
         if par is None:
             from hardware.sim import _kernels as kn
@@ -294,6 +304,7 @@ class SimWam:
                 self._pm, self.friction_viscous, self.friction_coulomb,
                 self.coulomb_velocity_scale_rad_s, self.joint_stops, self._q_min, self._q_max,
             )
+            self._kee = kn.ee_point(self._pm, self.model.ee_frame_id)
         qv = np.empty((2, 4))
         if fn(par, jit.kernel_array(state.q), jit.kernel_array(state.dq),
               jit.kernel_array(tau_total_nm), h, self.substeps, qv):

@@ -410,3 +410,21 @@ def test_compiled_arm_matches_the_arm(profile: str) -> None:
         mk._arm_torques(par, q, dq, ddq, f, tau)
         np.testing.assert_allclose(tau, want, rtol=0, atol=1e-12 * np.abs(want).max())
     assert n_fail > 0  # some points out of reach
+
+
+@pytest.mark.parametrize("tool", [0.35, 0.36])
+def test_compiled_ee_kinematics_match_the_model(tool: float) -> None:
+    """ee_kinematics (the rig's next-period hand position, Jacobian, velocity) against
+    WamModel.fk_jacobian and J·dq: 1e-14 (measured ~2e-16 and ~9e-16)."""
+    model = WamModel(tool_offset_m=tool)
+    par = kn.chain_params(model.pin_model)
+    ee = kn.ee_point(model.pin_model, model.ee_frame_id)
+    rng = np.random.default_rng(19)
+    kin = np.empty(18)
+    for _ in range(300):
+        q, dq = rng.uniform(-2.0, 2.0, 4), rng.uniform(-3.0, 3.0, 4)
+        p, jac = model.fk_jacobian(q)
+        kn.ee_kinematics(par, ee, q, dq, kin)
+        np.testing.assert_allclose(kin[:3], p, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(kin[3:15].reshape(3, 4), jac, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(kin[15:], jac.dot(dq), rtol=0, atol=1e-14)
