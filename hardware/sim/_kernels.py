@@ -328,36 +328,48 @@ def articulated_dynamics(par: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.
             for k in range(6):
                 acc += ia[6 * r + k] * w[18 + k]
             tmp[6 + r] = acc
-        # to the parent: f_parent = X^T f = (R fl, R fn + p x (R fl)); IA_parent += X^T Ia X.
-        # X (6x6) = [[R^T, -R^T [p]x], [0, R^T]], written into tmp[12:48].
+        # to the parent: f_parent = X^T f = (R fl, R fn + p x (R fl)); IA_parent += X^T Ia X
+        # with X = [[E, F], [0, E]], E = R^T, F = -R^T [p]x, by blocks (X's zero block skipped,
+        # the symmetric result's lower triangle mirrored).
         px, py, pz = w[9], w[10], w[11]
-        x = tmp[12:48]
+        e = tmp[12:21]  # E row-major
+        fm = tmp[21:30]  # F row-major
         for r in range(3):
-            for k in range(3):
-                rt = w[3 * k + r]  # (R^T)[r, k]
-                x[6 * r + k] = rt
-                x[6 * (3 + r) + 3 + k] = rt
-                x[6 * (3 + r) + k] = 0.0
-            # -(R^T [p]x)[r, :] ; [p]x = [[0, -pz, py], [pz, 0, -px], [-py, px, 0]]
             a0, a1, a2 = w[r], w[3 + r], w[6 + r]  # row r of R^T
-            x[6 * r + 3] = -(a1 * pz - a2 * py)
-            x[6 * r + 4] = -(-a0 * pz + a2 * px)
-            x[6 * r + 5] = -(a0 * py - a1 * px)
+            e[3 * r] = a0
+            e[3 * r + 1] = a1
+            e[3 * r + 2] = a2
+            # -(row r of R^T)·[p]x, [p]x = [[0, -pz, py], [pz, 0, -px], [-py, px, 0]]
+            fm[3 * r] = -(a1 * pz - a2 * py)
+            fm[3 * r + 1] = -(-a0 * pz + a2 * px)
+            fm[3 * r + 2] = -(a0 * py - a1 * px)
         par_w = ws[i - 1]
-        # T = Ia X (into tmp[48:84]), then IA_parent += X^T T
+        # T = Ia X (6x6, tmp[48:84]): T[:, :3] = Ia[:, :3] E; T[:, 3:] = Ia[:, :3] F + Ia[:, 3:] E
         t = tmp[48:84]
         for r in range(6):
-            for k in range(6):
-                acc = 0.0
-                for l in range(6):
-                    acc += ia[6 * r + l] * x[6 * l + k]
-                t[6 * r + k] = acc
-        for r in range(6):
-            for k in range(6):
-                acc = 0.0
-                for l in range(6):
-                    acc += x[6 * l + r] * t[6 * l + k]
+            i0, i1, i2 = ia[6 * r], ia[6 * r + 1], ia[6 * r + 2]
+            i3, i4, i5 = ia[6 * r + 3], ia[6 * r + 4], ia[6 * r + 5]
+            for k in range(3):
+                t[6 * r + k] = i0 * e[k] + i1 * e[3 + k] + i2 * e[6 + k]
+                t[6 * r + 3 + k] = ((i0 * fm[k] + i1 * fm[3 + k] + i2 * fm[6 + k])
+                                    + (i3 * e[k] + i4 * e[3 + k] + i5 * e[6 + k]))
+        # X^T T: rows 0-2 = E^T T[:3, :]; rows 3-5 = F^T T[:3, :] + E^T T[3:, :] (upper part)
+        for r in range(3):
+            for k in range(r, 6):
+                acc = e[r] * t[k] + e[3 + r] * t[6 + k] + e[6 + r] * t[12 + k]
                 par_w[30 + 6 * r + k] += acc
+                if k >= 3:
+                    par_w[30 + 6 * k + r] += acc
+                elif k > r:
+                    par_w[30 + 6 * k + r] += acc
+        for r in range(3, 6):
+            c = r - 3
+            for k in range(r, 6):
+                acc = ((fm[c] * t[k] + fm[3 + c] * t[6 + k] + fm[6 + c] * t[12 + k])
+                       + (e[c] * t[18 + k] + e[3 + c] * t[24 + k] + e[6 + c] * t[30 + k]))
+                par_w[30 + 6 * r + k] += acc
+                if k > r:
+                    par_w[30 + 6 * k + r] += acc
         fl0, fl1, fl2 = tmp[6], tmp[7], tmp[8]
         fn0, fn1, fn2 = tmp[9], tmp[10], tmp[11]
         rx = w[0] * fl0 + w[1] * fl1 + w[2] * fl2
