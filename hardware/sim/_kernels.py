@@ -358,9 +358,7 @@ def articulated_dynamics(par: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.
             for k in range(r, 6):
                 acc = e[r] * t[k] + e[3 + r] * t[6 + k] + e[6 + r] * t[12 + k]
                 par_w[30 + 6 * r + k] += acc
-                if k >= 3:
-                    par_w[30 + 6 * k + r] += acc
-                elif k > r:
+                if k >= 3 or k > r:
                     par_w[30 + 6 * k + r] += acc
         for r in range(3, 6):
             c = r - 3

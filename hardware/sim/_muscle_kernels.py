@@ -312,15 +312,15 @@ def _arm_torques(par: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
         # f = I a + v x* (I v), spatial inertia about the joint origin
         m = par[b + 15]
         cx, cy, cz = par[b + 16], par[b + 17], par[b + 18]
-        for src, dst in ((vi, hv), (ai, fa)):
-            ux, uy, uz = src[3], src[4], src[5]
-            lx = m * (src[0] - (cy * uz - cz * uy))
-            ly = m * (src[1] - (cz * ux - cx * uz))
-            lz = m * (src[2] - (cx * uy - cy * ux))
-            dst[0], dst[1], dst[2] = lx, ly, lz
-            dst[3] = (par[b + 19] * ux + par[b + 20] * uy + par[b + 21] * uz) + (cy * lz - cz * ly)
-            dst[4] = (par[b + 22] * ux + par[b + 23] * uy + par[b + 24] * uz) + (cz * lx - cx * lz)
-            dst[5] = (par[b + 25] * ux + par[b + 26] * uy + par[b + 27] * uz) + (cx * ly - cy * lx)
+        for mo, out in ((vi, hv), (ai, fa)):
+            ux, uy, uz = mo[3], mo[4], mo[5]
+            lx = m * (mo[0] - (cy * uz - cz * uy))
+            ly = m * (mo[1] - (cz * ux - cx * uz))
+            lz = m * (mo[2] - (cx * uy - cy * ux))
+            out[0], out[1], out[2] = lx, ly, lz
+            out[3] = (par[b + 19] * ux + par[b + 20] * uy + par[b + 21] * uz) + (cy * lz - cz * ly)
+            out[4] = (par[b + 22] * ux + par[b + 23] * uy + par[b + 24] * uz) + (cz * lx - cx * lz)
+            out[5] = (par[b + 25] * ux + par[b + 26] * uy + par[b + 27] * uz) + (cx * ly - cy * lx)
         wx, wy, wz = vi[3], vi[4], vi[5]
         ux, uy, uz = vi[0], vi[1], vi[2]
         frc[i, 0] = fa[0] + (wy * hv[2] - wz * hv[1])

@@ -256,6 +256,7 @@ class SimSubject:
 
     #: Synergists and compartments of each measured muscle's isometric effort (names from
     #: :attr:`muscle_names`; see :meth:`set_effort_override`).
+    _intent_capped: int
     effort_synergists: dict[str, tuple[str, ...]] = _EFFORT_SYNERGISTS
     effort_compartments: dict[str, tuple[str, ...]] = _EFFORT_COMPARTMENTS
 
@@ -416,13 +417,16 @@ class SimSubject:
         # Preallocated: no growth, however long the trial.
         # (Rows of one array when the kernels are on: the compiled force reads them.)
         cap = _HISTORY_CAP
+        self._ht: list[float] | np.ndarray
+        self._hu: list[float] | np.ndarray
+        self._hv: list[float] | np.ndarray
         if self._trk_on:
             self._hist = np.zeros((3, 2 * cap))
-            self._ht, self._hu, self._hv = self._hist  # type: ignore[assignment]
+            self._ht, self._hu, self._hv = self._hist[0], self._hist[1], self._hist[2]
         else:
-            self._ht: list[float] = [0.0] * (2 * cap)
-            self._hu: list[float] = [0.0] * (2 * cap)
-            self._hv: list[float] = [0.0] * (2 * cap)
+            self._ht = [0.0] * (2 * cap)
+            self._hu = [0.0] * (2 * cap)
+            self._hv = [0.0] * (2 * cap)
         self._h_start = 0  # physical index of the oldest view in the window
         self._h_n = 0  # views in the window (<= cap)
         hold = self._to_uv(p)

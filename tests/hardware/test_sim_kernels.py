@@ -300,12 +300,10 @@ def test_compiled_emg_chunks_are_bit_identical(exponent: float, monkeypatch) -> 
     differ in the last bit)."""
     import math
 
-    from hardware.sim.subject import load_subject
-
     from scipy import signal
 
     from hardware.sim import emg_synth
-    from hardware.sim.subject import SimSubject
+    from hardware.sim.subject import SimSubject, load_subject
 
     def reference_energy(sos: np.ndarray, n: int) -> float:
         imp = np.zeros(n)
