@@ -1087,9 +1087,10 @@ class SimSubject:
         dt = t - self._t_ms
         q: tuple[float, ...]
         if jit.ENABLED and self._fused_muscles and dt > 0.0:
-            q, dq = self._arm_compiled(dt, hx, hy, hz, force_w)
-            if self._effort_drive is None and self._muscle_compiled(t, q, dq, dt):
+            st = self._arm_compiled(dt, hx, hy, hz, force_w)
+            if self._effort_drive is None and self._muscle_compiled(t, st[0], st[1], dt):
                 return
+            q, dq = self._q, self._dq
         else:
             try:
                 q = self.arm.ik_xyz(hx, hy, hz)
@@ -1141,10 +1142,10 @@ class SimSubject:
 
     def _arm_compiled(
         self, dt: float, hx: float, hy: float, hz: float, force_w: np.ndarray
-    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    ) -> np.ndarray:
         """The start of :meth:`_muscle_update` (inverse kinematics, filtered differences, joint
         torques) through ``hardware.sim._muscle_kernels.arm_update`` (IK bit-identical, torques
-        to rounding of ``Arm.joint_torques``); returns ``(q, dq)``."""
+        to rounding of ``Arm.joint_torques``); returns the rows ``q, dq, ddq, tau`` (4, 4)."""
         global _arm_update
         if _arm_update is None:
             from hardware.sim._muscle_kernels import arm_update
@@ -1166,10 +1167,11 @@ class SimSubject:
         self._dq = tuple(dq)
         self._ddq = tuple(ddq)
         self._tau = st[3]
-        return self._q, self._dq
+        return st
 
     def _muscle_compiled(
-        self, t: float, q: tuple[float, ...], dq: tuple[float, ...], dt: float
+        self, t: float, q: Sequence[float] | np.ndarray, dq: Sequence[float] | np.ndarray,
+        dt: float,
     ) -> bool:
         """The rest of :meth:`_muscle_update` after the inverse dynamics, without an effort
         override, through ``hardware.sim._muscle_kernels.muscle_step`` (equal to rounding);
@@ -1184,8 +1186,10 @@ class SimSubject:
         k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled
         n_sub = max(1, math.ceil(dt / fat._h_max))
+        qa = q if isinstance(q, np.ndarray) else np.array(q)
+        dqa = dq if isinstance(dq, np.ndarray) else np.array(dq)
         it, feasible, a, m_r, m_a, m_f, ch, fsc, r0, dr = muscle_step(
-            np.array(q), np.array(dq), jit.kernel_array(self._tau), self.muscle_geometry._map_t,
+            qa, dqa, jit.kernel_array(self._tau), self.muscle_geometry._map_t,
             self._neg_inv_vmax, self._fmax, self._use_fv, opt._lam, opt.eps_rel, opt.tol_nm,
             opt.max_iter, act.a, k_act, k_deact, fatigue_on, fat.m_r, fat.m_a, fat.m_f,
             fat.fatigue_rate, fat.recovery_rate, fat.develop_gain, fat.relax_gain, n_sub,
