@@ -397,8 +397,9 @@ class SimSubject:
             raise SubjectError(f"hand_w must be 3 finite values (m, world), got {hand_w!r}")
         if self.__dict__.get("_trk_live"):
             self._track_unpack()  # what was learned persists: take it back from the kernel state
-        # The compiled per-period force (hardware.sim._subject_kernels.track_force) runs from
-        # this reset on when the kernels are on; its state is one array (see _track_pack).
+        # The compiled per-period force (hardware.sim._subject_kernels.track_force) can run from
+        # this reset on when the kernels are on (the view ring and the noise buffer are arrays
+        # then, which the reference reads as well); its state is one array (see _track_pack).
         self._trk_on = jit.ENABLED
         self._trk_live = False
         self._seed = int(seed)
@@ -538,7 +539,7 @@ class SimSubject:
         dt = float(dt_s)
         hx, hy, hz = float(hand_w[0]), float(hand_w[1]), float(hand_w[2])
         vx, vy, vz = float(hand_vel_w[0]), float(hand_vel_w[1]), float(hand_vel_w[2])
-        if self._trk_on and not self._effort_on:
+        if self._trk_on and jit.ENABLED and not self._effort_on:
             f = self._track_compiled(t, dt, hx, hy, hz, vx, vy, vz)
         else:
             f = self._track(t, dt, hx, hy, hz, vx, vy, vz)
