@@ -38,9 +38,11 @@ from backend.control.robot import InteractionLaw, PdGravityController
 from backend.control.trajectory import Ellipse, EllipseTrajectory
 from backend.rt.safety import SafetyLimits, SafetySupervisor
 from backend.rt.trial import RunningTrial, TrialConfig, TrialConfigError
+from core import jit
 from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ
 from core.errors import ConfigurationError
 from core.geometry import DisplayPlane
+from core.jit import kernel_array
 from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag, TelemetryLayout, layout
 from hardware.interfaces import DeviceState, IoStatus, Rig, SubjectHooks
 
@@ -232,6 +234,8 @@ class Tick:
         self._engage = EngageProfile(max(1, int(round(s.engage_s * s.robot_rate_hz))))
         self.tau = np.zeros(n_joints)
         self._robot_part_l: list[float] = [0.0] * (3 * n_joints)  # q, dq, τ as published in every row
+        self._rp_arr = np.zeros(3 * n_joints)  # the same as an array (for the compiled path)
+        self._kplan: Any = None  # the compiled path's state for the running trial (backend.rt.fastpath)
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
         self.p_uv = np.zeros(2)
         self._p_uv_l: list[float] = [0.0, 0.0]
@@ -341,6 +345,22 @@ class Tick:
 
         safety = self.safety
         base_flags = safety.latched_flags | flags_emg | (_F_SAT if self._sat_this_cycle else 0)
+        nx = self.layout.extra_slots  # objective extra-output slots (0: the rows end at weights)
+
+        # -- the compiled path (backend.rt.fastpath): a trial it covers, every sample of the block
+        # valid; it runs the samples up to the first it does not cover, the loop below the rest
+        j0 = 0
+        if (run is not None and env is not None and valid is None and n_new == block and jit.ENABLED
+                and not (nx and self._extra_names)):
+            j0 = self._kernel_block(run, samples, env, base_flags)
+            if j0 == block:
+                self.emg_last = samples[n_new - 1]
+                self._emg_last_l = samples_l[n_new - 1]
+                self.act = env[n_new - 1] if env.ndim == 2 else env
+                self._act_l = self.act.tolist()
+                return
+        self._kplan = None  # the Python path changes the state the kernel would hold
+
         emg_timeout = self._emg_timeout_s
         # Rows are built as plain-float tuples and written in one assignment at the end: numpy
         # item and slice writes cost far more per value than building the tuples.
@@ -365,14 +385,13 @@ class Tick:
         ramp = self._ramp
         theta_lim = self._theta_step_max
         out: list[tuple[float, ...]] = []
-        nx = self.layout.extra_slots  # objective extra-output slots (0: the rows end at weights)
         if nx:
             x_idle = self._extra_idle
             x_names = self._extra_names
             x_pad = x_idle[len(x_names):]
             x_live = bool(x_names)  # the running objective declares extra outputs
         k = self.k
-        for j in range(block):
+        for j in range(j0, block):
             k += 1
             self.k = k
             self.t_loop = t_loop = k * dt
@@ -461,7 +480,47 @@ class Tick:
             assert env is not None
             self.act = env[j_act] if env.ndim == 2 else env
             self._act_l = act_l
-        rows[:] = out
+        rows[j0:] = out
+
+    def _kernel_block(self, run: RunningTrial, samples: np.ndarray, env: np.ndarray, base_flags: int) -> int:
+        """The block's samples on the compiled path, from the first up to the first it does not
+        cover; returns how many it ran (0: none, the trial or this block is not covered). Feeds
+        the convergence criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
+        kp = self._kplan
+        if kp is None or kp.run is not run or kp.esc is not run.esc:
+            from backend.rt import fastpath
+
+            if not fastpath.supports(run):
+                return 0
+            kp = self._kplan = fastpath.TrialKernel(self, run)
+        det = run.detector
+        esc = run.esc
+        if esc is not None and run.cfg.stop_on_convergence:
+            # the criterion could end the trial within this block: its samples after the
+            # declaration would be idle rows; the Python path runs the block
+            since = det.settled_since_s
+            if det.converged or (since is not None
+                                 and run.t + self.block * self.dt - since >= det.hold_s - 1e-6):
+                return 0
+        rows = self.rows
+        n = kp.run_block(rows, kernel_array(samples), env if env.ndim == 2 else env[None, :],
+                         self._p_uv_l, base_flags, self._rp_arr)
+        if n and esc is not None and run.t >= run._conv_arm_s and not det.converged:
+            # RunningTrial.sample's criterion, on the rows' trial time and θ̂
+            arm = run._conv_arm_s
+            t_l = rows[:n, 0].tolist()
+            th_l = rows[:n, self.layout.fields["theta_hat_rad"].start].tolist()
+            for j in range(n):
+                t = t_l[j]
+                if t >= arm and det.update(t, th_l[j]) and not run.converged_sent:
+                    run.converged_sent = True
+                    t_loop = self.t_loop
+                    self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
+                    self._event("converged", trial_id=run.cfg.trial_id, t_s=t, solution_rad=det.solution_rad,
+                                declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
+                    self.t_loop = t_loop
+                    rows[j:n, self.layout.fields["converged"].start] = 1.0
+        return n  # type: ignore[no-any-return]
 
     # ------------------------------------------------------------------ pieces of the step
     def _robot_cycle(self) -> None:
@@ -511,7 +570,9 @@ class Tick:
             self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
         if self._engage.active:
             self._engage_step()
-        self._robot_part_l = [*self.q.tolist(), *self.dq.tolist(), *self.tau.tolist()]
+        rp = self._rp_arr
+        np.concatenate((self.q, self.dq, self.tau), out=rp)
+        self._robot_part_l = rp.tolist()
         rig.robot.write(self.tau)
 
     def _interaction_cycle(self, p_w: np.ndarray, p_des_uv: list[float]) -> None:
@@ -706,6 +767,7 @@ class Tick:
     # ------------------------------------------------------------------ commands
     def command(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """Apply one command between steps; never raises (errors are returned)."""
+        self._kplan = None  # a command may change what the compiled path holds (weights, the trial)
         try:
             return self._command(cmd)
         except TrialConfigError as exc:

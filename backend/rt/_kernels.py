@@ -1,0 +1,454 @@
+"""Compiled kernel of the tick's per-sample work in a trial (numba, ``cache=True``).
+
+:func:`trial_block` runs, for the samples of one :meth:`backend.rt.tick.Tick.step` block, what the
+tick's per-sample loop does while a trial runs: the cursor ramp and the trajectory
+(:class:`backend.control.trajectory.EllipseTrajectory`), :meth:`backend.rt.trial.RunningTrial.sample`
+with the paper's objective (:class:`backend.control.objective.Objective` and its output
+:class:`backend.control.filters.SosFilter`), the revolution log
+(:meth:`backend.control.evidence.RevolutionLog.add`) and the seeker's per-sample step (the classic
+:class:`backend.control.esc.ExtremumSeeker`, 1-D, or :class:`backend.control.seekers.model.ModelSeeker`),
+the θ rate limiter and the telemetry row. Each is the reference's arithmetic, operation by
+operation and in the same order (no fastmath, so no FMA contraction): the rows are bit-identical
+(tests/rt/test_tick_kernel.py).
+
+It stops, returning the index of the sample it did not run, *before* any sample whose work it does
+not cover, so that the tick's Python path runs that sample with the objects' state: the end of the
+trial, the objective's once-per-window refresh of its sums, a revolution the log or the model
+seeker closes (a row appended, a least-squares update), the seeker's start, the end of the model
+seeker's opening sweep (its decision), non-finite activations. The convergence criterion is not in
+the kernel: the tick feeds it the θ̂ of each row afterwards (it does not feed back into the loop).
+
+The state is one float64 vector, indices below; :mod:`backend.rt.fastpath` packs it from the
+Python objects and writes it back. Import this module only when the kernel is about to run.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---- indices into the state vector (st) -------------------------------------------------------
+# tick
+K_K = 0            # EMG samples since start (an integer)
+K_TLOOP = 1
+K_THETA = 2        # θ shown
+K_FLAGS = 3        # tick.flags (the rate-limit bit)
+K_LAST_EMG = 4     # safety.last_emg_t
+K_RAMP_X = 5
+K_RAMP_STOPPED = 6
+K_RAMP_RATE = 7
+K_PDES = 8         # 2 values
+K_PUV = 10         # 2 values (input, per block)
+K_BASE_FLAGS = 12  # input, per block
+K_DT = 13
+K_THETA_LIM = 14
+K_TRIAL_ID = 15
+K_WROW = 16        # 4 row weights (trial.weights)
+# trial
+K_T = 20
+K_SAMPLES = 21
+K_J = 22
+K_JF = 23
+K_THETA_HAT = 24
+K_JSUM = 25
+K_JN = 26
+K_ESC_HOLD = 27
+K_TRACK_SQ = 28
+K_TRACK_N = 29
+K_CONV_SENT = 30
+K_T_END = 31
+K_ESC_PENDING = 32
+K_ESC_START = 33
+K_SEEK_RAW = 34
+K_SEEKER = 35      # 0: none yet (θ̂ held), 1: classic, 2: model
+# objective
+K_SUMS = 36        # 4 values
+K_COUNT = 40
+K_POS = 41
+K_NWIN = 42
+K_OW = 43          # 4 objective weights
+K_HAS_FILTER = 47
+K_NSEC = 48
+K_Z = 49           # 2 per section, up to MAX_SECTIONS
+MAX_SECTIONS = 4
+K_COEF = 57        # 5 per section (b0, b1, b2, a1, a2), up to MAX_SECTIONS
+# revolution log
+K_HAS_REVLOG = 77
+K_RL_N = 78
+K_RL_C = 79
+K_RL_S = 80
+K_RL_NREV = 81
+# trajectory
+K_PHASE = 82
+K_HAS_TLAST = 83
+K_TLAST = 84
+K_TA = 85
+K_TB = 86
+K_MORPH_LEFT = 87
+K_MORPH_TOTAL = 88
+K_MORPH_A0 = 89
+K_MORPH_B0 = 90
+K_ELL_A = 91
+K_ELL_B = 92
+K_OMEGA = 93
+# row layout
+K_COL_RP = 94      # first column of q, dq, τ
+K_N_RP = 95
+K_COL_FLAGS = 96
+K_WIDTH = 97
+K_RATE_BIT = 98    # core.telemetry.SafetyFlag.THETA_RATE_LIMITED
+K_HOLD_BIT = 99    # core.telemetry.SafetyFlag.ESC_HOLD
+# seeker state from here
+K_S = 100
+# classic (ExtremumSeeker, 1-D)
+C_N, C_FRESH, C_HOLDING, C_HP, C_YPREV, C_TH, C_XI, C_DPREV, C_THETA = range(100, 109)
+C_HPC, C_HPG, C_LPC, C_LPG, C_NWARM, C_WRAP, C_A, C_W, C_PHI, C_KDT, C_MAXSTEP, C_LO, C_HI, C_DT = range(109, 123)
+# model (ModelSeeker)
+M_T, M_HOLDING, M_BN, M_BC2, M_BS2, M_BC4, M_BS4, M_THETA_HAT, M_SWEEP, M_AMP, M_PHASE = range(100, 111)
+M_TARGET, M_AMP_TARGET, M_REVS, M_SWEEP_TOTAL, M_SWEEP_STEP, M_ASTEP, M_DPHASE, M_MAXSTEP, M_NREV, M_DT = range(111, 121)
+STATE_SIZE = 128
+
+_PI = math.pi
+_HALF_PI = 0.5 * math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True, nogil=True)
+def _wrap_half_pi(x: float) -> float:
+    # backend.control.esc.wrap_half_pi (= seekers.model._wrap)
+    if -_HALF_PI < x <= _HALF_PI:
+        return x
+    w = _HALF_PI - (_HALF_PI - x) % _PI
+    return _HALF_PI if w <= -_HALF_PI else w
+
+
+@njit(cache=True, nogil=True)
+def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarray, act: np.ndarray,
+                rp: np.ndarray, j0: int) -> int:
+    """Samples ``j0..`` of the block (``rows.shape[0]`` of them; ``emg``/``act`` the block's raw
+    EMG and activations, all valid; ``rp`` the row's q, dq, τ). Returns the index of the first
+    sample not run (``rows.shape[0]`` when all were)."""
+    n_blk = rows.shape[0]
+    dt = st[K_DT]
+    nwin = int(st[K_NWIN])
+    seeker = int(st[K_SEEKER])
+    has_filter = st[K_HAS_FILTER] != 0.0
+    nsec = int(st[K_NSEC])
+    has_revlog = st[K_HAS_REVLOG] != 0.0
+    rl_nrev = st[K_RL_NREV]
+    col_rp = int(st[K_COL_RP])
+    n_rp = int(st[K_N_RP])
+    col_flags = int(st[K_COL_FLAGS])
+    width = int(st[K_WIDTH])
+    theta_lim = st[K_THETA_LIM]
+    for j in range(j0, n_blk):
+        # ---- stop before a sample this kernel does not cover (nothing mutated yet)
+        t = st[K_T] + dt
+        if t >= st[K_T_END]:
+            return j
+        x0 = act[j, 0]
+        x1 = act[j, 1]
+        x2 = act[j, 2]
+        x3 = act[j, 3]
+        if not math.isfinite(x0 + x1 + x2 + x3):
+            return j
+        pos = int(st[K_POS])
+        if pos + 1 == nwin:
+            return j  # the objective's refresh of its sums
+        count = st[K_COUNT]
+        count_after = count + 1.0 if count < nwin else count
+        full_after = count_after >= nwin
+        if has_revlog and full_after and st[K_RL_N] + 1.0 >= rl_nrev:
+            return j
+        if seeker == 0 and st[K_ESC_PENDING] != 0.0 and t >= st[K_ESC_START] and full_after:
+            return j  # the seeker starts at this sample
+        if seeker == 2:
+            if st[M_BN] + 1.0 >= st[M_NREV]:
+                return j  # the model's update at the end of a revolution
+            if (st[M_SWEEP] < st[M_SWEEP_TOTAL] and st[M_SWEEP] + st[M_SWEEP_STEP] >= st[M_SWEEP_TOTAL]
+                    and st[M_REVS] != 0.0):
+                return j  # the sweep ends with a decision
+
+        # ---- the tick's sample
+        k = st[K_K] + 1.0
+        st[K_K] = k
+        t_loop = k * dt
+        st[K_TLOOP] = t_loop
+        st[K_LAST_EMG] = t_loop
+        flags = int(st[K_BASE_FLAGS])
+        theta = st[K_THETA]
+
+        # cursor ramp (running) and trajectory step
+        rx = st[K_RAMP_X]
+        if rx >= 1.0:
+            adv = dt
+        else:
+            v = rx + st[K_RAMP_RATE]
+            rx = v if v < 1.0 else 1.0
+            if rx > 0.0:
+                st[K_RAMP_X] = rx
+                st[K_RAMP_STOPPED] = 0.0
+                adv = dt * rx * rx * (3.0 - 2.0 * rx)
+            else:
+                st[K_RAMP_STOPPED] = 1.0
+                adv = 0.0
+        if rx >= 1.0 or rx > 0.0:
+            phase = st[K_PHASE] + st[K_OMEGA] * adv
+            if phase >= _TWO_PI or phase < 0.0:
+                phase %= _TWO_PI
+            ml = st[K_MORPH_LEFT]
+            if ml > 0.0:
+                left = ml - abs(adv)
+                if left <= 0.0:
+                    st[K_MORPH_LEFT] = 0.0
+                    st[K_TA] = st[K_ELL_A]
+                    st[K_TB] = st[K_ELL_B]
+                else:
+                    st[K_MORPH_LEFT] = left
+                    xm = 1.0 - left / st[K_MORPH_TOTAL]
+                    wm = xm * xm * (3.0 - 2.0 * xm)
+                    a0 = st[K_MORPH_A0]
+                    b0 = st[K_MORPH_B0]
+                    st[K_TA] = a0 + wm * (st[K_ELL_A] - a0)
+                    st[K_TB] = b0 + wm * (st[K_ELL_B] - b0)
+            if st[K_HAS_TLAST] != 0.0:
+                d = theta - st[K_TLAST]
+                if d > _PI or d < -_PI:
+                    d -= _TWO_PI * round(d / _TWO_PI)
+                if d > 0.5 * _PI or d < -0.5 * _PI:
+                    ph = phase + _PI
+                    phase = ph - _TWO_PI if ph >= _TWO_PI else ph
+            st[K_HAS_TLAST] = 1.0
+            st[K_TLAST] = theta
+            st[K_PHASE] = phase
+            ca = math.cos(phase) * st[K_TA]
+            sb = math.sin(phase) * st[K_TB]
+            ct = math.cos(theta)
+            sn = math.sin(theta)
+            st[K_PDES] = ct * ca - sn * sb
+            st[K_PDES + 1] = sn * ca + ct * sb
+
+        # ---- RunningTrial.sample
+        st[K_T] = t
+        st[K_SAMPLES] += 1.0
+        # Objective.step
+        o0 = buf[pos, 0]
+        o1 = buf[pos, 1]
+        o2 = buf[pos, 2]
+        o3 = buf[pos, 3]
+        buf[pos, 0] = x0
+        buf[pos, 1] = x1
+        buf[pos, 2] = x2
+        buf[pos, 3] = x3
+        s0 = st[K_SUMS] + (x0 - o0)
+        s1 = st[K_SUMS + 1] + (x1 - o1)
+        s2 = st[K_SUMS + 2] + (x2 - o2)
+        s3 = st[K_SUMS + 3] + (x3 - o3)
+        st[K_SUMS] = s0
+        st[K_SUMS + 1] = s1
+        st[K_SUMS + 2] = s2
+        st[K_SUMS + 3] = s3
+        st[K_COUNT] = count_after
+        st[K_POS] = pos + 1
+        jv = (st[K_OW] * s0 + st[K_OW + 1] * s1 + st[K_OW + 2] * s2 + st[K_OW + 3] * s3) / count_after
+        if has_filter:
+            xf = jv
+            for s in range(nsec):
+                c = K_COEF + 5 * s
+                zi = K_Z + 2 * s
+                y = st[c] * xf + st[zi]
+                st[zi] = st[c + 1] * xf - st[c + 3] * y + st[zi + 1]
+                st[zi + 1] = st[c + 2] * xf - st[c + 4] * y
+                xf = y
+            jf = xf
+        else:
+            jf = jv
+        st[K_J] = jv
+        st[K_JF] = jf
+        theta_hat = st[K_THETA_HAT]
+        if full_after:
+            st[K_JSUM] += jv
+            st[K_JN] += 1.0
+            if has_revlog:  # RevolutionLog.add (the closing sample is excluded above)
+                st[K_RL_C] += math.cos(2.0 * theta)
+                st[K_RL_S] += math.sin(2.0 * theta)
+                st[K_RL_N] += 1.0
+        holding = False
+        if seeker == 0:
+            theta_cmd = theta_hat
+        elif seeker == 1:
+            jin = jv if st[K_SEEK_RAW] != 0.0 else jf
+            n = st[C_N]
+            if math.isfinite(jin):
+                if st[C_FRESH] != 0.0:
+                    st[C_YPREV] = jin
+                    st[C_HP] = 0.0
+                    st[C_FRESH] = 0.0
+                    st[C_HOLDING] = 0.0
+                hp = st[C_HPC] * st[C_HP] + st[C_HPG] * (jin - st[C_YPREV])
+                st[C_HP] = hp
+                st[C_YPREV] = jin
+                dd = hp * math.sin(st[C_W] * (n * st[C_DT]) - st[C_PHI])
+                xi = st[C_LPC] * st[C_XI] + st[C_LPG] * (dd + st[C_DPREV])
+                st[C_DPREV] = dd
+                st[C_XI] = xi
+                if n >= st[C_NWARM]:
+                    dth = st[C_KDT] * xi
+                    ms = st[C_MAXSTEP]
+                    if dth > ms:
+                        dth = ms
+                    elif dth < -ms:
+                        dth = -ms
+                    th = st[C_TH] + dth
+                    if st[C_WRAP] != 0.0:
+                        if th > _HALF_PI or th <= -_HALF_PI:
+                            th = _wrap_half_pi(th)
+                    elif th > st[C_HI]:
+                        th = st[C_HI]
+                    elif th < st[C_LO]:
+                        th = st[C_LO]
+                    st[C_TH] = th
+            else:
+                st[C_HOLDING] = 1.0
+                st[C_FRESH] = 1.0
+            n += 1.0
+            st[C_N] = n
+            theta_cmd = st[C_TH] + st[C_A] * math.sin(st[C_W] * (n * st[C_DT]))
+            st[C_THETA] = theta_cmd
+            theta_hat = st[C_TH]
+            holding = st[C_HOLDING] != 0.0
+        else:
+            jin = jv if st[K_SEEK_RAW] != 0.0 else jf
+            st[M_T] += st[M_DT]
+            th = st[M_THETA_HAT]
+            if jin == jin and jin - jin == 0.0:
+                st[M_HOLDING] = 0.0
+                c = math.cos(2.0 * theta)
+                s = math.sin(2.0 * theta)
+                st[M_BC2] += c
+                st[M_BS2] += s
+                st[M_BC4] += 2.0 * c * c - 1.0
+                st[M_BS4] += 2.0 * s * c
+                st[M_BN] += 1.0
+                d = st[M_TARGET] - th
+                if d > _HALF_PI or d <= -_HALF_PI:
+                    d = _wrap_half_pi(d)
+                m = st[M_MAXSTEP]
+                if d > m:
+                    d = m
+                elif d < -m:
+                    d = -m
+                th = th + d
+                if th > _HALF_PI or th <= -_HALF_PI:
+                    th = _wrap_half_pi(th)
+                st[M_THETA_HAT] = th
+            else:
+                st[M_HOLDING] = 1.0
+                st[M_BN] = 0.0
+                st[M_BC2] = 0.0
+                st[M_BS2] = 0.0
+                st[M_BC4] = 0.0
+                st[M_BS4] = 0.0
+            holding = st[M_HOLDING] != 0.0
+            if st[M_SWEEP] < st[M_SWEEP_TOTAL]:
+                if not holding:
+                    sw = st[M_SWEEP] + st[M_SWEEP_STEP]
+                    if sw >= st[M_SWEEP_TOTAL]:
+                        sw = st[M_SWEEP_TOTAL]  # no decision: no revolution fitted yet (above)
+                    st[M_SWEEP] = sw
+                out = th + st[M_SWEEP]
+            else:
+                da = st[M_AMP_TARGET] - st[M_AMP]
+                a_step = st[M_ASTEP]
+                if da > a_step:
+                    da = a_step
+                elif da < -a_step:
+                    da = -a_step
+                amp = st[M_AMP] + da
+                st[M_AMP] = amp
+                ph = st[M_PHASE] + st[M_DPHASE]
+                if ph > 2.0 * _PI:
+                    ph -= 2.0 * _PI
+                st[M_PHASE] = ph
+                out = th + amp * math.sin(ph)
+            if out > _HALF_PI or out <= -_HALF_PI:
+                out = _wrap_half_pi(out)
+            theta_cmd = out
+            theta_hat = th
+        st[K_THETA_HAT] = theta_hat
+
+        # ---- θ rate limiter (backend.control.motion.limit_theta)
+        diff = theta_cmd - theta
+        diff -= _PI * round(diff / _PI)
+        if diff > theta_lim:
+            diff = theta_lim
+            rate_flag = 1
+        elif diff < -theta_lim:
+            diff = -theta_lim
+            rate_flag = 1
+        else:
+            rate_flag = 0
+        theta += diff
+        if theta > _HALF_PI:
+            theta -= _PI
+        elif theta <= -_HALF_PI:
+            theta += _PI
+        st[K_THETA] = theta
+        flags_rate = rate_flag * int(st[K_RATE_BIT])
+        st[K_FLAGS] = float(flags_rate)
+        flags |= flags_rate
+        if seeker != 0 and holding:
+            flags |= int(st[K_HOLD_BIT])
+            st[K_ESC_HOLD] += 1.0
+        p_uv0 = st[K_PUV]
+        p_uv1 = st[K_PUV + 1]
+        p_des0 = st[K_PDES]
+        p_des1 = st[K_PDES + 1]
+        if j == 0:
+            ex = p_uv0 - p_des0
+            ey = p_uv1 - p_des1
+            st[K_TRACK_SQ] += ex * ex + ey * ey
+            st[K_TRACK_N] += 1.0
+
+        # ---- the row
+        r = rows[j]
+        r[0] = t
+        r[1] = emg[j, 0]
+        r[2] = emg[j, 1]
+        r[3] = emg[j, 2]
+        r[4] = emg[j, 3]
+        r[5] = x0
+        r[6] = x1
+        r[7] = x2
+        r[8] = x3
+        r[9] = jv
+        r[10] = jf
+        r[11] = theta
+        r[12] = theta_hat
+        r[13] = p_uv0
+        r[14] = p_uv1
+        r[15] = p_des0
+        r[16] = p_des1
+        for i in range(n_rp):
+            r[col_rp + i] = rp[i]
+        c = col_flags
+        r[c] = float(flags)
+        r[c + 1] = st[K_TRIAL_ID]
+        r[c + 2] = st[K_CONV_SENT]
+        r[c + 3] = st[K_WROW]
+        r[c + 4] = st[K_WROW + 1]
+        r[c + 5] = st[K_WROW + 2]
+        r[c + 6] = st[K_WROW + 3]
+        for i in range(c + 7, width):
+            r[i] = math.nan
+    return n_blk
+
+
+def warm() -> None:
+    """Load (or compile, the first time on a machine) the kernel."""
+    st = np.zeros(STATE_SIZE)
+    st[K_DT] = 5e-4
+    st[K_T_END] = -1.0  # stops at once: loads the code without running a sample
+    trial_block(st, np.zeros((4, 4)), np.zeros((1, 40)), np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(12), 0)

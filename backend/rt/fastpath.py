@@ -1,0 +1,261 @@
+"""The tick's compiled path in a trial: which trials it covers, and its state.
+
+:class:`TrialKernel` holds the float vector the kernel :func:`backend.rt._kernels.trial_block`
+works on, packed once from the Python objects (the tick, the running trial, its objective and
+output filter, revolution log, trajectory and seeker) when the plan is built, and written back
+into those objects after every block it runs, so that they are never stale: every reader (the
+tick's properties, the trial's result, tests) sees the same state as on the reference path. While
+a plan lives, only the kernel changes that state; the tick drops the plan whenever anything else
+may have (a sample run by the Python path, a command, a new trial or seeker).
+
+Covered (:func:`supports`): the paper's objective (:class:`backend.control.objective.Objective`,
+exactly that class, output filter of at most ``MAX_SECTIONS`` sections or none), and no seeker yet,
+the classic ESC (1-D) or the model seeker (exactly those classes), no probe, at most 4 EMG
+channels in the row layout the kernel writes. Anything else (another objective or seeker from
+the registries, a subclass, a probe) runs on the Python path, unchanged.
+
+Import this module only when the kernel is about to run (it imports numba).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from backend.control.esc import ExtremumSeeker
+from backend.control.objective import Objective
+from backend.control.seekers.classic import ClassicSeeker
+from backend.control.seekers.model import ModelSeeker
+from backend.rt import _kernels as kn
+from core.telemetry import FIELDS, SafetyFlag
+
+__all__ = ["TrialKernel", "supports"]
+
+# the kernel writes the row's first fields at fixed columns
+assert FIELDS["t_s"].start == 0 and FIELDS["emg_v"].start == 1 and FIELDS["act_v"].start == 5
+assert FIELDS["J"].start == 9 and FIELDS["theta_hat_rad"].start == 12 and FIELDS["p_des_m"].start == 15
+assert FIELDS["q_rad"].start == 17
+
+
+def supports(run: Any) -> bool:
+    """True when the kernel covers this running trial's objective and seeker (see the module doc)."""
+    if run.probe is not None:
+        return False
+    obj = run.objective
+    if type(obj) is not Objective:
+        return False
+    flt = obj._filter
+    if flt is not None and (flt._n_channels != 1 or flt._n_sections > kn.MAX_SECTIONS or not flt._initialised):
+        return False
+    esc = run.esc
+    if esc is None:
+        return True
+    if type(esc) is ClassicSeeker:
+        return type(esc.esc) is ExtremumSeeker and not esc.esc._vec
+    return type(esc) is ModelSeeker
+
+
+class TrialKernel:
+    """The kernel's state for one running trial and seeker (see the module docstring)."""
+
+    def __init__(self, tick: Any, run: Any) -> None:
+        self.run = run
+        self.esc = esc = run.esc
+        self.tick = tick
+        st = np.zeros(kn.STATE_SIZE)
+        self.st = st
+        # tick
+        st[kn.K_K] = tick.k
+        st[kn.K_TLOOP] = tick.t_loop
+        st[kn.K_THETA] = tick.theta
+        st[kn.K_FLAGS] = tick.flags
+        st[kn.K_LAST_EMG] = tick.safety.last_emg_t
+        ramp = tick._ramp
+        st[kn.K_RAMP_X] = ramp.x
+        st[kn.K_RAMP_STOPPED] = 1.0 if ramp.stopped else 0.0
+        st[kn.K_RAMP_RATE] = ramp.rate
+        st[kn.K_PDES:kn.K_PDES + 2] = tick._p_des_l
+        st[kn.K_DT] = tick.dt
+        st[kn.K_THETA_LIM] = tick._theta_step_max
+        cfg = run.cfg
+        st[kn.K_TRIAL_ID] = cfg.trial_id
+        st[kn.K_WROW:kn.K_WROW + 4] = cfg.weights
+        # trial
+        st[kn.K_T] = run.t
+        st[kn.K_SAMPLES] = run.samples
+        st[kn.K_J] = run.J
+        st[kn.K_JF] = run.J_f
+        st[kn.K_THETA_HAT] = run.theta_hat
+        st[kn.K_JSUM] = run.j_sum
+        st[kn.K_JN] = run.j_n
+        st[kn.K_ESC_HOLD] = run.esc_hold
+        st[kn.K_TRACK_SQ] = run.track_sq
+        st[kn.K_TRACK_N] = run.track_n
+        st[kn.K_CONV_SENT] = 1.0 if run.converged_sent else 0.0
+        st[kn.K_T_END] = cfg.max_duration_s - 0.5 * tick.dt
+        st[kn.K_ESC_PENDING] = 1.0 if run._esc_pending else 0.0
+        st[kn.K_ESC_START] = run._esc_start_s
+        st[kn.K_SEEK_RAW] = 1.0 if run._seek_raw else 0.0
+        # objective
+        obj = run.objective
+        self.obj = obj
+        self.buf = obj._buf
+        st[kn.K_SUMS:kn.K_SUMS + 4] = obj._sums
+        st[kn.K_COUNT] = obj._count
+        st[kn.K_POS] = obj._pos
+        st[kn.K_NWIN] = obj._n
+        st[kn.K_OW:kn.K_OW + 4] = obj._wl
+        flt = obj._filter
+        self.flt = flt
+        if flt is not None:
+            if not flt._list_live:
+                flt._sync_to_list()
+            nsec = flt._n_sections
+            st[kn.K_HAS_FILTER] = 1.0
+            st[kn.K_NSEC] = nsec
+            st[kn.K_Z:kn.K_Z + 2 * nsec] = flt._z
+            st[kn.K_COEF:kn.K_COEF + 5 * nsec] = [c for sec in flt._coefs for c in sec]
+            self._z_hi = kn.K_Z + 2 * nsec
+        # revolution log
+        rl = run.revlog
+        self.revlog = rl
+        if rl is not None:
+            st[kn.K_HAS_REVLOG] = 1.0
+            st[kn.K_RL_N] = rl._n
+            st[kn.K_RL_C] = rl._c
+            st[kn.K_RL_S] = rl._s
+            st[kn.K_RL_NREV] = rl._n_rev
+        # trajectory
+        tr = tick.trajectory
+        self.traj = tr
+        st[kn.K_PHASE] = tr.phase_rad
+        st[kn.K_HAS_TLAST] = 0.0 if tr._theta_last is None else 1.0
+        st[kn.K_TLAST] = 0.0 if tr._theta_last is None else tr._theta_last
+        st[kn.K_TA] = tr._a
+        st[kn.K_TB] = tr._b
+        st[kn.K_MORPH_LEFT] = tr._morph_left
+        if tr._morph_left > 0.0:
+            st[kn.K_MORPH_TOTAL] = tr._morph_total
+            st[kn.K_MORPH_A0], st[kn.K_MORPH_B0] = tr._morph_from
+        st[kn.K_ELL_A] = tr.ellipse.semi_major_m
+        st[kn.K_ELL_B] = tr.ellipse.semi_minor_m
+        st[kn.K_OMEGA] = tr._omega
+        # row layout
+        lay = tick.layout
+        st[kn.K_COL_RP] = lay.fields["q_rad"].start
+        st[kn.K_N_RP] = 3 * tick.n_joints
+        st[kn.K_COL_FLAGS] = lay.fields["flags"].start
+        st[kn.K_WIDTH] = lay.width
+        st[kn.K_RATE_BIT] = int(SafetyFlag.THETA_RATE_LIMITED)
+        st[kn.K_HOLD_BIT] = int(SafetyFlag.ESC_HOLD)
+        # seeker
+        if esc is None:
+            st[kn.K_SEEKER] = 0.0
+            self._unpack_seeker = self._unpack_none
+        elif type(esc) is ClassicSeeker:
+            e = esc.esc
+            self.e = e
+            st[kn.K_SEEKER] = 1.0
+            st[kn.C_N:kn.C_THETA + 1] = (e._n, 1.0 if e._fresh else 0.0, 1.0 if e._holding else 0.0, e._hp,
+                                         e._y_prev, e._th, e._xi, e._d_prev, e._theta)
+            st[kn.C_HPC:kn.C_DT + 1] = (e._hp_c, e._hp_g, e._lp_c, e._lp_g, e._n_warm, 1.0 if e._wrap else 0.0,
+                                        e._a, e._w, e._phi, e._kdt, e._max_step, e._lo, e._hi, e._dt)
+            self._unpack_seeker = self._unpack_classic
+        else:
+            m = esc
+            st[kn.K_SEEKER] = 2.0
+            st[kn.M_T:kn.M_PHASE + 1] = (m._t, 1.0 if m._holding else 0.0, m._bn, m._bc2, m._bs2, m._bc4, m._bs4,
+                                         m._theta_hat, m._sweep, m._amp, m._phase)
+            st[kn.M_TARGET:kn.M_DT + 1] = (m._target, m._amp_target, m._revs, m._sweep_total, m._sweep_step,
+                                           m._a_step, m._dphase, m._max_step, m._n_rev, m._dt)
+            self._unpack_seeker = self._unpack_model
+        self._kernel = kn.trial_block
+
+    def run_block(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, p_uv: list[float],
+                  base_flags: int, rp: np.ndarray) -> int:
+        """Run the block's samples from the first; returns how many ran (the Python path runs
+        the rest). The objects hold the kernel's state on return."""
+        st = self.st
+        st[kn.K_PUV] = p_uv[0]
+        st[kn.K_PUV + 1] = p_uv[1]
+        st[kn.K_BASE_FLAGS] = base_flags
+        n = self._kernel(st, self.buf, rows, samples, env, rp, 0)
+        if n:
+            self._unpack()
+        return n  # type: ignore[no-any-return]
+
+    # ------------------------------------------------------------------ write back
+    def _unpack(self) -> None:
+        v = self.st.tolist()
+        tick = self.tick
+        tick.k = int(v[kn.K_K])
+        tick.t_loop = v[kn.K_TLOOP]
+        tick.theta = v[kn.K_THETA]
+        tick.flags = int(v[kn.K_FLAGS])
+        tick.safety.last_emg_t = v[kn.K_LAST_EMG]
+        ramp = tick._ramp
+        ramp.x = v[kn.K_RAMP_X]
+        ramp.stopped = v[kn.K_RAMP_STOPPED] != 0.0
+        p = v[kn.K_PDES:kn.K_PDES + 2]
+        tick._p_des_l = p
+        tick.p_des = np.array(p)
+        run = self.run
+        run.t = v[kn.K_T]
+        run.samples = int(v[kn.K_SAMPLES])
+        run.J = v[kn.K_J]
+        run.J_f = v[kn.K_JF]
+        run.theta_hat = v[kn.K_THETA_HAT]
+        run.j_sum = v[kn.K_JSUM]
+        run.j_n = int(v[kn.K_JN])
+        run.esc_hold = int(v[kn.K_ESC_HOLD])
+        run.track_sq = v[kn.K_TRACK_SQ]
+        run.track_n = int(v[kn.K_TRACK_N])
+        obj = self.obj
+        obj._sums = v[kn.K_SUMS:kn.K_SUMS + 4]
+        obj._count = int(v[kn.K_COUNT])
+        obj._pos = int(v[kn.K_POS])
+        if self.flt is not None:
+            self.flt._z = v[kn.K_Z:self._z_hi]
+        rl = self.revlog
+        if rl is not None:
+            rl._n = int(v[kn.K_RL_N])
+            rl._c = v[kn.K_RL_C]
+            rl._s = v[kn.K_RL_S]
+        tr = self.traj
+        tr.phase_rad = v[kn.K_PHASE]
+        if v[kn.K_HAS_TLAST] != 0.0:
+            tr._theta_last = v[kn.K_TLAST]
+        tr._a = v[kn.K_TA]
+        tr._b = v[kn.K_TB]
+        tr._morph_left = v[kn.K_MORPH_LEFT]
+        self._unpack_seeker(v)
+
+    def _unpack_none(self, v: list[float]) -> None:
+        pass
+
+    def _unpack_classic(self, v: list[float]) -> None:
+        e = self.e
+        e._n = int(v[kn.C_N])
+        e._fresh = v[kn.C_FRESH] != 0.0
+        e._holding = v[kn.C_HOLDING] != 0.0
+        e._hp = v[kn.C_HP]
+        e._y_prev = v[kn.C_YPREV]
+        e._th = v[kn.C_TH]
+        e._xi = v[kn.C_XI]
+        e._d_prev = v[kn.C_DPREV]
+        e._theta = v[kn.C_THETA]
+
+    def _unpack_model(self, v: list[float]) -> None:
+        m = self.esc
+        m._t = v[kn.M_T]
+        m._holding = v[kn.M_HOLDING] != 0.0
+        m._bn = int(v[kn.M_BN])
+        m._bc2 = v[kn.M_BC2]
+        m._bs2 = v[kn.M_BS2]
+        m._bc4 = v[kn.M_BC4]
+        m._bs4 = v[kn.M_BS4]
+        m._theta_hat = v[kn.M_THETA_HAT]
+        m._sweep = v[kn.M_SWEEP]
+        m._amp = v[kn.M_AMP]
+        m._phase = v[kn.M_PHASE]
