@@ -23,10 +23,12 @@ def warm_up() -> float:
         return 0.0
     t0 = time.perf_counter()
     from backend.control import _kernels as control_kernels
+    from backend.rt import _kernels as rt_kernels
     from hardware.sim import _kernels as sim_kernels
     from hardware.sim import _static_opt
 
     control_kernels.warm()
+    rt_kernels.warm()
     sim_kernels.warm()
     _static_opt.warm()
     return time.perf_counter() - t0

@@ -447,8 +447,196 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
 
 
 def warm() -> None:
-    """Load (or compile, the first time on a machine) the kernel."""
+    """Load (or compile, the first time on a machine) the kernels."""
+    warm_robot()
     st = np.zeros(STATE_SIZE)
     st[K_DT] = 5e-4
     st[K_T_END] = -1.0  # stops at once: loads the code without running a sample
     trial_block(st, np.zeros((4, 4)), np.zeros((1, 40)), np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(12), 0)
+
+
+# ---- the robot cycle's interaction and control law --------------------------------------------
+# robot state vector (rs): in and out
+R_FADE_VALUE, R_FADE_RATE, R_FADE_ACTIVE, R_IWORK, R_IFORCE_MAX, R_IP0, R_IP1, R_FU, R_FV = range(9)
+R_PU, R_PV, R_PDES0, R_PDES1, R_SAT, R_USE_FADE = range(9, 15)
+R_TAU = 16  # n values
+# law and controller constants (rp): kind 0 none, 1 resist, 2 assist
+P_N, P_KIND, P_DAMPING, P_STIFFNESS, P_CAP, P_FAR, P_HARD_CAP = range(7)
+P_U = 7   # 3 values
+P_V = 10  # 3 values
+P_KP = 13  # then kd, qd, lim: n values each
+
+
+@njit(cache=True, nogil=True)
+def robot_law(rs: np.ndarray, rp: np.ndarray, q: np.ndarray, dq: np.ndarray, g: np.ndarray,
+              jac: np.ndarray) -> bool:
+    """One robot cycle's torques, not in the safe state and without assistance: with
+    ``rs[R_USE_FADE]`` the exercise's interaction (:meth:`backend.rt.tick.Tick._interaction_cycle`:
+    the fade, the law :meth:`backend.control.robot.InteractionLaw.force`, the work and peak force,
+    ``Jᵀ F`` through :meth:`backend.control.robot.PdGravityController.compute_with_torque`),
+    otherwise the posture law alone (:meth:`~backend.control.robot.PdGravityController.compute_into`).
+    ``g`` = g(q); ``jac`` the (3, n) linear Jacobian (unused without the fade). Writes the state
+    and τ into ``rs`` and returns True; returns False, changing nothing, when a torque is not
+    finite (the reference's general path then runs)."""
+    n = int(rp[P_N])
+    k_kd = P_KP + n
+    k_qd = P_KP + 2 * n
+    k_lim = P_KP + 3 * n
+    # the posture law (compute_into), unsaturated base torques kept
+    base = np.empty(n)
+    taus = np.empty(n)
+    sat = False
+    for i in range(n):
+        t = rp[P_KP + i] * (rp[k_qd + i] - q[i]) - rp[k_kd + i] * dq[i] + g[i]
+        if not math.isfinite(t):
+            return False
+        base[i] = t
+        li = rp[k_lim + i]
+        if t > li:
+            t = li
+            sat = True
+        elif t < -li:
+            t = -li
+            sat = True
+        taus[i] = t
+    if rs[R_USE_FADE] == 0.0:
+        for i in range(n):
+            rs[R_TAU + i] = taus[i]
+        rs[R_SAT] = 1.0 if sat else 0.0
+        return True
+    # InteractionFade.step
+    fade_active = rs[R_FADE_ACTIVE]
+    rate = rs[R_FADE_RATE]
+    f = rs[R_FADE_VALUE] + rate
+    if f >= 1.0:
+        f = 1.0
+        rate = 0.0
+    elif f <= 0.0:
+        f = 0.0
+        rate = 0.0
+        fade_active = 0.0
+    gain = f * f * (3.0 - 2.0 * f)
+    vx = jac[0, 0] * dq[0]
+    vy = jac[1, 0] * dq[0]
+    vz = jac[2, 0] * dq[0]
+    for i in range(1, n):
+        d = dq[i]
+        vx += jac[0, i] * d
+        vy += jac[1, i] * d
+        vz += jac[2, i] * d
+    ux = rp[P_U]
+    uy = rp[P_U + 1]
+    uz = rp[P_U + 2]
+    wx = rp[P_V]
+    wy = rp[P_V + 1]
+    wz = rp[P_V + 2]
+    vu = vx * ux + vy * uy + vz * uz
+    vv = vx * wx + vy * wy + vz * wz
+    pu = rs[R_PU]
+    pv = rs[R_PV]
+    iwork = rs[R_IWORK]
+    fu0 = rs[R_FU]
+    fv0 = rs[R_FV]
+    if fu0 != 0.0 or fv0 != 0.0:
+        iwork += fu0 * (pu - rs[R_IP0]) + fv0 * (pv - rs[R_IP1])
+    # InteractionLaw.force
+    kind = rp[P_KIND]
+    fu = 0.0
+    fv = 0.0
+    fade = gain
+    if fade > 0.0 and kind != 0.0:
+        live = True
+        if kind == 1.0:
+            fu = -rp[P_DAMPING] * vu
+            fv = -rp[P_DAMPING] * vv
+        else:
+            eu = rs[R_PDES0] - pu
+            ev = rs[R_PDES1] - pv
+            dist = math.sqrt(eu * eu + ev * ev)
+            far = rp[P_FAR]
+            if dist >= 2.0 * far:
+                live = False
+            else:
+                if dist > far:
+                    fade *= (2.0 * far - dist) / far
+                k = rp[P_STIFFNESS]
+                fu = k * eu
+                fv = k * ev
+                mag = k * dist
+                if mag > rp[P_CAP]:
+                    r = rp[P_CAP] / mag
+                    fu *= r
+                    fv *= r
+        if live:
+            fu *= fade
+            fv *= fade
+            mag = math.sqrt(fu * fu + fv * fv)
+            if mag > rp[P_HARD_CAP]:
+                r = rp[P_HARD_CAP] / mag
+                fu *= r
+                fv *= r
+        else:
+            fu = 0.0
+            fv = 0.0
+    iforce_max = rs[R_IFORCE_MAX]
+    if fu == 0.0 and fv == 0.0:
+        fu_out = 0.0
+        fv_out = 0.0
+        sat_out = sat
+    else:
+        fx = fu * ux + fv * wx
+        fy = fu * uy + fv * wy
+        fz = fu * uz + fv * wz
+        # compute_with_torque: ex = Jᵀ F, one scale so that no joint leaves its limit
+        scale = 1.0
+        for i in range(n):
+            e = jac[0, i] * fx + jac[1, i] * fy + jac[2, i] * fz
+            if e == 0.0 or not math.isfinite(e):
+                if not math.isfinite(e):
+                    scale = 0.0
+                continue
+            b = base[i]  # = the saturated τ where nothing saturated
+            li = rp[k_lim + i]
+            ab = b if b >= 0.0 else -b
+            room = li if li > ab else ab
+            s_i = (room - b) / e if e > 0.0 else (-room - b) / e
+            if s_i < scale:
+                scale = s_i if s_i > 0.0 else 0.0
+        sat_out = False
+        for i in range(n):
+            e = jac[0, i] * fx + jac[1, i] * fy + jac[2, i] * fz
+            t = base[i] + scale * e
+            li = rp[k_lim + i]
+            if t > li:
+                t = li
+                sat_out = True
+            elif t < -li:
+                t = -li
+                sat_out = True
+            taus[i] = t
+        fu_out = fu * scale
+        fv_out = fv * scale
+        m = math.sqrt(fu_out * fu_out + fv_out * fv_out)
+        if m > iforce_max:
+            iforce_max = m
+    # commit
+    rs[R_FADE_VALUE] = f
+    rs[R_FADE_RATE] = rate
+    rs[R_FADE_ACTIVE] = fade_active
+    rs[R_IWORK] = iwork
+    rs[R_IP0] = pu
+    rs[R_IP1] = pv
+    rs[R_FU] = fu_out
+    rs[R_FV] = fv_out
+    rs[R_IFORCE_MAX] = iforce_max
+    rs[R_SAT] = 1.0 if sat_out else 0.0
+    for i in range(n):
+        rs[R_TAU + i] = taus[i]
+    return True
+
+
+def warm_robot() -> None:
+    rs = np.zeros(R_TAU + 4)
+    rp = np.zeros(P_KP + 16)
+    rp[P_N] = 4
+    robot_law(rs, rp, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((3, 4)))

@@ -90,6 +90,7 @@ class SafetySupervisor:
         self.limits = limits or SafetyLimits()
         self._tau_lim = np.asarray(self.limits.tau_limit_nm, dtype=float)
         self._dq_lim = np.asarray(self.limits.dq_fault_rad_s, dtype=float)
+        self._dq_lim_l: list[float] = self._dq_lim.tolist()
         self._nj = len(self._dq_lim)  # joints
         self._r2 = self.limits.workspace_radius_m**2
         self.reset_all()
@@ -129,14 +130,19 @@ class SafetySupervisor:
     # -- robot cycle --------------------------------------------------------------------------
     def check_motion(self, dq: np.ndarray, p_uv: np.ndarray, depth_m: float) -> None:
         """Fault on joint-velocity or workspace limits (latching)."""
+        # plain floats: the same comparisons and products as on numpy scalars, at a fraction of the cost
+        dql = dq.tolist() if isinstance(dq, np.ndarray) else [float(x) for x in dq]
+        lim = self._dq_lim_l
         for i in range(self._nj):
-            if abs(dq[i]) > self._dq_lim[i] or not math.isfinite(dq[i]):
+            v = dql[i]
+            if abs(v) > lim[i] or not math.isfinite(v):
                 self.trip(
-                    f"joint {i + 1} velocity {dq[i]:.2f} rad/s beyond limit {self._dq_lim[i]:.2f}",
+                    f"joint {i + 1} velocity {v:.2f} rad/s beyond limit {lim[i]:.2f}",
                     SafetyFlag.VELOCITY_FAULT,
                 )
                 return
-        r2 = p_uv[0] * p_uv[0] + p_uv[1] * p_uv[1]
+        pu, pv = p_uv.tolist() if isinstance(p_uv, np.ndarray) else (float(p_uv[0]), float(p_uv[1]))
+        r2 = pu * pu + pv * pv
         if not (math.isfinite(r2) and math.isfinite(depth_m)):
             # a NaN joint angle: no position, no gravity model; never run on it
             self.trip("robot reported non-finite joint angles", SafetyFlag.ROBOT_FAULT)

@@ -236,6 +236,12 @@ class Tick:
         self._robot_part_l: list[float] = [0.0] * (3 * n_joints)  # q, dq, τ as published in every row
         self._rp_arr = np.zeros(3 * n_joints)  # the same as an array (for the compiled path)
         self._kplan: Any = None  # the compiled path's state for the running trial (backend.rt.fastpath)
+        # the compiled robot law's constants, their key (law, held posture) and its state vector
+        self._law_params: np.ndarray | None = None
+        self._law_key: tuple[Any, Any] = (None, None)
+        self._law_state = np.zeros(0)
+        self._law_engaging = False
+        self._jac_none = np.zeros((3, n_joints))
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
         self.p_uv = np.zeros(2)
         self._p_uv_l: list[float] = [0.0, 0.0]
@@ -558,6 +564,9 @@ class Tick:
             if self._fade.active:
                 self._fade.reset()
                 self.interaction_force_uv = [0.0, 0.0]
+        elif (jit.ENABLED and not self.controller.assist_enabled
+              and self._law_kernel(self._fade.active)):
+            pass  # the same torques and interaction state as the two branches below, compiled
         elif self._fade.active:
             self._interaction_cycle(p_w, p_des_uv=self._p_des_l)
         elif self.controller.assist_enabled:
@@ -574,6 +583,56 @@ class Tick:
         np.concatenate((self.q, self.dq, self.tau), out=rp)
         self._robot_part_l = rp.tolist()
         rig.robot.write(self.tau)
+
+    def _law_kernel(self, use_fade: bool) -> bool:
+        """The robot cycle's torques on the compiled path (backend.rt._kernels.robot_law): the
+        exercise's interaction (:meth:`_interaction_cycle`) when ``use_fade``, else the posture law
+        alone; False (nothing changed) when a torque is not finite, for the reference to handle."""
+        from backend.rt import _kernels as kn
+
+        ctl = self.controller
+        law = self._ilaw
+        rp = self._law_params
+        if rp is None or self._law_key[0] is not law or self._law_key[1] is not ctl._q_des_l:
+            n = self.n_joints
+            kind = 1.0 if law._resist else 2.0 if law._assist else 0.0
+            rp = np.array([n, kind, law.damping, law.stiffness, law.cap_n, law.far_m, law.hard_cap_n,
+                           *self._u_l, *self._v_l, *ctl._kp_l, *ctl._kd_l, *ctl._q_des_l, *ctl._limit_l])
+            self._law_params = rp
+            self._law_key = (law, ctl._q_des_l)
+            self._law_state = np.zeros(kn.R_TAU + n)
+            self._law_engaging = False
+        if ctl._alpha < 1.0 or self._law_engaging:
+            # the held posture in force moves during a soft engagement
+            k_qd = kn.P_KP + 2 * self.n_joints
+            rp[k_qd:k_qd + self.n_joints] = ctl._qd_now()
+            self._law_engaging = ctl._alpha < 1.0
+        rs = self._law_state
+        fade = self._fade
+        q = self.q
+        g = kernel_array(ctl._gravity(q))
+        if use_fade:
+            jac = kernel_array(self.model.jacobian(q))
+            rs[:kn.R_USE_FADE + 1] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
+                             *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
+        else:
+            jac = self._jac_none
+            rs[kn.R_USE_FADE] = 0.0
+        if not kn.robot_law(rs, rp, q, self.dq, g, jac):
+            return False
+        v = rs.tolist()
+        if use_fade:
+            fade.value = v[kn.R_FADE_VALUE]
+            fade.rate = v[kn.R_FADE_RATE]
+            fade.active = v[kn.R_FADE_ACTIVE] != 0.0
+            self._iwork = v[kn.R_IWORK]
+            self._iforce_max = v[kn.R_IFORCE_MAX]
+            self._ip_prev = (v[kn.R_IP0], v[kn.R_IP1])
+            self.interaction_force_uv = [v[kn.R_FU], v[kn.R_FV]]
+        self._sat_this_cycle = v[kn.R_SAT] != 0.0
+        self.tau[:] = v[kn.R_TAU:]
+        ctl.nonfinite = False
+        return True
 
     def _interaction_cycle(self, p_w: np.ndarray, p_des_uv: list[float]) -> None:
         """The exercise's interaction force this robot cycle (fade, law, Jᵀ F within the limits)."""
