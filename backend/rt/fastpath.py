@@ -185,6 +185,10 @@ class TrialKernel:
             self._unpack()
         return n  # type: ignore[no-any-return]
 
+    def converged(self) -> None:
+        """The criterion was met (the tick runs it after the kernel): later rows say so."""
+        self.st[kn.K_CONV_SENT] = 1.0
+
     # ------------------------------------------------------------------ write back
     def _unpack(self) -> None:
         v = self.st.tolist()

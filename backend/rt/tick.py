@@ -142,6 +142,11 @@ class TickSettings:
 class Tick:
     """The loop body. See the module docstring."""
 
+    #: With :data:`core.jit.ENABLED`, run the trial's per-sample work and the robot law on the
+    #: compiled path (:mod:`backend.rt.fastpath`, :mod:`backend.rt._kernels`); the rows are
+    #: bit-identical either way (tests/rt/test_tick_kernel.py flips this to compare).
+    compiled_path: ClassVar[bool] = True
+
     # the running trial's interaction work and peak force (set by _reset_interaction_stats)
     _iwork: float
     _iforce_max: float
@@ -241,6 +246,7 @@ class Tick:
         self._law_key: tuple[Any, Any] = (None, None)
         self._law_state = np.zeros(0)
         self._law_engaging = False
+        self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
         self._jac_none = np.zeros((3, n_joints))
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
         self.p_uv = np.zeros(2)
@@ -357,7 +363,7 @@ class Tick:
         # valid; it runs the samples up to the first it does not cover, the loop below the rest
         j0 = 0
         if (run is not None and env is not None and valid is None and n_new == block and jit.ENABLED
-                and not (nx and self._extra_names)):
+                and self.compiled_path and not (nx and self._extra_names)):
             j0 = self._kernel_block(run, samples, env, base_flags)
             if j0 == block:
                 self.emg_last = samples[n_new - 1]
@@ -526,6 +532,7 @@ class Tick:
                                 declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
                     self.t_loop = t_loop
                     rows[j:n, self.layout.fields["converged"].start] = 1.0
+                    kp.converged()
         return n  # type: ignore[no-any-return]
 
     # ------------------------------------------------------------------ pieces of the step
@@ -564,7 +571,7 @@ class Tick:
             if self._fade.active:
                 self._fade.reset()
                 self.interaction_force_uv = [0.0, 0.0]
-        elif (jit.ENABLED and not self.controller.assist_enabled
+        elif (jit.ENABLED and self.compiled_path and not self.controller.assist_enabled
               and self._law_kernel(self._fade.active)):
             pass  # the same torques and interaction state as the two branches below, compiled
         elif self._fade.active:
@@ -588,8 +595,11 @@ class Tick:
         """The robot cycle's torques on the compiled path (backend.rt._kernels.robot_law): the
         exercise's interaction (:meth:`_interaction_cycle`) when ``use_fade``, else the posture law
         alone; False (nothing changed) when a torque is not finite, for the reference to handle."""
-        from backend.rt import _kernels as kn
+        kn = self._kn
+        if kn is None:
+            from backend.rt import _kernels as kn
 
+            self._kn = kn
         ctl = self.controller
         law = self._ilaw
         rp = self._law_params
