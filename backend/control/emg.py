@@ -226,6 +226,7 @@ def mvc_from_envelope(env_v: np.ndarray, fs_hz: float, window_s: float = 0.5) ->
 
 
 _NO_STATE = np.zeros((0, 2, 1))
+_KN: Any = None  # backend.control._kernels once loaded (it imports numba)
 
 
 def _kernel_state(f: SosFilter | None) -> np.ndarray:
@@ -351,8 +352,12 @@ class EmgChain:
     def _process_compiled(self, x: np.ndarray) -> np.ndarray:
         """:meth:`process` through the fused kernel (``backend.control._kernels.emg_envelope``):
         bit-identical to :meth:`step` sample by sample, equal to the matrix path to rounding."""
-        from backend.control import _kernels as kn
+        global _KN
+        kn = _KN
+        if kn is None:
+            from backend.control import _kernels as kn
 
+            _KN = kn
         kc = self.__dict__.get("_kconst")
         if kc is None or kc[0] is not self._norm:
             kc = self._kconst = (self._norm, *_kernel_constants(self, kn))

@@ -2,11 +2,14 @@
 
 :class:`TrialKernel` holds the float vector the kernel :func:`backend.rt._kernels.trial_block`
 works on, packed once from the Python objects (the tick, the running trial, its objective and
-output filter, revolution log, trajectory and seeker) when the plan is built, and written back
-into those objects after every block it runs, so that they are never stale: every reader (the
-tick's properties, the trial's result, tests) sees the same state as on the reference path. While
-a plan lives, only the kernel changes that state; the tick drops the plan whenever anything else
-may have (a sample run by the Python path, a command, a new trial or seeker).
+output filter, revolution log, trajectory and seeker) when the plan is built. After every block
+it runs, what the loop and the outside read between steps is written back (the tick's θ, cursor,
+clock and flags, the trial's time, J, J_f and θ̂, the trajectory); the rest (the objective's window
+sums and filter, the revolution log, the seeker's internals, the trial's statistics) is written
+back by :meth:`TrialKernel.flush`, which the tick calls before anything else reads or changes them:
+the Python path, a command, the end of a trial, the tick's ``objective``/``esc`` properties. While a
+plan lives only the kernel changes that state; the tick flushes and drops the plan whenever
+anything else may (a sample run by the Python path, a command, a new trial or seeker).
 
 Covered (:func:`supports`): the paper's objective (:class:`backend.control.objective.Objective`,
 exactly that class, output filter of at most ``MAX_SECTIONS`` sections or none), and no seeker yet,
@@ -171,6 +174,8 @@ class TrialKernel:
                                            m._a_step, m._dphase, m._max_step, m._n_rev, m._dt)
             self._unpack_seeker = self._unpack_model
         self._kernel = kn.trial_block
+        self._morphing = tr._morph_left > 0.0
+        self.dirty = False  # the objects lack state only the kernel holds (flush writes it back)
 
     def run_block(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, p_uv: list[float],
                   base_flags: int, rp: np.ndarray) -> int:
@@ -183,6 +188,7 @@ class TrialKernel:
         n = self._kernel(st, self.buf, rows, samples, env, rp, 0)
         if n:
             self._unpack()
+            self.dirty = True
         return n  # type: ignore[no-any-return]
 
     def converged(self) -> None:
@@ -206,10 +212,25 @@ class TrialKernel:
         tick.p_des = np.array(p)
         run = self.run
         run.t = v[kn.K_T]
-        run.samples = int(v[kn.K_SAMPLES])
         run.J = v[kn.K_J]
         run.J_f = v[kn.K_JF]
         run.theta_hat = v[kn.K_THETA_HAT]
+        tr = self.traj
+        tr.phase_rad = v[kn.K_PHASE]
+        if v[kn.K_HAS_TLAST] != 0.0:
+            tr._theta_last = v[kn.K_TLAST]
+        if self._morphing:
+            tr._a = v[kn.K_TA]
+            tr._b = v[kn.K_TB]
+            tr._morph_left = v[kn.K_MORPH_LEFT]
+            self._morphing = tr._morph_left > 0.0
+
+    def flush(self) -> None:
+        """Write the rest of the kernel's state back (see the module docstring)."""
+        self.dirty = False
+        v = self.st.tolist()
+        run = self.run
+        run.samples = int(v[kn.K_SAMPLES])
         run.j_sum = v[kn.K_JSUM]
         run.j_n = int(v[kn.K_JN])
         run.esc_hold = int(v[kn.K_ESC_HOLD])
@@ -226,13 +247,6 @@ class TrialKernel:
             rl._n = int(v[kn.K_RL_N])
             rl._c = v[kn.K_RL_C]
             rl._s = v[kn.K_RL_S]
-        tr = self.traj
-        tr.phase_rad = v[kn.K_PHASE]
-        if v[kn.K_HAS_TLAST] != 0.0:
-            tr._theta_last = v[kn.K_TLAST]
-        tr._a = v[kn.K_TA]
-        tr._b = v[kn.K_TB]
-        tr._morph_left = v[kn.K_MORPH_LEFT]
         self._unpack_seeker(v)
 
     def _unpack_none(self, v: list[float]) -> None:

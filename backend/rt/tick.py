@@ -371,7 +371,7 @@ class Tick:
                 self.act = env[n_new - 1] if env.ndim == 2 else env
                 self._act_l = self.act.tolist()
                 return
-        self._kplan = None  # the Python path changes the state the kernel would hold
+        self._drop_kplan()  # the Python path changes the state the kernel would hold
 
         emg_timeout = self._emg_timeout_s
         # Rows are built as plain-float tuples and written in one assignment at the end: numpy
@@ -494,12 +494,23 @@ class Tick:
             self._act_l = act_l
         rows[j0:] = out
 
+    def _flush_kplan(self) -> None:
+        """All the compiled path's state into the Python objects (see backend.rt.fastpath)."""
+        kp = self._kplan
+        if kp is not None and kp.dirty:
+            kp.flush()
+
+    def _drop_kplan(self) -> None:
+        self._flush_kplan()
+        self._kplan = None
+
     def _kernel_block(self, run: RunningTrial, samples: np.ndarray, env: np.ndarray, base_flags: int) -> int:
         """The block's samples on the compiled path, from the first up to the first it does not
         cover; returns how many it ran (0: none, the trial or this block is not covered). Feeds
         the convergence criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
         kp = self._kplan
         if kp is None or kp.run is not run or kp.esc is not run.esc:
+            self._drop_kplan()
             from backend.rt import fastpath
 
             if not fastpath.supports(run):
@@ -763,6 +774,7 @@ class Tick:
         self._ip_prev = (0.0, 0.0)
 
     def _end_trial(self, status: str) -> None:
+        self._drop_kplan()  # the result reads the trial's whole state
         cfg, run = self.trial, self.run
         if cfg is None or run is None:
             return
@@ -783,11 +795,13 @@ class Tick:
     @property
     def objective(self) -> Any:
         """The running trial's objective (None between trials)."""
+        self._flush_kplan()
         return None if self.run is None else self.run.objective
 
     @property
     def esc(self) -> Any:
         """The running trial's seeker once it has started (None before and between trials)."""
+        self._flush_kplan()
         return None if self.run is None else self.run.esc
 
     @property
@@ -836,7 +850,7 @@ class Tick:
     # ------------------------------------------------------------------ commands
     def command(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """Apply one command between steps; never raises (errors are returned)."""
-        self._kplan = None  # a command may change what the compiled path holds (weights, the trial)
+        self._drop_kplan()  # a command may read or change what the compiled path holds (weights, the trial)
         try:
             return self._command(cmd)
         except TrialConfigError as exc:

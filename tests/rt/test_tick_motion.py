@@ -83,6 +83,8 @@ def test_the_ticks_cursor_advance_equals_the_ramp_block(monkeypatch) -> None:
         return step(self, dt_s, theta_rad)
 
     monkeypatch.setattr(trajectory_mod.EllipseTrajectory, "step", recording_step)
+    # the Python path calls the trajectory (the compiled path repeats its arithmetic: tests/rt/test_tick_kernel.py)
+    monkeypatch.setattr(Tick, "compiled_path", False)
     tick, _, _ = make_tick(block=1)
     ref = CursorRamp(tick.dt, tick.settings.cursor_ramp_s)
     n_moving = 0
