@@ -238,8 +238,7 @@ class Tick:
         self._engage_pending = s.engage_s > 0.0  # soft engagement at the next good robot read
         self._engage = EngageProfile(max(1, int(round(s.engage_s * s.robot_rate_hz))))
         self.tau = np.zeros(n_joints)
-        self._robot_part_l: list[float] = [0.0] * (3 * n_joints)  # q, dq, τ as published in every row
-        self._rp_arr = np.zeros(3 * n_joints)  # the same as an array (for the compiled path)
+        self._rp_arr = np.zeros(3 * n_joints)  # q, dq, τ as published in every row
         self._kplan: Any = None  # the compiled path's state for the running trial (backend.rt.fastpath)
         # the compiled robot law's constants, their key (law, held posture) and its state vector
         self._law_params: np.ndarray | None = None
@@ -247,6 +246,10 @@ class Tick:
         self._law_state = np.zeros(0)
         self._law_engaging = False
         self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
+        # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
+        self._fk_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = getattr(
+            model, "fk_jacobian", None)
+        self._jac_now: np.ndarray | None = None
         self._jac_none = np.zeros((3, n_joints))
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
         self.p_uv = np.zeros(2)
@@ -379,7 +382,7 @@ class Tick:
         env_l: list[list[float]] = []
         if env is not None:
             env_l = env.tolist() if env.ndim == 2 else [env.tolist()]
-        rp_l = self._robot_part_l
+        rp_l = self._rp_arr.tolist()  # q, dq, τ of the last robot cycle
         p_uv0, p_uv1 = self._p_uv_l
         emg_l = self._emg_last_l
         act_l = self._act_l
@@ -562,7 +565,12 @@ class Tick:
             if safety.latched:
                 self._on_safety_trip()
         # P in the display plane and the depth off it
-        p_w = self.model.fk(self.q)
+        fk_jac = self._fk_jacobian
+        if fk_jac is not None:  # P and the Jacobian from one kinematics pass (the same numbers)
+            p_w, self._jac_now = fk_jac(self.q)
+        else:
+            p_w = self.model.fk(self.q)
+            self._jac_now = None
         d = p_w - self._c
         self.p_uv[0] = d @ self._u
         self.p_uv[1] = d @ self._v
@@ -597,9 +605,7 @@ class Tick:
             self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
         if self._engage.active:
             self._engage_step()
-        rp = self._rp_arr
-        np.concatenate((self.q, self.dq, self.tau), out=rp)
-        self._robot_part_l = rp.tolist()
+        np.concatenate((self.q, self.dq, self.tau), out=self._rp_arr)
         rig.robot.write(self.tau)
 
     def _law_kernel(self, use_fade: bool) -> bool:
@@ -633,7 +639,8 @@ class Tick:
         q = self.q
         g = kernel_array(ctl._gravity(q))
         if use_fade:
-            jac = kernel_array(self.model.jacobian(q))
+            jac = self._jac_now
+            jac = kernel_array(self.model.jacobian(q) if jac is None else jac)
             rs[:kn.R_USE_FADE + 1] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
                              *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
         else:
