@@ -95,7 +95,7 @@ K_ELL_B = 92
 K_OMEGA = 93
 # row layout
 K_COL_RP = 94      # first column of q, dq, τ
-K_N_RP = 95
+K_N_RP = 95        # joints
 K_COL_FLAGS = 96
 K_WIDTH = 97
 K_RATE_BIT = 98    # core.telemetry.SafetyFlag.THETA_RATE_LIMITED
@@ -126,10 +126,10 @@ def _wrap_half_pi(x: float) -> float:
 
 @njit(cache=True, nogil=True)
 def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarray, act: np.ndarray,
-                rp: np.ndarray, j0: int) -> int:
+                q: np.ndarray, dq: np.ndarray, tau: np.ndarray, j0: int) -> int:
     """Samples ``j0..`` of the block (``rows.shape[0]`` of them; ``emg``/``act`` the block's raw
-    EMG and activations, all valid; ``rp`` the row's q, dq, τ). Returns the index of the first
-    sample not run (``rows.shape[0]`` when all were)."""
+    EMG and activations, all valid; ``q``, ``dq``, ``tau`` the robot's part of the row). Returns
+    the index of the first sample not run (``rows.shape[0]`` when all were)."""
     n_blk = rows.shape[0]
     dt = st[K_DT]
     nwin = int(st[K_NWIN])
@@ -432,7 +432,9 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
         r[15] = p_des0
         r[16] = p_des1
         for i in range(n_rp):
-            r[col_rp + i] = rp[i]
+            r[col_rp + i] = q[i]
+            r[col_rp + n_rp + i] = dq[i]
+            r[col_rp + 2 * n_rp + i] = tau[i]
         c = col_flags
         r[c] = float(flags)
         r[c + 1] = st[K_TRIAL_ID]
@@ -452,7 +454,8 @@ def warm() -> None:
     st = np.zeros(STATE_SIZE)
     st[K_DT] = 5e-4
     st[K_T_END] = -1.0  # stops at once: loads the code without running a sample
-    trial_block(st, np.zeros((4, 4)), np.zeros((1, 40)), np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(12), 0)
+    trial_block(st, np.zeros((4, 4)), np.zeros((1, 40)), np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(4),
+                np.zeros(4), np.zeros(4), 0)
 
 
 # ---- the robot cycle's interaction and control law --------------------------------------------

@@ -147,7 +147,7 @@ class TrialKernel:
         # row layout
         lay = tick.layout
         st[kn.K_COL_RP] = lay.fields["q_rad"].start
-        st[kn.K_N_RP] = 3 * tick.n_joints
+        st[kn.K_N_RP] = tick.n_joints
         st[kn.K_COL_FLAGS] = lay.fields["flags"].start
         st[kn.K_WIDTH] = lay.width
         st[kn.K_RATE_BIT] = int(SafetyFlag.THETA_RATE_LIMITED)
@@ -178,14 +178,14 @@ class TrialKernel:
         self.dirty = False  # the objects lack state only the kernel holds (flush writes it back)
 
     def run_block(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, p_uv: list[float],
-                  base_flags: int, rp: np.ndarray) -> int:
+                  base_flags: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> int:
         """Run the block's samples from the first; returns how many ran (the Python path runs
         the rest). The objects hold the kernel's state on return."""
         st = self.st
         st[kn.K_PUV] = p_uv[0]
         st[kn.K_PUV + 1] = p_uv[1]
         st[kn.K_BASE_FLAGS] = base_flags
-        n = self._kernel(st, self.buf, rows, samples, env, rp, 0)
+        n = self._kernel(st, self.buf, rows, samples, env, q, dq, tau, 0)
         if n:
             self._unpack()
             self.dirty = True

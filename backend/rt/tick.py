@@ -238,7 +238,6 @@ class Tick:
         self._engage_pending = s.engage_s > 0.0  # soft engagement at the next good robot read
         self._engage = EngageProfile(max(1, int(round(s.engage_s * s.robot_rate_hz))))
         self.tau = np.zeros(n_joints)
-        self._rp_arr = np.zeros(3 * n_joints)  # q, dq, τ as published in every row
         self._kplan: Any = None  # the compiled path's state for the running trial (backend.rt.fastpath)
         # the compiled robot law's constants, their key (law, held posture) and its state vector
         self._law_params: np.ndarray | None = None
@@ -382,7 +381,7 @@ class Tick:
         env_l: list[list[float]] = []
         if env is not None:
             env_l = env.tolist() if env.ndim == 2 else [env.tolist()]
-        rp_l = self._rp_arr.tolist()  # q, dq, τ of the last robot cycle
+        rp_l = [*self.q.tolist(), *self.dq.tolist(), *self.tau.tolist()]  # as of the last robot cycle
         p_uv0, p_uv1 = self._p_uv_l
         emg_l = self._emg_last_l
         act_l = self._act_l
@@ -530,7 +529,7 @@ class Tick:
                 return 0
         rows = self.rows
         n = kp.run_block(rows, kernel_array(samples), env if env.ndim == 2 else env[None, :],
-                         self._p_uv_l, base_flags, self._rp_arr)
+                         self._p_uv_l, base_flags, self.q, self.dq, self.tau)
         if n and esc is not None and run.t >= run._conv_arm_s and not det.converged:
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂
             arm = run._conv_arm_s
@@ -572,10 +571,11 @@ class Tick:
             p_w = self.model.fk(self.q)
             self._jac_now = None
         d = p_w - self._c
-        self.p_uv[0] = d @ self._u
-        self.p_uv[1] = d @ self._v
+        # ndarray.dot is matmul's vector-vector product (the same dot routine), with less overhead
+        self.p_uv[0] = d.dot(self._u)
+        self.p_uv[1] = d.dot(self._v)
         self._p_uv_l = self.p_uv.tolist()
-        depth = float(d @ self._n)
+        depth = float(d.dot(self._n))
         self.depth_m = depth
         if not safety.latched:
             safety.check_motion(self.dq, self.p_uv, depth)
@@ -605,7 +605,6 @@ class Tick:
             self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
         if self._engage.active:
             self._engage_step()
-        np.concatenate((self.q, self.dq, self.tau), out=self._rp_arr)
         rig.robot.write(self.tau)
 
     def _law_kernel(self, use_fade: bool) -> bool:
