@@ -221,6 +221,73 @@ class ConvergenceDetector:
         return self.converged
 
 
+    def update_many(self, t_s: list[float], theta_hat_rad: list[float]) -> int:
+        """:meth:`update` on each sample in turn (the same state and result, with the loop's
+        lookups hoisted: the tick feeds the criterion a block at a time); returns the index of
+        the sample at which convergence was declared, -1 when it was not (or was before)."""
+        if self.converged:
+            return -1
+        period = self._period
+        win = self._win
+        maxq = self._maxq
+        minq = self._minq
+        limit = self._limit
+        hold = self._hold - _HOLD_EPS_S
+        isfinite = math.isfinite
+        for i, theta in enumerate(theta_hat_rad):
+            t = t_s[i]
+            if not isfinite(theta):
+                win.clear()
+                maxq.clear()
+                minq.clear()
+                self._sum = 0.0
+                self._last_raw = None
+                self._index += 1
+                self._start = self._index
+                continue
+            last_raw = self._last_raw
+            if last_raw is None or period is None:
+                value = theta
+            else:
+                value = self._last_unwrapped + _wrap(theta - last_raw, period)
+            self._last_raw = theta
+            self._last_unwrapped = value
+            k = self._index
+            self._index = k + 1
+            win.append((k, t, value))
+            self._sum += value
+            while maxq and maxq[-1][1] <= value:
+                maxq.pop()
+            maxq.append((k, value))
+            while minq and minq[-1][1] >= value:
+                minq.pop()
+            minq.append((k, value))
+            while maxq[0][1] - minq[0][1] > limit:
+                if maxq[0][0] < minq[0][0]:
+                    self._start = maxq.popleft()[0] + 1
+                else:
+                    self._start = minq.popleft()[0] + 1
+                while maxq[0][0] < self._start:
+                    maxq.popleft()
+                while minq[0][0] < self._start:
+                    minq.popleft()
+            start = self._start
+            while win[0][0] < start:
+                self._sum -= win.popleft()[2]
+            t_start = win[0][1]
+            if t - t_start >= hold:
+                mean = self._sum / len(win)
+                self.converged = True
+                self.declared_at_s = float(t)
+                self.window_start_s = float(t_start)
+                self.solution_rad = _wrap(mean, period) if period is not None else mean
+                win.clear()
+                maxq.clear()
+                minq.clear()
+                return i
+        return -1
+
+
 def analyze(
     t_s: np.ndarray,
     theta_rad: np.ndarray,

@@ -524,8 +524,9 @@ class Tick:
             # the criterion could end the trial within this block: its samples after the
             # declaration would be idle rows; the Python path runs the block
             since = det.settled_since_s
-            if det.converged or (since is not None
-                                 and run.t + self.block * self.dt - since >= det.hold_s - 1e-6):
+            if since is None:
+                since = run.t  # no stretch yet: the next sample starts one (earlier: on the safe side)
+            if det.converged or run.t + self.block * self.dt - since >= det.hold_s - 1e-6:
                 return 0
         rows = self.rows
         n = kp.run_block(rows, kernel_array(samples), env if env.ndim == 2 else env[None, :],
@@ -534,18 +535,20 @@ class Tick:
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂
             arm = run._conv_arm_s
             t_l = rows[:n, 0].tolist()
-            th_l = rows[:n, self.layout.fields["theta_hat_rad"].start].tolist()
-            for j in range(n):
-                t = t_l[j]
-                if t >= arm and det.update(t, th_l[j]) and not run.converged_sent:
-                    run.converged_sent = True
-                    t_loop = self.t_loop
-                    self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
-                    self._event("converged", trial_id=run.cfg.trial_id, t_s=t, solution_rad=det.solution_rad,
-                                declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
-                    self.t_loop = t_loop
-                    rows[j:n, self.layout.fields["converged"].start] = 1.0
-                    kp.converged()
+            i0 = 0
+            while t_l[i0] < arm:
+                i0 += 1
+            i = det.update_many(t_l[i0:], rows[i0:n, self.layout.fields["theta_hat_rad"].start].tolist())
+            if i >= 0 and not run.converged_sent:
+                j = i0 + i
+                run.converged_sent = True
+                t_loop = self.t_loop
+                self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
+                self._event("converged", trial_id=run.cfg.trial_id, t_s=t_l[j], solution_rad=det.solution_rad,
+                            declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
+                self.t_loop = t_loop
+                rows[j:n, self.layout.fields["converged"].start] = 1.0
+                kp.converged()
         return n  # type: ignore[no-any-return]
 
     # ------------------------------------------------------------------ pieces of the step

@@ -199,3 +199,41 @@ def test_bad_series() -> None:
     with pytest.raises(ConvergenceError, match="nondecreasing"):
         analyze(np.array([0.0, 1.0, 0.5]), np.zeros(3))
     assert analyze(np.zeros(0), np.zeros(0)) == ConvergenceResult(converged=False)
+
+
+def test_update_many_equals_update_sample_by_sample() -> None:
+    """The block form the tick's compiled path uses: the same state, declarations and results."""
+    rng = np.random.default_rng(4)
+    n_declared = 0
+    for trial in range(40):
+        n = int(rng.integers(200, 3000))
+        t = (np.arange(n) + 1) * 0.01
+        th = np.cumsum(rng.normal(0.0, 0.02 if trial % 2 else 0.004, n)) + rng.uniform(-1.5, 1.5)
+        th[rng.integers(0, n, 3)] = np.nan if trial % 3 else np.inf
+        kw = {"band_rad": 0.2, "hold_s": float(rng.uniform(0.5, 5.0))}
+        if trial % 4 == 0:
+            kw["wrap_period_rad"] = None
+        ref, blk = ConvergenceDetector(**kw), ConvergenceDetector(**kw)
+        declared_ref = -1
+        for i, (a, b) in enumerate(zip(t.tolist(), th.tolist(), strict=True)):
+            was = ref.converged
+            if ref.update(a, b) and not was:
+                declared_ref = i
+        declared = -1
+        i = 0
+        while i < n:
+            m = int(rng.integers(1, 9))
+            k = blk.update_many(t[i:i + m].tolist(), th[i:i + m].tolist())
+            if k >= 0:
+                assert declared == -1
+                declared = i + k
+            i += m
+        assert declared == declared_ref
+        n_declared += declared >= 0
+        assert blk.result() == ref.result()
+        assert (blk._index, blk._start, blk._sum, blk._last_raw, blk._last_unwrapped) == \
+            (ref._index, ref._start, ref._sum, ref._last_raw, ref._last_unwrapped)
+        assert list(blk._win) == list(ref._win) and list(blk._maxq) == list(ref._maxq)
+        if blk.converged:  # latched: no second declaration
+            assert blk.update_many([t[-1] + 1.0], [0.0]) == -1 and blk.result() == ref.result()
+    assert 5 <= n_declared <= 35  # both outcomes covered
