@@ -255,12 +255,12 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
         jv = (st[K_OW] * s0 + st[K_OW + 1] * s1 + st[K_OW + 2] * s2 + st[K_OW + 3] * s3) / count_after
         if has_filter:
             xf = jv
-            for s in range(nsec):
-                c = K_COEF + 5 * s
-                zi = K_Z + 2 * s
-                y = st[c] * xf + st[zi]
-                st[zi] = st[c + 1] * xf - st[c + 3] * y + st[zi + 1]
-                st[zi + 1] = st[c + 2] * xf - st[c + 4] * y
+            for sec in range(nsec):
+                ci = K_COEF + 5 * sec
+                zi = K_Z + 2 * sec
+                y = st[ci] * xf + st[zi]
+                st[zi] = st[ci + 1] * xf - st[ci + 3] * y + st[zi + 1]
+                st[zi + 1] = st[ci + 2] * xf - st[ci + 4] * y
                 xf = y
             jf = xf
         else:
@@ -325,12 +325,12 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
             th = st[M_THETA_HAT]
             if jin == jin and jin - jin == 0.0:
                 st[M_HOLDING] = 0.0
-                c = math.cos(2.0 * theta)
-                s = math.sin(2.0 * theta)
-                st[M_BC2] += c
-                st[M_BS2] += s
-                st[M_BC4] += 2.0 * c * c - 1.0
-                st[M_BS4] += 2.0 * s * c
+                c2 = math.cos(2.0 * theta)
+                s2 = math.sin(2.0 * theta)
+                st[M_BC2] += c2
+                st[M_BS2] += s2
+                st[M_BC4] += 2.0 * c2 * c2 - 1.0
+                st[M_BS4] += 2.0 * s2 * c2
                 st[M_BN] += 1.0
                 d = st[M_TARGET] - th
                 if d > _HALF_PI or d <= -_HALF_PI:

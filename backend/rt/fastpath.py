@@ -189,7 +189,7 @@ class TrialKernel:
         if n:
             self._unpack()
             self.dirty = True
-        return n  # type: ignore[no-any-return]
+        return n
 
     def converged(self) -> None:
         """The criterion was met (the tick runs it after the kernel): later rows say so."""

@@ -549,7 +549,7 @@ class Tick:
                 self.t_loop = t_loop
                 rows[j:n, self.layout.fields["converged"].start] = 1.0
                 kp.converged()
-        return n  # type: ignore[no-any-return]
+        return n
 
     # ------------------------------------------------------------------ pieces of the step
     def _robot_cycle(self) -> None:
