@@ -462,7 +462,7 @@ def warm() -> None:
 # robot state vector (rs): in and out
 R_FADE_VALUE, R_FADE_RATE, R_FADE_ACTIVE, R_IWORK, R_IFORCE_MAX, R_IP0, R_IP1, R_FU, R_FV = range(9)
 R_PU, R_PV, R_PDES0, R_PDES1, R_SAT, R_USE_FADE = range(9, 15)
-R_TAU = 16  # n values
+R_SIZE = 15
 # law and controller constants (rp): kind 0 none, 1 resist, 2 assist
 P_N, P_KIND, P_DAMPING, P_STIFFNESS, P_CAP, P_FAR, P_HARD_CAP = range(7)
 P_U = 7   # 3 values
@@ -472,15 +472,15 @@ P_KP = 13  # then kd, qd, lim: n values each
 
 @njit(cache=True, nogil=True)
 def robot_law(rs: np.ndarray, rp: np.ndarray, q: np.ndarray, dq: np.ndarray, g: np.ndarray,
-              jac: np.ndarray) -> bool:
+              jac: np.ndarray, tau: np.ndarray) -> bool:
     """One robot cycle's torques, not in the safe state and without assistance: with
     ``rs[R_USE_FADE]`` the exercise's interaction (:meth:`backend.rt.tick.Tick._interaction_cycle`:
     the fade, the law :meth:`backend.control.robot.InteractionLaw.force`, the work and peak force,
     ``Jᵀ F`` through :meth:`backend.control.robot.PdGravityController.compute_with_torque`),
     otherwise the posture law alone (:meth:`~backend.control.robot.PdGravityController.compute_into`).
     ``g`` = g(q); ``jac`` the (3, n) linear Jacobian (unused without the fade). Writes the state
-    and τ into ``rs`` and returns True; returns False, changing nothing, when a torque is not
-    finite (the reference's general path then runs)."""
+    into ``rs``, the torques into ``tau`` and returns True; returns False, changing nothing, when
+    a torque is not finite (the reference's general path then runs)."""
     n = int(rp[P_N])
     k_kd = P_KP + n
     k_qd = P_KP + 2 * n
@@ -504,7 +504,7 @@ def robot_law(rs: np.ndarray, rp: np.ndarray, q: np.ndarray, dq: np.ndarray, g: 
         taus[i] = t
     if rs[R_USE_FADE] == 0.0:
         for i in range(n):
-            rs[R_TAU + i] = taus[i]
+            tau[i] = taus[i]
         rs[R_SAT] = 1.0 if sat else 0.0
         return True
     # InteractionFade.step
@@ -634,12 +634,12 @@ def robot_law(rs: np.ndarray, rp: np.ndarray, q: np.ndarray, dq: np.ndarray, g: 
     rs[R_IFORCE_MAX] = iforce_max
     rs[R_SAT] = 1.0 if sat_out else 0.0
     for i in range(n):
-        rs[R_TAU + i] = taus[i]
+        tau[i] = taus[i]
     return True
 
 
 def warm_robot() -> None:
-    rs = np.zeros(R_TAU + 4)
+    rs = np.zeros(R_SIZE)
     rp = np.zeros(P_KP + 16)
     rp[P_N] = 4
-    robot_law(rs, rp, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((3, 4)))
+    robot_law(rs, rp, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((3, 4)), np.zeros(4))

@@ -35,6 +35,11 @@ from core.telemetry import FIELDS, SafetyFlag
 
 __all__ = ["TrialKernel", "supports"]
 
+assert (kn.K_K, kn.K_TLOOP, kn.K_THETA, kn.K_FLAGS, kn.K_LAST_EMG, kn.K_RAMP_X, kn.K_RAMP_STOPPED,
+        kn.K_PDES) == (0, 1, 2, 3, 4, 5, 6, 8)
+assert (kn.K_SAMPLES, kn.K_J, kn.K_JF, kn.K_THETA_HAT) == (kn.K_T + 1, kn.K_T + 2, kn.K_T + 3, kn.K_T + 4)
+assert tuple(range(kn.K_PHASE + 1, kn.K_PHASE + 6)) == (
+    kn.K_HAS_TLAST, kn.K_TLAST, kn.K_TA, kn.K_TB, kn.K_MORPH_LEFT)
 # the kernel writes the row's first fields at fixed columns
 assert FIELDS["t_s"].start == 0 and FIELDS["emg_v"].start == 1 and FIELDS["act_v"].start == 5
 assert FIELDS["J"].start == 9 and FIELDS["theta_hat_rad"].start == 12 and FIELDS["p_des_m"].start == 15
@@ -197,33 +202,30 @@ class TrialKernel:
 
     # ------------------------------------------------------------------ write back
     def _unpack(self) -> None:
+        # contiguous index runs unpacked in one assignment each (order asserted at import)
         v = self.st.tolist()
         tick = self.tick
-        tick.k = int(v[kn.K_K])
-        tick.t_loop = v[kn.K_TLOOP]
-        tick.theta = v[kn.K_THETA]
-        tick.flags = int(v[kn.K_FLAGS])
-        tick.safety.last_emg_t = v[kn.K_LAST_EMG]
+        k, tick.t_loop, tick.theta, flags, tick.safety.last_emg_t, ramp_x, ramp_stopped, _, p0, p1 = v[:10]
+        tick.k = int(k)
+        tick.flags = int(flags)
         ramp = tick._ramp
-        ramp.x = v[kn.K_RAMP_X]
-        ramp.stopped = v[kn.K_RAMP_STOPPED] != 0.0
-        p = v[kn.K_PDES:kn.K_PDES + 2]
+        ramp.x = ramp_x
+        ramp.stopped = ramp_stopped != 0.0
+        p = [p0, p1]
         tick._p_des_l = p
         tick.p_des = np.array(p)
         run = self.run
-        run.t = v[kn.K_T]
-        run.J = v[kn.K_J]
-        run.J_f = v[kn.K_JF]
-        run.theta_hat = v[kn.K_THETA_HAT]
+        run.t, _, run.J, run.J_f, run.theta_hat = v[kn.K_T:kn.K_THETA_HAT + 1]
         tr = self.traj
-        tr.phase_rad = v[kn.K_PHASE]
-        if v[kn.K_HAS_TLAST] != 0.0:
-            tr._theta_last = v[kn.K_TLAST]
+        phase, has_tlast, tlast, ta, tb, morph_left = v[kn.K_PHASE:kn.K_MORPH_LEFT + 1]
+        tr.phase_rad = phase
+        if has_tlast != 0.0:
+            tr._theta_last = tlast
         if self._morphing:
-            tr._a = v[kn.K_TA]
-            tr._b = v[kn.K_TB]
-            tr._morph_left = v[kn.K_MORPH_LEFT]
-            self._morphing = tr._morph_left > 0.0
+            tr._a = ta
+            tr._b = tb
+            tr._morph_left = morph_left
+            self._morphing = morph_left > 0.0
 
     def flush(self) -> None:
         """Write the rest of the kernel's state back (see the module docstring)."""

@@ -618,6 +618,10 @@ class Tick:
         if kn is None:
             from backend.rt import _kernels as kn
 
+            # the state vector's order, unpacked below in one assignment
+            assert tuple(range(15)) == (
+                kn.R_FADE_VALUE, kn.R_FADE_RATE, kn.R_FADE_ACTIVE, kn.R_IWORK, kn.R_IFORCE_MAX, kn.R_IP0,
+                kn.R_IP1, kn.R_FU, kn.R_FV, kn.R_PU, kn.R_PV, kn.R_PDES0, kn.R_PDES1, kn.R_SAT, kn.R_USE_FADE)
             self._kn = kn
         ctl = self.controller
         law = self._ilaw
@@ -629,7 +633,7 @@ class Tick:
                            *self._u_l, *self._v_l, *ctl._kp_l, *ctl._kd_l, *ctl._q_des_l, *ctl._limit_l])
             self._law_params = rp
             self._law_key = (law, ctl._q_des_l)
-            self._law_state = np.zeros(kn.R_TAU + n)
+            self._law_state = np.zeros(kn.R_SIZE)
             self._law_engaging = False
         if ctl._alpha < 1.0 or self._law_engaging:
             # the held posture in force moves during a soft engagement
@@ -643,24 +647,23 @@ class Tick:
         if use_fade:
             jac = self._jac_now
             jac = kernel_array(self.model.jacobian(q) if jac is None else jac)
-            rs[:kn.R_USE_FADE + 1] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
-                             *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
+            rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
+                       *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
         else:
             jac = self._jac_none
             rs[kn.R_USE_FADE] = 0.0
-        if not kn.robot_law(rs, rp, q, self.dq, g, jac):
+        if not kn.robot_law(rs, rp, q, self.dq, g, jac, self.tau):
             return False
-        v = rs.tolist()
+        value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, sat, _ = rs.tolist()
         if use_fade:
-            fade.value = v[kn.R_FADE_VALUE]
-            fade.rate = v[kn.R_FADE_RATE]
-            fade.active = v[kn.R_FADE_ACTIVE] != 0.0
-            self._iwork = v[kn.R_IWORK]
-            self._iforce_max = v[kn.R_IFORCE_MAX]
-            self._ip_prev = (v[kn.R_IP0], v[kn.R_IP1])
-            self.interaction_force_uv = [v[kn.R_FU], v[kn.R_FV]]
-        self._sat_this_cycle = v[kn.R_SAT] != 0.0
-        self.tau[:] = v[kn.R_TAU:]
+            fade.value = value
+            fade.rate = rate
+            fade.active = active != 0.0
+            self._iwork = work
+            self._iforce_max = fmax
+            self._ip_prev = (ip0, ip1)
+            self.interaction_force_uv = [fu, fv]
+        self._sat_this_cycle = sat != 0.0
         ctl.nonfinite = False
         return True
 
