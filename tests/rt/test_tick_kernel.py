@@ -27,7 +27,8 @@ from tests.rt.test_tick import CENTER, FakeDisplay, FakeModel, FakeRobot, Landsc
 
 pytest.importorskip("numba")
 
-SETTINGS = dict(convergence_hold_s=1.5, convergence_band_rad=math.radians(25.0))
+# two objective extra-output slots (the live server's layout): NaN unless the objective declares outputs
+SETTINGS = dict(convergence_hold_s=1.5, convergence_band_rad=math.radians(25.0), obj_extra_slots=2)
 
 
 def _tick(block: int) -> tuple[Tick, LandscapeEmg]:
