@@ -16,6 +16,11 @@ What a trial is and how it runs (configuration, objective, seeker, convergence, 
 probe schedule) lives in :mod:`backend.rt.trial`; the motion shaping (θ rate limiter, cursor
 ramp, soft engagement, interaction fade) in :mod:`backend.control.motion`. The tick owns the
 devices, the safety supervisor, the robot cycle, the EMG screening, the commands and the rows.
+
+With the compiled kernels on (:data:`core.jit.ENABLED`), a block of a trial the kernel covers runs
+in one compiled call (:mod:`backend.rt.fastpath`, :mod:`backend.rt._kernels`: the same operations
+in the same order, bit-identical rows), and so does the robot cycle's control law; the per-sample
+loop below is the reference and takes every sample the kernel does not cover.
 """
 
 from __future__ import annotations
