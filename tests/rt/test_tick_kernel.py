@@ -6,8 +6,9 @@ reference's operations in the same order. Scripts cover the classic and the mode
 blocks of 1 and 4, the warm-up before the seeker starts, convergence (stopping and not), a weight
 change, invalid and missing EMG (the Python path takes those samples and the compiled path picks up
 again), resist and assist exercises, a stop; a seeker and an objective that offer no kernel run
-on the Python path. ``robot_law`` is also checked call by call against the reference's
-``_interaction_cycle`` and ``compute_into`` on random states, saturation and non-finite torques included.
+on the Python path; a full-chain headless trial on the simulated rig. ``robot_law`` is also checked
+call by call against the reference's ``_interaction_cycle`` and ``compute_into`` on random states,
+saturation and non-finite torques included.
 """
 
 from __future__ import annotations
@@ -221,3 +222,37 @@ def test_robot_law_kernel_equals_the_reference_call_by_call(law: str) -> None:
             assert fast == _law_state(tick), i
             n_checked += 1
     assert n_checked > 2800
+
+
+def test_full_chain_headless_trial_is_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The simulated rig (subject, arm, the resist exercise's interaction), the model seeker."""
+    if not jit.ENABLED:
+        pytest.skip("kernels are off (MYOSEEK_KERNELS=0)")
+    from backend.rt import fastpath
+    from backend.rt.runner import HeadlessSession
+
+    ran = [0]
+    real = fastpath.TrialKernel.run_block
+
+    def counting(self: Any, *a: Any) -> int:
+        n = real(self, *a)
+        ran[0] += n
+        return n
+
+    monkeypatch.setattr(fastpath.TrialKernel, "run_block", counting)
+    out = []
+    for compiled in (False, True):
+        monkeypatch.setattr(Tick, "compiled_path", compiled)
+        sess = HeadlessSession(subject="default", seed=5, settle_s=1.0)
+        try:
+            run = sess.run_trial({"weights": [1, 5, 3, 5], "max_duration_s": 14.0, "theta0_rad": 0.3,
+                                  "stop_on_convergence": False, "exercise": "resist"})
+        finally:
+            sess.close()
+        out.append(run)
+    ref, fast = out
+    assert ran[0] > 0.9 * 14.0 * 2000  # the compiled run took the kernel path
+    assert ref.rows is not None and fast.rows is not None
+    assert np.array_equal(ref.rows, fast.rows, equal_nan=True)
+    assert _clean(fast.result) == _clean(ref.result)
+    assert _clean(fast.events) == _clean(ref.events)
