@@ -71,8 +71,7 @@ class TrialKernel:
         self.run = run
         self.esc = esc = run.esc
         self.tick = tick
-        st = np.zeros(kn.STATE_SIZE)
-        self.st = st
+        st: list[Any] = [0.0] * kn.STATE_SIZE  # filled as a list, one array at the end (cheaper)
         # tick
         st[kn.K_K] = tick.k
         st[kn.K_TLOOP] = tick.t_loop
@@ -178,6 +177,8 @@ class TrialKernel:
             st[kn.M_TARGET:kn.M_DT + 1] = (m._target, m._amp_target, m._revs, m._sweep_total, m._sweep_step,
                                            m._a_step, m._dphase, m._max_step, m._n_rev, m._dt)
             self._unpack_seeker = self._unpack_model
+        assert len(st) == kn.STATE_SIZE
+        self.st = np.array(st, dtype=np.float64)
         self._kernel = kn.trial_block
         self._morphing = tr._morph_left > 0.0
         self.dirty = False  # the objects lack state only the kernel holds (flush writes it back)
