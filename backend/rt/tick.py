@@ -68,6 +68,17 @@ assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH
 assert all(FIELDS[a].stop == FIELDS[b].start for a, b in zip(_ROW_ORDER, _ROW_ORDER[1:], strict=False))
 assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop - FIELDS["p_m"].start == 2
 
+def _load_rt_kernels() -> Any:
+    """backend.rt._kernels (imported on first use: it imports numba)."""
+    from backend.rt import _kernels as kn
+
+    # the robot law's state vector order, which Tick._law_kernel unpacks in one assignment
+    assert tuple(range(15)) == (
+        kn.R_FADE_VALUE, kn.R_FADE_RATE, kn.R_FADE_ACTIVE, kn.R_IWORK, kn.R_IFORCE_MAX, kn.R_IP0,
+        kn.R_IP1, kn.R_FU, kn.R_FV, kn.R_PU, kn.R_PV, kn.R_PDES0, kn.R_PDES1, kn.R_SAT, kn.R_USE_FADE)
+    return kn
+
+
 def _joint_count(rig: Rig, model: Any) -> int:
     """The robot's joint count: its model's (``RobotModel.n_joints``), which the driver's
     (``Robot.n_joints``) must equal."""
@@ -274,7 +285,7 @@ class Tick:
         # trial state: the configuration and the run (backend.rt.trial) while a trial runs; the
         # last trial's J, J_f and θ̂ stay in the idle rows
         self.trial: TrialConfig | None = None
-        self.run: RunningTrial | None = None
+        self._run: RunningTrial | None = None  # read from outside through the run property
         self._J_last = self._J_f_last = 0.0
         self._theta_hat_last = 0.0
         # exercise interaction (resist/assist): the law, its fade (per robot cycle, + fading in,
@@ -323,7 +334,7 @@ class Tick:
             self._robot_cycle()
             if rig.display is not None:
                 rig.display.show(self.t_loop, self.p_des, self.theta)
-        run = self.run  # after the robot cycle: a safety trip there may have ended the trial
+        run = self._run  # after the robot cycle: a safety trip there may have ended the trial
 
         # -- EMG read
         status, samples = rig.emg.read(block)
@@ -484,7 +495,7 @@ class Tick:
                                 flags, trial_id, 1.0 if run.converged_sent else 0.0, *weights))
                 if run.t >= t_end or (det is not None and det.converged) or (probe is not None and probe.done):
                     self._check_trial_end()
-                    run = self.run
+                    run = self._run
             else:
                 out.append((t_loop, *emg_l, *act_l, self._J_last, self._J_f_last,
                             self.theta, self._theta_hat_last, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
@@ -621,13 +632,7 @@ class Tick:
         alone; False (nothing changed) when a torque is not finite, for the reference to handle."""
         kn = self._kn
         if kn is None:
-            from backend.rt import _kernels as kn
-
-            # the state vector's order, unpacked below in one assignment
-            assert tuple(range(15)) == (
-                kn.R_FADE_VALUE, kn.R_FADE_RATE, kn.R_FADE_ACTIVE, kn.R_IWORK, kn.R_IFORCE_MAX, kn.R_IP0,
-                kn.R_IP1, kn.R_FU, kn.R_FV, kn.R_PU, kn.R_PV, kn.R_PDES0, kn.R_PDES1, kn.R_SAT, kn.R_USE_FADE)
-            self._kn = kn
+            kn = self._kn = _load_rt_kernels()
         ctl = self.controller
         law = self._ilaw
         rp = self._law_params
@@ -727,7 +732,7 @@ class Tick:
         self.controller.set_engage_fraction(self._engage.step())
 
     def _check_trial_end(self) -> None:
-        run = self.run
+        run = self._run
         if run is None:
             return
         status = run.end_status()
@@ -739,7 +744,7 @@ class Tick:
         s = self.settings
         run = RunningTrial(cfg, s, self._event)
         self.trial = cfg
-        self.run = run
+        self._run = run
         self.chain.set_normalization(cfg.emg_normalization())
         ex = cfg.exercise_settings()
         ellipse = replace(s.ellipse, period_s=cfg.t_rev_s)
@@ -792,7 +797,7 @@ class Tick:
 
     def _end_trial(self, status: str) -> None:
         self._drop_kplan()  # the result reads the trial's whole state
-        cfg, run = self.trial, self.run
+        cfg, run = self.trial, self._run
         if cfg is None or run is None:
             return
         result = run.result(interaction=(self._iwork, self._iforce_max))
@@ -804,47 +809,54 @@ class Tick:
             self.chain.set_normalization(None)  # idle rows and calibrations stay in volts
         self._J_last, self._J_f_last, self._theta_hat_last = run.J, run.J_f, run.theta_hat
         self.trial = None
-        self.run = None
+        self._run = None
         self.last_result = {"trial_id": cfg.trial_id, "status": status, **result}
         self.flags = 0
 
-    # the running trial's state, for readers outside the loop (the loop reads self.run)
+    # the running trial's state, for readers outside the loop (the loop reads self._run)
+    @property
+    def run(self) -> RunningTrial | None:
+        """The running trial (None between trials), its whole state current (the compiled path's
+        state written back first, see backend.rt.fastpath)."""
+        self._flush_kplan()
+        return self._run
+
     @property
     def objective(self) -> Any:
         """The running trial's objective (None between trials)."""
         self._flush_kplan()
-        return None if self.run is None else self.run.objective
+        return None if self._run is None else self._run.objective
 
     @property
     def esc(self) -> Any:
         """The running trial's seeker once it has started (None before and between trials)."""
         self._flush_kplan()
-        return None if self.run is None else self.run.esc
+        return None if self._run is None else self._run.esc
 
     @property
     def detector(self) -> Any:
         """The running trial's convergence detector (None between trials)."""
-        return None if self.run is None else self.run.detector
+        return None if self._run is None else self._run.detector
 
     @property
     def t_trial(self) -> float:
         """Time into the running trial (s); 0 between trials."""
-        return 0.0 if self.run is None else self.run.t
+        return 0.0 if self._run is None else self._run.t
 
     @property
     def J(self) -> float:
         """The objective's J: the running trial's, else the last trial's (0 before any)."""
-        return self._J_last if self.run is None else self.run.J
+        return self._J_last if self._run is None else self._run.J
 
     @property
     def J_f(self) -> float:
         """The objective's filtered J: the running trial's, else the last trial's."""
-        return self._J_f_last if self.run is None else self.run.J_f
+        return self._J_f_last if self._run is None else self._run.J_f
 
     @property
     def theta_hat(self) -> float:
         """The seeker's estimate θ̂ (rad): the running trial's, else the last trial's."""
-        return self._theta_hat_last if self.run is None else self.run.theta_hat
+        return self._theta_hat_last if self._run is None else self._run.theta_hat
 
     def _on_safety_trip(self) -> None:
         self._event("fault" if self.safety.latched_flags & ~SafetyFlag.ESTOP else "estop",
@@ -905,13 +917,13 @@ class Tick:
         return {"ok": True, "trial_id": tid}
 
     def _cmd_set_weights(self, cmd: dict[str, Any]) -> dict[str, Any]:
-        if self.trial is None or self.run is None:
+        if self.trial is None or self._run is None:
             return {"ok": False, "error": "no trial running"}
         try:
             w = validate_weights(cmd.get("weights"))
         except ValueError as exc:
             raise TrialConfigError("weights", str(exc)) from exc
-        self.run.objective.set_weights(w)
+        self._run.objective.set_weights(w)
         self.trial.weights = tuple(float(x) for x in w)
         self._event("weights", trial_id=self.trial.trial_id, weights=list(self.trial.weights))
         return {"ok": True, "weights": list(self.trial.weights)}
