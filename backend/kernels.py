@@ -23,6 +23,7 @@ def warm_up() -> float:
         return 0.0
     t0 = time.perf_counter()
     from backend.control import _kernels as control_kernels
+    from backend.rt import _kernels as rt_kernels
     from hardware.sim import _emg_kernels as emg_kernels
     from hardware.sim import _kernels as sim_kernels
     from hardware.sim import _muscle_kernels as muscle_kernels
@@ -30,6 +31,7 @@ def warm_up() -> float:
     from hardware.sim import _subject_kernels as subject_kernels
 
     control_kernels.warm()
+    rt_kernels.warm()
     sim_kernels.warm()
     _static_opt.warm()
     subject_kernels.warm()

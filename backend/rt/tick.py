@@ -16,6 +16,11 @@ What a trial is and how it runs (configuration, objective, seeker, convergence, 
 probe schedule) lives in :mod:`backend.rt.trial`; the motion shaping (θ rate limiter, cursor
 ramp, soft engagement, interaction fade) in :mod:`backend.control.motion`. The tick owns the
 devices, the safety supervisor, the robot cycle, the EMG screening, the commands and the rows.
+
+With the compiled kernels on (:data:`core.jit.ENABLED`), a block of a trial the kernel covers runs
+in one compiled call (:mod:`backend.rt.fastpath`, :mod:`backend.rt._kernels`: the same operations
+in the same order, bit-identical rows), and so does the robot cycle's control law; the per-sample
+loop below is the reference and takes every sample the kernel does not cover.
 """
 
 from __future__ import annotations
@@ -38,9 +43,11 @@ from backend.control.robot import InteractionLaw, PdGravityController
 from backend.control.trajectory import Ellipse, EllipseTrajectory
 from backend.rt.safety import SafetyLimits, SafetySupervisor
 from backend.rt.trial import RunningTrial, TrialConfig, TrialConfigError
+from core import jit
 from core.constants import EMG_RATE_HZ, ROBOT_RATE_HZ
 from core.errors import ConfigurationError
 from core.geometry import DisplayPlane
+from core.jit import kernel_array
 from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag, TelemetryLayout, layout
 from hardware.interfaces import DeviceState, IoStatus, Rig, SubjectHooks
 
@@ -60,6 +67,17 @@ _ROW_ORDER = ("t_s", "emg_v", "act_v", "J", "J_f", "theta_rad", "theta_hat_rad",
 assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH
 assert all(FIELDS[a].stop == FIELDS[b].start for a, b in zip(_ROW_ORDER, _ROW_ORDER[1:], strict=False))
 assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop - FIELDS["p_m"].start == 2
+
+def _load_rt_kernels() -> Any:
+    """backend.rt._kernels (imported on first use: it imports numba)."""
+    from backend.rt import _kernels as kn
+
+    # the robot law's state vector order, which Tick._law_kernel unpacks in one assignment
+    assert tuple(range(15)) == (
+        kn.R_FADE_VALUE, kn.R_FADE_RATE, kn.R_FADE_ACTIVE, kn.R_IWORK, kn.R_IFORCE_MAX, kn.R_IP0,
+        kn.R_IP1, kn.R_FU, kn.R_FV, kn.R_PU, kn.R_PV, kn.R_PDES0, kn.R_PDES1, kn.R_SAT, kn.R_USE_FADE)
+    return kn
+
 
 def _joint_count(rig: Rig, model: Any) -> int:
     """The robot's joint count: its model's (``RobotModel.n_joints``), which the driver's
@@ -139,6 +157,11 @@ class TickSettings:
 
 class Tick:
     """The loop body. See the module docstring."""
+
+    #: With :data:`core.jit.ENABLED`, run the trial's per-sample work and the robot law on the
+    #: compiled path (:mod:`backend.rt.fastpath`, :mod:`backend.rt._kernels`); the rows are
+    #: bit-identical either way (tests/rt/test_tick_kernel.py flips this to compare).
+    compiled_path: ClassVar[bool] = True
 
     # the running trial's interaction work and peak force (set by _reset_interaction_stats)
     _iwork: float
@@ -231,7 +254,18 @@ class Tick:
         self._engage_pending = s.engage_s > 0.0  # soft engagement at the next good robot read
         self._engage = EngageProfile(max(1, int(round(s.engage_s * s.robot_rate_hz))))
         self.tau = np.zeros(n_joints)
-        self._robot_part_l: list[float] = [0.0] * (3 * n_joints)  # q, dq, τ as published in every row
+        self._kplan: Any = None  # the compiled path's state for the running trial (backend.rt.fastpath)
+        # the compiled robot law's constants, their key (law, held posture) and its state vector
+        self._law_params: np.ndarray | None = None
+        self._law_key: tuple[Any, Any] = (None, None)
+        self._law_state = np.zeros(0)
+        self._law_engaging = False
+        self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
+        # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
+        self._fk_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = getattr(
+            model, "fk_jacobian", None)
+        self._jac_now: np.ndarray | None = None
+        self._jac_none = np.zeros((3, n_joints))
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
         self.p_uv = np.zeros(2)
         self._p_uv_l: list[float] = [0.0, 0.0]
@@ -251,7 +285,7 @@ class Tick:
         # trial state: the configuration and the run (backend.rt.trial) while a trial runs; the
         # last trial's J, J_f and θ̂ stay in the idle rows
         self.trial: TrialConfig | None = None
-        self.run: RunningTrial | None = None
+        self._run: RunningTrial | None = None  # read from outside through the run property
         self._J_last = self._J_f_last = 0.0
         self._theta_hat_last = 0.0
         # exercise interaction (resist/assist): the law, its fade (per robot cycle, + fading in,
@@ -300,7 +334,7 @@ class Tick:
             self._robot_cycle()
             if rig.display is not None:
                 rig.display.show(self.t_loop, self.p_des, self.theta)
-        run = self.run  # after the robot cycle: a safety trip there may have ended the trial
+        run = self._run  # after the robot cycle: a safety trip there may have ended the trial
 
         # -- EMG read
         status, samples = rig.emg.read(block)
@@ -341,13 +375,29 @@ class Tick:
 
         safety = self.safety
         base_flags = safety.latched_flags | flags_emg | (_F_SAT if self._sat_this_cycle else 0)
+        nx = self.layout.extra_slots  # objective extra-output slots (0: the rows end at weights)
+
+        # -- the compiled path (backend.rt.fastpath): a trial it covers, every sample of the block
+        # valid; it runs the samples up to the first it does not cover, the loop below the rest
+        j0 = 0
+        if (run is not None and env is not None and valid is None and n_new == block and jit.ENABLED
+                and self.compiled_path and not (nx and self._extra_names)):
+            j0 = self._kernel_block(run, samples, env, base_flags)
+            if j0 == block:
+                self.emg_last = samples[n_new - 1]
+                self._emg_last_l = samples_l[n_new - 1]
+                self.act = env[n_new - 1] if env.ndim == 2 else env
+                self._act_l = self.act.tolist()
+                return
+        self._drop_kplan()  # the Python path changes the state the kernel would hold
+
         emg_timeout = self._emg_timeout_s
         # Rows are built as plain-float tuples and written in one assignment at the end: numpy
         # item and slice writes cost far more per value than building the tuples.
         env_l: list[list[float]] = []
         if env is not None:
             env_l = env.tolist() if env.ndim == 2 else [env.tolist()]
-        rp_l = self._robot_part_l
+        rp_l = [*self.q.tolist(), *self.dq.tolist(), *self.tau.tolist()]  # as of the last robot cycle
         p_uv0, p_uv1 = self._p_uv_l
         emg_l = self._emg_last_l
         act_l = self._act_l
@@ -365,14 +415,13 @@ class Tick:
         ramp = self._ramp
         theta_lim = self._theta_step_max
         out: list[tuple[float, ...]] = []
-        nx = self.layout.extra_slots  # objective extra-output slots (0: the rows end at weights)
         if nx:
             x_idle = self._extra_idle
             x_names = self._extra_names
             x_pad = x_idle[len(x_names):]
             x_live = bool(x_names)  # the running objective declares extra outputs
         k = self.k
-        for j in range(block):
+        for j in range(j0, block):
             k += 1
             self.k = k
             self.t_loop = t_loop = k * dt
@@ -446,7 +495,7 @@ class Tick:
                                 flags, trial_id, 1.0 if run.converged_sent else 0.0, *weights))
                 if run.t >= t_end or (det is not None and det.converged) or (probe is not None and probe.done):
                     self._check_trial_end()
-                    run = self.run
+                    run = self._run
             else:
                 out.append((t_loop, *emg_l, *act_l, self._J_last, self._J_f_last,
                             self.theta, self._theta_hat_last, p_uv0, p_uv1, p_des0, p_des1, *rp_l,
@@ -461,7 +510,62 @@ class Tick:
             assert env is not None
             self.act = env[j_act] if env.ndim == 2 else env
             self._act_l = act_l
-        rows[:] = out
+        rows[j0:] = out
+
+    def _flush_kplan(self) -> None:
+        """All the compiled path's state into the Python objects (see backend.rt.fastpath)."""
+        kp = self._kplan
+        if kp is not None and kp.dirty:
+            kp.flush()
+
+    def _drop_kplan(self) -> None:
+        self._flush_kplan()
+        self._kplan = None
+
+    def _kernel_block(self, run: RunningTrial, samples: np.ndarray, env: np.ndarray, base_flags: int) -> int:
+        """The block's samples on the compiled path, from the first up to the first it does not
+        cover; returns how many it ran (0: none, the trial or this block is not covered). Feeds
+        the convergence criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
+        kp = self._kplan
+        if kp is None or kp.run is not run or kp.esc is not run.esc:
+            self._drop_kplan()
+            from backend.rt import fastpath
+
+            if not fastpath.supports(run):
+                return 0
+            kp = self._kplan = fastpath.TrialKernel(self, run)
+        det = run.detector
+        esc = run.esc
+        if esc is not None and run.cfg.stop_on_convergence:
+            # the criterion could end the trial within this block: its samples after the
+            # declaration would be idle rows; the Python path runs the block
+            since = det.settled_since_s
+            if since is None:
+                since = run.t  # no stretch yet: the next sample starts one (earlier: on the safe side)
+            if det.converged or run.t + self.block * self.dt - since >= det.hold_s - 1e-6:
+                return 0
+        rows = self.rows
+        n = kp.run_block(rows, kernel_array(samples), env if env.ndim == 2 else env[None, :],
+                         self._p_uv_l, base_flags, self.q, self.dq, self.tau)
+        if n and esc is not None and run.t >= run._conv_arm_s and not det.converged:
+            # RunningTrial.sample's criterion, on the rows' trial time and θ̂
+            arm = run._conv_arm_s
+            t_l = rows[:n, 0].tolist()
+            i0 = 0
+            while t_l[i0] < arm:
+                i0 += 1
+            i = det.update_many(t_l[i0:], rows[i0:n, self.layout.fields["theta_hat_rad"].start].tolist())
+            if i >= 0 and not run.converged_sent:
+                j = i0 + i
+                run.converged_sent = True
+                t_loop = self.t_loop
+                self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
+                self._event("converged", trial_id=run.cfg.trial_id, t_s=t_l[j], solution_rad=det.solution_rad,
+                            declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
+                self.t_loop = t_loop
+                rows[j:n, self.layout.fields["converged"].start] = 1.0
+                kp.converged()
+        return n
 
     # ------------------------------------------------------------------ pieces of the step
     def _robot_cycle(self) -> None:
@@ -479,12 +583,18 @@ class Tick:
             if safety.latched:
                 self._on_safety_trip()
         # P in the display plane and the depth off it
-        p_w = self.model.fk(self.q)
+        fk_jac = self._fk_jacobian
+        if fk_jac is not None:  # P and the Jacobian from one kinematics pass (the same numbers)
+            p_w, self._jac_now = fk_jac(self.q)
+        else:
+            p_w = self.model.fk(self.q)
+            self._jac_now = None
         d = p_w - self._c
-        self.p_uv[0] = d @ self._u
-        self.p_uv[1] = d @ self._v
+        # ndarray.dot is matmul's vector-vector product (the same dot routine), with less overhead
+        self.p_uv[0] = d.dot(self._u)
+        self.p_uv[1] = d.dot(self._v)
         self._p_uv_l = self.p_uv.tolist()
-        depth = float(d @ self._n)
+        depth = float(d.dot(self._n))
         self.depth_m = depth
         if not safety.latched:
             safety.check_motion(self.dq, self.p_uv, depth)
@@ -499,6 +609,9 @@ class Tick:
             if self._fade.active:
                 self._fade.reset()
                 self.interaction_force_uv = [0.0, 0.0]
+        elif (jit.ENABLED and self.compiled_path and not self.controller.assist_enabled
+              and self._law_kernel(self._fade.active)):
+            pass  # the same torques and interaction state as the two branches below, compiled
         elif self._fade.active:
             self._interaction_cycle(p_w, p_des_uv=self._p_des_l)
         elif self.controller.assist_enabled:
@@ -511,8 +624,58 @@ class Tick:
             self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
         if self._engage.active:
             self._engage_step()
-        self._robot_part_l = [*self.q.tolist(), *self.dq.tolist(), *self.tau.tolist()]
         rig.robot.write(self.tau)
+
+    def _law_kernel(self, use_fade: bool) -> bool:
+        """The robot cycle's torques on the compiled path (backend.rt._kernels.robot_law): the
+        exercise's interaction (:meth:`_interaction_cycle`) when ``use_fade``, else the posture law
+        alone; False (nothing changed) when a torque is not finite, for the reference to handle."""
+        kn = self._kn
+        if kn is None:
+            kn = self._kn = _load_rt_kernels()
+        ctl = self.controller
+        law = self._ilaw
+        rp = self._law_params
+        if rp is None or self._law_key[0] is not law or self._law_key[1] is not ctl._q_des_l:
+            n = self.n_joints
+            kind = 1.0 if law._resist else 2.0 if law._assist else 0.0
+            rp = np.array([n, kind, law.damping, law.stiffness, law.cap_n, law.far_m, law.hard_cap_n,
+                           *self._u_l, *self._v_l, *ctl._kp_l, *ctl._kd_l, *ctl._q_des_l, *ctl._limit_l])
+            self._law_params = rp
+            self._law_key = (law, ctl._q_des_l)
+            self._law_state = np.zeros(kn.R_SIZE)
+            self._law_engaging = False
+        if ctl._alpha < 1.0 or self._law_engaging:
+            # the held posture in force moves during a soft engagement
+            k_qd = kn.P_KP + 2 * self.n_joints
+            rp[k_qd:k_qd + self.n_joints] = ctl._qd_now()
+            self._law_engaging = ctl._alpha < 1.0
+        rs = self._law_state
+        fade = self._fade
+        q = self.q
+        g = kernel_array(ctl._gravity(q))
+        if use_fade:
+            jac = self._jac_now
+            jac = kernel_array(self.model.jacobian(q) if jac is None else jac)
+            rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
+                       *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
+        else:
+            jac = self._jac_none
+            rs[kn.R_USE_FADE] = 0.0
+        if not kn.robot_law(rs, rp, q, self.dq, g, jac, self.tau):
+            return False
+        value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, sat, _ = rs.tolist()
+        if use_fade:
+            fade.value = value
+            fade.rate = rate
+            fade.active = active != 0.0
+            self._iwork = work
+            self._iforce_max = fmax
+            self._ip_prev = (ip0, ip1)
+            self.interaction_force_uv = [fu, fv]
+        self._sat_this_cycle = sat != 0.0
+        ctl.nonfinite = False
+        return True
 
     def _interaction_cycle(self, p_w: np.ndarray, p_des_uv: list[float]) -> None:
         """The exercise's interaction force this robot cycle (fade, law, Jᵀ F within the limits)."""
@@ -569,7 +732,7 @@ class Tick:
         self.controller.set_engage_fraction(self._engage.step())
 
     def _check_trial_end(self) -> None:
-        run = self.run
+        run = self._run
         if run is None:
             return
         status = run.end_status()
@@ -581,7 +744,7 @@ class Tick:
         s = self.settings
         run = RunningTrial(cfg, s, self._event)
         self.trial = cfg
-        self.run = run
+        self._run = run
         self.chain.set_normalization(cfg.emg_normalization())
         ex = cfg.exercise_settings()
         ellipse = replace(s.ellipse, period_s=cfg.t_rev_s)
@@ -633,7 +796,8 @@ class Tick:
         self._ip_prev = (0.0, 0.0)
 
     def _end_trial(self, status: str) -> None:
-        cfg, run = self.trial, self.run
+        self._drop_kplan()  # the result reads the trial's whole state
+        cfg, run = self.trial, self._run
         if cfg is None or run is None:
             return
         result = run.result(interaction=(self._iwork, self._iforce_max))
@@ -645,45 +809,54 @@ class Tick:
             self.chain.set_normalization(None)  # idle rows and calibrations stay in volts
         self._J_last, self._J_f_last, self._theta_hat_last = run.J, run.J_f, run.theta_hat
         self.trial = None
-        self.run = None
+        self._run = None
         self.last_result = {"trial_id": cfg.trial_id, "status": status, **result}
         self.flags = 0
 
-    # the running trial's state, for readers outside the loop (the loop reads self.run)
+    # the running trial's state, for readers outside the loop (the loop reads self._run)
+    @property
+    def run(self) -> RunningTrial | None:
+        """The running trial (None between trials), its whole state current (the compiled path's
+        state written back first, see backend.rt.fastpath)."""
+        self._flush_kplan()
+        return self._run
+
     @property
     def objective(self) -> Any:
         """The running trial's objective (None between trials)."""
-        return None if self.run is None else self.run.objective
+        self._flush_kplan()
+        return None if self._run is None else self._run.objective
 
     @property
     def esc(self) -> Any:
         """The running trial's seeker once it has started (None before and between trials)."""
-        return None if self.run is None else self.run.esc
+        self._flush_kplan()
+        return None if self._run is None else self._run.esc
 
     @property
     def detector(self) -> Any:
         """The running trial's convergence detector (None between trials)."""
-        return None if self.run is None else self.run.detector
+        return None if self._run is None else self._run.detector
 
     @property
     def t_trial(self) -> float:
         """Time into the running trial (s); 0 between trials."""
-        return 0.0 if self.run is None else self.run.t
+        return 0.0 if self._run is None else self._run.t
 
     @property
     def J(self) -> float:
         """The objective's J: the running trial's, else the last trial's (0 before any)."""
-        return self._J_last if self.run is None else self.run.J
+        return self._J_last if self._run is None else self._run.J
 
     @property
     def J_f(self) -> float:
         """The objective's filtered J: the running trial's, else the last trial's."""
-        return self._J_f_last if self.run is None else self.run.J_f
+        return self._J_f_last if self._run is None else self._run.J_f
 
     @property
     def theta_hat(self) -> float:
         """The seeker's estimate θ̂ (rad): the running trial's, else the last trial's."""
-        return self._theta_hat_last if self.run is None else self.run.theta_hat
+        return self._theta_hat_last if self._run is None else self._run.theta_hat
 
     def _on_safety_trip(self) -> None:
         self._event("fault" if self.safety.latched_flags & ~SafetyFlag.ESTOP else "estop",
@@ -706,6 +879,7 @@ class Tick:
     # ------------------------------------------------------------------ commands
     def command(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """Apply one command between steps; never raises (errors are returned)."""
+        self._drop_kplan()  # a command may read or change what the compiled path holds (weights, the trial)
         try:
             return self._command(cmd)
         except TrialConfigError as exc:
@@ -743,13 +917,13 @@ class Tick:
         return {"ok": True, "trial_id": tid}
 
     def _cmd_set_weights(self, cmd: dict[str, Any]) -> dict[str, Any]:
-        if self.trial is None or self.run is None:
+        if self.trial is None or self._run is None:
             return {"ok": False, "error": "no trial running"}
         try:
             w = validate_weights(cmd.get("weights"))
         except ValueError as exc:
             raise TrialConfigError("weights", str(exc)) from exc
-        self.run.objective.set_weights(w)
+        self._run.objective.set_weights(w)
         self.trial.weights = tuple(float(x) for x in w)
         self._event("weights", trial_id=self.trial.trial_id, weights=list(self.trial.weights))
         return {"ok": True, "weights": list(self.trial.weights)}
