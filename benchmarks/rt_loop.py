@@ -254,6 +254,16 @@ def _print(args: argparse.Namespace, result: dict[str, Any]) -> None:
               f"  max {t['lateness_max_us']:8.1f} µs")
         print(f"compute   p50 {t['compute_p50_us']:8.1f} µs  p99 {t['compute_p99_us']:8.1f} µs"
               f"  max {t['compute_max_us']:8.1f} µs")
+    slow = t.get("slow_passes") or []
+    if slow:
+        print(f"slowest passes ({t.get('slow_over_floor')} over {t.get('slow_floor_us') or 0:.0f} µs; "
+              "compute = step + push + service, cpu = the RT thread's CPU time):")
+        for r in slow[:12]:
+            print(f"  pass {r['pass']:7d} at {r['t_s']:7.2f} s: compute {r['compute_us']:7.0f} µs "
+                  f"(step {r['step_us']:6.0f}, service {r['service_us']:6.0f}, cpu {r['cpu_us']:6.0f}), "
+                  f"late {r['lateness_us']:6.0f} µs (wait cpu {r['wait_cpu_us']:6.0f}), "
+                  f"command {r['command']}, events {r['events']}, {'+'.join(r['what']) or '-'}, "
+                  f"threads {r['threads']}")
     if "rows_read" in result:
         print(f"ring: {result['rows_read']} rows read, {result['rows_lost']} lost")
     if "ws_frames" in result:

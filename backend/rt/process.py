@@ -32,6 +32,7 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -123,6 +124,105 @@ _INT_FIELDS = frozenset(
 )
 
 
+#: The slow-pass record: the RT process keeps the :data:`SLOW_PASSES` worst loop passes since
+#: start (compute time or wake-up lateness over ``SLOW_FLOOR_PERIODS`` wall periods; ranked by
+#: compute + lateness), with what happened in them, in a
+#: preallocated table it publishes next to the timing figures (:meth:`RtClient.timing`
+#: ``slow_passes``). Per pass the loop only reads the clocks and compares; a pass over the floor
+#: costs one table write.
+SLOW_PASSES = 16
+SLOW_FLOOR_PERIODS = 0.5
+SLOW_FIELDS: tuple[str, ...] = (
+    "pass",  # pass index (pacer tick)
+    "t_s",  # wall seconds since the loop started
+    "compute_us",  # wake-up to the end of the pass (step + ring push + service)
+    "step_us",  # tick.step (and an e-stop taken first)
+    "service_us",  # commands, events, checks, timing publication (0: no service this pass)
+    "cpu_us",  # the RT thread's CPU time over the pass (compute_us - cpu_us: not running)
+    "lateness_us",  # this pass's wake-up lateness
+    "wait_cpu_us",  # the RT thread's CPU time in the wait before the pass (spinning, or not)
+    "threads",  # threads in the RT process (the event queue's feeder thread is one)
+    "events_pending",  # events the tick emitted and the loop has not forwarded yet
+    "event_bits",  # EVENT_BITS of the events emitted or forwarded in the pass
+    "command",  # 1 + index in COMMAND_CODES of the first command served (0: none, -1: other)
+    "commands",  # commands served in the pass
+    "pass_bits",  # PASS_BITS
+)
+#: event types recorded as bits (anything else: "other")
+EVENT_BITS: tuple[str, ...] = ("trial_started", "converged", "trial_ended", "weights", "estop",
+                               "fault", "reset", "other")
+COMMAND_CODES: tuple[str, ...] = ("start_trial", "stop", "set_weights", "estop", "reset",
+                                  "display", "status", "subject", "shutdown")
+#: "service": the pass served commands and events; "publish": it published the timing figures;
+#: "estop": it took an e-stop from the e-stop word
+PASS_BITS: tuple[str, ...] = ("service", "publish", "estop")
+_SLOW_HEADER: tuple[str, ...] = ("slow_over_floor", "slow_rows", "slow_floor_us")
+SLOW_RECORD_FIELDS: tuple[str, ...] = _SLOW_HEADER + tuple(
+    f"slow{i}_{f}" for i in range(SLOW_PASSES) for f in SLOW_FIELDS)
+_EVENT_BIT = {name: 1 << i for i, name in enumerate(EVENT_BITS)}
+_COMMAND_CODE = {name: i + 1 for i, name in enumerate(COMMAND_CODES)}
+
+
+def _bits_names(bits: int, names: tuple[str, ...]) -> list[str]:
+    return [n for i, n in enumerate(names) if bits & (1 << i)]
+
+
+class SlowPasses:
+    """The slowest passes of the loop (see :data:`SLOW_FIELDS`), in a preallocated table.
+
+    :meth:`offer` is called only for passes over ``floor_us``; it counts them and keeps the
+    ``n`` slowest. ``flat`` (header + table) is what the RT process publishes."""
+
+    def __init__(self, n: int = SLOW_PASSES, floor_us: float = 0.0) -> None:
+        self.n = n
+        self.flat = np.zeros(len(_SLOW_HEADER) + n * len(SLOW_FIELDS))
+        self.table = self.flat[len(_SLOW_HEADER):].reshape(n, len(SLOW_FIELDS))
+        self.floor_us = float(floor_us)
+        self.flat[2] = self.floor_us
+        self.rows = 0
+        self.over_floor = 0
+        self.bar_us = self.floor_us  # a pass must beat this to enter the table
+        self.dirty = False
+
+    def offer(self, values: tuple[float, ...]) -> None:
+        self.over_floor += 1
+        self.flat[0] = self.over_floor
+        cost_us = values[2] + values[6]  # compute + lateness
+        if cost_us <= self.bar_us:
+            return
+        table = self.table
+        if self.rows < self.n:
+            i = self.rows
+            self.rows += 1
+            self.flat[1] = self.rows
+        else:
+            i = int(np.argmin(table[:, 2] + table[:, 6]))
+        table[i] = values
+        if self.rows == self.n:
+            self.bar_us = max(self.floor_us, float((table[:, 2] + table[:, 6]).min()))
+        self.dirty = True
+
+    @staticmethod
+    def decode(snap: dict[str, float] | None) -> dict[str, Any]:
+        """The published record as ``{"slow_passes": [row dicts, slowest first], ...}``."""
+        if not snap:
+            return {"slow_passes": [], "slow_over_floor": 0, "slow_floor_us": None}
+        rows = []
+        for i in range(int(snap.get("slow_rows", 0))):
+            row: dict[str, Any] = {f: snap[f"slow{i}_{f}"] for f in SLOW_FIELDS}
+            for f in ("pass", "events_pending", "command", "commands", "threads"):
+                row[f] = int(row[f])
+            code = row["command"]
+            row["command"] = None if code == 0 else (
+                COMMAND_CODES[code - 1] if 0 < code <= len(COMMAND_CODES) else "other")
+            row["events"] = _bits_names(int(row.pop("event_bits")), EVENT_BITS)
+            row["what"] = _bits_names(int(row.pop("pass_bits")), PASS_BITS)
+            rows.append(row)
+        rows.sort(key=lambda r: -(r["compute_us"] + r["lateness_us"]))
+        return {"slow_passes": rows, "slow_over_floor": int(snap.get("slow_over_floor", 0)),
+                "slow_floor_us": snap.get("slow_floor_us")}
+
+
 class RtError(DeviceError, RuntimeError):
     """The RT process could not do what was asked."""
 
@@ -185,6 +285,50 @@ class RtOptions:
     max_commands_per_poll: int = 4
     #: shared-memory e-stop word (:mod:`backend.rt.estop_word`), checked every loop pass
     estop_name: str | None = None
+    #: shared-memory slow-pass record (:class:`SlowPasses`, :data:`SLOW_RECORD_FIELDS`)
+    slow_name: str | None = None
+
+
+def warm_trial_paths(tick: Any) -> float:
+    """Run, once and before any deadline, the code a trial runs for the first time at its start
+    (configuration validation, the seeker/objective/exercise registries' imports), when its
+    seeker starts, at convergence and at its end; returns the seconds spent.
+
+    The server runs with ``PYTHONDONTWRITEBYTECODE`` in places, so a lazy import costs a compile
+    from source: measured 9-17 ms inside the pass that served the first ``start_trial`` command.
+    Nothing here touches ``tick``'s state: the dry run is a throwaway :class:`RunningTrial` fed
+    with constant activations. A tick without ``settings`` (a stand-in) is skipped."""
+    settings = getattr(tick, "settings", None)
+    if settings is None or not hasattr(settings, "emg_rate_hz"):
+        return 0.0
+    t0 = time.perf_counter()
+    from backend.control.exercise import list_exercises
+    from backend.control.objectives import get_spec as objective_spec
+    from backend.control.objectives import objective_names
+    from backend.control.seekers import SeekerContext, build_seeker, seeker_names
+    from backend.rt.trial import RunningTrial, TrialConfig
+
+    for name in objective_names():
+        objective_spec(name)
+    for ex in list_exercises():
+        TrialConfig.from_dict({"trial_id": 0, "exercise": ex.name})
+    base = TrialConfig.from_dict({"trial_id": 0, "exercise": {"preset": "paper"}})
+    dt = 1.0 / float(settings.emg_rate_hz)
+    for name in seeker_names():
+        with contextlib.suppress(Exception):  # a seeker that needs settings: warmed by its trial
+            seeker = build_seeker(name, SeekerContext(dt, 0.0, base.t_rev_s, base.esc, None), {})
+            seeker.step(1.0, 0.0)
+    # One short trial on constant activations: the seeker starts after its warm-up revolution(s),
+    # then a few revolutions of seeking, then the result (the evidence fit included).
+    emit: Callable[..., None] = lambda *a, **k: None  # noqa: E731
+    run = RunningTrial(base, settings, emit)
+    act = [0.1] * 4
+    n = int((float(settings.esc_start_revolutions) + 3.0) * base.t_rev_s / dt)
+    theta = 0.0
+    for _ in range(n):
+        theta = run.sample(True, act, theta)
+    run.result(interaction=(0.0, 0.0))
+    return time.perf_counter() - t0
 
 
 class _Stop(Exception):
@@ -210,6 +354,8 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
         ring = RingWriter(options.ring_name)
         status = SharedRecord(TIMING_FIELDS, name=options.status_name)
         estop_word = EstopWord(options.estop_name) if options.estop_name else None
+        slow_record = (SharedRecord(SLOW_RECORD_FIELDS, name=options.slow_name)
+                       if options.slow_name else None)
         factory = load_factory(options.tick_factory)
         clock = MonotonicClock(options.time_scale)
         tick = factory(options.rig, clock=clock, time_scale=options.time_scale,
@@ -222,6 +368,7 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
                 f"from the rig string's joint count, hardware.registry.rig_joint_count)")
         period_s = options.period_s or float(getattr(tick, "dt", 1.0 / EMG_RATE_HZ)) * block
         kernels_load_s = warm_up()  # numba's import and cache load, before any deadline
+        trial_warm_s = warm_trial_paths(tick)  # a trial's first-use imports, before any deadline
     except BaseException:
         channel.announce_failure(traceback.format_exc())
         channel.close(flush=False)
@@ -239,7 +386,8 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
     # lag; at time scale 1 every deadline counts.
     pacer = Pacer(period_s, busy_wait_s=options.busy_wait_s, time_scale=options.time_scale,
                   max_lag_s=None if options.time_scale == 1.0 else 0.05)
-    loop = _Loop(options, channel, tick, ring, status, pacer, block, terminated, estop_word)
+    loop = _Loop(options, channel, tick, ring, status, pacer, block, terminated, estop_word,
+                 slow_record)
     exit_code = 0
     gc.collect()
     gc.freeze()
@@ -252,6 +400,7 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
             "overrun_limit_ticks": loop.overrun_limit_ticks,
             "realtime": rt_info,
             "kernels_load_s": kernels_load_s,
+            "trial_warm_s": trial_warm_s,
         })
     except _Stop as stop:
         exit_code = loop.finish(stop.reason)
@@ -270,8 +419,17 @@ class _Loop:
 
     def __init__(self, options: RtOptions, channel: RtChannel, tick: Any, ring: RingWriter,
                  status: SharedRecord, pacer: Pacer, block: int, terminated: list[bool],
-                 estop_word: EstopWord | None = None) -> None:
+                 estop_word: EstopWord | None = None,
+                 slow_record: SharedRecord | None = None) -> None:
         self.o = options
+        self.slow = SlowPasses(
+            floor_us=SLOW_FLOOR_PERIODS * float(getattr(pacer, "wall_period_s", 0.0)) * 1e6)
+        self.slow_record = slow_record
+        # what the current pass did, for the slow-pass record (set by service/forward_events)
+        self._pass_bits = 0
+        self._pass_events = 0
+        self._pass_command = 0
+        self._pass_commands = 0
         self.estop_word = estop_word
         self.commands_late = 0
         self.channel = channel
@@ -311,6 +469,11 @@ class _Loop:
         estop_pending: Callable[[], bool] = word.pending if word is not None else (lambda: False)
         take_estop = self.take_estop
 
+        clock = time.perf_counter
+        cpu = time.thread_time
+        floor_s = self.slow.floor_us * 1e-6
+        note_slow = self.note_slow
+
         self.pacer.start()
         wait()
         step()
@@ -318,22 +481,59 @@ class _Loop:
         self.channel.announce_ready(ready_info)
         self.publish()
         k = poll_every
+        c3 = cpu()
         while True:
-            wait()
+            lateness = wait()
+            t0 = clock()
+            c0 = cpu()
             if estop_pending():
                 take_estop()  # before this pass's robot I/O: the pass already goes safe
             step()
+            t1 = clock()
             publish_row()
             k -= 1
             if k == 0:
                 k = poll_every
+                t2 = clock()
                 service()
+            else:
+                t2 = 0.0
+            t3 = clock()
+            if t3 - t0 > floor_s or lateness > floor_s:
+                note_slow(lateness, t0, t1, t2, t3, cpu() - c0, c0 - c3)
+            c3 = cpu()
+
+    def note_slow(self, lateness: float, t0: float, t1: float, t2: float, t3: float,
+                  cpu_s: float, wait_cpu_s: float) -> None:
+        """Offer a slow or late pass to the slow-pass record (``t2`` 0: the pass ran no
+        service)."""
+        served = t2 > 0.0
+        events_bits = self._pass_events if served else 0
+        tick_events = getattr(self.tick, "events", None)
+        pending = len(tick_events) if isinstance(tick_events, list) else 0
+        if pending:
+            for ev in tick_events:
+                events_bits |= _EVENT_BIT.get(ev.get("type"), 128) if isinstance(ev, dict) else 128
+        origin = self.pacer.t_origin or t0
+        self.slow.offer((
+            float(self.pacer.ticks - 1), t0 - origin, (t3 - t0) * 1e6, (t1 - t0) * 1e6,
+            (t3 - t2) * 1e6 if served else 0.0, cpu_s * 1e6, lateness * 1e6, wait_cpu_s * 1e6,
+            float(threading.active_count()), float(pending),
+            float(events_bits), float(self._pass_command if served else 0),
+            float(self._pass_commands if served else 0),
+            float(self._pass_bits if served else self._pass_bits & 4),
+        ))
+        self._pass_bits = 0
 
     # ------------------------------------------------------------------ between ticks
     def service(self) -> None:
         """Commands, events, overrun check, parent check, timing publication. Raises _Stop."""
         channel = self.channel
         tick = self.tick
+        self._pass_bits = (self._pass_bits & 4) | 1
+        self._pass_events = 0
+        self._pass_command = 0
+        self._pass_commands = 0
         for _ in range(self.o.max_commands_per_poll):
             try:
                 msg = channel.poll()
@@ -343,6 +543,10 @@ class _Loop:
             if msg is None:
                 break
             req_id, cmd = msg
+            if not self._pass_commands:
+                kind = cmd.get("type") if isinstance(cmd, dict) else None
+                self._pass_command = _COMMAND_CODE.get(kind, -1) if isinstance(kind, str) else -1
+            self._pass_commands += 1
             resp = self._deadline_command(cmd)
             if isinstance(cmd, dict) and cmd.get("type") == "shutdown":
                 self.shutdown = True
@@ -372,6 +576,7 @@ class _Loop:
                 raise _Stop("parent")
         if now >= self.next_publish:
             self.next_publish = now + self.o.publish_every_s
+            self._pass_bits |= 2
             self.publish()
         if self.terminated[0]:
             raise _Stop("terminated")
@@ -384,6 +589,7 @@ class _Loop:
         word = self.estop_word
         if word is None:
             return
+        self._pass_bits |= 4
         prev = word.seen
         seq, reason = word.take()
         if self._command({"type": "estop", "reason": reason}).get("ok"):
@@ -438,8 +644,13 @@ class _Loop:
         return resp if isinstance(resp, dict) else {"ok": False, "error": f"bad answer {resp!r}"}
 
     def forward_events(self) -> None:
-        for event in self.tick.drain_events():
-            self.channel.emit(event)
+        events = self.tick.drain_events()
+        if events:
+            bits = self._pass_events
+            for event in events:
+                self.channel.emit(event)
+                bits |= _EVENT_BIT.get(event.get("type"), 128) if isinstance(event, dict) else 128
+            self._pass_events = bits
 
     def publish(self) -> None:
         stats = self.pacer.stats()
@@ -463,6 +674,10 @@ class _Loop:
             / max(1e-9, time.perf_counter() - (self.pacer.t_origin or time.perf_counter())),
         )
         self.status.write(values)
+        slow = self.slow
+        if slow.dirty and self.slow_record is not None:
+            slow.dirty = False
+            self.slow_record.write_array(slow.flat)
 
     # ------------------------------------------------------------------ exits
     def _safe_ticks(self) -> None:
@@ -493,6 +708,8 @@ class _Loop:
         self.publish()
         self.ring.close()
         self.status.close()
+        if self.slow_record is not None:
+            self.slow_record.close()
         if self.estop_word is not None:
             self.estop_word.close()
         # Queued events (the e-stop) must reach a live server; once it is gone nobody reads
@@ -519,6 +736,8 @@ class _Loop:
                 close()
         self.ring.close()
         self.status.close()
+        if self.slow_record is not None:
+            self.slow_record.close()
         if self.estop_word is not None:
             self.estop_word.close()
         self.channel.close(flush=not self._parent_gone())
@@ -621,6 +840,7 @@ class RtClient:
         self._channel: ServerChannel | None = None
         self._ring: RingReader | None = None
         self._status: SharedRecord | None = None
+        self._slow: SharedRecord | None = None
         self._estop_word: EstopWord | None = None
         self._info: dict[str, Any] = {}
         self._stopping = False
@@ -639,10 +859,12 @@ class RtClient:
         ctx = mp.get_context("spawn")
         self._ring = RingReader.create(self._capacity, self.layout.width)
         self._status = SharedRecord(TIMING_FIELDS)
+        self._slow = SharedRecord(SLOW_RECORD_FIELDS)
         self._channel = make_channel(ctx, self._events_maxsize)
         self._estop_word = EstopWord()
         options = RtOptions(ring_name=self._ring.name, status_name=self._status.name,
-                            parent_pid=os.getpid(), estop_name=self._estop_word.name, **self._opts)
+                            parent_pid=os.getpid(), estop_name=self._estop_word.name,
+                            slow_name=self._slow.name, **self._opts)
         self._proc = ctx.Process(target=rt_main, args=(options, self._channel.rt_end),
                                  name="myoseek-rt", daemon=True)
         try:
@@ -700,10 +922,11 @@ class RtClient:
             proc.join(2.0)
 
     def _release(self) -> None:
-        for res in (self._channel, self._ring, self._status, self._estop_word):
+        for res in (self._channel, self._ring, self._status, self._estop_word, self._slow):
             if res is not None:
                 res.close()
         self._estop_word = None
+        self._slow = None
         self._channel = None
         self._ring = None
         self._status = None
@@ -817,7 +1040,9 @@ class RtClient:
         compute_p50_us, compute_p99_us, compute_max_us, max_consecutive_misses,
         consecutive_misses, recent_* (last interval), events_sent, events_dropped,
         overrun_estops, t_loop_s, behind_s, heartbeat_age_s, alive, sched_fifo, affinity,
-        period_s, overrun_limit_ticks, time_scale.
+        period_s, overrun_limit_ticks, time_scale; ``slow_passes`` (the slowest passes since
+        start, slowest first, each with :data:`SLOW_FIELDS`, ``events`` and ``what`` decoded),
+        ``slow_over_floor`` (passes slower than ``slow_floor_us``, half a period).
         """
         snap = self._status.read() if self._status is not None else None
         out: dict[str, Any] = {name: 0 for name in TIMING_FIELDS}
@@ -833,6 +1058,8 @@ class RtClient:
         out["overrun_limit_ticks"] = self._info.get("overrun_limit_ticks")
         out["time_scale"] = self.time_scale
         out["alive"] = self.alive
+        # the slowest loop passes and what happened in them (SlowPasses, SLOW_FIELDS)
+        out.update(SlowPasses.decode(self._slow.read() if self._slow is not None else None))
         return out
 
     # ------------------------------------------------------------------ helpers

@@ -381,6 +381,17 @@ class SharedRecord:
             vals[self._index[key]] = value
         seq[0] = s + 2
 
+    def write_array(self, values: np.ndarray) -> None:
+        """Publish every field at once from ``values`` (one float per field, in field order): one
+        vectorised copy, for records too wide for :meth:`write`'s per-name loop."""
+        seq, vals = self._seq, self._vals
+        if seq is None or vals is None:
+            raise RingError(f"record {self.name!r} is closed")
+        s = int(seq[0])
+        seq[0] = s + 1  # odd: write in progress
+        vals[:] = values
+        seq[0] = s + 2
+
     def read(self) -> dict[str, float] | None:
         """A consistent snapshot, or None when no write ever completed."""
         seq, vals = self._seq, self._vals
