@@ -32,7 +32,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RevolutionLog", "VERDICT_LABELS", "trial_evidence"]
+__all__ = ["DEFERRED_KEY", "RevolutionLog", "VERDICT_LABELS", "complete_evidence", "deferred_evidence",
+           "trial_evidence"]
+
+#: A trial result's ``evidence`` block that holds only this key carries the inputs of
+#: :func:`trial_evidence` instead of its output: the RT process defers the fit (milliseconds of
+#: numpy with its bootstrap, far more than a loop period) to the server, which completes the block
+#: with :func:`complete_evidence` when the ``trial_ended`` event arrives. The fit is a deterministic
+#: function of these inputs, so the stored result is the same as if the tick had computed it.
+DEFERRED_KEY = "_deferred_evidence"
 
 VERDICT_LABELS = {
     "converged": "converged: significant orientation effect",
@@ -175,3 +183,38 @@ def trial_evidence(log: RevolutionLog, theta0_rad: float, solution_rad: float | 
     out["verdict"] = verdict
     out["label"] = VERDICT_LABELS[verdict]
     return out
+
+
+class _Blocks:
+    """What :func:`trial_evidence` reads of a :class:`RevolutionLog`: ``blocks``, ``max_travel``."""
+
+    __slots__ = ("blocks", "max_travel")
+
+    def __init__(self, blocks: list[tuple[float, ...]], max_travel: float) -> None:
+        self.blocks = blocks
+        self.max_travel = max_travel
+
+
+def deferred_evidence(log: RevolutionLog, theta0_rad: float, solution_rad: float | None,
+                      final_theta_hat_rad: float, converged: bool) -> dict[str, Any]:
+    """The inputs of :func:`trial_evidence` as a placeholder ``evidence`` block (see
+    :data:`DEFERRED_KEY`): a copy of the revolution means, a few floats; no fit."""
+    return {DEFERRED_KEY: {
+        "blocks": list(log.blocks), "max_travel": log.max_travel, "theta0_rad": theta0_rad,
+        "solution_rad": solution_rad, "final_theta_hat_rad": final_theta_hat_rad,
+        "converged": converged}}
+
+
+def complete_evidence(result: Any) -> bool:
+    """Replace a deferred ``evidence`` block of the trial ``result`` (a dict) by the evidence, in
+    place (the key keeps its position). True when there was one to complete."""
+    if not isinstance(result, dict):
+        return False
+    ev = result.get("evidence")
+    if not (isinstance(ev, dict) and DEFERRED_KEY in ev):
+        return False
+    d = ev[DEFERRED_KEY]
+    result["evidence"] = trial_evidence(
+        _Blocks([tuple(b) for b in d["blocks"]], float(d["max_travel"])),  # type: ignore[arg-type]
+        d["theta0_rad"], d["solution_rad"], d["final_theta_hat_rad"], bool(d["converged"]))
+    return True

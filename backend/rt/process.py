@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.control.evidence import complete_evidence
 from backend.kernels import warm_up
 from backend.rt.channel import (
     DEADLINE_KEY,
@@ -327,7 +328,7 @@ def warm_trial_paths(tick: Any) -> float:
     theta = 0.0
     for _ in range(n):
         theta = run.sample(True, act, theta)
-    run.result(interaction=(0.0, 0.0))
+    run.result(interaction=(0.0, 0.0), defer_evidence=bool(getattr(tick, "defer_evidence", False)))
     return time.perf_counter() - t0
 
 
@@ -367,6 +368,10 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
                 f"tick.rows has {rows.shape[1]} columns, the ring {ring.width} (the server sized it "
                 f"from the rig string's joint count, hardware.registry.rig_joint_count)")
         period_s = options.period_s or float(getattr(tick, "dt", 1.0 / EMG_RATE_HZ)) * block
+        if hasattr(tick, "defer_evidence"):
+            # A trial's end-of-trial evidence fit (~6 ms, 400 bootstrap draws) runs in the server
+            # (RtClient.poll_events completes it), never inside a loop pass.
+            tick.defer_evidence = True
         kernels_load_s = warm_up()  # numba's import and cache load, before any deadline
         trial_warm_s = warm_trial_paths(tick)  # a trial's first-use imports, before any deadline
     except BaseException:
@@ -765,6 +770,19 @@ def _rig_layout(rig: str, extra_slots: Any) -> TelemetryLayout:
     return layout(n, int(extra_slots))
 
 
+def _complete_trial_result(event: dict[str, Any]) -> None:
+    """The RT process defers a trial's evidence fit to the server (``Tick.defer_evidence``):
+    complete it in the ``trial_ended`` event's result. A failing fit must not lose the event:
+    the block then says why."""
+    try:
+        complete_evidence(event.get("result"))
+    except Exception as exc:  # noqa: BLE001 - the event (the trial's end) matters more
+        log.exception("trial %s: the evidence fit failed", event.get("trial_id"))
+        result = event.get("result")
+        if isinstance(result, dict):
+            result["evidence"] = {"reason": f"the evidence fit failed: {exc!r}"}
+
+
 class RtClient:
     """Server-side handle of the RT process (see ``docs/INTERFACES.md``).
 
@@ -1031,6 +1049,9 @@ class RtClient:
                 "flags": 0,
                 "t_wall": time.time(),
             })
+        for ev in events:
+            if isinstance(ev, dict) and ev.get("type") == "trial_ended":
+                _complete_trial_result(ev)
         return events
 
     def timing(self) -> dict[str, Any]:

@@ -632,11 +632,16 @@ class Tick:
         self._iforce_max = 0.0
         self._ip_prev = (0.0, 0.0)
 
+    #: The RT process sets this: a trial's ``evidence`` (a landscape fit with its bootstrap,
+    #: milliseconds) is left to the server, which completes it from the inputs the result carries
+    #: (backend.control.evidence.complete_evidence); headless runs compute it here.
+    defer_evidence: bool = False
+
     def _end_trial(self, status: str) -> None:
         cfg, run = self.trial, self.run
         if cfg is None or run is None:
             return
-        result = run.result(interaction=(self._iwork, self._iforce_max))
+        result = run.result(interaction=(self._iwork, self._iforce_max), defer_evidence=self.defer_evidence)
         result["telemetry"] = self.telemetry_layout()
         if self._fade.rate > 0.0 or self._fade.value > 0.0:
             self._fade.set_rate(-self._fade_out_rate)  # fade the interaction out after the trial

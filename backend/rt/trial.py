@@ -23,7 +23,7 @@ from backend.control import settings as trial_settings
 from backend.control.convergence import ConvergenceDetector
 from backend.control.emg import Normalization
 from backend.control.esc import EscParams
-from backend.control.evidence import RevolutionLog, trial_evidence
+from backend.control.evidence import RevolutionLog, deferred_evidence, trial_evidence
 from backend.control.exercise import Exercise, ExerciseError, resolve_exercise
 from backend.control.objective import validate_weights
 from backend.control.objectives import (
@@ -441,9 +441,13 @@ class RunningTrial:
             return "completed"
         return None
 
-    def result(self, interaction: tuple[float, float] | None = None) -> dict[str, Any]:
+    def result(self, interaction: tuple[float, float] | None = None, *,
+               defer_evidence: bool = False) -> dict[str, Any]:
         """The trial's result; ``interaction`` = (work J, peak force N) of the exercise's
-        interaction over the trial (measured by the tick's robot cycle), reported with the exercise."""
+        interaction over the trial (measured by the tick's robot cycle), reported with the exercise.
+        ``defer_evidence``: the ``evidence`` block holds the fit's inputs only
+        (:func:`backend.control.evidence.deferred_evidence`), for the consumer of the result to
+        complete (:func:`~backend.control.evidence.complete_evidence`); the RT process uses it."""
         cfg = self.cfg
         det = self.detector
         converged = bool(det.converged)
@@ -464,8 +468,8 @@ class RunningTrial:
             result["objective_outputs"] = {o.name: float(getattr(self.objective, o.name, math.nan)) for o in extra}
         if self.revlog is not None:
             result["seeker"] = cfg.seeker
-            result["evidence"] = trial_evidence(self.revlog, cfg.theta0_rad, result["solution_rad"],
-                                                self.theta_hat, converged)
+            result["evidence"] = (deferred_evidence if defer_evidence else trial_evidence)(
+                self.revlog, cfg.theta0_rad, result["solution_rad"], self.theta_hat, converged)
             est = self.esc.estimate() if self.esc is not None else None
             if est is not None:
                 result["seeker_estimate"] = est
