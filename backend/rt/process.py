@@ -126,8 +126,8 @@ _INT_FIELDS = frozenset(
 
 
 #: The slow-pass record: the RT process keeps the :data:`SLOW_PASSES` worst loop passes since
-#: start (compute time or wake-up lateness over ``SLOW_FLOOR_PERIODS`` wall periods; ranked by
-#: compute + lateness), with what happened in them, in a
+#: start (compute time over ``SLOW_FLOOR_PERIODS`` wall periods, or the first of a run of passes
+#: that late; ranked by compute + lateness), with what happened in them, in a
 #: preallocated table it publishes next to the timing figures (:meth:`RtClient.timing`
 #: ``slow_passes``). Per pass the loop only reads the clocks and compares; a pass over the floor
 #: costs one table write.
@@ -487,6 +487,7 @@ class _Loop:
         self.publish()
         k = poll_every
         c3 = cpu()
+        was_late = False
         while True:
             lateness = wait()
             t0 = clock()
@@ -504,8 +505,11 @@ class _Loop:
             else:
                 t2 = 0.0
             t3 = clock()
-            if t3 - t0 > floor_s or lateness > floor_s:
+            # a slow pass, or the first late one (its successors only catch up)
+            late = lateness > floor_s
+            if t3 - t0 > floor_s or (late and not was_late):
                 note_slow(lateness, t0, t1, t2, t3, cpu() - c0, c0 - c3)
+            was_late = late
             c3 = cpu()
 
     def note_slow(self, lateness: float, t0: float, t1: float, t2: float, t3: float,
