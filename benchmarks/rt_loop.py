@@ -1,7 +1,8 @@
 """Real-time loop timing: deadline misses, lateness and tick compute time of the RT process.
 
     python benchmarks/rt_loop.py [--json] [--duration-s 60] [--with-server] [--fake-tick]
-                                 [--block 1|4] [--ws-clients 50] [--runs 3]
+                                 [--block 4|1] [--ws-clients 50] [--runs 3]
+                                 [--fake-work-us 300 --period-us 2000]
 
 Runs an :class:`~backend.rt.process.RtClient` on the simulated rig at time scale 1 (the real tick
 from ``backend.rt.tick``; a trivial stand-in tick, with a printed note, when the real one cannot
@@ -9,7 +10,11 @@ be built), reads the ring like the recorder does, and reports the RT process's o
 
 * deadline-miss rate: ticks whose wake-up was more than one period (500 µs) after its deadline,
 * lateness (wake-up − deadline) p50 / p99 / max in µs,
-* tick compute time (loop body: step + ring push + housekeeping) p50 / p99 / max in µs.
+* tick compute time (loop body: step + ring push + housekeeping) p50 / p99 / max in µs,
+* the worst passes (the RT process's slow-pass record): compute split into step and service,
+  the RT thread's CPU time over the pass and over the wait before it, lateness, the command
+  served and the events emitted. A late pass whose wait used no CPU was not running (a stall
+  outside the process); a pass whose CPU time equals its compute time computed that long.
 
 ``--with-server`` instead starts ``python -m backend.cli serve --rig sim`` (when the server
 package is importable) with ``MYOSEEK_RT_BLOCK=--block``, logs in, starts a trial, keeps
@@ -102,7 +107,8 @@ def _start_client(args: argparse.Namespace, notes: list[str]) -> tuple[Any, str]
                 last = str(exc).strip().splitlines()[-1]
                 notes.append(f"real tick failed to build ({last}); using the stand-in tick")
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    client = RtClient("sim", tick_factory=BENCH_TICK, work_us=args.fake_work_us, **common)
+    period = {"period_s": args.period_us * 1e-6} if args.period_us else {}
+    client = RtClient("sim", tick_factory=BENCH_TICK, work_us=args.fake_work_us, **common, **period)
     client.start()
     return client, "fake"
 
@@ -208,8 +214,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-realtime", action="store_true", help="skip SCHED_FIFO / timer slack")
     ap.add_argument("--cpu", type=int, default=None, help="pin the RT process to this CPU")
     ap.add_argument("--busy-wait-us", type=float, default=300.0)
-    ap.add_argument("--block", type=int, default=1,
-                    help="EMG samples per real-tick step (1, or 4: one step per robot period)")
+    ap.add_argument("--block", type=int, default=4,
+                    help="EMG samples per real-tick step (4: one step per robot period, the server's "
+                    "default MYOSEEK_RT_BLOCK, chosen by this benchmark; or 1)")
+    ap.add_argument("--period-us", type=float, default=None,
+                    help="loop period for the stand-in tick (default its 500 µs): with --fake-tick "
+                    "--fake-work-us 300 --period-us 2000 the loop of block 4 without the tick, i.e. "
+                    "what the machine alone costs (wake-up stalls)")
     ap.add_argument("--ws-clients", type=int, default=1,
                     help="websocket clients on /ws/live (with --with-server)")
     ap.add_argument("--runs", type=int, default=1, help="repeat the measurement this many times")

@@ -137,7 +137,7 @@ SLOW_FIELDS: tuple[str, ...] = (
     "pass",  # pass index (pacer tick)
     "t_s",  # wall seconds since the loop started
     "compute_us",  # wake-up to the end of the pass (step + ring push + service)
-    "step_us",  # tick.step (and an e-stop taken first)
+    "step_us",  # tick.step
     "service_us",  # commands, events, checks, timing publication (0: no service this pass)
     "cpu_us",  # the RT thread's CPU time over the pass (compute_us - cpu_us: not running)
     "lateness_us",  # this pass's wake-up lateness
@@ -490,10 +490,10 @@ class _Loop:
         was_late = False
         while True:
             lateness = wait()
-            t0 = clock()
-            c0 = cpu()
             if estop_pending():
                 take_estop()  # before this pass's robot I/O: the pass already goes safe
+            t0 = clock()  # the slow-pass record's clocks start after the e-stop check
+            c0 = cpu()
             step()
             t1 = clock()
             publish_row()
