@@ -148,6 +148,7 @@ def run_client(args: argparse.Namespace) -> dict[str, Any]:
 # ---------------------------------------------------------------------- server run
 def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
     try:
+        from websockets.exceptions import ConnectionClosed
         from websockets.sync.client import connect
 
         import backend.api.app  # noqa: F401
@@ -171,6 +172,8 @@ def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
                                 frames[0] += 1
                         except TimeoutError:
                             continue
+                        except ConnectionClosed:
+                            return  # the server stops at the end of the run
 
             for _ in range(max(1, args.ws_clients)):
                 threading.Thread(target=reader, daemon=True).start()
@@ -274,7 +277,7 @@ def _print(args: argparse.Namespace, result: dict[str, Any]) -> None:
                   f"(step {r['step_us']:6.0f}, service {r['service_us']:6.0f}, cpu {r['cpu_us']:6.0f}), "
                   f"late {r['lateness_us']:6.0f} µs (wait cpu {r['wait_cpu_us']:6.0f}), "
                   f"command {r['command']}, events {r['events']}, {'+'.join(r['what']) or '-'}, "
-                  f"threads {r['threads']}")
+                  f"threads {r['threads']}, faults {r.get('faults')}")
     if "rows_read" in result:
         print(f"ring: {result['rows_read']} rows read, {result['rows_lost']} lost")
     if "ws_frames" in result:

@@ -24,6 +24,8 @@ default: faster-than-real-time simulation is allowed to lag).
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import gc
 import importlib
 import logging
@@ -143,6 +145,7 @@ SLOW_FIELDS: tuple[str, ...] = (
     "lateness_us",  # this pass's wake-up lateness
     "wait_cpu_us",  # the RT thread's CPU time in the wait before the pass (spinning, or not)
     "threads",  # threads in the RT process (the event queue's feeder thread is one)
+    "faults",  # page faults (minor + major) of the RT thread in the pass (-1: not measured)
     "events_pending",  # events the tick emitted and the loop has not forwarded yet
     "event_bits",  # EVENT_BITS of the events emitted or forwarded in the pass
     "command",  # 1 + index in COMMAND_CODES of the first command served (0: none, -1: other)
@@ -162,6 +165,33 @@ SLOW_RECORD_FIELDS: tuple[str, ...] = _SLOW_HEADER + tuple(
     f"slow{i}_{f}" for i in range(SLOW_PASSES) for f in SLOW_FIELDS)
 _EVENT_BIT = {name: 1 << i for i, name in enumerate(EVENT_BITS)}
 _COMMAND_CODE = {name: i + 1 for i, name in enumerate(COMMAND_CODES)}
+
+
+class _Rusage(ctypes.Structure):
+    _fields_ = [("utime", ctypes.c_long * 2), ("stime", ctypes.c_long * 2)] + [
+        (f, ctypes.c_long) for f in ("maxrss", "ixrss", "idrss", "isrss", "minflt", "majflt",
+                                     "nswap", "inblock", "oublock", "msgsnd", "msgrcv",
+                                     "nsignals", "nvcsw", "nivcsw")]
+
+
+def _fault_counter() -> Callable[[], int]:
+    """The calling thread's page faults so far (``getrusage(RUSAGE_THREAD)`` into one reused
+    struct: no allocation per call); a counter returning -1 where that is unavailable."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        fn = libc.getrusage
+        ru = _Rusage()
+        ref = ctypes.byref(ru)
+        if fn(1, ref) != 0:  # RUSAGE_THREAD (Linux)
+            raise OSError("getrusage(RUSAGE_THREAD) failed")
+    except (OSError, AttributeError):
+        return lambda: -1
+
+    def faults() -> int:
+        fn(1, ref)
+        return ru.minflt + ru.majflt
+
+    return faults
 
 
 def _bits_names(bits: int, names: tuple[str, ...]) -> list[str]:
@@ -211,7 +241,7 @@ class SlowPasses:
         rows = []
         for i in range(int(snap.get("slow_rows", 0))):
             row: dict[str, Any] = {f: snap[f"slow{i}_{f}"] for f in SLOW_FIELDS}
-            for f in ("pass", "events_pending", "command", "commands", "threads"):
+            for f in ("pass", "events_pending", "command", "commands", "threads", "faults"):
                 row[f] = int(row[f])
             code = row["command"]
             row["command"] = None if code == 0 else (
@@ -478,6 +508,7 @@ class _Loop:
         cpu = time.thread_time
         floor_s = self.slow.floor_us * 1e-6
         note_slow = self.note_slow
+        faults = _fault_counter()
 
         self.pacer.start()
         wait()
@@ -494,6 +525,7 @@ class _Loop:
                 take_estop()  # before this pass's robot I/O: the pass already goes safe
             t0 = clock()  # the slow-pass record's clocks start after the e-stop check
             c0 = cpu()
+            f0 = faults()
             step()
             t1 = clock()
             publish_row()
@@ -508,12 +540,13 @@ class _Loop:
             # a slow pass, or the first late one (its successors only catch up)
             late = lateness > floor_s
             if t3 - t0 > floor_s or (late and not was_late):
-                note_slow(lateness, t0, t1, t2, t3, cpu() - c0, c0 - c3)
+                f1 = faults()
+                note_slow(lateness, t0, t1, t2, t3, cpu() - c0, c0 - c3, f1 - f0 if f0 >= 0 else -1)
             was_late = late
             c3 = cpu()
 
     def note_slow(self, lateness: float, t0: float, t1: float, t2: float, t3: float,
-                  cpu_s: float, wait_cpu_s: float) -> None:
+                  cpu_s: float, wait_cpu_s: float, faults: int = -1) -> None:
         """Offer a slow or late pass to the slow-pass record (``t2`` 0: the pass ran no
         service)."""
         served = t2 > 0.0
@@ -527,7 +560,7 @@ class _Loop:
         self.slow.offer((
             float(self.pacer.ticks - 1), t0 - origin, (t3 - t0) * 1e6, (t1 - t0) * 1e6,
             (t3 - t2) * 1e6 if served else 0.0, cpu_s * 1e6, lateness * 1e6, wait_cpu_s * 1e6,
-            float(threading.active_count()), float(pending),
+            float(threading.active_count()), float(faults), float(pending),
             float(events_bits), float(self._pass_command if served else 0),
             float(self._pass_commands if served else 0),
             float(self._pass_bits if served else self._pass_bits & 4),
