@@ -521,8 +521,10 @@ class _Loop:
         was_late = False
         while True:
             lateness = wait()
+            took_estop = False
             if estop_pending():
                 take_estop()  # before this pass's robot I/O: the pass already goes safe
+                took_estop = True
             t0 = clock()  # the slow-pass record's clocks start after the e-stop check
             c0 = cpu()
             f0 = faults()
@@ -541,12 +543,14 @@ class _Loop:
             late = lateness > floor_s
             if t3 - t0 > floor_s or (late and not was_late):
                 f1 = faults()
-                note_slow(lateness, t0, t1, t2, t3, cpu() - c0, c0 - c3, f1 - f0 if f0 >= 0 else -1)
+                note_slow(lateness, t0, t1, t2, t3, cpu() - c0, c0 - c3,
+                          f1 - f0 if f0 >= 0 else -1, took_estop)
             was_late = late
             c3 = cpu()
 
     def note_slow(self, lateness: float, t0: float, t1: float, t2: float, t3: float,
-                  cpu_s: float, wait_cpu_s: float, faults: int = -1) -> None:
+                  cpu_s: float, wait_cpu_s: float, faults: int = -1,
+                  took_estop: bool = False) -> None:
         """Offer a slow or late pass to the slow-pass record (``t2`` 0: the pass ran no
         service)."""
         served = t2 > 0.0
@@ -563,16 +567,15 @@ class _Loop:
             float(threading.active_count()), float(faults), float(pending),
             float(events_bits), float(self._pass_command if served else 0),
             float(self._pass_commands if served else 0),
-            float(self._pass_bits if served else self._pass_bits & 4),
+            float((self._pass_bits if served else 0) | (4 if took_estop else 0)),
         ))
-        self._pass_bits = 0
 
     # ------------------------------------------------------------------ between ticks
     def service(self) -> None:
         """Commands, events, overrun check, parent check, timing publication. Raises _Stop."""
         channel = self.channel
         tick = self.tick
-        self._pass_bits = (self._pass_bits & 4) | 1
+        self._pass_bits = 1
         self._pass_events = 0
         self._pass_command = 0
         self._pass_commands = 0
@@ -631,7 +634,6 @@ class _Loop:
         word = self.estop_word
         if word is None:
             return
-        self._pass_bits |= 4
         prev = word.seen
         seq, reason = word.take()
         if self._command({"type": "estop", "reason": reason}).get("ok"):
