@@ -2,7 +2,7 @@
 
     python benchmarks/rt_loop.py [--json] [--duration-s 60] [--with-server] [--fake-tick]
                                  [--block 4|1] [--ws-clients 50] [--runs 3]
-                                 [--fake-work-us 300 --period-us 2000]
+                                 [--fake-work-us 300 --period-us 2000] [--floor-s 20]
 
 Runs an :class:`~backend.rt.process.RtClient` on the simulated rig at time scale 1 (the real tick
 from ``backend.rt.tick``; a trivial stand-in tick, with a printed note, when the real one cannot
@@ -227,6 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ws-clients", type=int, default=1,
                     help="websocket clients on /ws/live (with --with-server)")
     ap.add_argument("--runs", type=int, default=1, help="repeat the measurement this many times")
+    ap.add_argument("--floor-s", type=float, default=0.0,
+                    help="before each run, this many seconds of the same loop with the stand-in "
+                    "tick (300 µs of work per pass, the real tick's period): the misses the "
+                    "machine causes by itself, printed beside the run's")
     args = ap.parse_args(argv)
     if not args.duration_s > 0:
         ap.error("--duration-s must be > 0")
@@ -245,13 +249,27 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _floor(args: argparse.Namespace) -> dict[str, Any]:
+    """The stand-in tick on the same loop for ``--floor-s`` seconds (see ``--period-us``)."""
+    floor_args = argparse.Namespace(**{**vars(args), "fake_tick": True, "fake_work_us": 300.0,
+                                       "period_us": 500.0 * max(1, args.block),
+                                       "duration_s": args.floor_s})
+    return run_client(floor_args).get("timing") or {}
+
+
 def _one_measurement(args: argparse.Namespace) -> dict[str, Any]:
+    floor = _floor(args) if args.floor_s > 0 else None
     result = run_server(args) if args.with_server else None
     if result is None:
         result = run_client(args)
     result.update(duration_s=args.duration_s, block=args.block, targets={
         "miss_rate_max": TARGET_MISS_RATE, "lateness_p99_us_max": TARGET_P99_LATENESS_US},
         verdict=_verdict(result.get("timing")))
+    if floor is not None:
+        result["floor"] = {k: floor.get(k) for k in (
+            "ticks", "misses", "miss_rate", "max_consecutive_misses", "lateness_p99_us",
+            "lateness_max_us", "compute_max_us")}
+        result["floor"]["duration_s"] = args.floor_s
     return result
 
 
@@ -283,6 +301,12 @@ def _print(args: argparse.Namespace, result: dict[str, Any]) -> None:
     if "ws_frames" in result:
         print(f"websocket: {result['ws_clients']} clients, {result['ws_frames']} frames "
               f"({result['ws_frame_rate_hz']:.1f} Hz each)")
+    fl = result.get("floor")
+    if fl and fl.get("ticks"):
+        print(f"floor (stand-in tick, {fl['duration_s']:g} s just before): ticks {fl['ticks']}, misses "
+              f"{fl['misses']} ({100 * fl['miss_rate']:.4f} %, max run {fl['max_consecutive_misses']}), "
+              f"lateness p99 {fl['lateness_p99_us']:.1f} µs max {fl['lateness_max_us']:.1f} µs, "
+              f"compute max {fl['compute_max_us']:.1f} µs")
     print(f"targets: misses <= {100 * TARGET_MISS_RATE:g} %, p99 lateness <= "
           f"{TARGET_P99_LATENESS_US:g} µs -> {result['verdict']}")
 
