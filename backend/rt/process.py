@@ -194,6 +194,11 @@ def _fault_counter() -> Callable[[], int]:
     return faults
 
 
+def _event_bit(event: Any) -> int:
+    kind = event.get("type") if isinstance(event, dict) else None
+    return _EVENT_BIT.get(kind, 128) if isinstance(kind, str) else 128
+
+
 def _bits_names(bits: int, names: tuple[str, ...]) -> list[str]:
     return [n for i, n in enumerate(names) if bits & (1 << i)]
 
@@ -556,10 +561,11 @@ class _Loop:
         served = t2 > 0.0
         events_bits = self._pass_events if served else 0
         tick_events = getattr(self.tick, "events", None)
-        pending = len(tick_events) if isinstance(tick_events, list) else 0
-        if pending:
-            for ev in tick_events:
-                events_bits |= _EVENT_BIT.get(ev.get("type"), 128) if isinstance(ev, dict) else 128
+        if not isinstance(tick_events, list):
+            tick_events = []
+        pending = len(tick_events)
+        for ev in tick_events:
+            events_bits |= _event_bit(ev)
         origin = self.pacer.t_origin or t0
         self.slow.offer((
             float(self.pacer.ticks - 1), t0 - origin, (t3 - t0) * 1e6, (t1 - t0) * 1e6,
@@ -693,7 +699,7 @@ class _Loop:
             bits = self._pass_events
             for event in events:
                 self.channel.emit(event)
-                bits |= _EVENT_BIT.get(event.get("type"), 128) if isinstance(event, dict) else 128
+                bits |= _event_bit(event)
             self._pass_events = bits
 
     def publish(self) -> None:
