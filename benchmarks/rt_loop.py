@@ -1,7 +1,8 @@
 """Real-time loop timing: deadline misses, lateness and tick compute time of the RT process.
 
     python benchmarks/rt_loop.py [--json] [--duration-s 60] [--with-server] [--fake-tick]
-                                 [--block 1|4] [--ws-clients 50] [--runs 3]
+                                 [--block 4|1] [--ws-clients 50] [--runs 3]
+                                 [--fake-work-us 300 --period-us 2000] [--floor-s 20]
 
 Runs an :class:`~backend.rt.process.RtClient` on the simulated rig at time scale 1 (the real tick
 from ``backend.rt.tick``; a trivial stand-in tick, with a printed note, when the real one cannot
@@ -9,7 +10,11 @@ be built), reads the ring like the recorder does, and reports the RT process's o
 
 * deadline-miss rate: ticks whose wake-up was more than one period (500 µs) after its deadline,
 * lateness (wake-up − deadline) p50 / p99 / max in µs,
-* tick compute time (loop body: step + ring push + housekeeping) p50 / p99 / max in µs.
+* tick compute time (loop body: step + ring push + housekeeping) p50 / p99 / max in µs,
+* the worst passes (the RT process's slow-pass record): compute split into step and service,
+  the RT thread's CPU time over the pass and over the wait before it, lateness, the command
+  served and the events emitted. A late pass whose wait used no CPU was not running (a stall
+  outside the process); a pass whose CPU time equals its compute time computed that long.
 
 ``--with-server`` instead starts ``python -m backend.cli serve --rig sim`` (when the server
 package is importable) with ``MYOSEEK_RT_BLOCK=--block``, logs in, starts a trial, keeps
@@ -102,7 +107,8 @@ def _start_client(args: argparse.Namespace, notes: list[str]) -> tuple[Any, str]
                 last = str(exc).strip().splitlines()[-1]
                 notes.append(f"real tick failed to build ({last}); using the stand-in tick")
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    client = RtClient("sim", tick_factory=BENCH_TICK, work_us=args.fake_work_us, **common)
+    period = {"period_s": args.period_us * 1e-6} if args.period_us else {}
+    client = RtClient("sim", tick_factory=BENCH_TICK, work_us=args.fake_work_us, **common, **period)
     client.start()
     return client, "fake"
 
@@ -142,6 +148,7 @@ def run_client(args: argparse.Namespace) -> dict[str, Any]:
 # ---------------------------------------------------------------------- server run
 def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
     try:
+        from websockets.exceptions import ConnectionClosed
         from websockets.sync.client import connect
 
         import backend.api.app  # noqa: F401
@@ -165,6 +172,8 @@ def run_server(args: argparse.Namespace) -> dict[str, Any] | None:
                                 frames[0] += 1
                         except TimeoutError:
                             continue
+                        except ConnectionClosed:
+                            return  # the server stops at the end of the run
 
             for _ in range(max(1, args.ws_clients)):
                 threading.Thread(target=reader, daemon=True).start()
@@ -208,11 +217,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-realtime", action="store_true", help="skip SCHED_FIFO / timer slack")
     ap.add_argument("--cpu", type=int, default=None, help="pin the RT process to this CPU")
     ap.add_argument("--busy-wait-us", type=float, default=300.0)
-    ap.add_argument("--block", type=int, default=1,
-                    help="EMG samples per real-tick step (1, or 4: one step per robot period)")
+    ap.add_argument("--block", type=int, default=4,
+                    help="EMG samples per real-tick step (4: one step per robot period, the server's "
+                    "default MYOSEEK_RT_BLOCK, chosen by this benchmark; or 1)")
+    ap.add_argument("--period-us", type=float, default=None,
+                    help="loop period for the stand-in tick (default its 500 µs): with --fake-tick "
+                    "--fake-work-us 300 --period-us 2000 the loop of block 4 without the tick, i.e. "
+                    "what the machine alone costs (wake-up stalls)")
     ap.add_argument("--ws-clients", type=int, default=1,
                     help="websocket clients on /ws/live (with --with-server)")
     ap.add_argument("--runs", type=int, default=1, help="repeat the measurement this many times")
+    ap.add_argument("--floor-s", type=float, default=0.0,
+                    help="before each run, this many seconds of the same loop with the stand-in "
+                    "tick (300 µs of work per pass, the real tick's period): the misses the "
+                    "machine causes by itself, printed beside the run's")
     args = ap.parse_args(argv)
     if not args.duration_s > 0:
         ap.error("--duration-s must be > 0")
@@ -231,13 +249,27 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _floor(args: argparse.Namespace) -> dict[str, Any]:
+    """The stand-in tick on the same loop for ``--floor-s`` seconds (see ``--period-us``)."""
+    floor_args = argparse.Namespace(**{**vars(args), "fake_tick": True, "fake_work_us": 300.0,
+                                       "period_us": 500.0 * max(1, args.block),
+                                       "duration_s": args.floor_s})
+    return run_client(floor_args).get("timing") or {}
+
+
 def _one_measurement(args: argparse.Namespace) -> dict[str, Any]:
+    floor = _floor(args) if args.floor_s > 0 else None
     result = run_server(args) if args.with_server else None
     if result is None:
         result = run_client(args)
     result.update(duration_s=args.duration_s, block=args.block, targets={
         "miss_rate_max": TARGET_MISS_RATE, "lateness_p99_us_max": TARGET_P99_LATENESS_US},
         verdict=_verdict(result.get("timing")))
+    if floor is not None:
+        result["floor"] = {k: floor.get(k) for k in (
+            "ticks", "misses", "miss_rate", "max_consecutive_misses", "lateness_p99_us",
+            "lateness_max_us", "compute_max_us")}
+        result["floor"]["duration_s"] = args.floor_s
     return result
 
 
@@ -254,11 +286,27 @@ def _print(args: argparse.Namespace, result: dict[str, Any]) -> None:
               f"  max {t['lateness_max_us']:8.1f} µs")
         print(f"compute   p50 {t['compute_p50_us']:8.1f} µs  p99 {t['compute_p99_us']:8.1f} µs"
               f"  max {t['compute_max_us']:8.1f} µs")
+    slow = t.get("slow_passes") or []
+    if slow:
+        print(f"slowest passes ({t.get('slow_over_floor')} over {t.get('slow_floor_us') or 0:.0f} µs; "
+              "compute = step + push + service, cpu = the RT thread's CPU time):")
+        for r in slow[:12]:
+            print(f"  pass {r['pass']:7d} at {r['t_s']:7.2f} s: compute {r['compute_us']:7.0f} µs "
+                  f"(step {r['step_us']:6.0f}, service {r['service_us']:6.0f}, cpu {r['cpu_us']:6.0f}), "
+                  f"late {r['lateness_us']:6.0f} µs (wait cpu {r['wait_cpu_us']:6.0f}), "
+                  f"command {r['command']}, events {r['events']}, {'+'.join(r['what']) or '-'}, "
+                  f"threads {r['threads']}, faults {r.get('faults')}")
     if "rows_read" in result:
         print(f"ring: {result['rows_read']} rows read, {result['rows_lost']} lost")
     if "ws_frames" in result:
         print(f"websocket: {result['ws_clients']} clients, {result['ws_frames']} frames "
               f"({result['ws_frame_rate_hz']:.1f} Hz each)")
+    fl = result.get("floor")
+    if fl and fl.get("ticks"):
+        print(f"floor (stand-in tick, {fl['duration_s']:g} s just before): ticks {fl['ticks']}, misses "
+              f"{fl['misses']} ({100 * fl['miss_rate']:.4f} %, max run {fl['max_consecutive_misses']}), "
+              f"lateness p99 {fl['lateness_p99_us']:.1f} µs max {fl['lateness_max_us']:.1f} µs, "
+              f"compute max {fl['compute_max_us']:.1f} µs")
     print(f"targets: misses <= {100 * TARGET_MISS_RATE:g} %, p99 lateness <= "
           f"{TARGET_P99_LATENESS_US:g} µs -> {result['verdict']}")
 
