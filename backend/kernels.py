@@ -26,6 +26,7 @@ def warm_up() -> float:
     from hardware.sim import _emg_kernels as emg_kernels
     from hardware.sim import _kernels as sim_kernels
     from hardware.sim import _muscle_kernels as muscle_kernels
+    from hardware.sim import _rig_kernels as rig_kernels
     from hardware.sim import _static_opt
     from hardware.sim import _subject_kernels as subject_kernels
 
@@ -35,4 +36,5 @@ def warm_up() -> float:
     subject_kernels.warm()
     muscle_kernels.warm()
     emg_kernels.warm()
+    rig_kernels.warm()
     return time.perf_counter() - t0

@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from core import jit
 from core.clock import Clock, VirtualClock
 from core.errors import ConfigurationError, DeviceError
 from core.geometry import DisplayPlane
@@ -75,6 +76,8 @@ from hardware.wam.model import NOMINAL_Q, WamModel
 __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make_sim_rig"]
 
 _SUBJECT_METHODS = ("reset", "see", "step", "emg")
+_F64 = np.dtype(np.float64)
+_OUT_SIZE = 41  # hardware.sim._rig_kernels.OUT_SIZE (that module imports numba)
 
 
 class SimRigError(ConfigurationError, ValueError):
@@ -349,6 +352,13 @@ class SimRobot(Robot):
         self.hand_force_w = np.zeros(3)
         #: Periods that ran with gravity support only because the command was refused or bad.
         self.refused_writes = 0
+        # The fused period (_fused_period): the built-in subject's compiled force and the WAM
+        # step in one compiled call. Only for a subject whose per-period step is SimSubject's.
+        self._fusable = _fusable(subject, sim) and emg.n_channels == 4
+        # ... and may write the period's EMG straight into the ring (SimEmg's own, no faults).
+        self._ring_ok = type(emg) is SimEmg and not emg._any_fault
+        self._kpar: np.ndarray | None = None
+        self._kee: np.ndarray | None = None
         self.reset_state(q0_rad, seed)
 
     # --- physics control (outside the lifecycle) ---------------------------------------------
@@ -364,6 +374,9 @@ class SimRobot(Robot):
         # Kinematics of the state _kin_of (see _run_period), when the last step computed them.
         self._kin: np.ndarray | None = None
         self._kin_of: WamSimState | None = None
+        # The fused period's second copy of the state it made, for read() (the state _spare_of).
+        self._spare: np.ndarray | None = None
+        self._spare_of: WamSimState | None = None
         self._t0 = float(self.clock.now())
         self._t = self._t0
         self._k = 0
@@ -461,7 +474,13 @@ class SimRobot(Robot):
             elif not self._read_error_fired and now >= rre:
                 self._read_error_fired = True
                 return IoStatus.ERROR, self._last_read
-        self._last_read = RobotState(w.q.copy(), w.dq.copy(), self._t)
+        if self._spare_of is w:
+            # The fused period wrote a copy of this state beside it: hand that out, once.
+            self._spare_of = None
+            o = self._spare
+            self._last_read = RobotState(o[8:12], o[12:16], self._t)  # type: ignore[index]
+        else:
+            self._last_read = RobotState(w.q.copy(), w.dq.copy(), self._t)
         return IoStatus.OK, self._last_read
 
     def write(self, tau_nm: np.ndarray) -> IoStatus:
@@ -469,10 +488,15 @@ class SimRobot(Robot):
         st = self.state
         if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
             return IoStatus.ERROR
-        self._check_injected_fault()
+        if self.faults.robot_fault_at_s is not None:
+            self._check_injected_fault()
         status = IoStatus.OK
         tau: np.ndarray | None = None
         if self.state is DeviceState.ACTIVE:
+            if (self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
+                    and tau_nm.dtype is _F64 and tau_nm.shape == (4,)
+                    and self._fused_period(tau_nm)):
+                return status
             try:
                 tau = np.asarray(tau_nm, dtype=float)
             except (TypeError, ValueError):
@@ -485,8 +509,91 @@ class SimRobot(Robot):
         if tau is None:
             self.refused_writes += 1
             tau = self.model.gravity(self._wam.q)
-        self._run_period(tau)
+        if not (self._fusable and jit.ENABLED and self._fused_period(tau)):
+            self._run_period(tau)
         return status
+
+    def _fused_period(self, tau_nm: np.ndarray) -> bool:
+        """:meth:`_run_period` for the built-in subject with the kernels on, its force and the WAM
+        step one compiled call (``hardware.sim._rig_kernels.rig_period``, through
+        ``SimSubject._step_fused``): the same kernels in the same order, bit-identical. False,
+        nothing changed, where it does not apply (the state's kinematics unknown, the subject's
+        reference force due, a non-finite torque): the caller then runs the reference."""
+        w = self._wam
+        kin = self._kin
+        subj = self.subject
+        if kin is None or self._kin_of is not w or not subj._fused_ready():
+            return False
+        sim = self.sim
+        kpar = self._kpar
+        if kpar is None:
+            kpar = sim.__dict__.get("_kconst")
+            if kpar is None:
+                return False  # the WAM's compiled step not loaded yet (it loads on its first)
+            from hardware.sim.subject import load_rig_kernel
+
+            load_rig_kernel()
+            self._kpar = kpar
+            self._kee = sim._kee
+        t, T = self._t, self.period_s
+        k = self._k + 1
+        due = int(math.floor(k * self._emg_per_period + 1e-9))
+        n = due - self._emg_count
+        em = self.emg
+        base = self._t0 + self._emg_count * self._emg_dt
+        n_ring = tail = count = 0
+        if n > 0 and self._ring_ok and em.state is DeviceState.ACTIVE:
+            # SimEmg.push_from's fast case: the samples fit in the ring without wrapping
+            count, cap = em._count, em._cap
+            tail = em._head + count
+            if tail >= cap:
+                tail -= cap
+            if n <= cap - count and tail + n <= cap:
+                n_ring = n
+        out = np.empty(_OUT_SIZE)
+        sub = sim.substeps
+        code = subj._step_fused(t, T, kpar, self._kee, w.q, w.dq, kin, jit.kernel_array(tau_nm),
+                                T / sub, sub, out, n_ring, em._t, em._x, tail, base,
+                                self._stamp_offsets)
+        if code == 1:
+            return False  # a non-finite torque: nothing ran
+        served = code & 8
+        code &= 7
+        self._t_view = t
+        if code == 0:
+            self.hand_force_w = out[34:37]
+            self._wam = new = WamSimState(q=out[0:4], dq=out[4:8])
+            self._kin = out[16:34]
+            self._kin_of = new
+            self._spare = out
+            self._spare_of = new
+        elif code == 2:
+            force = out[34:37]
+            self._go_fault(f"subject model returned an invalid hand force {force!r}")
+            self.hand_force_w = np.zeros(3)
+            self._wam, self._kin = sim.step_rig(w, tau_nm, self.hand_force_w,
+                                                kin[3:15].reshape(3, 4), T)
+            self._kin_of = self._wam
+        else:  # near a joint stop: the reference step of the summed torque
+            self.hand_force_w = out[34:37]
+            self._wam = sim.step_generalized(w, out[37:41], T)
+            self._kin = None
+        self._k = k
+        self._t = self._t0 + k * T
+        if n > 0:
+            self._emg_count = due
+            if served:
+                # push_from's bookkeeping for the samples the kernel put in the ring
+                ring_t = em._t
+                if count and ring_t[tail] < em._last_push_t:
+                    em._ascending = False
+                em._last_push_t = float(ring_t[tail + n - 1])
+                em._count = count + n
+            else:
+                em.push_from(base, self._stamp_offsets, subj.emg(n))
+        if self.self_paced:
+            self.clock.set(self._t)  # type: ignore[attr-defined]
+        return True
 
     def _run_period(self, tau: np.ndarray) -> None:
         model, w = self.model, self._wam
@@ -523,6 +630,19 @@ class SimRobot(Robot):
             self.emg.push_from(base, self._stamp_offsets, x)
         if self.self_paced:
             self.clock.set(self._t)  # type: ignore[attr-defined]
+
+
+def _fusable(subject: Any, sim: Any) -> bool:
+    """Whether :meth:`SimRobot._fused_period` may run this subject and WAM: a
+    :class:`~hardware.sim.subject.SimSubject` whose per-period step, compiled force and EMG are
+    SimSubject's own (a subclass may change its body and muscle update, not these), 4 channels."""
+    cls = type(subject)
+    if getattr(cls, "_step_fused", None) is None or type(sim) is not SimWam:
+        return False
+    from hardware.sim.subject import SimSubject
+
+    return all(getattr(cls, m) is getattr(SimSubject, m)
+               for m in ("step", "_track_compiled", "_step_fused", "_fused_ready", "emg"))
 
 
 def _check_subject(subject: Any) -> None:
