@@ -5,10 +5,13 @@
 Wraps the rig's calls with ``time.perf_counter`` (each wrapper adds ~0.2 µs) and prints µs per
 2 ms robot period: ``SimRobot.write`` (which runs the subject and the WAM), ``SimRobot.read``,
 ``SimEmg.read``, and inside write the subject's ``step`` (with its muscle update, also shown
-alone) and ``emg``. ``rig_total`` = write + both reads: what the issue-12 budget counts (target
-<= 25 µs). The unwrapped trial's speed factor is printed too. With the kernels (the default) and,
-in the same run, the pure-Python reference paths (``core.jit.ENABLED`` off), so the ratio is
-measured under one machine load.
+alone) and ``emg`` (on the fused path, ``hardware.sim.rig.SimRobot._fused_period``, the subject's step is
+inside write's compiled call and not counted under ``subject_step``, nor the EMG the chunk
+serves there under ``subject_emg``; the muscle update is). ``rig_total`` = write + both reads: what the issue-12 budget counts (target
+<= 25 µs). The unwrapped trial's speed factor is printed too. With the kernels (the default),
+then, in the same run, the kernels without the rig's fused period (``hardware.sim.rig.FUSED``
+off: ``compiled_unfused``, ``fused_ratio``) and the pure-Python reference paths
+(``core.jit.ENABLED`` off), so the ratios are measured under one machine load.
 """
 
 from __future__ import annotations
@@ -94,6 +97,14 @@ def main() -> int:
     load_s = warm_up()
     res: dict[str, Any] = {"kernels_load_s": round(load_s, 3), "kernels": jit.ENABLED}
     res["compiled"] = split(args.duration_s)
+    if jit.ENABLED:
+        rig.FUSED = False
+        try:
+            res["compiled_unfused"] = split(args.duration_s)
+        finally:
+            rig.FUSED = True
+        res["fused_ratio"] = round(res["compiled"]["rig_total"]
+                                   / res["compiled_unfused"]["rig_total"], 3)
     if jit.ENABLED and not args.no_reference:
         jit.ENABLED = False
         try:

@@ -77,7 +77,13 @@ __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make
 
 _SUBJECT_METHODS = ("reset", "see", "step", "emg")
 _F64 = np.dtype(np.float64)
+#: Whether robots made from now on may run the fused period (SimRobot._fused_period) with the
+#: kernels on; tests and benchmarks/rig_split.py turn it off to compare with the unfused path.
+FUSED = True
 _OUT_SIZE = 41  # hardware.sim._rig_kernels.OUT_SIZE (that module imports numba)
+_NO_CHUNK = np.zeros((0, 4))  # rig_period's EMG chunk when it serves none
+#: ``hardware.sim._rig_kernels.rig_period`` once loaded (the first fused period loads it).
+_rig_period: Any = None
 
 
 class SimRigError(ConfigurationError, ValueError):
@@ -354,9 +360,11 @@ class SimRobot(Robot):
         self.refused_writes = 0
         # The fused period (_fused_period): the built-in subject's compiled force and the WAM
         # step in one compiled call. Only for a subject whose per-period step is SimSubject's.
-        self._fusable = _fusable(subject, sim) and emg.n_channels == 4
+        self._fusable = FUSED and _fusable(subject, sim) and emg.n_channels == 4
         # ... and may write the period's EMG straight into the ring (SimEmg's own, no faults).
         self._ring_ok = type(emg) is SimEmg and not emg._any_fault
+        self._no_robot_faults = (self.faults.robot_fault_at_s is None
+                                 and self.faults.robot_read_error_s is None)
         self._kpar: np.ndarray | None = None
         self._kee: np.ndarray | None = None
         self.reset_state(q0_rad, seed)
@@ -458,6 +466,14 @@ class SimRobot(Robot):
         """Latest joint state (copies). ERROR when not configured or a read error is injected,
         FAULT in the fault state (with the state anyway)."""
         st = self.state
+        if self._spare_of is self._wam and self._no_robot_faults and (
+                st is DeviceState.ACTIVE or st is DeviceState.INACTIVE):
+            # The fused period wrote a copy of this state beside it: hand that out, once.
+            self._spare_of = None
+            o = self._spare
+            self._t_view = t = self._t
+            rs = self._last_read = RobotState(o[8:12], o[12:16], t)  # type: ignore[index]
+            return IoStatus.OK, rs
         if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
             return IoStatus.ERROR, self._last_read
         self._check_injected_fault()
@@ -475,7 +491,6 @@ class SimRobot(Robot):
                 self._read_error_fired = True
                 return IoStatus.ERROR, self._last_read
         if self._spare_of is w:
-            # The fused period wrote a copy of this state beside it: hand that out, once.
             self._spare_of = None
             o = self._spare
             self._last_read = RobotState(o[8:12], o[12:16], self._t)  # type: ignore[index]
@@ -488,7 +503,7 @@ class SimRobot(Robot):
         st = self.state
         if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
             return IoStatus.ERROR
-        if self.faults.robot_fault_at_s is not None:
+        if not self._no_robot_faults:
             self._check_injected_fault()
         status = IoStatus.OK
         tau: np.ndarray | None = None
@@ -514,83 +529,116 @@ class SimRobot(Robot):
         return status
 
     def _fused_period(self, tau_nm: np.ndarray) -> bool:
-        """:meth:`_run_period` for the built-in subject with the kernels on, its force and the WAM
-        step one compiled call (``hardware.sim._rig_kernels.rig_period``, through
-        ``SimSubject._step_fused``): the same kernels in the same order, bit-identical. False,
-        nothing changed, where it does not apply (the state's kinematics unknown, the subject's
-        reference force due, a non-finite torque): the caller then runs the reference."""
+        """:meth:`_run_period` for the built-in subject with the kernels on: the subject's force
+        (``SimSubject.step`` through its compiled force), the period's EMG when the subject's
+        chunk holds it (``SimSubject.emg`` serving the chunk, ``SimEmg.push_from``) and the WAM
+        step are one compiled call, ``hardware.sim._rig_kernels.rig_period`` (the same kernels
+        in the same order: bit-identical). This method does the bookkeeping of those calls
+        itself, on the subject's and the EMG source's attributes (their classes are checked by
+        :func:`_fusable`). False, nothing changed, where it does not apply (the state's
+        kinematics unknown, the subject's reference force due — an effort override, the first
+        period after a reset —, a non-finite torque): the caller then runs :meth:`_run_period`."""
         w = self._wam
         kin = self._kin
-        subj = self.subject
-        if kin is None or self._kin_of is not w or not subj._fused_ready():
+        s = self.subject
+        if (kin is None or self._kin_of is not w or not s._trk_live or not s._stepped
+                or s._effort_on):
             return False
-        sim = self.sim
         kpar = self._kpar
         if kpar is None:
-            kpar = sim.__dict__.get("_kconst")
+            kpar = self.sim.__dict__.get("_kconst")
             if kpar is None:
                 return False  # the WAM's compiled step not loaded yet (it loads on its first)
-            from hardware.sim.subject import load_rig_kernel
-
-            load_rig_kernel()
+            _load_rig_kernel()
             self._kpar = kpar
-            self._kee = sim._kee
+            self._kee = self.sim._kee
         t, T = self._t, self.period_s
         k = self._k + 1
         due = int(math.floor(k * self._emg_per_period + 1e-9))
         n = due - self._emg_count
         em = self.emg
         base = self._t0 + self._emg_count * self._emg_dt
-        n_ring = tail = count = 0
-        if n > 0 and self._ring_ok and em.state is DeviceState.ACTIVE:
-            # SimEmg.push_from's fast case: the samples fit in the ring without wrapping
+        # The subject's step (SimSubject.step, _track_compiled): motor noise from its buffer;
+        # the muscle update, when due, runs after the kernel (it needs the period's force).
+        i = s._noise_i
+        buf = s._noise_buf
+        if i + 2 > buf.shape[0]:
+            buf = s._noise_buf = s._rng.standard_normal(4096)
+            i = 0
+        muscles_due = t - s._t_ms >= s._ms_period - 1e-9
+        ck = s._ck
+        row0 = tail = count = 0
+        if (n > 0 and ck is not None and not muscles_due and self._ring_ok
+                and n == s._ck_n and s._emg_t == s._ck_t0[s._ck_i]
+                and em.state is DeviceState.ACTIVE):
+            # SimSubject.emg would serve the chunk; SimEmg.push_from's fast case (no wrap)?
             count, cap = em._count, em._cap
             tail = em._head + count
             if tail >= cap:
                 tail -= cap
-            if n <= cap - count and tail + n <= cap:
-                n_ring = n
+            row0 = s._ck_i * n if n <= cap - count and tail + n <= cap else -1
+        else:
+            row0 = -1
+        if row0 < 0:
+            ck = _NO_CHUNK
         out = np.empty(_OUT_SIZE)
-        sub = sim.substeps
-        code = subj._step_fused(t, T, kpar, self._kee, w.q, w.dq, kin, jit.kernel_array(tau_nm),
-                                T / sub, sub, out, n_ring, em._t, em._x, tail, base,
-                                self._stamp_offsets)
+        sub = self.sim.substeps
+        code = _rig_period(s._trk, s._hist, buf, i, s._h_start, s._h_n, t, T, kpar, self._kee,
+                           w.q, w.dq, kin, jit.kernel_array(tau_nm), T / sub, sub, out, ck,
+                           row0, n, em._t, em._x, tail, base, self._stamp_offsets)
         if code == 1:
             return False  # a non-finite torque: nothing ran
-        served = code & 8
-        code &= 7
+        # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable)
+        s._noise_i = i + 2
+        f = out[34:37]
+        s._force_w = f
+        s._hand_prev_v = kin[15:18]
+        if s._ck_dt != T:
+            s._ck_dt = T
+            s._ck_calls = int(s._ms_period / T + 1e-6)
+        if muscles_due:
+            s._muscle_update(t, kin[0:3], f)
+        s._t = t
         self._t_view = t
         if code == 0:
-            self.hand_force_w = out[34:37]
+            self.hand_force_w = f
             self._wam = new = WamSimState(q=out[0:4], dq=out[4:8])
             self._kin = out[16:34]
             self._kin_of = new
             self._spare = out
             self._spare_of = new
         elif code == 2:
-            force = out[34:37]
-            self._go_fault(f"subject model returned an invalid hand force {force!r}")
+            self._go_fault(f"subject model returned an invalid hand force {f!r}")
             self.hand_force_w = np.zeros(3)
-            self._wam, self._kin = sim.step_rig(w, tau_nm, self.hand_force_w,
-                                                kin[3:15].reshape(3, 4), T)
+            self._wam, self._kin = self.sim.step_rig(w, tau_nm, self.hand_force_w,
+                                                     kin[3:15].reshape(3, 4), T)
             self._kin_of = self._wam
         else:  # near a joint stop: the reference step of the summed torque
-            self.hand_force_w = out[34:37]
-            self._wam = sim.step_generalized(w, out[37:41], T)
+            self.hand_force_w = f
+            self._wam = self.sim.step_generalized(w, out[37:41], T)
             self._kin = None
         self._k = k
         self._t = self._t0 + k * T
         if n > 0:
             self._emg_count = due
-            if served:
-                # push_from's bookkeeping for the samples the kernel put in the ring
+            if row0 >= 0:
+                # SimSubject.emg's chunk branch and push_from's bookkeeping: the kernel copied
+                # the samples into the ring
+                j = s._ck_i + 1
+                s._ck_i = j
+                s._emg_t = s._ck_t0[j]
+                if j >= s._ck_m:
+                    s._ck = None
+                syn = s._emg
+                syn._pos += n
+                syn._n += n
                 ring_t = em._t
                 if count and ring_t[tail] < em._last_push_t:
                     em._ascending = False
                 em._last_push_t = float(ring_t[tail + n - 1])
                 em._count = count + n
             else:
-                em.push_from(base, self._stamp_offsets, subj.emg(n))
+                em.push_from(base, self._stamp_offsets, s.emg(n))
         if self.self_paced:
             self.clock.set(self._t)  # type: ignore[attr-defined]
         return True
@@ -635,14 +683,25 @@ class SimRobot(Robot):
 def _fusable(subject: Any, sim: Any) -> bool:
     """Whether :meth:`SimRobot._fused_period` may run this subject and WAM: a
     :class:`~hardware.sim.subject.SimSubject` whose per-period step, compiled force and EMG are
-    SimSubject's own (a subclass may change its body and muscle update, not these), 4 channels."""
-    cls = type(subject)
-    if getattr(cls, "_step_fused", None) is None or type(sim) is not SimWam:
+    SimSubject's own (a subclass may change its body and muscle update, not these), with EMG
+    chunks (no mains hum, no motion artefacts), and a :class:`SimWam`."""
+    if type(sim) is not SimWam:
         return False
-    from hardware.sim.subject import SimSubject
+    from hardware.sim.subject import SimSubject  # the subject module is loaded: it is one
 
+    if not isinstance(subject, SimSubject) or not subject._ck_allowed:
+        return False
+    cls = type(subject)
     return all(getattr(cls, m) is getattr(SimSubject, m)
-               for m in ("step", "_track_compiled", "_step_fused", "_fused_ready", "emg"))
+               for m in ("step", "_track", "_track_compiled", "_track_pack", "emg"))
+
+
+def _load_rig_kernel() -> None:
+    global _rig_period
+    if _rig_period is None:
+        from hardware.sim._rig_kernels import rig_period
+
+        _rig_period = rig_period
 
 
 def _check_subject(subject: Any) -> None:

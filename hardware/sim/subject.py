@@ -205,18 +205,6 @@ _track_force: Any = None
 _muscle_step: Any = None
 _ramp_chunk: Any = None
 _arm_update: Any = None
-#: ``hardware.sim._rig_kernels.rig_period`` once loaded (``SimRobot`` loads it for the fused period).
-_rig_period: Any = None
-_NO_CHUNK = np.zeros((0, 4))  # rig_period's chunk argument when it serves no EMG
-
-
-def load_rig_kernel() -> None:
-    """Load ``_rig_kernels.rig_period`` for :meth:`SimSubject._step_fused` (imports numba)."""
-    global _rig_period
-    if _rig_period is None:
-        from hardware.sim._rig_kernels import rig_period
-
-        _rig_period = rig_period
 
 
 class SubjectError(ConfigurationError, ValueError):
@@ -640,70 +628,6 @@ class SimSubject:
         _track_force(self._trk, self._hist, buf, i, self._h_start, self._h_n, t, dt,
                      hx, hy, hz, vx, vy, vz, f)
         return f
-
-    def _fused_ready(self) -> bool:
-        """Whether :meth:`_step_fused` may run the next period (the compiled force is live, no
-        effort override, the first period stepped)."""
-        return self._trk_live and self._stepped and not self._effort_on
-
-    def _step_fused(
-        self, t: float, dt: float, kpar: np.ndarray, kee: np.ndarray, q: np.ndarray,
-        dq: np.ndarray, kin: np.ndarray, tau: np.ndarray, h: float, substeps: int,
-        out: np.ndarray, n_emg: int, ring_t: np.ndarray, ring_x: np.ndarray, tail: int,
-        base: float, offsets: np.ndarray,
-    ) -> int:
-        """:meth:`step` (the compiled force, :meth:`_fused_ready` true) and the rig's WAM step in
-        one call, ``hardware.sim._rig_kernels.rig_period`` (see there for ``out`` and the return
-        code); the hand is at ``kin[0:3]`` moving at ``kin[15:18]``. On ``BAD_TAU`` (1) nothing
-        changed; on any other code this period of the subject is done (the force in ``out``).
-        With ``n_emg > 0`` (the rig's EMG ring has room for the period's ``n_emg`` samples at
-        ``tail`` without wrapping), when no muscle update is due and the EMG chunk holds the
-        samples :meth:`emg` would serve next, they go straight into the ring (stamps ``base +
-        offsets``) and the code has bit 8 set: the period's :meth:`emg` call is done too."""
-        i = self._noise_i
-        buf = self._noise_buf
-        if i + 2 > buf.shape[0]:
-            buf = self._noise_buf = self._rng.standard_normal(4096)
-            i = 0
-        ck = self._ck
-        row0 = -1
-        if (ck is not None and n_emg > 0 and n_emg == self._ck_n
-                and t - self._t_ms < self._ms_period - 1e-9
-                and self._emg_t == self._ck_t0[self._ck_i]):
-            row0 = self._ck_i * n_emg
-        else:
-            ck = _NO_CHUNK
-        code: int = _rig_period(self._trk, self._hist, buf, i, self._h_start, self._h_n, t, dt,
-                                kpar, kee, q, dq, kin, tau, h, substeps, out, ck, row0, n_emg,
-                                ring_t, ring_x, tail, base, offsets)
-        if code == 1:
-            return code
-        self._noise_i = i + 2
-        f = out[34:37]
-        self._force_w = f
-        k = kin.tolist()
-        hx, hy, hz, vx, vy, vz = k[0], k[1], k[2], k[15], k[16], k[17]
-        if dt > 0.0:
-            pvx, pvy, pvz = self._hand_prev_v
-            ax, ay, az = (vx - pvx) / dt, (vy - pvy) / dt, (vz - pvz) / dt
-            self._hand_acc = math.sqrt(ax * ax + ay * ay + az * az)
-        self._hand_prev_v = (vx, vy, vz)
-        if dt != self._ck_dt:
-            self._ck_dt = dt
-            self._ck_calls = int(self._ms_period / dt + 1e-6) if dt > 0.0 else 1
-        self._t = t
-        if row0 >= 0:
-            # emg(n_emg) from the chunk (its serving branch), the samples already in the ring
-            j = self._ck_i + 1
-            self._ck_i = j
-            self._emg_t = self._ck_t0[j]
-            if j >= self._ck_m:
-                self._ck = None
-            self._emg.consume(n_emg)
-            return code | 8
-        if t - self._t_ms >= self._ms_period - 1e-9:
-            self._muscle_update(t, (hx, hy, hz), f)
-        return code
 
     def _track_pack(self) -> None:
         """Hand the per-period state to the compiled force: one array, layout in
