@@ -1,0 +1,218 @@
+"""The simulated rig's fused period (``SimRobot._fused_period``, ``hardware.sim._rig_kernels``)
+against the unfused kernels path (``hardware.sim.rig.FUSED`` off): bit-identical, through the
+cases it hands back (gravity support, a bad torque, an effort override, a joint stop, a broken
+force, a reset, EMG faults, the kernels switched off mid-run)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from core import jit
+from hardware.interfaces import DeviceState, IoStatus
+from hardware.sim import rig as rigmod
+from hardware.sim.rig import SimFaults, make_sim_rig
+
+pytestmark = pytest.mark.skipif(not jit.ENABLED, reason="the fused period needs the kernels")
+
+Step = Callable[[Any, int], None]
+
+
+def _make(fused: bool, **kw: Any) -> Any:
+    old = rigmod.FUSED
+    rigmod.FUSED = fused
+    try:
+        rig = make_sim_rig(seed=3, **kw)
+    finally:
+        rigmod.FUSED = old
+    rig.robot.configure()
+    rig.robot.activate()
+    rig.emg.start()
+    return rig
+
+
+def _run(fused: bool, n: int, event: Step | None = None, **kw: Any) -> dict[str, Any]:
+    """A scripted session: a moving target, a PD about the start pose plus gravity, the EMG read
+    every period; ``event(rig, i)`` before period ``i``. Returns the traces."""
+    rig = _make(fused, **kw)
+    r = rig.robot
+    q0 = r.sim_state.q.copy()
+    out: dict[str, list[Any]] = {k: [] for k in ("q", "dq", "t", "f", "emg", "st", "act", "rs")}
+    for i in range(n):
+        if event is not None:
+            event(rig, i)
+        c = 0.6 * i * 0.002
+        rig.display.show(0.0, np.array([0.12 * math.cos(c), 0.06 * math.sin(c)]), 0.0)
+        status, st = r.read()
+        out["rs"].append(status.name)
+        q, dq = st.q_rad.copy(), st.dq_rad_s.copy()
+        tau = r.model.gravity(q) + 30.0 * (q0 - q) - 2.0 * dq
+        out["st"].append(r.write(tau).name)
+        out["q"].append(r.sim_state.q.copy())
+        out["dq"].append(r.sim_state.dq.copy())
+        out["t"].append(r.sim_time_s)
+        out["f"].append(np.array(r.hand_force_w, dtype=float))
+        _, x = rig.emg.read()
+        out["emg"].append(x.copy())
+        out["act"].append(rig.subject.activations)
+    res: dict[str, Any] = {k: v for k, v in out.items()}
+    res["emg"] = np.concatenate(res["emg"]) if res["emg"] else np.zeros((0, 4))
+    res["state"] = r.state.name
+    res["fault"] = r.fault_reason()
+    res["refused"] = r.refused_writes
+    res["subject"] = (rig.subject.intent_capped, rig.subject.infeasible_count,
+                      rig.subject.adaptation, rig.subject.force_w.tolist())
+    return res
+
+
+def _same(a: dict[str, Any], b: dict[str, Any]) -> None:
+    for key in ("q", "dq", "f", "act"):
+        np.testing.assert_array_equal(np.array(a[key]), np.array(b[key]), err_msg=key)
+    np.testing.assert_array_equal(a["emg"], b["emg"])
+    for key in ("t", "st", "rs", "state", "fault", "refused", "subject"):
+        assert repr(a[key]) == repr(b[key]), key  # repr: NaN equal to NaN
+
+
+def _both(n: int, event: Step | None = None, **kw: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    fused = _run(True, n, event, **kw)
+    plain = _run(False, n, event, **kw)
+    _same(fused, plain)
+    return fused, plain
+
+
+def _counting(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    rigmod._load_rig_kernel()
+    n = [0]
+    inner = rigmod._rig_period
+
+    def counted(*a: Any) -> int:
+        n[0] += 1
+        return int(inner(*a))
+
+    monkeypatch.setattr(rigmod, "_rig_period", counted)
+    return n
+
+
+def test_fused_period_is_bit_identical_and_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    # 1500 periods: 375 muscle updates, several 128 ms EMG noise blocks
+    n = _counting(monkeypatch)
+    fused = _run(True, 1500)
+    runs = n[0]
+    plain = _run(False, 1500)
+    assert n[0] == runs  # the unfused robot never calls it
+    _same(fused, plain)
+    assert runs >= 1490
+    assert fused["emg"].shape == (6000, 4)
+
+
+def test_gravity_support_bad_torque_reset_and_displace() -> None:
+    def event(rig: Any, i: int) -> None:
+        r = rig.robot
+        if i == 200:
+            r.deactivate()  # gravity support only (ERROR) from here
+        elif i == 300:
+            r.activate()
+        elif i == 400:
+            r.write(np.array([0.0, math.nan, 0.0, 0.0]))  # refused: gravity support
+            r.write(np.array([1.0, 2.0, 3.0]))
+            r.write(np.zeros(4, dtype=np.float32))  # not float64: the unfused checks
+            r.write([0.0, 0.0, 0.0, 0.0])
+        elif i == 500:
+            r.displace(r.sim_state.q + 0.01)
+        elif i == 650:
+            r.reset_state(seed=4)
+
+    fused, _ = _both(900, event)
+    assert "ERROR" in fused["st"] and fused["refused"] >= 102
+
+
+def test_effort_override_and_release_hand_back() -> None:
+    def event(rig: Any, i: int) -> None:
+        if i == 100:
+            rig.subject.set_effort_override("biceps_brachii", 0.6)
+        elif i == 300:
+            rig.subject.set_effort_override(None)
+
+    _both(700, event)
+
+
+def test_joint_stop_and_broken_force(monkeypatch: pytest.MonkeyPatch) -> None:
+    rigmod._load_rig_kernel()
+    codes: list[int] = []
+    inner = rigmod._rig_period
+
+    def recorded(*a: Any) -> int:
+        codes.append(int(inner(*a)))
+        return codes[-1]
+
+    monkeypatch.setattr(rigmod, "_rig_period", recorded)
+
+    def event(rig: Any, i: int) -> None:
+        r = rig.robot
+        if i == 100:
+            q = r.sim_state.q.copy()
+            q[3] = r.model.q_max[3] - 0.1  # moving into the stop: the compiled step gives up
+            r.displace(q, np.array([0.0, 0.0, 0.0, 20.0]))
+        elif i == 400:
+            from hardware.sim import _subject_kernels as sk
+
+            s = rig.subject
+            if s._trk_live:
+                s._trk[sk.K] = math.nan  # the subject's force turns NaN: FAULT
+            s._k = math.nan
+
+    fused, _ = _both(500, event)
+    assert fused["state"] == "FAULT" and "invalid hand force" in (fused["fault"] or "")
+    assert {0, 2, 3} <= set(codes)  # stepped, broken force, near the stop
+
+
+def test_emg_faults_and_a_full_ring() -> None:
+    faults = SimFaults(emg_nan_s=(0.3, 0.4), emg_dropout_s=(0.5, 0.55))
+    _both(400, None, faults=faults)
+
+    def no_reads(rig: Any, i: int) -> None:
+        if i < 300:
+            rig.emg.read = lambda max_samples=None: (IoStatus.OK, np.zeros((0, 4)))
+
+    _both(400, no_reads, emg_buffer_s=0.1)  # the ring wraps and overflows
+
+
+def test_kernels_switched_off_mid_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    def event(rig: Any, i: int) -> None:
+        if i == 150:
+            jit.ENABLED = False
+        elif i == 300:
+            jit.ENABLED = True
+
+    try:
+        fused = _run(True, 450, event)
+    finally:
+        jit.ENABLED = True
+    plain = _run(False, 450, event)
+    jit.ENABLED = True
+    _same(fused, plain)
+
+
+def test_read_hands_out_arrays_of_its_own() -> None:
+    rig = _make(True)
+    r = rig.robot
+    tau = r.model.gravity(r.sim_state.q)
+    for _ in range(5):
+        r.read()
+        r.write(tau)
+    assert r._spare_of is r.sim_state  # the fused period ran
+    _, a = r.read()
+    _, b = r.read()
+    q = r.sim_state.q.copy()
+    assert a.q_rad is not b.q_rad and not np.shares_memory(a.q_rad, r.sim_state.q)
+    np.testing.assert_array_equal(a.q_rad, q)
+    np.testing.assert_array_equal(b.q_rad, q)
+    a.q_rad[:] = 0.0
+    a.dq_rad_s[:] = 0.0
+    np.testing.assert_array_equal(r.sim_state.q, q)
+    np.testing.assert_array_equal(b.q_rad, q)
+    assert r.state is DeviceState.ACTIVE
