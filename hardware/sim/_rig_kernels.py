@@ -13,7 +13,13 @@
 Layout of ``out`` (:data:`OUT_SIZE`): ``q`` 0:4, ``dq`` 4:8, the read copy ``q`` 8:12, ``dq``
 12:16, the kinematics ``kin`` 16:34 (``[p, J row-major, J·dq]``), the force 34:37, ``τ + FᵀJ``
 37:41. Every slice is a view the rig hands out (the new state's arrays, the force), so ``out`` is
-a fresh array per period and never written again.
+a fresh array per period and never written again; the next period reads it as ``prev``.
+
+The arguments are few on purpose: a numba call costs ~0.2-0.35 µs per array argument and
+~0.1-0.15 µs per scalar (measured on the 2-core machine), as much as the WAM step itself
+for the 25 arguments of the separate calls; the constants are one array
+(:func:`rig_constants`), the EMG ring one buffer (``SimEmg``'s stamps and samples are views
+of it).
 
 numba's cache checks this file only: after editing ``_kernels.py`` or ``_subject_kernels.py``,
 the functions they give this module are recompiled when this file's cache is cleared (touch it or
@@ -47,34 +53,73 @@ BAD_TAU = 1  # a non-finite torque: nothing ran, nothing changed
 BAD_FORCE = 2  # the subject's force is not finite: it is in ``out``, the WAM did not step
 NEAR_STOP = 3  # the WAM step gave up near a joint stop: ``τ + FᵀJ`` is in ``out``, no step
 
+# Layout of the constants array (:func:`rig_constants`): the period, the RK4 sub-step and
+# sub-step count, the integrator parameters' shape, then the end-effector point (3), the EMG
+# stamp offsets (N_OFF of them) and the integrator parameters (row-major).
+KC_DT = 0
+KC_H = 1
+KC_SUB = 2
+KC_ROWS = 3
+KC_COLS = 4
+KC_N_OFF = 5
+KC_EE = 8
+
+
+def rig_constants(kpar: np.ndarray, kee: np.ndarray, offsets: np.ndarray, dt: float,
+                  substeps: int) -> np.ndarray:
+    """One array of what :func:`rig_period` needs that does not change between periods (one
+    argument instead of five: numba's call costs per argument)."""
+    n_off = offsets.shape[0]
+    kc = np.zeros(KC_EE + 3 + n_off + kpar.size)
+    kc[KC_DT] = dt
+    kc[KC_H] = dt / substeps
+    kc[KC_SUB] = substeps
+    kc[KC_ROWS], kc[KC_COLS] = kpar.shape
+    kc[KC_N_OFF] = n_off
+    kc[KC_EE : KC_EE + 3] = kee
+    kc[KC_EE + 3 : KC_EE + 3 + n_off] = offsets
+    kc[KC_EE + 3 + n_off :] = kpar.ravel()
+    return kc
+
 
 @njit(cache=True, nogil=True)
-def rig_period(trk: np.ndarray, hist: np.ndarray, nbuf: np.ndarray, noise_i: int, h_start: int,
-               h_n: int, t: float, dt: float, kpar: np.ndarray, kee: np.ndarray,
-               q: np.ndarray, dq: np.ndarray, kin: np.ndarray, tau: np.ndarray, h: float,
-               substeps: int, out: np.ndarray, chunk: np.ndarray, row0: int, n_emg: int,
-               ring_t: np.ndarray, ring_x: np.ndarray, tail: int, base: float,
-               offsets: np.ndarray) -> int:
-    """One robot period (module docstring); ``kin`` the kinematics of ``(q, dq)``. With
-    ``row0 >= 0`` the period's EMG, rows ``row0 : row0 + n_emg`` of the subject's ``chunk``, is
-    copied into the EMG source's ring at ``tail`` (no wrap), stamped ``base + offsets[r]``
-    (``SimEmg.push_from``'s sums)."""
+def rig_period(trk: np.ndarray, hist: np.ndarray, nbuf: np.ndarray, kc: np.ndarray,
+               prev: np.ndarray, tau: np.ndarray, out: np.ndarray, chunk: np.ndarray,
+               ring: np.ndarray, noise_i: int, h_start: int, h_n: int, t: float, row0: int,
+               n_emg: int, tail: int, base: float) -> int:
+    """One robot period (module docstring) from the state ``prev`` (``out``'s layout: q, dq and
+    their kinematics) with the constants ``kc`` (:func:`rig_constants`). With ``row0 >= 0`` the
+    period's EMG, rows ``row0 : row0 + n_emg`` of the subject's ``chunk``, is copied into the EMG
+    source's ring (``ring``: stamps (cap,) then samples (cap, ch), flat) at ``tail`` (no wrap),
+    stamped ``base + offsets[r]`` (``SimEmg.push_from``'s sums)."""
     for j in range(4):
         if not math.isfinite(tau[j]):
             return BAD_TAU
+    dt = kc[KC_DT]
     f = out[FORCE:FORCE + 3]
+    kin = prev[KIN:KIN + 18]
     track_force(trk, hist, nbuf, noise_i, h_start, h_n, t, dt, kin[0], kin[1], kin[2],
                 kin[15], kin[16], kin[17], f)
+    n_off = int(kc[KC_N_OFF])
     if row0 >= 0:
+        ch = chunk.shape[1]
+        cap = ring.shape[0] // (ch + 1)
+        offs = kc[KC_EE + 3 : KC_EE + 3 + n_off]
+        ring_x = ring[cap:].reshape(cap, ch)
         for r in range(n_emg):
-            ring_t[tail + r] = base + offsets[r]
-            for c in range(ring_x.shape[1]):
+            ring[tail + r] = base + offs[r]
+            for c in range(ch):
                 ring_x[tail + r, c] = chunk[row0 + r, c]
     if not (math.isfinite(f[0]) and math.isfinite(f[1]) and math.isfinite(f[2])):
         return BAD_FORCE
+    p0 = KC_EE + 3 + n_off
+    rows = int(kc[KC_ROWS])
+    cols = int(kc[KC_COLS])
+    kpar = kc[p0 : p0 + rows * cols].reshape(rows, cols)
     qv = out[0:8].reshape(2, 4)
     jac = kin[3:15].reshape(3, 4)
-    if not rk4_free_steps_kin(kpar, kee, q, dq, tau, f, jac, h, substeps, qv,
+    if not rk4_free_steps_kin(kpar, kc[KC_EE:KC_EE + 3], prev[Q:Q + 4], prev[DQ:DQ + 4], tau, f,
+                              jac, kc[KC_H], int(kc[KC_SUB]), qv,
                               out[TAU_TOTAL:TAU_TOTAL + 4], out[KIN:KIN + 18]):
         return NEAR_STOP
     for j in range(8):
@@ -94,7 +139,8 @@ def warm() -> None:
     ee = ee_point(model.pin_model, model.ee_frame_id)
     hist = np.zeros((3, 8))
     hist[0] = np.arange(8) * 0.002
-    rig_period(np.zeros(sk.SIZE), hist, np.zeros(4), 0, 0, 8, 0.5, 0.002, par, ee,
-               np.array(NOMINAL_Q, dtype=float), np.zeros(4), np.zeros(18), np.zeros(4), 1e-3, 1,
-               np.empty(OUT_SIZE), np.zeros((8, 4)), 0, 4, np.zeros(8), np.zeros((8, 4)), 0, 0.0,
-               np.arange(5) * 5e-4)
+    kc = rig_constants(par, ee, np.arange(1, 6) * 5e-4, 2e-3, 1)
+    prev = np.zeros(OUT_SIZE)
+    prev[Q : Q + 4] = NOMINAL_Q
+    rig_period(np.zeros(sk.SIZE), hist, np.zeros(4), kc, prev, np.zeros(4), np.empty(OUT_SIZE),
+               np.zeros((8, 4)), np.zeros(5 * 8), 0, 0, 8, 0.5, 0, 4, 0, 0.0)

@@ -161,8 +161,10 @@ class SimEmg(EmgSource):
         self._any_fault = self.faults.any_emg  # SimFaults is frozen
         self.state = DeviceState.UNCONFIGURED
         cap = max(int(math.ceil(buffer_s * self.sample_rate_hz)), 16)
-        self._t = np.zeros(cap)
-        self._x = np.zeros((cap, self.n_channels))
+        # One buffer, stamps then samples (the robot's fused period writes it in one argument).
+        self._ring = np.zeros(cap * (1 + self.n_channels))
+        self._t = self._ring[:cap]
+        self._x = self._ring[cap:].reshape(cap, self.n_channels)
         self._cap = cap
         self._head = 0
         self._count = 0
@@ -365,8 +367,8 @@ class SimRobot(Robot):
         self._ring_ok = type(emg) is SimEmg and not emg._any_fault
         self._no_robot_faults = (self.faults.robot_fault_at_s is None
                                  and self.faults.robot_read_error_s is None)
-        self._kpar: np.ndarray | None = None
-        self._kee: np.ndarray | None = None
+        self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
+        self._kc_sub = 0
         self.reset_state(q0_rad, seed)
 
     # --- physics control (outside the lifecycle) ---------------------------------------------
@@ -385,6 +387,9 @@ class SimRobot(Robot):
         # The fused period's second copy of the state it made, for read() (the state _spare_of).
         self._spare: np.ndarray | None = None
         self._spare_of: WamSimState | None = None
+        # The fused period's output of the state _out_of (its next period's input).
+        self._out: np.ndarray | None = None
+        self._out_of: WamSimState | None = None
         self._t0 = float(self.clock.now())
         self._t = self._t0
         self._k = 0
@@ -544,15 +549,25 @@ class SimRobot(Robot):
         if (kin is None or self._kin_of is not w or not s._trk_live or not s._stepped
                 or s._effort_on):
             return False
-        kpar = self._kpar
-        if kpar is None:
+        kc = self._kc
+        if kc is None or self._kc_sub != self.sim.substeps:
             kpar = self.sim.__dict__.get("_kconst")
             if kpar is None:
                 return False  # the WAM's compiled step not loaded yet (it loads on its first)
             _load_rig_kernel()
-            self._kpar = kpar
-            self._kee = self.sim._kee
-        t, T = self._t, self.period_s
+            from hardware.sim._rig_kernels import rig_constants
+
+            self._kc_sub = sub = self.sim.substeps
+            kc = self._kc = rig_constants(kpar, self.sim._kee, self._stamp_offsets,
+                                          self.period_s, sub)
+        prev = self._out
+        if self._out_of is not w:
+            # The state came from the unfused path: its arrays in the fused layout.
+            prev = np.empty(_OUT_SIZE)
+            prev[0:4] = w.q
+            prev[4:8] = w.dq
+            prev[16:34] = kin
+        t = self._t
         k = self._k + 1
         due = int(math.floor(k * self._emg_per_period + 1e-9))
         n = due - self._emg_count
@@ -582,16 +597,15 @@ class SimRobot(Robot):
         if row0 < 0:
             ck = _NO_CHUNK
         out = np.empty(_OUT_SIZE)
-        sub = self.sim.substeps
-        code = _rig_period(s._trk, s._hist, buf, i, s._h_start, s._h_n, t, T, kpar, self._kee,
-                           w.q, w.dq, kin, jit.kernel_array(tau_nm), T / sub, sub, out, ck,
-                           row0, n, em._t, em._x, tail, base, self._stamp_offsets)
+        code = _rig_period(s._trk, s._hist, buf, kc, prev, jit.kernel_array(tau_nm), out, ck,
+                           em._ring, i, s._h_start, s._h_n, t, row0, n, tail, base)
         if code == 1:
             return False  # a non-finite torque: nothing ran
         # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable)
         s._noise_i = i + 2
         f = out[34:37]
         s._force_w = f
+        T = self.period_s
         s._hand_prev_v = kin[15:18]
         if s._ck_dt != T:
             s._ck_dt = T
@@ -605,8 +619,8 @@ class SimRobot(Robot):
             self._wam = new = WamSimState(q=out[0:4], dq=out[4:8])
             self._kin = out[16:34]
             self._kin_of = new
-            self._spare = out
-            self._spare_of = new
+            self._spare = self._out = out
+            self._spare_of = self._out_of = new
         elif code == 2:
             self._go_fault(f"subject model returned an invalid hand force {f!r}")
             self.hand_force_w = np.zeros(3)
