@@ -7,7 +7,11 @@
   end-effector kinematics (:func:`hardware.sim._kernels.rk4_free_steps_kin`), plus a second copy
   of the new joint state for ``SimRobot.read``, and, when the subject's EMG chunk holds the
   period's samples, their copy into the EMG source's ring with their stamps
-  (``SimSubject.emg`` serving the chunk, then ``SimEmg.push_from``). The same kernels in the same order as the two
+  (``SimSubject.emg`` serving the chunk, then ``SimEmg.push_from``).
+- :func:`muscle_period`: the subject's compiled muscle update, ``_muscle_kernels.arm_update``
+  then ``muscle_step``, in one call with the subject's constants in one array
+  (:func:`muscle_constants`): the same kernels in the same order, bit-identical to the two calls
+  (``SimSubject._muscle_fused``). The same kernels in the same order as the two
   calls it replaces (``SimSubject._track_compiled``, ``SimWam.step_rig``): bit-identical.
 
 Layout of ``out`` (:data:`OUT_SIZE`): ``q`` 0:4, ``dq`` 4:8, the read copy ``q`` 8:12, ``dq``
@@ -36,6 +40,7 @@ import numpy as np
 from numba import njit
 
 from hardware.sim._kernels import rk4_free_steps_kin
+from hardware.sim._muscle_kernels import arm_update, muscle_step
 from hardware.sim._subject_kernels import track_force
 
 Q = 0
@@ -127,6 +132,58 @@ def rig_period(trk: np.ndarray, hist: np.ndarray, nbuf: np.ndarray, kc: np.ndarr
     return OK
 
 
+# Layout of the muscle constants (:func:`muscle_constants`): the muscle count n, the rows of the
+# moment-arm map, the force-velocity switch, the static optimisation's eps_rel, tol_nm and
+# max_iter, the fatigue gains L_D, L_R, the median-frequency drop, the linear-amplitude switch;
+# then the map (rows, 12), -1/v_max (n), F_max (n), the fatigue and recovery rates (n each), the
+# channel mix (4, n) and the EMG gains (4), row-major.
+MC_HEAD = 10
+
+
+def muscle_constants(map_t: np.ndarray, neg_inv_vmax: np.ndarray, fmax: np.ndarray,
+                     use_fv: bool, eps_rel: float, tol_nm: float, max_iter: int,
+                     fatigue_rate: np.ndarray, recovery_rate: np.ndarray, ld: float, lr: float,
+                     mix: np.ndarray, mdf_drop: float, gains: np.ndarray,
+                     linear_amp: bool) -> np.ndarray:
+    """One array of :func:`muscle_step`'s arguments that do not change between updates."""
+    n = fmax.shape[0]
+    head = [n, map_t.shape[0], 1.0 if use_fv else 0.0, eps_rel, tol_nm, max_iter, ld, lr,
+            mdf_drop, 1.0 if linear_amp else 0.0]
+    parts = [np.array(head, dtype=float), map_t.ravel(), neg_inv_vmax, fmax,
+             np.broadcast_to(fatigue_rate, (n,)), np.broadcast_to(recovery_rate, (n,)),
+             mix.ravel(), gains]
+    return np.ascontiguousarray(np.concatenate([np.asarray(x, dtype=float) for x in parts]))
+
+
+@njit(cache=True, nogil=True)
+def muscle_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force: np.ndarray,
+                  lam: np.ndarray, a_prev: np.ndarray, m_r: np.ndarray, m_a: np.ndarray,
+                  m_f: np.ndarray, ch_prev: np.ndarray, hx: float, hy: float, hz: float,
+                  dt: float, alpha: float, k_act: float, k_deact: float, n_sub: int,
+                  fatigue_on: bool):  # type: ignore[no-untyped-def]
+    """``arm_update(arm_par, hx, hy, hz, dt, alpha, st, force)`` then ``muscle_step`` of the rows
+    ``st[0], st[1], st[3]`` with the constants ``mc``; returns ``(ik_ok, *muscle_step's
+    results)``."""
+    ok = arm_update(arm_par, hx, hy, hz, dt, alpha, st, force)
+    n = int(mc[0])
+    rows = int(mc[1])
+    p = MC_HEAD
+    map_t = mc[p : p + rows * 12].reshape(rows, 12)
+    p += rows * 12
+    niv = mc[p : p + n]
+    fmax = mc[p + n : p + 2 * n]
+    fr = mc[p + 2 * n : p + 3 * n]
+    rr = mc[p + 3 * n : p + 4 * n]
+    p += 4 * n
+    mix = mc[p : p + 4 * n].reshape(4, n)
+    gains = mc[p + 4 * n : p + 4 * n + 4]
+    it, feasible, a, m_r2, m_a2, m_f2, ch, fsc, r0, dr = muscle_step(
+        st[0], st[1], st[3], map_t, niv, fmax, mc[2] != 0.0, lam, mc[3], mc[4], int(mc[5]),
+        a_prev, k_act, k_deact, fatigue_on, m_r, m_a, m_f, fr, rr, mc[6], mc[7], n_sub,
+        dt / n_sub, mix, mc[8], gains, mc[9] != 0.0, ch_prev)
+    return ok, it, feasible, a, m_r2, m_a2, m_f2, ch, fsc, r0, dr
+
+
 def warm() -> None:
     """Load (or compile, the first time on a machine) every kernel of this module."""
     from hardware.sim import _subject_kernels as sk
@@ -144,3 +201,7 @@ def warm() -> None:
     prev[Q : Q + 4] = NOMINAL_Q
     rig_period(np.zeros(sk.SIZE), hist, np.zeros(4), kc, prev, np.zeros(4), np.empty(OUT_SIZE),
                np.zeros((8, 4)), np.zeros(5 * 8), 0, 0, 8, 0.5, 0, 4, 0, 0.0)
+    from hardware.sim.subject import load_subject
+
+    subj = load_subject("default")
+    subj._muscle_fused(0.008, 0.008, *subj.arm.fk(np.array(subj._q)).tolist(), np.zeros(3))

@@ -205,6 +205,8 @@ _track_force: Any = None
 _muscle_step: Any = None
 _ramp_chunk: Any = None
 _arm_update: Any = None
+#: ``hardware.sim._rig_kernels.muscle_period`` once loaded (arm_update + muscle_step in one call).
+_muscle_period: Any = None
 
 
 class SubjectError(ConfigurationError, ValueError):
@@ -447,6 +449,7 @@ class SimSubject:
         if clear_fatigue:
             self._fatigue.reset()
         self._opt.reset()
+        self._muscle_consts: np.ndarray | None = None  # _muscle_fused's, rebuilt on first use
         self._q: tuple[float, ...] = tuple(self.arm.ik(p).tolist())
         self._dq: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
         self._ddq: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
@@ -1088,9 +1091,11 @@ class SimSubject:
         dt = t - self._t_ms
         q: tuple[float, ...]
         if jit.ENABLED and self._fused_muscles and dt > 0.0:
-            st = self._arm_compiled(dt, hx, hy, hz, force_w)
-            if self._effort_drive is None and self._muscle_compiled(t, st[0], st[1], dt):
-                return
+            if self._effort_drive is None:
+                if self._muscle_fused(t, dt, hx, hy, hz, force_w):
+                    return
+            else:
+                self._arm_compiled(dt, hx, hy, hz, force_w)
             q, dq = self._q, self._dq
         else:
             try:
@@ -1169,6 +1174,74 @@ class SimSubject:
         self._ddq = tuple(ddq)
         self._tau = st[3]
         return st
+
+    def _muscle_fused(
+        self, t: float, dt: float, hx: float, hy: float, hz: float, force_w: np.ndarray
+    ) -> bool:
+        """:meth:`_arm_compiled` then :meth:`_muscle_compiled` (no effort override) as one
+        compiled call, ``hardware.sim._rig_kernels.muscle_period`` (the same two kernels, the
+        constants in one array: bit-identical). The arm's state is updated either way; False
+        where the muscle kernel hands the update back (the reference finishes it)."""
+        global _muscle_period
+        if _muscle_period is None:
+            from hardware.sim._rig_kernels import muscle_period
+
+            _muscle_period = muscle_period
+        d = self.__dict__
+        par = d.get("_arm_par")
+        if par is None:
+            from hardware.sim._muscle_kernels import arm_params
+
+            par = self._arm_par = arm_params(self.arm)
+        act, fat, opt = self._act, self._fatigue, self._opt
+        # The constants' sources, by identity: one reassigned (a test speeding fatigue up, another
+        # amplitude exponent) rebuilds them; edit them in place only before a reset.
+        syn = self._emg
+        key = (self.muscle_geometry._map_t, self._neg_inv_vmax, self._fmax, self._use_fv,
+               opt.eps_rel, opt.tol_nm, opt.max_iter, fat.fatigue_rate, fat.recovery_rate,
+               fat.develop_gain, fat.relax_gain, self._mix, self.profile.emg.fatigue_mdf_drop,
+               syn.gains_v, syn.amplitude_exponent)
+        mc = d.get("_muscle_consts")
+        old = d.get("_muscle_consts_of")
+        if mc is None or old is None or any(x is not y for x, y in zip(key, old, strict=True)):
+            from hardware.sim._rig_kernels import muscle_constants
+
+            mc = self._muscle_consts = muscle_constants(*key[:-1], key[-1] == 1.0)
+            self._muscle_consts_of = key
+        if dt != self._fd_dt:
+            self._fd_dt = dt
+            self._fd_alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * dt)
+        st = np.array((self._q, self._dq, self._ddq, self._q))
+        k_act, k_deact = act.gains(dt)
+        fatigue_on = fat.enabled
+        ok, it, feasible, a, m_r, m_a, m_f, ch, fsc, r0, dr = _muscle_period(
+            par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a, fat.m_f,
+            self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
+            max(1, math.ceil(dt / fat._h_max)), fatigue_on)
+        if not ok:
+            self.ik_failures += 1
+        q, dq, ddq = st[:3].tolist()
+        self._q = tuple(q)
+        self._dq = tuple(dq)
+        self._ddq = tuple(ddq)
+        self._tau = st[3]
+        if it < 0:
+            return False
+        if not feasible:
+            self.infeasible_count += 1
+        act.a = a
+        if fatigue_on:
+            fat.m_r, fat.m_a, fat.m_f = m_r, m_a, m_f
+            self._freq_scale = fsc
+        self._muscle_a = a
+        self._ch_prev = self._ch_cur
+        self._ch_cur = ch
+        self._t_ms_prev = self._t_ms
+        self._t_ms = t
+        self._ramp_a0, self._ramp_da = r0, dr
+        self._ramp_inv_s = 1.0 / (t - self._t_ms_prev)
+        self._ck = None
+        return True
 
     def _muscle_compiled(
         self, t: float, q: Sequence[float] | np.ndarray, dq: Sequence[float] | np.ndarray,

@@ -216,3 +216,27 @@ def test_read_hands_out_arrays_of_its_own() -> None:
     np.testing.assert_array_equal(r.sim_state.q, q)
     np.testing.assert_array_equal(b.q_rad, q)
     assert r.state is DeviceState.ACTIVE
+
+
+def test_muscle_update_in_one_call_equals_the_two_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
+    """SimSubject._muscle_fused (_rig_kernels.muscle_period) against _arm_compiled then
+    _muscle_compiled, with the constants' sources reassigned mid-run (they are rebuilt)."""
+    from hardware.sim.subject import SimSubject
+
+    def event(rig: Any, i: int) -> None:
+        s = rig.subject
+        if i == 400:
+            s._fatigue.fatigue_rate = s._fatigue.fatigue_rate * 200.0
+        elif i == 800:
+            s._emg.gains_v = s._emg.gains_v * 1.5
+
+    fused = _run(True, 1200, event)
+
+    def two_calls(self: Any, t: float, dt: float, hx: float, hy: float, hz: float,
+                  force_w: np.ndarray) -> bool:
+        st = self._arm_compiled(dt, hx, hy, hz, force_w)
+        return bool(self._muscle_compiled(t, st[0], st[1], dt))
+
+    monkeypatch.setattr(SimSubject, "_muscle_fused", two_calls)
+    plain = _run(True, 1200, event)
+    _same(fused, plain)
