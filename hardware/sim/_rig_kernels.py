@@ -160,7 +160,7 @@ def muscle_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force: np
                   lam: np.ndarray, a_prev: np.ndarray, m_r: np.ndarray, m_a: np.ndarray,
                   m_f: np.ndarray, ch_prev: np.ndarray, hx: float, hy: float, hz: float,
                   dt: float, alpha: float, k_act: float, k_deact: float, n_sub: int,
-                  fatigue_on: bool):  # type: ignore[no-untyped-def]
+                  fatigue_on: bool):
     """``arm_update(arm_par, hx, hy, hz, dt, alpha, st, force)`` then ``muscle_step`` of the rows
     ``st[0], st[1], st[3]`` with the constants ``mc``; returns ``(ik_ok, *muscle_step's
     results)``."""
@@ -204,4 +204,5 @@ def warm() -> None:
     from hardware.sim.subject import load_subject
 
     subj = load_subject("default")
-    subj._muscle_fused(0.008, 0.008, *subj.arm.fk(np.array(subj._q)).tolist(), np.zeros(3))
+    hx, hy, hz = subj.arm.fk(np.array(subj._q)).tolist()
+    subj._muscle_fused(0.008, 0.008, hx, hy, hz, np.zeros(3))
