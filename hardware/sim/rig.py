@@ -31,6 +31,16 @@ A non-finite or mis-shaped torque while ACTIVE returns ERROR and the period runs
 support only. The simulated arm's state is not reset by the lifecycle (a real arm stays where it
 is); :meth:`SimRobot.reset_state` restarts the physics and the subject explicitly.
 
+Fused period (issue 12, speed): with the built-in :class:`~hardware.sim.subject.SimSubject`
+and the kernels on, ``write()`` runs the period as one compiled call
+(:meth:`SimRobot._fused_period`, ``hardware.sim._rig_kernels.rig_period``: the subject's force,
+the period's EMG into the ring, the WAM step and the new state's kinematics), bit-identical to
+the step-by-step path (:meth:`SimRobot._run_period`), which stays the reference and runs for
+everything the fused call does not cover (see ``docs/kernels.md``); ``FUSED = False`` in this
+module turns it off for robots made afterwards. ``read()`` then returns a second copy of the new
+state that the same call wrote: as before, a returned :class:`RobotState`'s arrays belong to the
+caller (changing them changes nothing in the simulation, and the next read returns other arrays).
+
 Clocks: with ``clock=None`` the rig makes its own :class:`~core.clock.VirtualClock` and is
 *self-paced*: every ``write()`` sets that clock to the new simulated time, so everything just
 generated is due at once (``rig.info["self_paced"]`` is True). Pass a clock to pace it yourself
