@@ -60,6 +60,7 @@ lost heartbeat or a pendant stop) at the first read/write at or after that clock
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -709,10 +710,10 @@ def _fusable(subject: Any, sim: Any) -> bool:
     :class:`~hardware.sim.subject.SimSubject` whose per-period step, compiled force and EMG are
     SimSubject's own (a subclass may change its body and muscle update, not these), with EMG
     chunks (no mains hum, no motion artefacts), and a :class:`SimWam`."""
-    if type(sim) is not SimWam:
+    mod = sys.modules.get("hardware.sim.subject")  # not loaded: the subject is no SimSubject
+    if type(sim) is not SimWam or mod is None:
         return False
-    from hardware.sim.subject import SimSubject  # the subject module is loaded: it is one
-
+    SimSubject = mod.SimSubject  # noqa: N806
     if not isinstance(subject, SimSubject) or not subject._ck_allowed:
         return False
     cls = type(subject)
