@@ -31,6 +31,16 @@ A non-finite or mis-shaped torque while ACTIVE returns ERROR and the period runs
 support only. The simulated arm's state is not reset by the lifecycle (a real arm stays where it
 is); :meth:`SimRobot.reset_state` restarts the physics and the subject explicitly.
 
+Fused period (issue 12, speed): with the built-in :class:`~hardware.sim.subject.SimSubject`
+and the kernels on, ``write()`` runs the period as one compiled call
+(:meth:`SimRobot._fused_period`, ``hardware.sim._rig_kernels.rig_period``: the subject's force,
+the period's EMG into the ring, the WAM step and the new state's kinematics), bit-identical to
+the step-by-step path (:meth:`SimRobot._run_period`), which stays the reference and runs for
+everything the fused call does not cover (see ``docs/kernels.md``); ``FUSED = False`` in this
+module turns it off for robots made afterwards. ``read()`` then returns a second copy of the new
+state that the same call wrote: as before, a returned :class:`RobotState`'s arrays belong to the
+caller (changing them changes nothing in the simulation, and the next read returns other arrays).
+
 Clocks: with ``clock=None`` the rig makes its own :class:`~core.clock.VirtualClock` and is
 *self-paced*: every ``write()`` sets that clock to the new simulated time, so everything just
 generated is due at once (``rig.info["self_paced"]`` is True). Pass a clock to pace it yourself
@@ -50,12 +60,14 @@ lost heartbeat or a pendant stop) at the first read/write at or after that clock
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from core import jit
 from core.clock import Clock, VirtualClock
 from core.errors import ConfigurationError, DeviceError
 from core.geometry import DisplayPlane
@@ -75,6 +87,14 @@ from hardware.wam.model import NOMINAL_Q, WamModel
 __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make_sim_rig"]
 
 _SUBJECT_METHODS = ("reset", "see", "step", "emg")
+_F64 = np.dtype(np.float64)
+#: Whether robots made from now on may run the fused period (SimRobot._fused_period) with the
+#: kernels on; tests and benchmarks/rig_split.py turn it off to compare with the unfused path.
+FUSED = True
+_OUT_SIZE = 41  # hardware.sim._rig_kernels.OUT_SIZE (that module imports numba)
+_NO_CHUNK = np.zeros((0, 4))  # rig_period's EMG chunk when it serves none
+#: ``hardware.sim._rig_kernels.rig_period`` once loaded (the first fused period loads it).
+_rig_period: Any = None
 
 
 class SimRigError(ConfigurationError, ValueError):
@@ -152,8 +172,10 @@ class SimEmg(EmgSource):
         self._any_fault = self.faults.any_emg  # SimFaults is frozen
         self.state = DeviceState.UNCONFIGURED
         cap = max(int(math.ceil(buffer_s * self.sample_rate_hz)), 16)
-        self._t = np.zeros(cap)
-        self._x = np.zeros((cap, self.n_channels))
+        # One buffer, stamps then samples (the robot's fused period writes it in one argument).
+        self._ring = np.zeros(cap * (1 + self.n_channels))
+        self._t = self._ring[:cap]
+        self._x = self._ring[cap:].reshape(cap, self.n_channels)
         self._cap = cap
         self._head = 0
         self._count = 0
@@ -349,6 +371,15 @@ class SimRobot(Robot):
         self.hand_force_w = np.zeros(3)
         #: Periods that ran with gravity support only because the command was refused or bad.
         self.refused_writes = 0
+        # The fused period (_fused_period): the built-in subject's compiled force and the WAM
+        # step in one compiled call. Only for a subject whose per-period step is SimSubject's.
+        self._fusable = FUSED and _fusable(subject, sim) and emg.n_channels == 4
+        # ... and may write the period's EMG straight into the ring (SimEmg's own, no faults).
+        self._ring_ok = type(emg) is SimEmg and not emg._any_fault
+        self._no_robot_faults = (self.faults.robot_fault_at_s is None
+                                 and self.faults.robot_read_error_s is None)
+        self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
+        self._kc_sub = 0
         self.reset_state(q0_rad, seed)
 
     # --- physics control (outside the lifecycle) ---------------------------------------------
@@ -364,6 +395,12 @@ class SimRobot(Robot):
         # Kinematics of the state _kin_of (see _run_period), when the last step computed them.
         self._kin: np.ndarray | None = None
         self._kin_of: WamSimState | None = None
+        # The fused period's second copy of the state it made, for read() (the state _spare_of).
+        self._spare: np.ndarray | None = None
+        self._spare_of: WamSimState | None = None
+        # The fused period's output of the state _out_of (its next period's input).
+        self._out: np.ndarray | None = None
+        self._out_of: WamSimState | None = None
         self._t0 = float(self.clock.now())
         self._t = self._t0
         self._k = 0
@@ -445,6 +482,14 @@ class SimRobot(Robot):
         """Latest joint state (copies). ERROR when not configured or a read error is injected,
         FAULT in the fault state (with the state anyway)."""
         st = self.state
+        if self._spare_of is self._wam and self._no_robot_faults and (
+                st is DeviceState.ACTIVE or st is DeviceState.INACTIVE):
+            # The fused period wrote a copy of this state beside it: hand that out, once.
+            self._spare_of = None
+            o = self._spare
+            self._t_view = t = self._t
+            rs = self._last_read = RobotState(o[8:12], o[12:16], t)  # type: ignore[index]
+            return IoStatus.OK, rs
         if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
             return IoStatus.ERROR, self._last_read
         self._check_injected_fault()
@@ -461,7 +506,12 @@ class SimRobot(Robot):
             elif not self._read_error_fired and now >= rre:
                 self._read_error_fired = True
                 return IoStatus.ERROR, self._last_read
-        self._last_read = RobotState(w.q.copy(), w.dq.copy(), self._t)
+        if self._spare_of is w:
+            self._spare_of = None
+            o = self._spare
+            self._last_read = RobotState(o[8:12], o[12:16], self._t)  # type: ignore[index]
+        else:
+            self._last_read = RobotState(w.q.copy(), w.dq.copy(), self._t)
         return IoStatus.OK, self._last_read
 
     def write(self, tau_nm: np.ndarray) -> IoStatus:
@@ -469,10 +519,15 @@ class SimRobot(Robot):
         st = self.state
         if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
             return IoStatus.ERROR
-        self._check_injected_fault()
+        if not self._no_robot_faults:
+            self._check_injected_fault()
         status = IoStatus.OK
         tau: np.ndarray | None = None
         if self.state is DeviceState.ACTIVE:
+            if (self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
+                    and tau_nm.dtype is _F64 and tau_nm.shape == (4,)
+                    and self._fused_period(tau_nm)):
+                return status
             try:
                 tau = np.asarray(tau_nm, dtype=float)
             except (TypeError, ValueError):
@@ -485,8 +540,133 @@ class SimRobot(Robot):
         if tau is None:
             self.refused_writes += 1
             tau = self.model.gravity(self._wam.q)
-        self._run_period(tau)
+        if not (self._fusable and jit.ENABLED and self._fused_period(tau)):
+            self._run_period(tau)
         return status
+
+    def _fused_period(self, tau_nm: np.ndarray) -> bool:
+        """:meth:`_run_period` for the built-in subject with the kernels on: the subject's force
+        (``SimSubject.step`` through its compiled force), the period's EMG when the subject's
+        chunk holds it (``SimSubject.emg`` serving the chunk, ``SimEmg.push_from``) and the WAM
+        step are one compiled call, ``hardware.sim._rig_kernels.rig_period`` (the same kernels
+        in the same order: bit-identical). This method does the bookkeeping of those calls
+        itself, on the subject's and the EMG source's attributes (their classes are checked by
+        :func:`_fusable`). False, nothing changed, where it does not apply (the state's
+        kinematics unknown, the subject's reference force due — an effort override, the first
+        period after a reset —, a non-finite torque): the caller then runs :meth:`_run_period`."""
+        w = self._wam
+        kin = self._kin
+        s = self.subject
+        if (kin is None or self._kin_of is not w or not s._trk_live or not s._stepped
+                or s._effort_on):
+            return False
+        kc = self._kc
+        if kc is None or self._kc_sub != self.sim.substeps:
+            kpar = self.sim.__dict__.get("_kconst")
+            if kpar is None:
+                return False  # the WAM's compiled step not loaded yet (it loads on its first)
+            _load_rig_kernel()
+            from hardware.sim._rig_kernels import rig_constants
+
+            self._kc_sub = sub = self.sim.substeps
+            kc = self._kc = rig_constants(kpar, self.sim._kee, self._stamp_offsets,
+                                          self.period_s, sub)
+        prev = self._out
+        if self._out_of is not w:
+            # The state came from the unfused path: its arrays in the fused layout.
+            prev = np.empty(_OUT_SIZE)
+            prev[0:4] = w.q
+            prev[4:8] = w.dq
+            prev[16:34] = kin
+        t = self._t
+        k = self._k + 1
+        due = int(math.floor(k * self._emg_per_period + 1e-9))
+        n = due - self._emg_count
+        em = self.emg
+        base = self._t0 + self._emg_count * self._emg_dt
+        # The subject's step (SimSubject.step, _track_compiled): motor noise from its buffer;
+        # the muscle update, when due, runs after the kernel (it needs the period's force).
+        i = s._noise_i
+        buf = s._noise_buf
+        if i + 2 > buf.shape[0]:
+            buf = s._noise_buf = s._rng.standard_normal(4096)
+            i = 0
+        muscles_due = t - s._t_ms >= s._ms_period - 1e-9
+        ck = s._ck
+        row0 = tail = count = 0
+        if (n > 0 and ck is not None and not muscles_due and self._ring_ok
+                and n == s._ck_n and s._emg_t == s._ck_t0[s._ck_i]
+                and em.state is DeviceState.ACTIVE):
+            # SimSubject.emg would serve the chunk; SimEmg.push_from's fast case (no wrap)?
+            count, cap = em._count, em._cap
+            tail = em._head + count
+            if tail >= cap:
+                tail -= cap
+            row0 = s._ck_i * n if n <= cap - count and tail + n <= cap else -1
+        else:
+            row0 = -1
+        if row0 < 0:
+            ck = _NO_CHUNK
+        out = np.empty(_OUT_SIZE)
+        code = _rig_period(s._trk, s._hist, buf, kc, prev, jit.kernel_array(tau_nm), out, ck,
+                           em._ring, i, s._h_start, s._h_n, t, row0, n, tail, base)
+        if code == 1:
+            return False  # a non-finite torque: nothing ran
+        # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable)
+        s._noise_i = i + 2
+        f = out[34:37]
+        s._force_w = f
+        T = self.period_s
+        s._hand_prev_v = kin[15:18]
+        if s._ck_dt != T:
+            s._ck_dt = T
+            s._ck_calls = int(s._ms_period / T + 1e-6)
+        if muscles_due:
+            s._muscle_update(t, kin[0:3], f)
+        s._t = t
+        self._t_view = t
+        if code == 0:
+            self.hand_force_w = f
+            self._wam = new = WamSimState(q=out[0:4], dq=out[4:8])
+            self._kin = out[16:34]
+            self._kin_of = new
+            self._spare = self._out = out
+            self._spare_of = self._out_of = new
+        elif code == 2:
+            self._go_fault(f"subject model returned an invalid hand force {f!r}")
+            self.hand_force_w = np.zeros(3)
+            self._wam, self._kin = self.sim.step_rig(w, tau_nm, self.hand_force_w,
+                                                     kin[3:15].reshape(3, 4), T)
+            self._kin_of = self._wam
+        else:  # near a joint stop: the reference step of the summed torque
+            self.hand_force_w = f
+            self._wam = self.sim.step_generalized(w, out[37:41], T)
+            self._kin = None
+        self._k = k
+        self._t = self._t0 + k * T
+        if n > 0:
+            self._emg_count = due
+            if row0 >= 0:
+                # SimSubject.emg's chunk branch and push_from's bookkeeping: the kernel copied
+                # the samples into the ring
+                j = s._ck_i + 1
+                s._ck_i = j
+                s._emg_t = s._ck_t0[j]
+                if j >= s._ck_m:
+                    s._ck = None
+                syn = s._emg
+                syn._pos += n
+                syn._n += n
+                ring_t = em._t
+                if count and ring_t[tail] < em._last_push_t:
+                    em._ascending = False
+                em._last_push_t = float(ring_t[tail + n - 1])
+                em._count = count + n
+            else:
+                em.push_from(base, self._stamp_offsets, s.emg(n))
+        if self.self_paced:
+            self.clock.set(self._t)  # type: ignore[attr-defined]
+        return True
 
     def _run_period(self, tau: np.ndarray) -> None:
         model, w = self.model, self._wam
@@ -523,6 +703,30 @@ class SimRobot(Robot):
             self.emg.push_from(base, self._stamp_offsets, x)
         if self.self_paced:
             self.clock.set(self._t)  # type: ignore[attr-defined]
+
+
+def _fusable(subject: Any, sim: Any) -> bool:
+    """Whether :meth:`SimRobot._fused_period` may run this subject and WAM: a
+    :class:`~hardware.sim.subject.SimSubject` whose per-period step, compiled force and EMG are
+    SimSubject's own (a subclass may change its body and muscle update, not these), with EMG
+    chunks (no mains hum, no motion artefacts), and a :class:`SimWam`."""
+    mod = sys.modules.get("hardware.sim.subject")  # not loaded: the subject is no SimSubject
+    if type(sim) is not SimWam or mod is None:
+        return False
+    SimSubject = mod.SimSubject  # noqa: N806
+    if not isinstance(subject, SimSubject) or not subject._ck_allowed:
+        return False
+    cls = type(subject)
+    return all(getattr(cls, m) is getattr(SimSubject, m)
+               for m in ("step", "_track", "_track_compiled", "_track_pack", "emg"))
+
+
+def _load_rig_kernel() -> None:
+    global _rig_period
+    if _rig_period is None:
+        from hardware.sim._rig_kernels import rig_period
+
+        _rig_period = rig_period
 
 
 def _check_subject(subject: Any) -> None:

@@ -1,0 +1,208 @@
+"""The simulated rig's robot period as one compiled call (numba, ``cache=True``).
+
+- :func:`rig_period`: what ``SimRobot.write`` runs per 2 ms period with the built-in subject and
+  the kernels on: the torque's finiteness check, the subject's hand force
+  (:func:`hardware.sim._subject_kernels.track_force`, from the hand position and velocity the
+  previous compiled step left in ``kin``), then the WAM step with ``τ + FᵀJ`` and the new state's
+  end-effector kinematics (:func:`hardware.sim._kernels.rk4_free_steps_kin`), plus a second copy
+  of the new joint state for ``SimRobot.read``, and, when the subject's EMG chunk holds the
+  period's samples, their copy into the EMG source's ring with their stamps
+  (``SimSubject.emg`` serving the chunk, then ``SimEmg.push_from``).
+- :func:`muscle_period`: the subject's compiled muscle update, ``_muscle_kernels.arm_update``
+  then ``muscle_step``, in one call with the subject's constants in one array
+  (:func:`muscle_constants`): the same kernels in the same order, bit-identical to the two calls
+  (``SimSubject._muscle_fused``). The same kernels in the same order as the two
+  calls it replaces (``SimSubject._track_compiled``, ``SimWam.step_rig``): bit-identical.
+
+Layout of ``out`` (:data:`OUT_SIZE`): ``q`` 0:4, ``dq`` 4:8, the read copy ``q`` 8:12, ``dq``
+12:16, the kinematics ``kin`` 16:34 (``[p, J row-major, J·dq]``), the force 34:37, ``τ + FᵀJ``
+37:41. Every slice is a view the rig hands out (the new state's arrays, the force), so ``out`` is
+a fresh array per period and never written again; the next period reads it as ``prev``.
+
+The arguments are few on purpose: a numba call costs ~0.2-0.35 µs per array argument and
+~0.1-0.15 µs per scalar (measured on the 2-core machine), as much as the WAM step itself
+for the 25 arguments of the separate calls; the constants are one array
+(:func:`rig_constants`), the EMG ring one buffer (``SimEmg``'s stamps and samples are views
+of it).
+
+numba's cache checks this file only: after editing ``_kernels.py`` or ``_subject_kernels.py``,
+the functions they give this module are recompiled when this file's cache is cleared (touch it or
+remove ``__pycache__/_rig_kernels*``).
+
+Import this module only when a kernel is about to run (it imports numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from hardware.sim._kernels import rk4_free_steps_kin
+from hardware.sim._muscle_kernels import arm_update, muscle_step
+from hardware.sim._subject_kernels import track_force
+
+Q = 0
+DQ = 4
+READ_Q = 8
+READ_DQ = 12
+KIN = 16
+FORCE = 34
+TAU_TOTAL = 37
+OUT_SIZE = 41
+
+#: :func:`rig_period`'s return codes.
+OK = 0
+BAD_TAU = 1  # a non-finite torque: nothing ran, nothing changed
+BAD_FORCE = 2  # the subject's force is not finite: it is in ``out``, the WAM did not step
+NEAR_STOP = 3  # the WAM step gave up near a joint stop: ``τ + FᵀJ`` is in ``out``, no step
+
+# Layout of the constants array (:func:`rig_constants`): the period, the RK4 sub-step and
+# sub-step count, the integrator parameters' shape, then the end-effector point (3), the EMG
+# stamp offsets (N_OFF of them) and the integrator parameters (row-major).
+KC_DT = 0
+KC_H = 1
+KC_SUB = 2
+KC_ROWS = 3
+KC_COLS = 4
+KC_N_OFF = 5
+KC_EE = 8
+
+
+def rig_constants(kpar: np.ndarray, kee: np.ndarray, offsets: np.ndarray, dt: float,
+                  substeps: int) -> np.ndarray:
+    """One array of what :func:`rig_period` needs that does not change between periods (one
+    argument instead of five: numba's call costs per argument)."""
+    n_off = offsets.shape[0]
+    kc = np.zeros(KC_EE + 3 + n_off + kpar.size)
+    kc[KC_DT] = dt
+    kc[KC_H] = dt / substeps
+    kc[KC_SUB] = substeps
+    kc[KC_ROWS], kc[KC_COLS] = kpar.shape
+    kc[KC_N_OFF] = n_off
+    kc[KC_EE : KC_EE + 3] = kee
+    kc[KC_EE + 3 : KC_EE + 3 + n_off] = offsets
+    kc[KC_EE + 3 + n_off :] = kpar.ravel()
+    return kc
+
+
+@njit(cache=True, nogil=True)
+def rig_period(trk: np.ndarray, hist: np.ndarray, nbuf: np.ndarray, kc: np.ndarray,
+               prev: np.ndarray, tau: np.ndarray, out: np.ndarray, chunk: np.ndarray,
+               ring: np.ndarray, noise_i: int, h_start: int, h_n: int, t: float, row0: int,
+               n_emg: int, tail: int, base: float) -> int:
+    """One robot period (module docstring) from the state ``prev`` (``out``'s layout: q, dq and
+    their kinematics) with the constants ``kc`` (:func:`rig_constants`). With ``row0 >= 0`` the
+    period's EMG, rows ``row0 : row0 + n_emg`` of the subject's ``chunk``, is copied into the EMG
+    source's ring (``ring``: stamps (cap,) then samples (cap, ch), flat) at ``tail`` (no wrap),
+    stamped ``base + offsets[r]`` (``SimEmg.push_from``'s sums)."""
+    for j in range(4):
+        if not math.isfinite(tau[j]):
+            return BAD_TAU
+    dt = kc[KC_DT]
+    f = out[FORCE:FORCE + 3]
+    kin = prev[KIN:KIN + 18]
+    track_force(trk, hist, nbuf, noise_i, h_start, h_n, t, dt, kin[0], kin[1], kin[2],
+                kin[15], kin[16], kin[17], f)
+    n_off = int(kc[KC_N_OFF])
+    if row0 >= 0:
+        ch = chunk.shape[1]
+        cap = ring.shape[0] // (ch + 1)
+        offs = kc[KC_EE + 3 : KC_EE + 3 + n_off]
+        ring_x = ring[cap:].reshape(cap, ch)
+        for r in range(n_emg):
+            ring[tail + r] = base + offs[r]
+            for c in range(ch):
+                ring_x[tail + r, c] = chunk[row0 + r, c]
+    if not (math.isfinite(f[0]) and math.isfinite(f[1]) and math.isfinite(f[2])):
+        return BAD_FORCE
+    p0 = KC_EE + 3 + n_off
+    rows = int(kc[KC_ROWS])
+    cols = int(kc[KC_COLS])
+    kpar = kc[p0 : p0 + rows * cols].reshape(rows, cols)
+    qv = out[0:8].reshape(2, 4)
+    jac = kin[3:15].reshape(3, 4)
+    if not rk4_free_steps_kin(kpar, kc[KC_EE:KC_EE + 3], prev[Q:Q + 4], prev[DQ:DQ + 4], tau, f,
+                              jac, kc[KC_H], int(kc[KC_SUB]), qv,
+                              out[TAU_TOTAL:TAU_TOTAL + 4], out[KIN:KIN + 18]):
+        return NEAR_STOP
+    for j in range(8):
+        out[READ_Q + j] = out[j]
+    return OK
+
+
+# Layout of the muscle constants (:func:`muscle_constants`): the muscle count n, the rows of the
+# moment-arm map, the force-velocity switch, the static optimisation's eps_rel, tol_nm and
+# max_iter, the fatigue gains L_D, L_R, the median-frequency drop, the linear-amplitude switch;
+# then the map (rows, 12), -1/v_max (n), F_max (n), the fatigue and recovery rates (n each), the
+# channel mix (4, n) and the EMG gains (4), row-major.
+MC_HEAD = 10
+
+
+def muscle_constants(map_t: np.ndarray, neg_inv_vmax: np.ndarray, fmax: np.ndarray,
+                     use_fv: bool, eps_rel: float, tol_nm: float, max_iter: int,
+                     fatigue_rate: np.ndarray, recovery_rate: np.ndarray, ld: float, lr: float,
+                     mix: np.ndarray, mdf_drop: float, gains: np.ndarray,
+                     linear_amp: bool) -> np.ndarray:
+    """One array of :func:`muscle_step`'s arguments that do not change between updates."""
+    n = fmax.shape[0]
+    head = [n, map_t.shape[0], 1.0 if use_fv else 0.0, eps_rel, tol_nm, max_iter, ld, lr,
+            mdf_drop, 1.0 if linear_amp else 0.0]
+    parts = [np.array(head, dtype=float), map_t.ravel(), neg_inv_vmax, fmax,
+             np.broadcast_to(fatigue_rate, (n,)), np.broadcast_to(recovery_rate, (n,)),
+             mix.ravel(), gains]
+    return np.ascontiguousarray(np.concatenate([np.asarray(x, dtype=float) for x in parts]))
+
+
+@njit(cache=True, nogil=True)
+def muscle_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force: np.ndarray,
+                  lam: np.ndarray, a_prev: np.ndarray, m_r: np.ndarray, m_a: np.ndarray,
+                  m_f: np.ndarray, ch_prev: np.ndarray, hx: float, hy: float, hz: float,
+                  dt: float, alpha: float, k_act: float, k_deact: float, n_sub: int,
+                  fatigue_on: bool):
+    """``arm_update(arm_par, hx, hy, hz, dt, alpha, st, force)`` then ``muscle_step`` of the rows
+    ``st[0], st[1], st[3]`` with the constants ``mc``; returns ``(ik_ok, *muscle_step's
+    results)``."""
+    ok = arm_update(arm_par, hx, hy, hz, dt, alpha, st, force)
+    n = int(mc[0])
+    rows = int(mc[1])
+    p = MC_HEAD
+    map_t = mc[p : p + rows * 12].reshape(rows, 12)
+    p += rows * 12
+    niv = mc[p : p + n]
+    fmax = mc[p + n : p + 2 * n]
+    fr = mc[p + 2 * n : p + 3 * n]
+    rr = mc[p + 3 * n : p + 4 * n]
+    p += 4 * n
+    mix = mc[p : p + 4 * n].reshape(4, n)
+    gains = mc[p + 4 * n : p + 4 * n + 4]
+    it, feasible, a, m_r2, m_a2, m_f2, ch, fsc, r0, dr = muscle_step(
+        st[0], st[1], st[3], map_t, niv, fmax, mc[2] != 0.0, lam, mc[3], mc[4], int(mc[5]),
+        a_prev, k_act, k_deact, fatigue_on, m_r, m_a, m_f, fr, rr, mc[6], mc[7], n_sub,
+        dt / n_sub, mix, mc[8], gains, mc[9] != 0.0, ch_prev)
+    return ok, it, feasible, a, m_r2, m_a2, m_f2, ch, fsc, r0, dr
+
+
+def warm() -> None:
+    """Load (or compile, the first time on a machine) every kernel of this module."""
+    from hardware.sim import _subject_kernels as sk
+    from hardware.sim._kernels import ee_point, integrator_params
+    from hardware.wam.model import NOMINAL_Q, WamModel
+
+    model = WamModel()
+    par = integrator_params(model.pin_model, np.zeros(4), np.zeros(4), 1.0, True,
+                            np.full(4, -10.0), np.full(4, 10.0))
+    ee = ee_point(model.pin_model, model.ee_frame_id)
+    hist = np.zeros((3, 8))
+    hist[0] = np.arange(8) * 0.002
+    kc = rig_constants(par, ee, np.arange(1, 6) * 5e-4, 2e-3, 1)
+    prev = np.zeros(OUT_SIZE)
+    prev[Q : Q + 4] = NOMINAL_Q
+    rig_period(np.zeros(sk.SIZE), hist, np.zeros(4), kc, prev, np.zeros(4), np.empty(OUT_SIZE),
+               np.zeros((8, 4)), np.zeros(5 * 8), 0, 0, 8, 0.5, 0, 4, 0, 0.0)
+    from hardware.sim.subject import load_subject
+
+    subj = load_subject("default")
+    hx, hy, hz = subj.arm.fk(np.array(subj._q)).tolist()
+    subj._muscle_fused(0.008, 0.008, hx, hy, hz, np.zeros(3))
