@@ -15,8 +15,10 @@ the one package that may import both.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,3 +38,49 @@ def kernel_array(x: object) -> Any:
             and x.flags.writeable):
         return x
     return np.array(x, dtype=np.float64, order="C")
+
+
+def guard_cache(module_file: str, *dependencies: str) -> bool:
+    """Drop the numba cache of ``module_file`` when a kernel module it compiles in has changed.
+
+    numba's cache checks only the file a function is defined in: a kernel module that calls the
+    kernels of other modules (``hardware/sim/_rig_kernels.py`` calls those of ``_kernels.py``,
+    ``_subject_kernels.py``, ...) would otherwise keep running the old code of an edited
+    dependency, silently. Call this at the top of such a module, before its first ``@njit``, with
+    the dependencies' module files (paths, or names relative to ``module_file``'s directory): a
+    digest of their contents is kept beside the cache (``__pycache__/<module>.deps``); when it
+    differs, that module's cache files (``<module>.*.nbi``/``.nbc``, in ``__pycache__`` or under
+    ``NUMBA_CACHE_DIR``) are removed, so numba compiles afresh. Returns True when it removed them.
+    Costs one read of the dependencies (~0.1 ms); never raises (a read-only tree keeps its cache).
+    """
+    here = Path(module_file).resolve()
+    stem = here.stem
+    h = hashlib.sha256()
+    for dep in dependencies:
+        path = Path(dep) if os.path.isabs(dep) else here.parent / dep
+        try:
+            h.update(path.read_bytes())
+        except OSError:
+            h.update(b"missing:" + str(path).encode())
+    digest = h.hexdigest()
+    stamp = here.parent / "__pycache__" / f"{stem}.deps"
+    try:
+        if stamp.read_text() == digest:
+            return False
+    except OSError:
+        pass
+    removed = False
+    roots = [here.parent / "__pycache__"]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        roots.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    try:
+        for root in roots:
+            if root.is_dir():
+                for f in (*root.rglob(f"{stem}.*.nbi"), *root.rglob(f"{stem}.*.nbc")):
+                    f.unlink(missing_ok=True)
+                    removed = True
+        stamp.parent.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:
+        return removed
+    return removed

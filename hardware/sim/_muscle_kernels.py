@@ -20,10 +20,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from hardware.sim._kernels import fatigue_step
-from hardware.sim._static_opt import solve
+from core.jit import guard_cache
+
+# numba's cache checks this file only: drop it when a kernel compiled in here changes
+guard_cache(__file__, "_kernels.py", "_static_opt.py")
+
+from numba import njit  # noqa: E402
+
+from hardware.sim._kernels import fatigue_step  # noqa: E402
+from hardware.sim._static_opt import solve  # noqa: E402
 
 _FV_K = 0.25
 _FV_SLOPE = 2.0 * (1.0 + 1.0 / _FV_K) / 0.8

@@ -25,9 +25,8 @@ for the 25 arguments of the separate calls; the constants are one array
 (:func:`rig_constants`), the EMG ring one buffer (``SimEmg``'s stamps and samples are views
 of it).
 
-numba's cache checks this file only: after editing ``_kernels.py`` or ``_subject_kernels.py``,
-the functions they give this module are recompiled when this file's cache is cleared (touch it or
-remove ``__pycache__/_rig_kernels*``).
+numba's cache checks this file only; :func:`core.jit.guard_cache` (called below, before the
+first kernel) drops this module's cache when one of the kernel modules it compiles in changes.
 
 Import this module only when a kernel is about to run (it imports numba).
 """
@@ -37,11 +36,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from hardware.sim._kernels import rk4_free_steps_kin
-from hardware.sim._muscle_kernels import arm_update, muscle_step
-from hardware.sim._subject_kernels import track_force
+from core.jit import guard_cache
+
+guard_cache(__file__, "_kernels.py", "_muscle_kernels.py", "_subject_kernels.py", "_static_opt.py")
+
+from numba import njit  # noqa: E402
+
+from hardware.sim._kernels import rk4_free_steps_kin  # noqa: E402
+from hardware.sim._muscle_kernels import arm_update, muscle_step  # noqa: E402
+from hardware.sim._subject_kernels import track_force  # noqa: E402
 
 Q = 0
 DQ = 4
