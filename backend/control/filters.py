@@ -143,9 +143,21 @@ def butter_sos(
                 FilterWarning,
                 stacklevel=2,
             )
-    wn: float | list[float] = edges[0] if len(edges) == 1 else edges
-    sos = signal.butter(int(order), wn, btype=kind, output="sos", fs=fs)
-    return np.ascontiguousarray(sos, dtype=np.float64)
+    key = (int(order), tuple(edges), kind, fs)
+    sos = _DESIGNS.get(key)
+    if sos is None:
+        # A design costs ~0.3-1.4 ms (scipy); a trial start in the RT loop designs the objective's
+        # output filter: after the first time (the RT process warms the trial paths) it is a lookup.
+        wn: float | list[float] = edges[0] if len(edges) == 1 else edges
+        sos = np.ascontiguousarray(signal.butter(int(order), wn, btype=kind, output="sos", fs=fs),
+                                   dtype=np.float64)
+        if len(_DESIGNS) < 256:
+            _DESIGNS[key] = sos
+    return sos.copy()
+
+
+#: Designs already made (validated arguments → SOS), so repeating one costs a copy.
+_DESIGNS: dict[tuple[int, tuple[float, ...], str, float], np.ndarray] = {}
 
 
 def _cascade_step(

@@ -294,3 +294,16 @@ def test_non_normalised_sos_rows_are_normalised() -> None:
     scaled = sos * 3.0  # same filter, a0 = 3
     x = np.random.default_rng(2).standard_normal(300)
     np.testing.assert_allclose(SosFilter(scaled).process(x), SosFilter(sos).process(x), atol=1e-14)
+
+
+def test_a_repeated_design_is_the_same_filter_and_a_private_copy() -> None:
+    """butter_sos remembers its designs (a trial start in the RT loop repeats one): the same
+    coefficients as scipy's, and the caller may modify what it gets."""
+    from scipy import signal as _signal
+
+    from backend.control.filters import butter_sos as _design
+
+    a = _design(2, 0.5, "lowpass", 2000.0)
+    a[0, 0] = 99.0
+    b = _design(2, 0.5, "lowpass", 2000.0)
+    assert np.array_equal(b, _signal.butter(2, 0.5, btype="lowpass", output="sos", fs=2000.0))
