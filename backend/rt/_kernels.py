@@ -451,6 +451,7 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
 def warm() -> None:
     """Load (or compile, the first time on a machine) the kernels."""
     warm_robot()
+    warm_cycle()
     st = np.zeros(STATE_SIZE)
     st[K_DT] = 5e-4
     st[K_T_END] = -1.0  # stops at once: loads the code without running a sample
@@ -643,3 +644,160 @@ def warm_robot() -> None:
     rp = np.zeros(P_KP + 16)
     rp[P_N] = 4
     robot_law(rs, rp, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((3, 4)), np.zeros(4))
+
+
+# ---- the robot cycle: kinematics, display-plane projection, the safety motion check, the law ---
+# constants (cp): joints, plane centre c, u, v, normal n (3 each), workspace radius², depth limit,
+# the end-effector point in the last joint's frame (3), the joints' velocity limits (n), then per
+# joint its placement in the parent's frame: R (9, row-major), p (3)
+C_N = 0
+C_C = 1
+C_U = 4
+C_V = 7
+C_NRM = 10
+C_R2 = 13
+C_DEPTH = 14
+C_EE = 15
+C_DQLIM = 18
+# outputs (co): p_uv (2), depth, the end-effector position (3)
+O_PU, O_PV, O_DEPTH, O_PX, O_PY, O_PZ = range(6)
+O_SIZE = 6
+# robot_cycle's return codes
+CYCLE_DONE = 0      # torques in tau, law state in rs
+CYCLE_TRIP = 1      # the motion check trips (SafetySupervisor.check_motion decides the same)
+CYCLE_LAW = 2       # a torque is not finite: nothing changed, the reference's law runs
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _kinematics(cp: np.ndarray, q: np.ndarray, jac: np.ndarray, wk: np.ndarray, co: np.ndarray) -> None:
+    """End-effector position (into ``co[O_PX:]``) and linear Jacobian (world-aligned, into
+    ``jac``) of the revolute-z serial chain in ``cp``: hardware.sim._kernels.ee_kinematics'
+    arithmetic (joint placement R_i·Rz(q_i), p_i onto the parent's pose; ``J_i = z_i × (p − o_i)``),
+    without allocating (``wk``: 12 n scratch values)."""
+    n = int(cp[C_N])
+    k_ch = C_DQLIM + n
+    for i in range(n):
+        c = math.cos(q[i])
+        s = math.sin(q[i])
+        b = k_ch + 12 * i
+        # world rotation of joint i in wk[12 i : 12 i + 9], origin in wk[12 i + 9 : 12 i + 12]
+        w = 12 * i
+        if i == 0:
+            for r in range(3):
+                p0 = cp[b + 3 * r]
+                p1 = cp[b + 3 * r + 1]
+                wk[w + 3 * r] = p0 * c + p1 * s
+                wk[w + 3 * r + 1] = -p0 * s + p1 * c
+                wk[w + 3 * r + 2] = cp[b + 3 * r + 2]
+                wk[w + 9 + r] = cp[b + 9 + r]
+        else:
+            pw = w - 12
+            l00 = cp[b] * c + cp[b + 1] * s
+            l01 = -cp[b] * s + cp[b + 1] * c
+            l02 = cp[b + 2]
+            l10 = cp[b + 3] * c + cp[b + 4] * s
+            l11 = -cp[b + 3] * s + cp[b + 4] * c
+            l12 = cp[b + 5]
+            l20 = cp[b + 6] * c + cp[b + 7] * s
+            l21 = -cp[b + 6] * s + cp[b + 7] * c
+            l22 = cp[b + 8]
+            for r in range(3):
+                r0 = wk[pw + 3 * r]
+                r1 = wk[pw + 3 * r + 1]
+                r2 = wk[pw + 3 * r + 2]
+                wk[w + 9 + r] = wk[pw + 9 + r] + r0 * cp[b + 9] + r1 * cp[b + 10] + r2 * cp[b + 11]
+                wk[w + 3 * r] = r0 * l00 + r1 * l10 + r2 * l20
+                wk[w + 3 * r + 1] = r0 * l01 + r1 * l11 + r2 * l21
+                wk[w + 3 * r + 2] = r0 * l02 + r1 * l12 + r2 * l22
+    w = 12 * (n - 1)
+    for r in range(3):
+        co[O_PX + r] = (wk[w + 9 + r] + wk[w + 3 * r] * cp[C_EE] + wk[w + 3 * r + 1] * cp[C_EE + 1]
+                        + wk[w + 3 * r + 2] * cp[C_EE + 2])
+    px = co[O_PX]
+    py = co[O_PY]
+    pz = co[O_PZ]
+    for i in range(n):
+        w = 12 * i
+        zx = wk[w + 2]
+        zy = wk[w + 5]
+        zz = wk[w + 8]
+        dx = px - wk[w + 9]
+        dy = py - wk[w + 10]
+        dz = pz - wk[w + 11]
+        jac[0, i] = zy * dz - zz * dy
+        jac[1, i] = zz * dx - zx * dz
+        jac[2, i] = zx * dy - zy * dx
+
+
+@njit(cache=True, nogil=True)
+def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, dq: np.ndarray,
+                g: np.ndarray, jac: np.ndarray, wk: np.ndarray, co: np.ndarray, tau: np.ndarray) -> int:
+    """One robot cycle after a good read, not in the safe state, without assistance
+    (:meth:`backend.rt.tick.Tick._robot_cycle`): the end-effector position and Jacobian
+    (:func:`_kinematics`), P in the display plane and the depth off it (into ``co``), the motion
+    check of :meth:`backend.rt.safety.SafetySupervisor.check_motion` (the same comparisons on the
+    same values: it returns CYCLE_TRIP, the law not run, exactly when that method trips on
+    ``dq`` and ``co``'s p_uv and depth), then :func:`robot_law` (``rs[R_PU:R_PV+1]`` set here
+    from this cycle's P when the fade runs). Returns CYCLE_DONE, CYCLE_TRIP or CYCLE_LAW."""
+    n = int(cp[C_N])
+    _kinematics(cp, q, jac, wk, co)
+    dx = co[O_PX] - cp[C_C]
+    dy = co[O_PY] - cp[C_C + 1]
+    dz = co[O_PZ] - cp[C_C + 2]
+    pu = dx * cp[C_U] + dy * cp[C_U + 1] + dz * cp[C_U + 2]
+    pv = dx * cp[C_V] + dy * cp[C_V + 1] + dz * cp[C_V + 2]
+    depth = dx * cp[C_NRM] + dy * cp[C_NRM + 1] + dz * cp[C_NRM + 2]
+    co[O_PU] = pu
+    co[O_PV] = pv
+    co[O_DEPTH] = depth
+    # SafetySupervisor.check_motion's tests, in its order
+    for i in range(n):
+        v = dq[i]
+        if abs(v) > cp[C_DQLIM + i] or not math.isfinite(v):
+            return CYCLE_TRIP
+    r2 = pu * pu + pv * pv
+    if not (math.isfinite(r2) and math.isfinite(depth)):
+        return CYCLE_TRIP
+    if r2 > cp[C_R2] or abs(depth) > cp[C_DEPTH]:
+        return CYCLE_TRIP
+    if rs[R_USE_FADE] != 0.0:
+        rs[R_PU] = pu
+        rs[R_PV] = pv
+    if not robot_law(rs, rp, q, dq, g, jac, tau):
+        return CYCLE_LAW
+    return CYCLE_DONE
+
+
+def cycle_params(pin_model: object, frame_id: int, center: np.ndarray, u: np.ndarray, v: np.ndarray,
+                 normal: np.ndarray, radius2: float, depth_max: float, dq_lim: list[float]) -> np.ndarray:
+    """:func:`robot_cycle`'s constants from a Pinocchio model of revolute-z joints in a serial
+    chain with the end-effector frame on the last joint (raises ValueError otherwise)."""
+    pm: object = pin_model
+    n = pm.njoints - 1  # type: ignore[attr-defined]
+    if list(pm.parents)[1:] != list(range(n)):  # type: ignore[attr-defined]
+        raise ValueError("robot_cycle needs a serial chain")
+    for i in range(1, n + 1):
+        if pm.joints[i].shortname() != "JointModelRZ":  # type: ignore[attr-defined]
+            raise ValueError(f"joint {i} is not revolute-z")
+    frame = pm.frames[frame_id]  # type: ignore[attr-defined]
+    parent = frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent
+    if parent != n or len(dq_lim) != n:
+        raise ValueError("robot_cycle needs the end-effector on the last joint, one limit per joint")
+    out = [float(n), *np.asarray(center, float).tolist(), *np.asarray(u, float).tolist(),
+           *np.asarray(v, float).tolist(), *np.asarray(normal, float).tolist(), float(radius2),
+           float(depth_max), *np.asarray(frame.placement.translation, float).tolist(), *dq_lim]
+    for i in range(1, n + 1):
+        pl = pm.jointPlacements[i]  # type: ignore[attr-defined]
+        out += np.asarray(pl.rotation, float).ravel().tolist()
+        out += np.asarray(pl.translation, float).tolist()
+    return np.array(out)
+
+
+def warm_cycle() -> None:
+    rs = np.zeros(R_SIZE)
+    rp = np.zeros(P_KP + 16)
+    rp[P_N] = 4
+    cp = np.zeros(C_DQLIM + 4 + 48)
+    cp[C_N] = 4
+    robot_cycle(rs, rp, cp, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((3, 4)), np.zeros(48),
+                np.zeros(O_SIZE), np.zeros(4))

@@ -162,6 +162,10 @@ class Tick:
     #: compiled path (:mod:`backend.rt.fastpath`, :mod:`backend.rt._kernels`); the rows are
     #: bit-identical either way (tests/rt/test_tick_kernel.py flips this to compare).
     compiled_path: ClassVar[bool] = True
+    #: With :attr:`compiled_path`, run the robot cycle after a good read (kinematics, projection,
+    #: motion check, law) as one compiled call (backend.rt._kernels.robot_cycle); P and the
+    #: Jacobian then differ from Pinocchio's in the last bits (docs/kernels.md).
+    compiled_cycle: ClassVar[bool] = True
 
     # the running trial's interaction work and peak force (set by _reset_interaction_stats)
     _iwork: float
@@ -261,6 +265,11 @@ class Tick:
         self._law_state = np.zeros(0)
         self._law_engaging = False
         self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
+        # the compiled robot cycle's constants (None: not built yet, False: the model is not covered)
+        self._cycle_params: np.ndarray | None | bool = None
+        self._cycle_jac = np.zeros((3, n_joints))
+        self._cycle_wk = np.zeros(12 * n_joints)
+        self._cycle_out = np.zeros(6)
         # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
         self._fk_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = getattr(
             model, "fk_jacobian", None)
@@ -572,67 +581,75 @@ class Tick:
         rig = self.rig
         safety = self.safety
         status, st = rig.robot.read()
+        done = False  # the compiled cycle ran the whole law
+        kin = False  # the compiled cycle computed P, the depth and the Jacobian
+        p_w: np.ndarray | None = None
         if status is IoStatus.OK:
             safety.robot_read_ok()
             self.q[:] = st.q_rad
             self.dq[:] = st.dq_rad_s
             if self._engage_pending and not safety.latched:
                 self._begin_engage()
+            if (not safety.latched and jit.ENABLED and self.compiled_path and self.compiled_cycle
+                    and not self.controller.assist_enabled and self._cycle_params is not False):
+                code = self._cycle_kernel()
+                kin = code >= 0
+                done = code == 0
         elif not safety.latched:
             safety.robot_read_failed(status is IoStatus.FAULT, rig.robot.fault_reason())
             if safety.latched:
                 self._on_safety_trip()
-        # P in the display plane and the depth off it
-        fk_jac = self._fk_jacobian
-        if fk_jac is not None:  # P and the Jacobian from one kinematics pass (the same numbers)
-            p_w, self._jac_now = fk_jac(self.q)
-        else:
-            p_w = self.model.fk(self.q)
-            self._jac_now = None
-        d = p_w - self._c
-        # ndarray.dot is matmul's vector-vector product (the same dot routine), with less overhead
-        self.p_uv[0] = d.dot(self._u)
-        self.p_uv[1] = d.dot(self._v)
-        self._p_uv_l = self.p_uv.tolist()
-        depth = float(d.dot(self._n))
-        self.depth_m = depth
-        if not safety.latched:
-            safety.check_motion(self.dq, self.p_uv, depth)
+        if not done:
+            if not kin:
+                # P in the display plane and the depth off it
+                fk_jac = self._fk_jacobian
+                if fk_jac is not None:  # P and the Jacobian from one kinematics pass (the same numbers)
+                    p_w, self._jac_now = fk_jac(self.q)
+                else:
+                    p_w = self.model.fk(self.q)
+                    self._jac_now = None
+                d = p_w - self._c
+                # ndarray.dot is matmul's vector-vector product (the same dot routine), with less overhead
+                self.p_uv[0] = d.dot(self._u)
+                self.p_uv[1] = d.dot(self._v)
+                self._p_uv_l = self.p_uv.tolist()
+                self.depth_m = float(d.dot(self._n))
+            if not safety.latched:
+                # after the compiled cycle's CYCLE_TRIP: the same tests on the same values trip here
+                safety.check_motion(self.dq, self.p_uv, self.depth_m)
+                if safety.latched:
+                    self._on_safety_trip()
             if safety.latched:
-                self._on_safety_trip()
-        if safety.latched:
-            # Safe state: gravity support only, no active torques (no interaction force either,
-            # from this very cycle on; a reset does not bring it back).
-            tau = self.model.gravity(self.q)
-            self._sat_this_cycle = safety.saturate(tau)
-            self.tau[:] = tau
-            if self._fade.active:
-                self._fade.reset()
-                self.interaction_force_uv = [0.0, 0.0]
-        elif (jit.ENABLED and self.compiled_path and not self.controller.assist_enabled
-              and self._law_kernel(self._fade.active)):
-            pass  # the same torques and interaction state as the two branches below, compiled
-        elif self._fade.active:
-            self._interaction_cycle(p_w, p_des_uv=self._p_des_l)
-        elif self.controller.assist_enabled:
-            p_des_w = self._c + self.p_des[0] * self._u + self.p_des[1] * self._v
-            tau, sat = self.controller.compute(self.q, self.dq, jac=self.model.jacobian(self.q),
-                                               p_w=p_w, p_des_w=p_des_w)
-            self._sat_this_cycle = bool(sat.any())
-            self.tau[:] = tau
-        else:
-            self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
+                # Safe state: gravity support only, no active torques (no interaction force either,
+                # from this very cycle on; a reset does not bring it back).
+                tau = self.model.gravity(self.q)
+                self._sat_this_cycle = safety.saturate(tau)
+                self.tau[:] = tau
+                if self._fade.active:
+                    self._fade.reset()
+                    self.interaction_force_uv = [0.0, 0.0]
+            elif (not kin and jit.ENABLED and self.compiled_path and not self.controller.assist_enabled
+                  and self._law_kernel(self._fade.active)):
+                pass  # the same torques and interaction state as the two branches below, compiled
+            elif self._fade.active:
+                self._interaction_cycle(p_des_uv=self._p_des_l)
+            elif self.controller.assist_enabled:
+                if p_w is None:
+                    p_w = self.model.fk(self.q)
+                p_des_w = self._c + self.p_des[0] * self._u + self.p_des[1] * self._v
+                tau, sat = self.controller.compute(self.q, self.dq, jac=self.model.jacobian(self.q),
+                                                   p_w=p_w, p_des_w=p_des_w)
+                self._sat_this_cycle = bool(sat.any())
+                self.tau[:] = tau
+            else:
+                self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
         if self._engage.active:
             self._engage_step()
         rig.robot.write(self.tau)
 
-    def _law_kernel(self, use_fade: bool) -> bool:
-        """The robot cycle's torques on the compiled path (backend.rt._kernels.robot_law): the
-        exercise's interaction (:meth:`_interaction_cycle`) when ``use_fade``, else the posture law
-        alone; False (nothing changed) when a torque is not finite, for the reference to handle."""
-        kn = self._kn
-        if kn is None:
-            kn = self._kn = _load_rt_kernels()
+    def _law_pack(self, kn: Any, use_fade: bool) -> np.ndarray:
+        """The compiled robot law's constants (rebuilt when the law or the held posture changes)
+        and its state vector packed from the objects; returns the constants."""
         ctl = self.controller
         law = self._ilaw
         rp = self._law_params
@@ -651,21 +668,18 @@ class Tick:
             rp[k_qd:k_qd + self.n_joints] = ctl._qd_now()
             self._law_engaging = ctl._alpha < 1.0
         rs = self._law_state
-        fade = self._fade
-        q = self.q
-        g = kernel_array(ctl._gravity(q))
         if use_fade:
-            jac = self._jac_now
-            jac = kernel_array(self.model.jacobian(q) if jac is None else jac)
+            fade = self._fade
             rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
                        *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
         else:
-            jac = self._jac_none
             rs[kn.R_USE_FADE] = 0.0
-        if not kn.robot_law(rs, rp, q, self.dq, g, jac, self.tau):
-            return False
-        value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, sat, _ = rs.tolist()
+        return rp
+
+    def _law_unpack(self, use_fade: bool) -> None:
+        value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, sat, _ = self._law_state.tolist()
         if use_fade:
+            fade = self._fade
             fade.value = value
             fade.rate = rate
             fade.active = active != 0.0
@@ -674,10 +688,82 @@ class Tick:
             self._ip_prev = (ip0, ip1)
             self.interaction_force_uv = [fu, fv]
         self._sat_this_cycle = sat != 0.0
-        ctl.nonfinite = False
+        self.controller.nonfinite = False
+
+    def _law_kernel(self, use_fade: bool) -> bool:
+        """The robot cycle's torques on the compiled path (backend.rt._kernels.robot_law): the
+        exercise's interaction (:meth:`_interaction_cycle`) when ``use_fade``, else the posture law
+        alone; False (nothing changed) when a torque is not finite, for the reference to handle."""
+        kn = self._kn
+        if kn is None:
+            kn = self._kn = _load_rt_kernels()
+        rp = self._law_pack(kn, use_fade)
+        q = self.q
+        g = kernel_array(self.controller._gravity(q))
+        if use_fade:
+            jac = self._jac_now
+            jac = kernel_array(self.model.jacobian(q) if jac is None else jac)
+        else:
+            jac = self._jac_none
+        if not kn.robot_law(self._law_state, rp, q, self.dq, g, jac, self.tau):
+            return False
+        self._law_unpack(use_fade)
         return True
 
-    def _interaction_cycle(self, p_w: np.ndarray, p_des_uv: list[float]) -> None:
+    def _cycle_kernel(self) -> int:
+        """The robot cycle after a good read on the compiled path (backend.rt._kernels.robot_cycle:
+        kinematics, P in the plane and the depth, the motion check, the law). Sets P, the depth and
+        the Jacobian; returns 0 when the law ran too, 1 when the motion check trips or the law's
+        torques are not finite (the reference's check and law then run on the same P and depth),
+        -1 (nothing done) when the robot's model is not one the kernel covers."""
+        kn = self._kn
+        if kn is None:
+            kn = self._kn = _load_rt_kernels()
+        cp = self._cycle_params
+        if cp is None:
+            cp = self._cycle_setup(kn)
+            if cp is None:
+                return -1
+        use_fade = self._fade.active
+        rp = self._law_pack(kn, use_fade)
+        q = self.q
+        co = self._cycle_out
+        code = kn.robot_cycle(self._law_state, rp, cp, q, self.dq, kernel_array(self.controller._gravity(q)),
+                              self._cycle_jac, self._cycle_wk, co, self.tau)
+        pu, pv, depth, _, _, _ = co.tolist()
+        self.p_uv[0] = pu
+        self.p_uv[1] = pv
+        self._p_uv_l = [pu, pv]
+        self.depth_m = depth
+        self._jac_now = self._cycle_jac
+        if code != kn.CYCLE_DONE:
+            return 1
+        self._law_unpack(use_fade)
+        return 0
+
+    def _cycle_setup(self, kn: Any) -> np.ndarray | None:
+        """The compiled cycle's constants for this robot model and these limits (None, and the
+        compiled cycle off for good, when the model is not a revolute-z chain the kernel covers)."""
+        model = self.model
+        pm = getattr(model, "pin_model", None)
+        frame_id = getattr(model, "ee_frame_id", None)
+        sl = self.safety
+        try:
+            if pm is None or not isinstance(frame_id, int) or not callable(getattr(model, "fk_jacobian", None)):
+                raise ValueError("no Pinocchio model")
+            cp = kn.cycle_params(pm, frame_id, self._c, self._u, self._v, self._n, sl._r2,
+                                 sl.limits.workspace_depth_m, sl._dq_lim_l)
+        except (ValueError, AttributeError, TypeError):
+            self._cycle_params = False
+            return None
+        n = self.n_joints
+        self._cycle_params = cp
+        self._cycle_jac = np.zeros((3, n))
+        self._cycle_wk = np.zeros(12 * n)
+        self._cycle_out = np.zeros(kn.O_SIZE)
+        return cp
+
+    def _interaction_cycle(self, p_des_uv: list[float]) -> None:
         """The exercise's interaction force this robot cycle (fade, law, Jᵀ F within the limits)."""
         gain = self._fade.step()
         j0, j1, j2 = self.model.jacobian(self.q).tolist()

@@ -215,7 +215,7 @@ def test_robot_law_kernel_equals_the_reference_call_by_call(law: str) -> None:
          tick._ip_prev, fu_fv) = saved
         tick.interaction_force_uv = fu_fv
         if use_fade:
-            tick._interaction_cycle(tick.model.fk(tick.q), p_des_uv=tick._p_des_l)
+            tick._interaction_cycle(p_des_uv=tick._p_des_l)
         else:
             tick._sat_this_cycle = tick.controller.compute_into(tick.q, tick.dq, tick.tau)
         if ok:
