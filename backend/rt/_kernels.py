@@ -650,15 +650,15 @@ def warm_robot() -> None:
 # constants (cp): joints, plane centre c, u, v, normal n (3 each), workspace radius², depth limit,
 # the end-effector point in the last joint's frame (3), the joints' velocity limits (n), then per
 # joint its placement in the parent's frame: R (9, row-major), p (3)
-C_N = 0
-C_C = 1
-C_U = 4
-C_V = 7
-C_NRM = 10
-C_R2 = 13
-C_DEPTH = 14
-C_EE = 15
-C_DQLIM = 18
+Y_N = 0
+Y_C = 1
+Y_U = 4
+Y_V = 7
+Y_NRM = 10
+Y_R2 = 13
+Y_DEPTH = 14
+Y_EE = 15
+Y_DQLIM = 18
 # outputs (co): p_uv (2), depth, the end-effector position (3)
 O_PU, O_PV, O_DEPTH, O_PX, O_PY, O_PZ = range(6)
 O_SIZE = 6
@@ -674,8 +674,8 @@ def _kinematics(cp: np.ndarray, q: np.ndarray, jac: np.ndarray, wk: np.ndarray, 
     ``jac``) of the revolute-z serial chain in ``cp``: hardware.sim._kernels.ee_kinematics'
     arithmetic (joint placement R_i·Rz(q_i), p_i onto the parent's pose; ``J_i = z_i × (p − o_i)``),
     without allocating (``wk``: 12 n scratch values)."""
-    n = int(cp[C_N])
-    k_ch = C_DQLIM + n
+    n = int(cp[Y_N])
+    k_ch = Y_DQLIM + n
     for i in range(n):
         c = math.cos(q[i])
         s = math.sin(q[i])
@@ -711,8 +711,8 @@ def _kinematics(cp: np.ndarray, q: np.ndarray, jac: np.ndarray, wk: np.ndarray, 
                 wk[w + 3 * r + 2] = r0 * l02 + r1 * l12 + r2 * l22
     w = 12 * (n - 1)
     for r in range(3):
-        co[O_PX + r] = (wk[w + 9 + r] + wk[w + 3 * r] * cp[C_EE] + wk[w + 3 * r + 1] * cp[C_EE + 1]
-                        + wk[w + 3 * r + 2] * cp[C_EE + 2])
+        co[O_PX + r] = (wk[w + 9 + r] + wk[w + 3 * r] * cp[Y_EE] + wk[w + 3 * r + 1] * cp[Y_EE + 1]
+                        + wk[w + 3 * r + 2] * cp[Y_EE + 2])
     px = co[O_PX]
     py = co[O_PY]
     pz = co[O_PZ]
@@ -739,26 +739,26 @@ def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, d
     same values: it returns CYCLE_TRIP, the law not run, exactly when that method trips on
     ``dq`` and ``co``'s p_uv and depth), then :func:`robot_law` (``rs[R_PU:R_PV+1]`` set here
     from this cycle's P when the fade runs). Returns CYCLE_DONE, CYCLE_TRIP or CYCLE_LAW."""
-    n = int(cp[C_N])
+    n = int(cp[Y_N])
     _kinematics(cp, q, jac, wk, co)
-    dx = co[O_PX] - cp[C_C]
-    dy = co[O_PY] - cp[C_C + 1]
-    dz = co[O_PZ] - cp[C_C + 2]
-    pu = dx * cp[C_U] + dy * cp[C_U + 1] + dz * cp[C_U + 2]
-    pv = dx * cp[C_V] + dy * cp[C_V + 1] + dz * cp[C_V + 2]
-    depth = dx * cp[C_NRM] + dy * cp[C_NRM + 1] + dz * cp[C_NRM + 2]
+    dx = co[O_PX] - cp[Y_C]
+    dy = co[O_PY] - cp[Y_C + 1]
+    dz = co[O_PZ] - cp[Y_C + 2]
+    pu = dx * cp[Y_U] + dy * cp[Y_U + 1] + dz * cp[Y_U + 2]
+    pv = dx * cp[Y_V] + dy * cp[Y_V + 1] + dz * cp[Y_V + 2]
+    depth = dx * cp[Y_NRM] + dy * cp[Y_NRM + 1] + dz * cp[Y_NRM + 2]
     co[O_PU] = pu
     co[O_PV] = pv
     co[O_DEPTH] = depth
     # SafetySupervisor.check_motion's tests, in its order
     for i in range(n):
         v = dq[i]
-        if abs(v) > cp[C_DQLIM + i] or not math.isfinite(v):
+        if abs(v) > cp[Y_DQLIM + i] or not math.isfinite(v):
             return CYCLE_TRIP
     r2 = pu * pu + pv * pv
     if not (math.isfinite(r2) and math.isfinite(depth)):
         return CYCLE_TRIP
-    if r2 > cp[C_R2] or abs(depth) > cp[C_DEPTH]:
+    if r2 > cp[Y_R2] or abs(depth) > cp[Y_DEPTH]:
         return CYCLE_TRIP
     if rs[R_USE_FADE] != 0.0:
         rs[R_PU] = pu
@@ -797,7 +797,7 @@ def warm_cycle() -> None:
     rs = np.zeros(R_SIZE)
     rp = np.zeros(P_KP + 16)
     rp[P_N] = 4
-    cp = np.zeros(C_DQLIM + 4 + 48)
-    cp[C_N] = 4
+    cp = np.zeros(Y_DQLIM + 4 + 48)
+    cp[Y_N] = 4
     robot_cycle(rs, rp, cp, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((3, 4)), np.zeros(48),
                 np.zeros(O_SIZE), np.zeros(4))

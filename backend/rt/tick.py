@@ -593,7 +593,7 @@ class Tick:
             if (not safety.latched and jit.ENABLED and self.compiled_path and self.compiled_cycle
                     and not self.controller.assist_enabled and self._cycle_params is not False):
                 code = self._cycle_kernel()
-                kin = code >= 0
+                kin = code >= 0  # P, the depth and the Jacobian are this cycle's
                 done = code == 0
         elif not safety.latched:
             safety.robot_read_failed(status is IoStatus.FAULT, rig.robot.fault_reason())
@@ -713,9 +713,10 @@ class Tick:
     def _cycle_kernel(self) -> int:
         """The robot cycle after a good read on the compiled path (backend.rt._kernels.robot_cycle:
         kinematics, P in the plane and the depth, the motion check, the law). Sets P, the depth and
-        the Jacobian; returns 0 when the law ran too, 1 when the motion check trips or the law's
-        torques are not finite (the reference's check and law then run on the same P and depth),
-        -1 (nothing done) when the robot's model is not one the kernel covers."""
+        the Jacobian; returns the kernel's code: 0 (CYCLE_DONE) when the law ran too, 1
+        (CYCLE_TRIP) when the motion check trips, 2 (CYCLE_LAW) when the law's torques are not
+        finite (the reference's check and law then run on the same P and depth); -1, nothing done,
+        when the robot's model is not one the kernel covers."""
         kn = self._kn
         if kn is None:
             kn = self._kn = _load_rt_kernels()
@@ -736,10 +737,9 @@ class Tick:
         self._p_uv_l = [pu, pv]
         self.depth_m = depth
         self._jac_now = self._cycle_jac
-        if code != kn.CYCLE_DONE:
-            return 1
-        self._law_unpack(use_fade)
-        return 0
+        if code == kn.CYCLE_DONE:
+            self._law_unpack(use_fade)
+        return int(code)
 
     def _cycle_setup(self, kn: Any) -> np.ndarray | None:
         """The compiled cycle's constants for this robot model and these limits (None, and the

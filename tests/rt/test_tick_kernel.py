@@ -225,7 +225,10 @@ def test_robot_law_kernel_equals_the_reference_call_by_call(law: str) -> None:
 
 
 def test_full_chain_headless_trial_is_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The simulated rig (subject, arm, the resist exercise's interaction), the model seeker."""
+    """The simulated rig (subject, arm, the resist exercise's interaction), the model seeker: the
+    trial kernel and the compiled law bit-identical to the Python path; the compiled robot cycle
+    (its own kinematics, tests/rt/test_tick_cycle_kernel.py) within 1e-9 of each column's scale,
+    with the same events and result to rounding."""
     if not jit.ENABLED:
         pytest.skip("kernels are off (MYOSEEK_KERNELS=0)")
     from backend.rt import fastpath
@@ -233,16 +236,25 @@ def test_full_chain_headless_trial_is_bit_identical(monkeypatch: pytest.MonkeyPa
 
     ran = [0]
     real = fastpath.TrialKernel.run_block
+    cycles = [0]
+    real_cycle = Tick._cycle_kernel
 
     def counting(self: Any, *a: Any) -> int:
         n = real(self, *a)
         ran[0] += n
         return n
 
+    def counting_cycle(self: Any) -> int:
+        code = real_cycle(self)
+        cycles[0] += code == 0
+        return code
+
     monkeypatch.setattr(fastpath.TrialKernel, "run_block", counting)
+    monkeypatch.setattr(Tick, "_cycle_kernel", counting_cycle)
     out = []
-    for compiled in (False, True):
+    for compiled, cycle in ((False, False), (True, False), (True, True)):
         monkeypatch.setattr(Tick, "compiled_path", compiled)
+        monkeypatch.setattr(Tick, "compiled_cycle", cycle)
         sess = HeadlessSession(subject="default", seed=5, settle_s=1.0)
         try:
             run = sess.run_trial({"weights": [1, 5, 3, 5], "max_duration_s": 14.0, "theta0_rad": 0.3,
@@ -250,9 +262,35 @@ def test_full_chain_headless_trial_is_bit_identical(monkeypatch: pytest.MonkeyPa
         finally:
             sess.close()
         out.append(run)
-    ref, fast = out
-    assert ran[0] > 0.9 * 14.0 * 2000  # the compiled run took the kernel path
-    assert ref.rows is not None and fast.rows is not None
+    ref, fast, cyc = out
+    assert ran[0] > 2 * 0.9 * 14.0 * 2000  # the compiled runs took the kernel path
+    assert cycles[0] > 0.9 * 14.0 * 500  # the last run took the compiled robot cycle
+    assert ref.rows is not None and fast.rows is not None and cyc.rows is not None
     assert np.array_equal(ref.rows, fast.rows, equal_nan=True)
     assert _clean(fast.result) == _clean(ref.result)
     assert _clean(fast.events) == _clean(ref.events)
+    assert cyc.rows.shape == ref.rows.shape
+    scale = 1.0 + np.abs(ref.rows).max(axis=0)
+    assert (np.abs(cyc.rows - ref.rows) <= 1e-9 * scale).all()
+    flags = tick_flags_column()
+    assert np.array_equal(cyc.rows[:, flags], ref.rows[:, flags])
+    assert _near(_clean(cyc.events), _clean(ref.events)) and _near(_clean(cyc.result), _clean(ref.result))
+
+
+def tick_flags_column() -> int:
+    from core.telemetry import FIELDS
+
+    return FIELDS["flags"].start
+
+
+def _near(got: Any, want: Any) -> bool:
+    """Equal, floats within 1e-9 relative."""
+    if isinstance(want, dict):
+        return isinstance(got, dict) and got.keys() == want.keys() and all(_near(got[k], want[k]) for k in want)
+    if isinstance(want, list | tuple):
+        return len(got) == len(want) and all(_near(g, w) for g, w in zip(got, want, strict=True))
+    if isinstance(want, float) and not isinstance(want, bool):
+        if math.isnan(want):
+            return isinstance(got, float) and math.isnan(got)
+        return isinstance(got, float) and abs(got - want) <= 1e-9 * (1.0 + abs(want))
+    return bool(got == want)
