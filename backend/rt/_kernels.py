@@ -18,7 +18,11 @@ seeker closes (a row appended, a least-squares update), the seeker's start, the 
 seeker's opening sweep (its decision), non-finite activations. The convergence criterion is not in
 the kernel: the tick feeds it the θ̂ of each row afterwards (it does not feed back into the loop).
 
-The state is one float64 vector, indices below; :mod:`backend.rt.fastpath` packs it from the
+:func:`robot_law` is the robot cycle's control law; :func:`robot_cycle` the whole cycle after a
+good read (end-effector kinematics, P in the display plane, the safety motion check, the law),
+whose kinematics are a different formula from Pinocchio's (equal to rounding, docs/kernels.md).
+
+The trial state is one float64 vector, indices below; :mod:`backend.rt.fastpath` packs it from the
 Python objects and writes it back. Import this module only when the kernel is about to run.
 """
 

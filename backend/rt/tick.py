@@ -20,7 +20,10 @@ devices, the safety supervisor, the robot cycle, the EMG screening, the commands
 With the compiled kernels on (:data:`core.jit.ENABLED`), a block of a trial the kernel covers runs
 in one compiled call (:mod:`backend.rt.fastpath`, :mod:`backend.rt._kernels`: the same operations
 in the same order, bit-identical rows), and so does the robot cycle's control law; the per-sample
-loop below is the reference and takes every sample the kernel does not cover.
+loop below is the reference and takes every sample the kernel does not cover. After a good robot
+read (not latched, no assistance, a Pinocchio revolute-z chain) the whole robot cycle up to the
+write is one compiled call (kinematics, projection, motion check, law: ``_cycle_kernel``); its
+kinematics agree with Pinocchio's to rounding, not bit for bit (docs/kernels.md).
 """
 
 from __future__ import annotations
