@@ -270,6 +270,7 @@ class Tick:
         self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
         # the compiled robot cycle's constants (None: not built yet, False: the model is not covered)
         self._cycle_params: np.ndarray | None | bool = None
+        self._cycle_key: tuple[Any, Any] = (None, None)
         self._cycle_jac = np.zeros((3, n_joints))
         self._cycle_wk = np.zeros(12 * n_joints)
         self._cycle_out = np.zeros(6)
@@ -724,7 +725,7 @@ class Tick:
         if kn is None:
             kn = self._kn = _load_rt_kernels()
         cp = self._cycle_params
-        if cp is None:
+        if cp is None or self._cycle_key[0] is not self.safety or self._cycle_key[1] is not self.model:
             cp = self._cycle_setup(kn)
             if cp is None:
                 return -1
@@ -746,14 +747,19 @@ class Tick:
 
     def _cycle_setup(self, kn: Any) -> np.ndarray | None:
         """The compiled cycle's constants for this robot model and these limits (None, and the
-        compiled cycle off for good, when the model is not a revolute-z chain the kernel covers)."""
+        compiled cycle off for this tick, when its model is not a WamModel whose Pinocchio chain the
+        kernel covers: revolute-z joints in series, the end-effector frame on the last joint)."""
+        from hardware.wam.model import WamModel
+
         model = self.model
         pm = getattr(model, "pin_model", None)
         frame_id = getattr(model, "ee_frame_id", None)
         sl = self.safety
         try:
-            if pm is None or not isinstance(frame_id, int) or not callable(getattr(model, "fk_jacobian", None)):
-                raise ValueError("no Pinocchio model")
+            # the WamModel class exactly: its fk_jacobian is Pinocchio's frame placement and
+            # world-aligned linear Jacobian of this chain, which the kernel computes
+            if type(model) is not WamModel or pm is None or not isinstance(frame_id, int):
+                raise ValueError("not a WamModel")
             cp = kn.cycle_params(pm, frame_id, self._c, self._u, self._v, self._n, sl._r2,
                                  sl.limits.workspace_depth_m, sl._dq_lim_l)
         except (ValueError, AttributeError, TypeError):
@@ -761,6 +767,7 @@ class Tick:
             return None
         n = self.n_joints
         self._cycle_params = cp
+        self._cycle_key = (sl, model)  # the limits and the model the constants were taken from
         self._cycle_jac = np.zeros((3, n))
         self._cycle_wk = np.zeros(12 * n)
         self._cycle_out = np.zeros(kn.O_SIZE)
