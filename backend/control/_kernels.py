@@ -81,3 +81,21 @@ def warm() -> None:
     zi = np.zeros((1, 2, 1))
     emg_envelope(x, np.empty((2, 1)), k, zi, k, zi.copy(), np.zeros((3, 1)),
                  HAS_BP | BP_INIT | RECTIFY | HAS_LP | LP_INIT | HAS_NORM)
+    warm_convergence()
+
+
+# the convergence criterion (backend.control.convergence.run_samples, the same function compiled)
+def _convergence_run() -> object:
+    from backend.control.convergence import run_samples
+
+    return njit(cache=True, nogil=True)(run_samples)
+
+
+convergence_run = _convergence_run()
+
+
+def warm_convergence() -> None:
+    from backend.control.convergence import ConvergenceDetector
+
+    det = ConvergenceDetector()
+    convergence_run(det._st, det._wt, det._wv, det._mx, det._mn, np.zeros(1), np.zeros(1), 1)

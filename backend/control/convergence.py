@@ -17,20 +17,22 @@ Precise definition used here (``band_rad`` = 10°, ``hold_s`` = 10 s by default)
 
 A non-finite θ̂ breaks the stretch: the next finite sample starts a new one.
 
-The online :class:`ConvergenceDetector` costs O(1) amortised per sample (monotonic deques for
-the running max and min); :func:`analyze` applies exactly the same procedure to a recorded
+The online :class:`ConvergenceDetector` costs O(1) amortised per sample (monotonic queues for
+the running max and min, in arrays); :func:`analyze` applies exactly the same procedure to a recorded
 series. Times in seconds (nondecreasing), angles in radians.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from core import jit
 from core.errors import ConfigurationError
+from core.jit import kernel_array
 
 __all__ = [
     "ConvergenceDetector",
@@ -100,11 +102,132 @@ def _validate(
     return values["band_rad"], values["hold_s"], period
 
 
+# The detector's state: one float64 vector (indices below) and four rings of ``cap`` values: the
+# current stretch's times and unwrapped values by sample index modulo ``cap`` (the stretch is the
+# contiguous indices ``start .. index-1``; ``wh`` the first not yet dropped), and the monotonic
+# queues of sample indices for the running max and min (absolute head and tail counters).
+S_INDEX, S_START, S_SUM, S_HAS_RAW, S_RAW, S_UNW, S_WH, S_XH, S_XT, S_NH, S_NT = range(11)
+S_CONV, S_DECL, S_WSTART, S_SOL, S_CAP, S_LIMIT, S_HOLD, S_HAS_PERIOD, S_PERIOD = range(11, 20)
+S_SIZE = 20
+_CAP0 = 4096
+
+
+def run_samples(st: np.ndarray, wt: np.ndarray, wv: np.ndarray, mx: np.ndarray, mn: np.ndarray,
+                t_s: Any, theta: Any, n: int) -> int:
+    """The criterion on ``n`` samples (the module docstring; compiled as
+    ``backend.control._kernels.convergence_run``, the same operations). Returns the index of the
+    sample at which convergence was declared (it stops there), -1 when it was not (or already
+    was), or ``-2 - i`` when sample ``i`` would overflow the rings (nothing of it done: grow them
+    and call again from ``i``)."""
+    if st[S_CONV] != 0.0:
+        return -1
+    cap = int(st[S_CAP])
+    limit = st[S_LIMIT]
+    hold = st[S_HOLD]
+    has_period = st[S_HAS_PERIOD] != 0.0
+    period = st[S_PERIOD]
+    for i in range(n):
+        th = theta[i]
+        t = t_s[i]
+        index = int(st[S_INDEX])
+        if not math.isfinite(th):
+            st[S_XH] = 0.0
+            st[S_XT] = 0.0
+            st[S_NH] = 0.0
+            st[S_NT] = 0.0
+            st[S_SUM] = 0.0
+            st[S_HAS_RAW] = 0.0
+            st[S_INDEX] = float(index + 1)
+            st[S_START] = float(index + 1)
+            st[S_WH] = float(index + 1)
+            continue
+        start = int(st[S_START])
+        if index + 1 - start > cap:
+            return -2 - i
+        if st[S_HAS_RAW] == 0.0 or not has_period:
+            value = th
+        else:
+            # _wrap(th - raw, period)
+            x = th - st[S_RAW]
+            half = 0.5 * period
+            y = x - period * math.floor((x + half) / period)
+            value = st[S_UNW] + (half if y == -half else y)
+        st[S_HAS_RAW] = 1.0
+        st[S_RAW] = th
+        st[S_UNW] = value
+        k = index
+        st[S_INDEX] = float(k + 1)
+        wt[k % cap] = t
+        wv[k % cap] = value
+        st[S_SUM] += value
+        xh = int(st[S_XH])
+        xt = int(st[S_XT])
+        nh = int(st[S_NH])
+        nt = int(st[S_NT])
+        while xt > xh and wv[int(mx[(xt - 1) % cap]) % cap] <= value:
+            xt -= 1
+        mx[xt % cap] = k
+        xt += 1
+        while nt > nh and wv[int(mn[(nt - 1) % cap]) % cap] >= value:
+            nt -= 1
+        mn[nt % cap] = k
+        nt += 1
+        while True:
+            kx = int(mx[xh % cap])
+            kn = int(mn[nh % cap])
+            if not wv[kx % cap] - wv[kn % cap] > limit:
+                break
+            # The stretch must begin after whichever extreme came first.
+            if kx < kn:
+                start = kx + 1
+                xh += 1
+            else:
+                start = kn + 1
+                nh += 1
+            while int(mx[xh % cap]) < start:
+                xh += 1
+            while int(mn[nh % cap]) < start:
+                nh += 1
+        st[S_START] = float(start)
+        wh = int(st[S_WH])
+        sm = st[S_SUM]
+        while wh < start:
+            sm -= wv[wh % cap]
+            wh += 1
+        st[S_SUM] = sm
+        st[S_WH] = float(wh)
+        t_start = wt[start % cap]
+        if t - t_start >= hold:
+            mean = sm / (k + 1 - start)
+            st[S_CONV] = 1.0
+            st[S_DECL] = t
+            st[S_WSTART] = t_start
+            if has_period:
+                half = 0.5 * period
+                y = mean - period * math.floor((mean + half) / period)
+                st[S_SOL] = half if y == -half else y
+            else:
+                st[S_SOL] = mean
+            st[S_WH] = float(k + 1)  # the stretch is cleared
+            xh = xt
+            nh = nt
+        st[S_XH] = float(xh)
+        st[S_XT] = float(xt)
+        st[S_NH] = float(nh)
+        st[S_NT] = float(nt)
+        if st[S_CONV] != 0.0:
+            return i
+    return -1
+
+
 class ConvergenceDetector:
     """Online convergence detector (see the module docstring for the exact criterion).
 
     ``band_rad``: half-width of the band (rad, default 10°); ``hold_s``: how long θ̂ must stay in
     it (s, default 10); ``wrap_period_rad``: unwrap period (π by default, ``None`` for none).
+    The state lives in arrays (:func:`run_samples`) so that the compiled kernel
+    (``backend.control._kernels.convergence_run``, with :data:`core.jit.ENABLED`) runs
+    :meth:`update_many` on it; :meth:`update` runs the Python function on the same state.
     """
 
     def __init__(
@@ -115,11 +238,34 @@ class ConvergenceDetector:
     ) -> None:
         self._band, self._hold, self._period = _validate(band_rad, hold_s, wrap_period_rad)
         self._limit = 2.0 * self._band
-        # Samples of the current stretch: (index, t, unwrapped θ); max/min deques of (index, θ).
-        self._win: deque[tuple[int, float, float]] = deque()
-        self._maxq: deque[tuple[int, float]] = deque()
-        self._minq: deque[tuple[int, float]] = deque()
+        self._st = np.zeros(S_SIZE)
+        self._alloc(_CAP0)
+        self._kernel: Any = None
         self.reset()
+
+    def _alloc(self, cap: int) -> None:
+        self._wt = np.zeros(cap)
+        self._wv = np.zeros(cap)
+        self._mx = np.zeros(cap)
+        self._mn = np.zeros(cap)
+        self._st[S_CAP] = float(cap)
+
+    def _grow(self) -> None:
+        """Twice the rings' capacity, the state re-laid (a stretch longer than the rings)."""
+        st = self._st
+        old = int(st[S_CAP])
+        wt, wv, mx, mn = self._wt, self._wv, self._mx, self._mn
+        self._alloc(2 * old)
+        cap = 2 * old
+        for k in range(int(st[S_WH]), int(st[S_INDEX])):
+            self._wt[k % cap] = wt[k % old]
+            self._wv[k % cap] = wv[k % old]
+        for h, t, src, dst in ((S_XH, S_XT, mx, self._mx), (S_NH, S_NT, mn, self._mn)):
+            a, b = int(st[h]), int(st[t])
+            for j in range(a, b):
+                dst[j - a] = src[j % old]
+            st[h] = 0.0
+            st[t] = float(b - a)
 
     @property
     def band_rad(self) -> float:
@@ -135,23 +281,80 @@ class ConvergenceDetector:
 
     def reset(self) -> None:
         """Forget everything (a new trial)."""
-        self._win.clear()
-        self._maxq.clear()
-        self._minq.clear()
-        self._index = 0
-        self._start = 0  # index of the first sample of the current stretch
-        self._sum = 0.0
-        self._last_raw: float | None = None
-        self._last_unwrapped = 0.0
-        self.converged = False
-        self.declared_at_s: float | None = None
-        self.window_start_s: float | None = None
-        self.solution_rad: float | None = None
+        st = self._st
+        cap = st[S_CAP]
+        st[:] = 0.0
+        st[S_CAP] = cap
+        st[S_LIMIT] = self._limit
+        st[S_HOLD] = self._hold - _HOLD_EPS_S
+        st[S_HAS_PERIOD] = 0.0 if self._period is None else 1.0
+        st[S_PERIOD] = 0.0 if self._period is None else self._period
+
+    # the state as the deque-based implementation named it (tests, diagnostics)
+    @property
+    def _index(self) -> int:
+        return int(self._st[S_INDEX])
+
+    @property
+    def _start(self) -> int:
+        return int(self._st[S_START])
+
+    @property
+    def _sum(self) -> float:
+        return float(self._st[S_SUM])
+
+    @property
+    def _last_raw(self) -> float | None:
+        return float(self._st[S_RAW]) if self._st[S_HAS_RAW] != 0.0 else None
+
+    @property
+    def _last_unwrapped(self) -> float:
+        return float(self._st[S_UNW])
+
+    @property
+    def _win(self) -> list[tuple[int, float, float]]:
+        cap = int(self._st[S_CAP])
+        return [(k, float(self._wt[k % cap]), float(self._wv[k % cap]))
+                for k in range(int(self._st[S_WH]), int(self._st[S_INDEX]))]
+
+    @property
+    def _maxq(self) -> list[tuple[int, float]]:
+        return self._queue(S_XH, S_XT, self._mx)
+
+    @property
+    def _minq(self) -> list[tuple[int, float]]:
+        return self._queue(S_NH, S_NT, self._mn)
+
+    def _queue(self, h: int, t: int, q: np.ndarray) -> list[tuple[int, float]]:
+        cap = int(self._st[S_CAP])
+        out = []
+        for j in range(int(self._st[h]), int(self._st[t])):
+            k = int(q[j % cap])
+            out.append((k, float(self._wv[k % cap])))
+        return out
+
+    @property
+    def converged(self) -> bool:
+        return self._st[S_CONV] != 0.0
+
+    @property
+    def declared_at_s(self) -> float | None:
+        return float(self._st[S_DECL]) if self._st[S_CONV] != 0.0 else None
+
+    @property
+    def window_start_s(self) -> float | None:
+        return float(self._st[S_WSTART]) if self._st[S_CONV] != 0.0 else None
+
+    @property
+    def solution_rad(self) -> float | None:
+        return float(self._st[S_SOL]) if self._st[S_CONV] != 0.0 else None
 
     @property
     def settled_since_s(self) -> float | None:
         """Start time of the current settled stretch (before declaration), or None."""
-        return self._win[0][1] if self._win else None
+        st = self._st
+        wh = int(st[S_WH])
+        return float(self._wt[wh % int(st[S_CAP])]) if wh < int(st[S_INDEX]) else None
 
     def result(self) -> ConvergenceResult:
         """The current outcome as a :class:`ConvergenceResult`."""
@@ -165,127 +368,36 @@ class ConvergenceDetector:
 
     def update(self, t_s: float, theta_hat_rad: float) -> bool:
         """Feed one sample (time s, estimate rad); True once converged (latched)."""
-        if self.converged:
+        if self._st[S_CONV] != 0.0:
             return True
-        if not math.isfinite(theta_hat_rad):
-            self._win.clear()
-            self._maxq.clear()
-            self._minq.clear()
-            self._sum = 0.0
-            self._last_raw = None
-            self._index += 1
-            self._start = self._index
-            return False
-        period = self._period
-        if self._last_raw is None or period is None:
-            value = theta_hat_rad
-        else:
-            value = self._last_unwrapped + _wrap(theta_hat_rad - self._last_raw, period)
-        self._last_raw = theta_hat_rad
-        self._last_unwrapped = value
-        k = self._index
-        self._index = k + 1
-        win = self._win
-        maxq = self._maxq
-        minq = self._minq
-        win.append((k, t_s, value))
-        self._sum += value
-        while maxq and maxq[-1][1] <= value:
-            maxq.pop()
-        maxq.append((k, value))
-        while minq and minq[-1][1] >= value:
-            minq.pop()
-        minq.append((k, value))
-        while maxq[0][1] - minq[0][1] > self._limit:
-            # The stretch must begin after whichever extreme came first.
-            if maxq[0][0] < minq[0][0]:
-                self._start = maxq.popleft()[0] + 1
-            else:
-                self._start = minq.popleft()[0] + 1
-            while maxq[0][0] < self._start:
-                maxq.popleft()
-            while minq[0][0] < self._start:
-                minq.popleft()
-        while win[0][0] < self._start:
-            self._sum -= win.popleft()[2]
-        t_start = win[0][1]
-        if t_s - t_start >= self._hold - _HOLD_EPS_S:
-            mean = self._sum / len(win)
-            self.converged = True
-            self.declared_at_s = float(t_s)
-            self.window_start_s = float(t_start)
-            self.solution_rad = _wrap(mean, period) if period is not None else mean
-            self._win.clear()
-            self._maxq.clear()
-            self._minq.clear()
-        return self.converged
-
+        while run_samples(self._st, self._wt, self._wv, self._mx, self._mn, (t_s,), (theta_hat_rad,), 1) < -1:
+            self._grow()
+        return self._st[S_CONV] != 0.0
 
     def update_many(self, t_s: list[float], theta_hat_rad: list[float]) -> int:
-        """:meth:`update` on each sample in turn (the same state and result, with the loop's
-        lookups hoisted: the tick feeds the criterion a block at a time); returns the index of
-        the sample at which convergence was declared, -1 when it was not (or was before)."""
-        if self.converged:
+        """:meth:`update` on each sample in turn (the same state and result; compiled with
+        :data:`core.jit.ENABLED`: the tick feeds the criterion a block at a time); returns the
+        index of the sample at which convergence was declared, -1 when it was not (or was
+        before). ``t_s`` and ``theta_hat_rad``: sequences of floats, or float64 arrays."""
+        if self._st[S_CONV] != 0.0:
             return -1
-        period = self._period
-        win = self._win
-        maxq = self._maxq
-        minq = self._minq
-        limit = self._limit
-        hold = self._hold - _HOLD_EPS_S
-        isfinite = math.isfinite
-        for i, theta in enumerate(theta_hat_rad):
-            t = t_s[i]
-            if not isfinite(theta):
-                win.clear()
-                maxq.clear()
-                minq.clear()
-                self._sum = 0.0
-                self._last_raw = None
-                self._index += 1
-                self._start = self._index
-                continue
-            last_raw = self._last_raw
-            if last_raw is None or period is None:
-                value = theta
-            else:
-                value = self._last_unwrapped + _wrap(theta - last_raw, period)
-            self._last_raw = theta
-            self._last_unwrapped = value
-            k = self._index
-            self._index = k + 1
-            win.append((k, t, value))
-            self._sum += value
-            while maxq and maxq[-1][1] <= value:
-                maxq.pop()
-            maxq.append((k, value))
-            while minq and minq[-1][1] >= value:
-                minq.pop()
-            minq.append((k, value))
-            while maxq[0][1] - minq[0][1] > limit:
-                if maxq[0][0] < minq[0][0]:
-                    self._start = maxq.popleft()[0] + 1
-                else:
-                    self._start = minq.popleft()[0] + 1
-                while maxq[0][0] < self._start:
-                    maxq.popleft()
-                while minq[0][0] < self._start:
-                    minq.popleft()
-            start = self._start
-            while win[0][0] < start:
-                self._sum -= win.popleft()[2]
-            t_start = win[0][1]
-            if t - t_start >= hold:
-                mean = self._sum / len(win)
-                self.converged = True
-                self.declared_at_s = float(t)
-                self.window_start_s = float(t_start)
-                self.solution_rad = _wrap(mean, period) if period is not None else mean
-                win.clear()
-                maxq.clear()
-                minq.clear()
-                return i
-        return -1
+        n = len(theta_hat_rad)
+        fn = run_samples
+        if jit.ENABLED:
+            fn = self._kernel
+            if fn is None:
+                from backend.control import _kernels
+
+                fn = self._kernel = _kernels.convergence_run
+            t_s = kernel_array(t_s)
+            theta_hat_rad = kernel_array(theta_hat_rad)
+        i0 = 0
+        while True:
+            r = fn(self._st, self._wt, self._wv, self._mx, self._mn, t_s[i0:], theta_hat_rad[i0:], n - i0)
+            if r >= -1:
+                return r if r < 0 else i0 + r
+            i0 += -2 - r
+            self._grow()
 
 
 def analyze(

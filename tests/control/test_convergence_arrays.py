@@ -1,0 +1,75 @@
+"""The array-based convergence detector (and its compiled update_many) against the deque-based
+implementation it replaced (tests/control/_convergence_deque.py): the same declarations, results
+and state, sample by sample and in blocks, across non-finite samples, wraps and ring growth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from backend.control import convergence
+from backend.control.convergence import ConvergenceDetector
+from core import jit
+from tests.control._convergence_deque import DequeConvergenceDetector
+
+
+def _series(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    t = np.cumsum(rng.choice([5e-4, 5e-4, 5e-4, 1e-3, 0.0], n))
+    th = np.cumsum(rng.normal(0.0, rng.choice([0.002, 0.01, 0.05]), n)) + rng.uniform(-1.5, 1.5)
+    th = (th + 0.5 * math.pi) % math.pi - 0.5 * math.pi  # wrapped on (−π/2, π/2]: exercises the unwrap
+    for _ in range(int(rng.integers(0, 4))):
+        th[int(rng.integers(0, n))] = rng.choice([math.nan, math.inf])
+    return t, th
+
+
+def _state(d: object) -> tuple[object, ...]:
+    return (d._index, d._start, d._sum, d._last_raw, d._last_unwrapped, list(d._win), list(d._maxq),  # type: ignore[attr-defined]
+            list(d._minq), d.settled_since_s, d.result())  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("cap0", [4096, 8])
+@pytest.mark.parametrize("compiled", [False, True])
+def test_array_detector_equals_the_deque_detector(cap0: int, compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    if compiled and not jit.ENABLED:
+        pytest.skip("kernels are off (MYOSEEK_KERNELS=0)")
+    monkeypatch.setattr(jit, "ENABLED", compiled)
+    monkeypatch.setattr(convergence, "_CAP0", cap0)
+    rng = np.random.default_rng(3)
+    n_declared = 0
+    for trial in range(40):
+        n = int(rng.integers(200, 6000))
+        t, th = _series(rng, n)
+        kw = dict(band_rad=float(rng.uniform(0.02, 0.3)), hold_s=float(rng.uniform(0.05, 1.5)))
+        if trial % 5 == 0:
+            kw["wrap_period_rad"] = None
+        ref, one, blk = DequeConvergenceDetector(**kw), ConvergenceDetector(**kw), ConvergenceDetector(**kw)
+        declared_ref = declared = -1
+        i = 0
+        tl, thl = t.tolist(), th.tolist()
+        for j in range(n):
+            was = ref.converged
+            if ref.update(tl[j], thl[j]) and not was:
+                declared_ref = j
+            assert one.update(tl[j], thl[j]) == ref.converged
+            if j % 97 == 0:
+                assert _state(one) == _state(ref)
+        while i < n:
+            m = int(rng.integers(1, 9))
+            if i % 2:
+                k = blk.update_many(t[i:i + m], th[i:i + m])  # arrays
+            else:
+                k = blk.update_many(tl[i:i + m], thl[i:i + m])  # lists
+            if k >= 0:
+                assert declared == -1
+                declared = i + k
+            i += m
+        assert declared == declared_ref
+        assert _state(one) == _state(ref)
+        assert _state(blk) == _state(ref)
+        n_declared += declared >= 0
+        one.reset()
+        ref.reset()
+        assert _state(one) == _state(ref)
+    assert 5 <= n_declared <= 35
