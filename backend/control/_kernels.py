@@ -15,6 +15,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from backend.control._convergence_run import S_CAP, S_SIZE
+from backend.control._convergence_run import run_samples as _run_samples
+
 #: flag bits of :func:`emg_envelope`
 HAS_BP, BP_INIT, RECTIFY, HAS_LP, LP_INIT, HAS_NORM = 1, 2, 4, 8, 16, 32
 
@@ -84,18 +87,12 @@ def warm() -> None:
     warm_convergence()
 
 
-# the convergence criterion (backend.control.convergence.run_samples, the same function compiled)
-def _convergence_run() -> object:
-    from backend.control.convergence import run_samples
-
-    return njit(cache=True, nogil=True)(run_samples)
-
-
-convergence_run = _convergence_run()
+# the convergence criterion: backend.control._convergence_run.run_samples, the same function compiled
+convergence_run = njit(cache=True, nogil=True)(_run_samples)
 
 
 def warm_convergence() -> None:
-    from backend.control.convergence import ConvergenceDetector
-
-    det = ConvergenceDetector()
-    convergence_run(det._st, det._wt, det._wv, det._mx, det._mn, np.zeros(1), np.zeros(1), 1)
+    st = np.zeros(S_SIZE)
+    st[S_CAP] = 4.0
+    z = np.zeros(4)
+    convergence_run(st, z, z.copy(), z.copy(), z.copy(), np.zeros(1), np.zeros(1), 1)

@@ -30,6 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from backend.control._convergence_run import (
+    S_CAP, S_CONV, S_DECL, S_HAS_PERIOD, S_HAS_RAW, S_HOLD, S_INDEX, S_LIMIT, S_NH, S_NT, S_PERIOD, S_RAW,
+    S_SIZE, S_SOL, S_START, S_SUM, S_UNW, S_WH, S_WSTART, S_XH, S_XT, run_samples)
 from core import jit
 from core.errors import ConfigurationError
 from core.jit import kernel_array
@@ -40,6 +43,9 @@ __all__ = [
     "ConvergenceResult",
     "analyze",
 ]
+
+#: The rings' first capacity (samples; they double when a stretch outgrows them).
+_CAP0 = 4096
 
 #: Slack on the hold-time comparison, so 20000 · 5e-4 s counts as 10 s despite rounding.
 _HOLD_EPS_S = 1e-9
@@ -100,124 +106,6 @@ def _validate(
                 f"accepted 0 < band_rad < {period / 4:g} rad (the band must be under half the period)"
             )
     return values["band_rad"], values["hold_s"], period
-
-
-# The detector's state: one float64 vector (indices below) and four rings of ``cap`` values: the
-# current stretch's times and unwrapped values by sample index modulo ``cap`` (the stretch is the
-# contiguous indices ``start .. index-1``; ``wh`` the first not yet dropped), and the monotonic
-# queues of sample indices for the running max and min (absolute head and tail counters).
-S_INDEX, S_START, S_SUM, S_HAS_RAW, S_RAW, S_UNW, S_WH, S_XH, S_XT, S_NH, S_NT = range(11)
-S_CONV, S_DECL, S_WSTART, S_SOL, S_CAP, S_LIMIT, S_HOLD, S_HAS_PERIOD, S_PERIOD = range(11, 20)
-S_SIZE = 20
-_CAP0 = 4096
-
-
-def run_samples(st: np.ndarray, wt: np.ndarray, wv: np.ndarray, mx: np.ndarray, mn: np.ndarray,
-                t_s: Any, theta: Any, n: int) -> int:
-    """The criterion on ``n`` samples (the module docstring; compiled as
-    ``backend.control._kernels.convergence_run``, the same operations). Returns the index of the
-    sample at which convergence was declared (it stops there), -1 when it was not (or already
-    was), or ``-2 - i`` when sample ``i`` would overflow the rings (nothing of it done: grow them
-    and call again from ``i``)."""
-    if st[S_CONV] != 0.0:
-        return -1
-    cap = int(st[S_CAP])
-    limit = st[S_LIMIT]
-    hold = st[S_HOLD]
-    has_period = st[S_HAS_PERIOD] != 0.0
-    period = st[S_PERIOD]
-    for i in range(n):
-        th = theta[i]
-        t = t_s[i]
-        index = int(st[S_INDEX])
-        if not math.isfinite(th):
-            st[S_XH] = 0.0
-            st[S_XT] = 0.0
-            st[S_NH] = 0.0
-            st[S_NT] = 0.0
-            st[S_SUM] = 0.0
-            st[S_HAS_RAW] = 0.0
-            st[S_INDEX] = float(index + 1)
-            st[S_START] = float(index + 1)
-            st[S_WH] = float(index + 1)
-            continue
-        start = int(st[S_START])
-        if index + 1 - start > cap:
-            return -2 - i
-        if st[S_HAS_RAW] == 0.0 or not has_period:
-            value = th
-        else:
-            # _wrap(th - raw, period)
-            x = th - st[S_RAW]
-            half = 0.5 * period
-            y = x - period * math.floor((x + half) / period)
-            value = st[S_UNW] + (half if y == -half else y)
-        st[S_HAS_RAW] = 1.0
-        st[S_RAW] = th
-        st[S_UNW] = value
-        k = index
-        st[S_INDEX] = float(k + 1)
-        wt[k % cap] = t
-        wv[k % cap] = value
-        st[S_SUM] += value
-        xh = int(st[S_XH])
-        xt = int(st[S_XT])
-        nh = int(st[S_NH])
-        nt = int(st[S_NT])
-        while xt > xh and wv[int(mx[(xt - 1) % cap]) % cap] <= value:
-            xt -= 1
-        mx[xt % cap] = k
-        xt += 1
-        while nt > nh and wv[int(mn[(nt - 1) % cap]) % cap] >= value:
-            nt -= 1
-        mn[nt % cap] = k
-        nt += 1
-        while True:
-            kx = int(mx[xh % cap])
-            kn = int(mn[nh % cap])
-            if not wv[kx % cap] - wv[kn % cap] > limit:
-                break
-            # The stretch must begin after whichever extreme came first.
-            if kx < kn:
-                start = kx + 1
-                xh += 1
-            else:
-                start = kn + 1
-                nh += 1
-            while int(mx[xh % cap]) < start:
-                xh += 1
-            while int(mn[nh % cap]) < start:
-                nh += 1
-        st[S_START] = float(start)
-        wh = int(st[S_WH])
-        sm = st[S_SUM]
-        while wh < start:
-            sm -= wv[wh % cap]
-            wh += 1
-        st[S_SUM] = sm
-        st[S_WH] = float(wh)
-        t_start = wt[start % cap]
-        if t - t_start >= hold:
-            mean = sm / (k + 1 - start)
-            st[S_CONV] = 1.0
-            st[S_DECL] = t
-            st[S_WSTART] = t_start
-            if has_period:
-                half = 0.5 * period
-                y = mean - period * math.floor((mean + half) / period)
-                st[S_SOL] = half if y == -half else y
-            else:
-                st[S_SOL] = mean
-            st[S_WH] = float(k + 1)  # the stretch is cleared
-            xh = xt
-            nh = nt
-        st[S_XH] = float(xh)
-        st[S_XT] = float(xt)
-        st[S_NH] = float(nh)
-        st[S_NT] = float(nt)
-        if st[S_CONV] != 0.0:
-            return i
-    return -1
 
 
 class ConvergenceDetector:
@@ -423,7 +311,5 @@ def analyze(
     if t.size > 1 and np.any(np.diff(t) < 0.0):
         raise ConvergenceError("t_s must be nondecreasing")
     det = ConvergenceDetector(band_rad, hold_s, wrap_period_rad)
-    for tk, vk in zip(t.tolist(), th.tolist(), strict=True):
-        if det.update(tk, vk):
-            break
+    det.update_many(np.ascontiguousarray(t), np.ascontiguousarray(th))  # stops at the declaration
     return det.result()
