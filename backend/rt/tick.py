@@ -206,6 +206,7 @@ class Tick:
                     f"has {n_joints} joints (one value per joint)")
         #: the telemetry row's fields for this robot and the objective extra-output slots
         self.layout: TelemetryLayout = layout(n_joints, s.obj_extra_slots)
+        self._col_theta_hat = self.layout.fields["theta_hat_rad"].start
         plane: Any = rig.display_plane
         if plane is None:
             from hardware.wam.model import ellipse_center_w
@@ -563,17 +564,15 @@ class Tick:
         if n and esc is not None and run.t >= run._conv_arm_s and not det.converged:
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂
             arm = run._conv_arm_s
-            t_l = rows[:n, 0].tolist()
-            i0 = 0
-            while t_l[i0] < arm:
-                i0 += 1
-            i = det.update_many(t_l[i0:], rows[i0:n, self.layout.fields["theta_hat_rad"].start].tolist())
+            t_c = rows[:n, 0].copy()  # contiguous: the compiled update_many takes it as it is
+            i0 = 0 if t_c[0] >= arm else int(t_c.searchsorted(arm))  # the first sample at t >= arm
+            i = det.update_many(t_c[i0:], rows[i0:n, self._col_theta_hat].copy())
             if i >= 0 and not run.converged_sent:
                 j = i0 + i
                 run.converged_sent = True
                 t_loop = self.t_loop
                 self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
-                self._event("converged", trial_id=run.cfg.trial_id, t_s=t_l[j], solution_rad=det.solution_rad,
+                self._event("converged", trial_id=run.cfg.trial_id, t_s=float(t_c[j]), solution_rad=det.solution_rad,
                             declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
                 self.t_loop = t_loop
                 rows[j:n, self.layout.fields["converged"].start] = 1.0
