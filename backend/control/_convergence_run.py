@@ -19,23 +19,29 @@ S_CONV, S_DECL, S_WSTART, S_SOL, S_CAP, S_LIMIT, S_HOLD, S_HAS_PERIOD, S_PERIOD 
 S_SIZE = 20
 
 
-def run_samples(st: np.ndarray, wt: np.ndarray, wv: np.ndarray, mx: np.ndarray, mn: np.ndarray,
-                t_s: Any, theta: Any, n: int) -> int:
-    """The criterion on ``n`` samples (:mod:`backend.control.convergence`'s docstring; compiled as
-    ``backend.control._kernels.convergence_run``, the same operations). Returns the index of the
-    sample at which convergence was declared (it stops there), -1 when it was not (or already
-    was), or ``-2 - i`` when sample ``i`` would overflow the rings (nothing of it done: grow them
-    and call again from ``i``)."""
+def run_samples(st: np.ndarray, ring: np.ndarray, x: Any, i0: int, n: int, ct: int, cth: int) -> int:
+    """The criterion on samples ``i0 .. n-1`` of ``x`` (time ``x[i][ct]``, θ̂ ``x[i][cth]``; the
+    criterion of :mod:`backend.control.convergence`'s docstring; compiled as
+    ``backend.control._kernels.convergence_run``, the same operations). ``ring`` (4, cap): the
+    stretch's times and values, the max and min queues. Returns the index ``i`` of the sample at
+    which convergence was declared (it stops there), -1 when it was not (or already was), or
+    ``-2 - i`` when sample ``i`` would overflow the rings (nothing of it done: grow them and call
+    again from ``i``)."""
     if st[S_CONV] != 0.0:
         return -1
+    wt = ring[0]
+    wv = ring[1]
+    mx = ring[2]
+    mn = ring[3]
     cap = int(st[S_CAP])
     limit = st[S_LIMIT]
     hold = st[S_HOLD]
     has_period = st[S_HAS_PERIOD] != 0.0
     period = st[S_PERIOD]
-    for i in range(n):
-        th = theta[i]
-        t = t_s[i]
+    for i in range(i0, n):
+        xi = x[i]
+        th = xi[cth]
+        t = xi[ct]
         index = int(st[S_INDEX])
         if not math.isfinite(th):
             st[S_XH] = 0.0
@@ -55,9 +61,9 @@ def run_samples(st: np.ndarray, wt: np.ndarray, wv: np.ndarray, mx: np.ndarray, 
             value = th
         else:
             # _wrap(th - raw, period)
-            x = th - st[S_RAW]
+            d = th - st[S_RAW]
             half = 0.5 * period
-            y = x - period * math.floor((x + half) / period)
+            y = d - period * math.floor((d + half) / period)
             value = st[S_UNW] + (half if y == -half else y)
         st[S_HAS_RAW] = 1.0
         st[S_RAW] = th

@@ -94,5 +94,4 @@ convergence_run = njit(cache=True, nogil=True)(_run_samples)
 def warm_convergence() -> None:
     st = np.zeros(S_SIZE)
     st[S_CAP] = 4.0
-    z = np.zeros(4)
-    convergence_run(st, z, z.copy(), z.copy(), z.copy(), np.zeros(1), np.zeros(1), 1)
+    convergence_run(st, np.zeros((4, 4)), np.zeros((1, 2)), 0, 1, 0, 1)

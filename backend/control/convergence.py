@@ -132,26 +132,24 @@ class ConvergenceDetector:
         self.reset()
 
     def _alloc(self, cap: int) -> None:
-        self._wt = np.zeros(cap)
-        self._wv = np.zeros(cap)
-        self._mx = np.zeros(cap)
-        self._mn = np.zeros(cap)
+        self._ring = np.zeros((4, cap))  # the stretch's times, values; the max and min queues
         self._st[S_CAP] = float(cap)
 
     def _grow(self) -> None:
         """Twice the rings' capacity, the state re-laid (a stretch longer than the rings)."""
         st = self._st
         old = int(st[S_CAP])
-        wt, wv, mx, mn = self._wt, self._wv, self._mx, self._mn
+        src = self._ring
         self._alloc(2 * old)
         cap = 2 * old
+        dst = self._ring
         for k in range(int(st[S_WH]), int(st[S_INDEX])):
-            self._wt[k % cap] = wt[k % old]
-            self._wv[k % cap] = wv[k % old]
-        for h, t, src, dst in ((S_XH, S_XT, mx, self._mx), (S_NH, S_NT, mn, self._mn)):
+            dst[0, k % cap] = src[0, k % old]
+            dst[1, k % cap] = src[1, k % old]
+        for h, t, row in ((S_XH, S_XT, 2), (S_NH, S_NT, 3)):
             a, b = int(st[h]), int(st[t])
             for j in range(a, b):
-                dst[j - a] = src[j % old]
+                dst[row, j - a] = src[row, j % old]
             st[h] = 0.0
             st[t] = float(b - a)
 
@@ -202,23 +200,23 @@ class ConvergenceDetector:
     @property
     def _win(self) -> list[tuple[int, float, float]]:
         cap = int(self._st[S_CAP])
-        return [(k, float(self._wt[k % cap]), float(self._wv[k % cap]))
+        return [(k, float(self._ring[0, k % cap]), float(self._ring[1, k % cap]))
                 for k in range(int(self._st[S_WH]), int(self._st[S_INDEX]))]
 
     @property
     def _maxq(self) -> list[tuple[int, float]]:
-        return self._queue(S_XH, S_XT, self._mx)
+        return self._queue(S_XH, S_XT, self._ring[2])
 
     @property
     def _minq(self) -> list[tuple[int, float]]:
-        return self._queue(S_NH, S_NT, self._mn)
+        return self._queue(S_NH, S_NT, self._ring[3])
 
     def _queue(self, h: int, t: int, q: np.ndarray) -> list[tuple[int, float]]:
         cap = int(self._st[S_CAP])
         out = []
         for j in range(int(self._st[h]), int(self._st[t])):
             k = int(q[j % cap])
-            out.append((k, float(self._wv[k % cap])))
+            out.append((k, float(self._ring[1, k % cap])))
         return out
 
     @property
@@ -242,7 +240,7 @@ class ConvergenceDetector:
         """Start time of the current settled stretch (before declaration), or None."""
         st = self._st
         wh = int(st[S_WH])
-        return float(self._wt[wh % int(st[S_CAP])]) if wh < int(st[S_INDEX]) else None
+        return float(self._ring[0, wh % int(st[S_CAP])]) if wh < int(st[S_INDEX]) else None
 
     def result(self) -> ConvergenceResult:
         """The current outcome as a :class:`ConvergenceResult`."""
@@ -258,18 +256,31 @@ class ConvergenceDetector:
         """Feed one sample (time s, estimate rad); True once converged (latched)."""
         if self._st[S_CONV] != 0.0:
             return True
-        while run_samples(self._st, self._wt, self._wv, self._mx, self._mn, (t_s,), (theta_hat_rad,), 1) < -1:
+        while run_samples(self._st, self._ring, ((t_s, theta_hat_rad),), 0, 1, 0, 1) < -1:
             self._grow()
         return self._st[S_CONV] != 0.0
 
-    def update_many(self, t_s: list[float], theta_hat_rad: list[float]) -> int:
-        """:meth:`update` on each sample in turn (the same state and result; compiled with
-        :data:`core.jit.ENABLED`: the tick feeds the criterion a block at a time); returns the
-        index of the sample at which convergence was declared, -1 when it was not (or was
-        before). ``t_s`` and ``theta_hat_rad``: sequences of floats, or float64 arrays."""
+    def update_many(self, t_s: Any, theta_hat_rad: Any) -> int:
+        """:meth:`update` on each sample in turn (the same state and result); returns the index
+        of the sample at which convergence was declared, -1 when it was not (or was before).
+        ``t_s`` and ``theta_hat_rad``: sequences of floats or 1-D arrays of the same length."""
         if self._st[S_CONV] != 0.0:
             return -1
-        n = len(theta_hat_rad)
+        if jit.ENABLED:
+            x: Any = np.empty((len(theta_hat_rad), 2))
+            x[:, 0] = t_s
+            x[:, 1] = theta_hat_rad
+        else:
+            x = list(zip(t_s, theta_hat_rad, strict=True))
+        return self.update_rows(x, 0, len(x), 0, 1)
+
+    def update_rows(self, rows: Any, i0: int, n: int, col_t: int, col_theta: int) -> int:
+        """:meth:`update_many` on ``rows[i0:n, col_t]`` (times) and ``rows[i0:n, col_theta]``
+        (θ̂), e.g. the tick's telemetry rows, without copying them; compiled with
+        :data:`core.jit.ENABLED` (``rows`` then a C-contiguous float64 array). Returns the row
+        index of the declaration, -1 when there was none (or one before)."""
+        if self._st[S_CONV] != 0.0:
+            return -1
         fn = run_samples
         if jit.ENABLED:
             fn = self._kernel
@@ -277,15 +288,15 @@ class ConvergenceDetector:
                 from backend.control import _kernels
 
                 fn = self._kernel = _kernels.convergence_run
-            t_s = kernel_array(t_s)
-            theta_hat_rad = kernel_array(theta_hat_rad)
-        i0 = 0
+            rows = kernel_array(rows)
+        st, ring = self._st, self._ring
         while True:
-            r = fn(self._st, self._wt, self._wv, self._mx, self._mn, t_s[i0:], theta_hat_rad[i0:], n - i0)
+            r = fn(st, ring, rows, i0, n, col_t, col_theta)
             if r >= -1:
-                return r if r < 0 else i0 + r
-            i0 += -2 - r
+                return int(r)
+            i0 = -2 - r
             self._grow()
+            ring = self._ring
 
 
 def analyze(

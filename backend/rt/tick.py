@@ -564,15 +564,15 @@ class Tick:
         if n and esc is not None and run.t >= run._conv_arm_s and not det.converged:
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂
             arm = run._conv_arm_s
-            t_c = rows[:n, 0].copy()  # contiguous: the compiled update_many takes it as it is
-            i0 = 0 if t_c[0] >= arm else int(t_c.searchsorted(arm))  # the first sample at t >= arm
-            i = det.update_many(t_c[i0:], rows[i0:n, self._col_theta_hat].copy())
-            if i >= 0 and not run.converged_sent:
-                j = i0 + i
+            i0 = 0
+            while rows[i0, 0] < arm:  # the first sample at t >= arm
+                i0 += 1
+            j = det.update_rows(rows, i0, n, 0, self._col_theta_hat)
+            if j >= 0 and not run.converged_sent:
                 run.converged_sent = True
                 t_loop = self.t_loop
                 self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
-                self._event("converged", trial_id=run.cfg.trial_id, t_s=float(t_c[j]), solution_rad=det.solution_rad,
+                self._event("converged", trial_id=run.cfg.trial_id, t_s=float(rows[j, 0]), solution_rad=det.solution_rad,
                             declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
                 self.t_loop = t_loop
                 rows[j:n, self.layout.fields["converged"].start] = 1.0
