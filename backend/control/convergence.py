@@ -126,13 +126,17 @@ class ConvergenceDetector:
     ) -> None:
         self._band, self._hold, self._period = _validate(band_rad, hold_s, wrap_period_rad)
         self._limit = 2.0 * self._band
-        self._st = np.zeros(S_SIZE)
+        # with the kernels off, plain lists: the Python step indexes them far faster than arrays
+        self._lists = not jit.ENABLED
+        self._st: Any = [0.0] * S_SIZE if self._lists else np.zeros(S_SIZE)
         self._alloc(_CAP0)
         self._kernel: Any = None
+        self._one = np.zeros((1, 2))  # update's sample for the compiled step
         self.reset()
 
     def _alloc(self, cap: int) -> None:
-        self._ring = np.zeros((4, cap))  # the stretch's times, values; the max and min queues
+        # the stretch's times, values; the max and min queues
+        self._ring: Any = [[0.0] * cap for _ in range(4)] if self._lists else np.zeros((4, cap))
         self._st[S_CAP] = float(cap)
 
     def _grow(self) -> None:
@@ -144,12 +148,12 @@ class ConvergenceDetector:
         cap = 2 * old
         dst = self._ring
         for k in range(int(st[S_WH]), int(st[S_INDEX])):
-            dst[0, k % cap] = src[0, k % old]
-            dst[1, k % cap] = src[1, k % old]
+            dst[0][k % cap] = src[0][k % old]
+            dst[1][k % cap] = src[1][k % old]
         for h, t, row in ((S_XH, S_XT, 2), (S_NH, S_NT, 3)):
             a, b = int(st[h]), int(st[t])
             for j in range(a, b):
-                dst[row, j - a] = src[row, j % old]
+                dst[row][j - a] = src[row][j % old]
             st[h] = 0.0
             st[t] = float(b - a)
 
@@ -169,7 +173,8 @@ class ConvergenceDetector:
         """Forget everything (a new trial)."""
         st = self._st
         cap = st[S_CAP]
-        st[:] = 0.0
+        for i in range(S_SIZE):
+            st[i] = 0.0
         st[S_CAP] = cap
         st[S_LIMIT] = self._limit
         st[S_HOLD] = self._hold - _HOLD_EPS_S
@@ -200,7 +205,7 @@ class ConvergenceDetector:
     @property
     def _win(self) -> list[tuple[int, float, float]]:
         cap = int(self._st[S_CAP])
-        return [(k, float(self._ring[0, k % cap]), float(self._ring[1, k % cap]))
+        return [(k, float(self._ring[0][k % cap]), float(self._ring[1][k % cap]))
                 for k in range(int(self._st[S_WH]), int(self._st[S_INDEX]))]
 
     @property
@@ -216,7 +221,7 @@ class ConvergenceDetector:
         out = []
         for j in range(int(self._st[h]), int(self._st[t])):
             k = int(q[j % cap])
-            out.append((k, float(self._ring[1, k % cap])))
+            out.append((k, float(self._ring[1][k % cap])))
         return out
 
     @property
@@ -240,7 +245,7 @@ class ConvergenceDetector:
         """Start time of the current settled stretch (before declaration), or None."""
         st = self._st
         wh = int(st[S_WH])
-        return float(self._ring[0, wh % int(st[S_CAP])]) if wh < int(st[S_INDEX]) else None
+        return float(self._ring[0][wh % int(st[S_CAP])]) if wh < int(st[S_INDEX]) else None
 
     def result(self) -> ConvergenceResult:
         """The current outcome as a :class:`ConvergenceResult`."""
@@ -256,8 +261,14 @@ class ConvergenceDetector:
         """Feed one sample (time s, estimate rad); True once converged (latched)."""
         if self._st[S_CONV] != 0.0:
             return True
-        while run_samples(self._st, self._ring, ((t_s, theta_hat_rad),), 0, 1, 0, 1) < -1:
-            self._grow()
+        if jit.ENABLED and not self._lists:
+            one = self._one
+            one[0, 0] = t_s
+            one[0, 1] = theta_hat_rad
+            self.update_rows(one, 0, 1, 0, 1)
+        else:
+            while run_samples(self._st, self._ring, ((t_s, theta_hat_rad),), 0, 1, 0, 1) < -1:
+                self._grow()
         return self._st[S_CONV] != 0.0
 
     def update_many(self, t_s: Any, theta_hat_rad: Any) -> int:
@@ -266,7 +277,7 @@ class ConvergenceDetector:
         ``t_s`` and ``theta_hat_rad``: sequences of floats or 1-D arrays of the same length."""
         if self._st[S_CONV] != 0.0:
             return -1
-        if jit.ENABLED:
+        if jit.ENABLED and not self._lists:
             x: Any = np.empty((len(theta_hat_rad), 2))
             x[:, 0] = t_s
             x[:, 1] = theta_hat_rad
@@ -277,12 +288,13 @@ class ConvergenceDetector:
     def update_rows(self, rows: Any, i0: int, n: int, col_t: int, col_theta: int) -> int:
         """:meth:`update_many` on ``rows[i0:n, col_t]`` (times) and ``rows[i0:n, col_theta]``
         (θ̂), e.g. the tick's telemetry rows, without copying them; compiled with
-        :data:`core.jit.ENABLED` (``rows`` then a C-contiguous float64 array). Returns the row
+        :data:`core.jit.ENABLED` (at construction and now; ``rows`` then a C-contiguous float64
+        array; with the kernels off at construction the state is in lists and Python runs it). Returns the row
         index of the declaration, -1 when there was none (or one before)."""
         if self._st[S_CONV] != 0.0:
             return -1
         fn = run_samples
-        if jit.ENABLED:
+        if jit.ENABLED and not self._lists:
             fn = self._kernel
             if fn is None:
                 from backend.control import _kernels

@@ -30,11 +30,13 @@ def _state(d: object) -> tuple[object, ...]:
 
 
 @pytest.mark.parametrize("cap0", [4096, 8])
-@pytest.mark.parametrize("compiled", [False, True])
-def test_array_detector_equals_the_deque_detector(cap0: int, compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
-    if compiled and not jit.ENABLED:
+@pytest.mark.parametrize("mode", ["python", "compiled", "arrays-in-python"])
+def test_array_detector_equals_the_deque_detector(cap0: int, mode: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``python``: kernels off (the state in lists); ``compiled``: arrays and the kernel;
+    ``arrays-in-python``: built with the kernels on, fed with them off (the Python step on arrays)."""
+    if mode != "python" and not jit.ENABLED:
         pytest.skip("kernels are off (MYOSEEK_KERNELS=0)")
-    monkeypatch.setattr(jit, "ENABLED", compiled)
+    monkeypatch.setattr(jit, "ENABLED", mode != "python")
     monkeypatch.setattr(convergence, "_CAP0", cap0)
     rng = np.random.default_rng(3)
     n_declared = 0
@@ -45,6 +47,8 @@ def test_array_detector_equals_the_deque_detector(cap0: int, compiled: bool, mon
         if trial % 5 == 0:
             kw["wrap_period_rad"] = None
         ref, one, blk = DequeConvergenceDetector(**kw), ConvergenceDetector(**kw), ConvergenceDetector(**kw)
+        if mode == "arrays-in-python":
+            monkeypatch.setattr(jit, "ENABLED", False)
         declared_ref = declared = -1
         i = 0
         tl, thl = t.tolist(), th.tolist()
@@ -72,4 +76,6 @@ def test_array_detector_equals_the_deque_detector(cap0: int, compiled: bool, mon
         one.reset()
         ref.reset()
         assert _state(one) == _state(ref)
+        if mode == "arrays-in-python":
+            monkeypatch.setattr(jit, "ENABLED", True)
     assert 5 <= n_declared <= 35
