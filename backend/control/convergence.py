@@ -31,8 +31,29 @@ from typing import Any
 import numpy as np
 
 from backend.control._convergence_run import (
-    S_CAP, S_CONV, S_DECL, S_HAS_PERIOD, S_HAS_RAW, S_HOLD, S_INDEX, S_LIMIT, S_NH, S_NT, S_PERIOD, S_RAW,
-    S_SIZE, S_SOL, S_START, S_SUM, S_UNW, S_WH, S_WSTART, S_XH, S_XT, run_samples)
+    S_CAP,
+    S_CONV,
+    S_DECL,
+    S_HAS_PERIOD,
+    S_HAS_RAW,
+    S_HOLD,
+    S_INDEX,
+    S_LIMIT,
+    S_NH,
+    S_NT,
+    S_PERIOD,
+    S_RAW,
+    S_SIZE,
+    S_SOL,
+    S_START,
+    S_SUM,
+    S_UNW,
+    S_WH,
+    S_WSTART,
+    S_XH,
+    S_XT,
+    run_samples,
+)
 from core import jit
 from core.errors import ConfigurationError
 from core.jit import kernel_array
