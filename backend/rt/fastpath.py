@@ -204,9 +204,10 @@ class TrialKernel:
     # ------------------------------------------------------------------ write back
     def _unpack(self) -> None:
         # contiguous index runs unpacked in one assignment each (order asserted at import)
-        v = self.st.tolist()
+        st = self.st
         tick = self.tick
-        k, tick.t_loop, tick.theta, flags, tick.safety.last_emg_t, ramp_x, ramp_stopped, _, p0, p1 = v[:10]
+        # three short tolist calls: one of the whole vector costs more than all three
+        k, tick.t_loop, tick.theta, flags, tick.safety.last_emg_t, ramp_x, ramp_stopped, _, p0, p1 = st[:10].tolist()
         tick.k = int(k)
         tick.flags = int(flags)
         ramp = tick._ramp
@@ -216,9 +217,9 @@ class TrialKernel:
         tick._p_des_l = p
         tick.p_des = np.array(p)
         run = self.run
-        run.t, _, run.J, run.J_f, run.theta_hat = v[kn.K_T:kn.K_THETA_HAT + 1]
+        run.t, _, run.J, run.J_f, run.theta_hat = st[kn.K_T:kn.K_THETA_HAT + 1].tolist()
         tr = self.traj
-        phase, has_tlast, tlast, ta, tb, morph_left = v[kn.K_PHASE:kn.K_MORPH_LEFT + 1]
+        phase, has_tlast, tlast, ta, tb, morph_left = st[kn.K_PHASE:kn.K_MORPH_LEFT + 1].tolist()
         tr.phase_rad = phase
         if has_tlast != 0.0:
             tr._theta_last = tlast
