@@ -15,6 +15,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from backend.control._convergence_run import S_CAP, S_SIZE
+from backend.control._convergence_run import run_samples as _run_samples
+
 #: flag bits of :func:`emg_envelope`
 HAS_BP, BP_INIT, RECTIFY, HAS_LP, LP_INIT, HAS_NORM = 1, 2, 4, 8, 16, 32
 
@@ -81,3 +84,14 @@ def warm() -> None:
     zi = np.zeros((1, 2, 1))
     emg_envelope(x, np.empty((2, 1)), k, zi, k, zi.copy(), np.zeros((3, 1)),
                  HAS_BP | BP_INIT | RECTIFY | HAS_LP | LP_INIT | HAS_NORM)
+    warm_convergence()
+
+
+# the convergence criterion: backend.control._convergence_run.run_samples, the same function compiled
+convergence_run = njit(cache=True, nogil=True)(_run_samples)
+
+
+def warm_convergence() -> None:
+    st = np.zeros(S_SIZE)
+    st[S_CAP] = 4.0
+    convergence_run(st, np.zeros((4, 4)), np.zeros((1, 2)), 0, 1, 0, 1)

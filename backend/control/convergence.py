@@ -17,20 +17,46 @@ Precise definition used here (``band_rad`` = 10°, ``hold_s`` = 10 s by default)
 
 A non-finite θ̂ breaks the stretch: the next finite sample starts a new one.
 
-The online :class:`ConvergenceDetector` costs O(1) amortised per sample (monotonic deques for
-the running max and min); :func:`analyze` applies exactly the same procedure to a recorded
+The online :class:`ConvergenceDetector` costs O(1) amortised per sample (monotonic queues for
+the running max and min, in arrays); :func:`analyze` applies exactly the same procedure to a recorded
 series. Times in seconds (nondecreasing), angles in radians.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from backend.control._convergence_run import (
+    S_CAP,
+    S_CONV,
+    S_DECL,
+    S_HAS_PERIOD,
+    S_HAS_RAW,
+    S_HOLD,
+    S_INDEX,
+    S_LIMIT,
+    S_NH,
+    S_NT,
+    S_PERIOD,
+    S_RAW,
+    S_SIZE,
+    S_SOL,
+    S_START,
+    S_SUM,
+    S_UNW,
+    S_WH,
+    S_WSTART,
+    S_XH,
+    S_XT,
+    run_samples,
+)
+from core import jit
 from core.errors import ConfigurationError
+from core.jit import kernel_array
 
 __all__ = [
     "ConvergenceDetector",
@@ -38,6 +64,9 @@ __all__ = [
     "ConvergenceResult",
     "analyze",
 ]
+
+#: The rings' first capacity (samples; they double when a stretch outgrows them).
+_CAP0 = 4096
 
 #: Slack on the hold-time comparison, so 20000 · 5e-4 s counts as 10 s despite rounding.
 _HOLD_EPS_S = 1e-9
@@ -105,6 +134,9 @@ class ConvergenceDetector:
 
     ``band_rad``: half-width of the band (rad, default 10°); ``hold_s``: how long θ̂ must stay in
     it (s, default 10); ``wrap_period_rad``: unwrap period (π by default, ``None`` for none).
+    The state lives in arrays (:func:`run_samples`) so that the compiled kernel
+    (``backend.control._kernels.convergence_run``, with :data:`core.jit.ENABLED`) runs
+    :meth:`update_many` on it; :meth:`update` runs the Python function on the same state.
     """
 
     def __init__(
@@ -115,11 +147,36 @@ class ConvergenceDetector:
     ) -> None:
         self._band, self._hold, self._period = _validate(band_rad, hold_s, wrap_period_rad)
         self._limit = 2.0 * self._band
-        # Samples of the current stretch: (index, t, unwrapped θ); max/min deques of (index, θ).
-        self._win: deque[tuple[int, float, float]] = deque()
-        self._maxq: deque[tuple[int, float]] = deque()
-        self._minq: deque[tuple[int, float]] = deque()
+        # with the kernels off, plain lists: the Python step indexes them far faster than arrays
+        self._lists = not jit.ENABLED
+        self._st: Any = [0.0] * S_SIZE if self._lists else np.zeros(S_SIZE)
+        self._alloc(_CAP0)
+        self._kernel: Any = None
+        self._one = np.zeros((1, 2))  # update's sample for the compiled step
         self.reset()
+
+    def _alloc(self, cap: int) -> None:
+        # the stretch's times, values; the max and min queues
+        self._ring: Any = [[0.0] * cap for _ in range(4)] if self._lists else np.zeros((4, cap))
+        self._st[S_CAP] = float(cap)
+
+    def _grow(self) -> None:
+        """Twice the rings' capacity, the state re-laid (a stretch longer than the rings)."""
+        st = self._st
+        old = int(st[S_CAP])
+        src = self._ring
+        self._alloc(2 * old)
+        cap = 2 * old
+        dst = self._ring
+        for k in range(int(st[S_WH]), int(st[S_INDEX])):
+            dst[0][k % cap] = src[0][k % old]
+            dst[1][k % cap] = src[1][k % old]
+        for h, t, row in ((S_XH, S_XT, 2), (S_NH, S_NT, 3)):
+            a, b = int(st[h]), int(st[t])
+            for j in range(a, b):
+                dst[row][j - a] = src[row][j % old]
+            st[h] = 0.0
+            st[t] = float(b - a)
 
     @property
     def band_rad(self) -> float:
@@ -135,23 +192,81 @@ class ConvergenceDetector:
 
     def reset(self) -> None:
         """Forget everything (a new trial)."""
-        self._win.clear()
-        self._maxq.clear()
-        self._minq.clear()
-        self._index = 0
-        self._start = 0  # index of the first sample of the current stretch
-        self._sum = 0.0
-        self._last_raw: float | None = None
-        self._last_unwrapped = 0.0
-        self.converged = False
-        self.declared_at_s: float | None = None
-        self.window_start_s: float | None = None
-        self.solution_rad: float | None = None
+        st = self._st
+        cap = st[S_CAP]
+        for i in range(S_SIZE):
+            st[i] = 0.0
+        st[S_CAP] = cap
+        st[S_LIMIT] = self._limit
+        st[S_HOLD] = self._hold - _HOLD_EPS_S
+        st[S_HAS_PERIOD] = 0.0 if self._period is None else 1.0
+        st[S_PERIOD] = 0.0 if self._period is None else self._period
+
+    # the state as the deque-based implementation named it (tests, diagnostics)
+    @property
+    def _index(self) -> int:
+        return int(self._st[S_INDEX])
+
+    @property
+    def _start(self) -> int:
+        return int(self._st[S_START])
+
+    @property
+    def _sum(self) -> float:
+        return float(self._st[S_SUM])
+
+    @property
+    def _last_raw(self) -> float | None:
+        return float(self._st[S_RAW]) if self._st[S_HAS_RAW] != 0.0 else None
+
+    @property
+    def _last_unwrapped(self) -> float:
+        return float(self._st[S_UNW])
+
+    @property
+    def _win(self) -> list[tuple[int, float, float]]:
+        cap = int(self._st[S_CAP])
+        return [(k, float(self._ring[0][k % cap]), float(self._ring[1][k % cap]))
+                for k in range(int(self._st[S_WH]), int(self._st[S_INDEX]))]
+
+    @property
+    def _maxq(self) -> list[tuple[int, float]]:
+        return self._queue(S_XH, S_XT, self._ring[2])
+
+    @property
+    def _minq(self) -> list[tuple[int, float]]:
+        return self._queue(S_NH, S_NT, self._ring[3])
+
+    def _queue(self, h: int, t: int, q: np.ndarray) -> list[tuple[int, float]]:
+        cap = int(self._st[S_CAP])
+        out = []
+        for j in range(int(self._st[h]), int(self._st[t])):
+            k = int(q[j % cap])
+            out.append((k, float(self._ring[1][k % cap])))
+        return out
+
+    @property
+    def converged(self) -> bool:
+        return self._st[S_CONV] != 0.0
+
+    @property
+    def declared_at_s(self) -> float | None:
+        return float(self._st[S_DECL]) if self._st[S_CONV] != 0.0 else None
+
+    @property
+    def window_start_s(self) -> float | None:
+        return float(self._st[S_WSTART]) if self._st[S_CONV] != 0.0 else None
+
+    @property
+    def solution_rad(self) -> float | None:
+        return float(self._st[S_SOL]) if self._st[S_CONV] != 0.0 else None
 
     @property
     def settled_since_s(self) -> float | None:
         """Start time of the current settled stretch (before declaration), or None."""
-        return self._win[0][1] if self._win else None
+        st = self._st
+        wh = int(st[S_WH])
+        return float(self._ring[0][wh % int(st[S_CAP])]) if wh < int(st[S_INDEX]) else None
 
     def result(self) -> ConvergenceResult:
         """The current outcome as a :class:`ConvergenceResult`."""
@@ -165,127 +280,56 @@ class ConvergenceDetector:
 
     def update(self, t_s: float, theta_hat_rad: float) -> bool:
         """Feed one sample (time s, estimate rad); True once converged (latched)."""
-        if self.converged:
+        if self._st[S_CONV] != 0.0:
             return True
-        if not math.isfinite(theta_hat_rad):
-            self._win.clear()
-            self._maxq.clear()
-            self._minq.clear()
-            self._sum = 0.0
-            self._last_raw = None
-            self._index += 1
-            self._start = self._index
-            return False
-        period = self._period
-        if self._last_raw is None or period is None:
-            value = theta_hat_rad
+        if jit.ENABLED and not self._lists:
+            one = self._one
+            one[0, 0] = t_s
+            one[0, 1] = theta_hat_rad
+            self.update_rows(one, 0, 1, 0, 1)
         else:
-            value = self._last_unwrapped + _wrap(theta_hat_rad - self._last_raw, period)
-        self._last_raw = theta_hat_rad
-        self._last_unwrapped = value
-        k = self._index
-        self._index = k + 1
-        win = self._win
-        maxq = self._maxq
-        minq = self._minq
-        win.append((k, t_s, value))
-        self._sum += value
-        while maxq and maxq[-1][1] <= value:
-            maxq.pop()
-        maxq.append((k, value))
-        while minq and minq[-1][1] >= value:
-            minq.pop()
-        minq.append((k, value))
-        while maxq[0][1] - minq[0][1] > self._limit:
-            # The stretch must begin after whichever extreme came first.
-            if maxq[0][0] < minq[0][0]:
-                self._start = maxq.popleft()[0] + 1
-            else:
-                self._start = minq.popleft()[0] + 1
-            while maxq[0][0] < self._start:
-                maxq.popleft()
-            while minq[0][0] < self._start:
-                minq.popleft()
-        while win[0][0] < self._start:
-            self._sum -= win.popleft()[2]
-        t_start = win[0][1]
-        if t_s - t_start >= self._hold - _HOLD_EPS_S:
-            mean = self._sum / len(win)
-            self.converged = True
-            self.declared_at_s = float(t_s)
-            self.window_start_s = float(t_start)
-            self.solution_rad = _wrap(mean, period) if period is not None else mean
-            self._win.clear()
-            self._maxq.clear()
-            self._minq.clear()
-        return self.converged
+            while run_samples(self._st, self._ring, ((t_s, theta_hat_rad),), 0, 1, 0, 1) < -1:
+                self._grow()
+        return self._st[S_CONV] != 0.0
 
-
-    def update_many(self, t_s: list[float], theta_hat_rad: list[float]) -> int:
-        """:meth:`update` on each sample in turn (the same state and result, with the loop's
-        lookups hoisted: the tick feeds the criterion a block at a time); returns the index of
-        the sample at which convergence was declared, -1 when it was not (or was before)."""
-        if self.converged:
+    def update_many(self, t_s: Any, theta_hat_rad: Any) -> int:
+        """:meth:`update` on each sample in turn (the same state and result); returns the index
+        of the sample at which convergence was declared, -1 when it was not (or was before).
+        ``t_s`` and ``theta_hat_rad``: sequences of floats or 1-D arrays of the same length."""
+        if self._st[S_CONV] != 0.0:
             return -1
-        period = self._period
-        win = self._win
-        maxq = self._maxq
-        minq = self._minq
-        limit = self._limit
-        hold = self._hold - _HOLD_EPS_S
-        isfinite = math.isfinite
-        for i, theta in enumerate(theta_hat_rad):
-            t = t_s[i]
-            if not isfinite(theta):
-                win.clear()
-                maxq.clear()
-                minq.clear()
-                self._sum = 0.0
-                self._last_raw = None
-                self._index += 1
-                self._start = self._index
-                continue
-            last_raw = self._last_raw
-            if last_raw is None or period is None:
-                value = theta
-            else:
-                value = self._last_unwrapped + _wrap(theta - last_raw, period)
-            self._last_raw = theta
-            self._last_unwrapped = value
-            k = self._index
-            self._index = k + 1
-            win.append((k, t, value))
-            self._sum += value
-            while maxq and maxq[-1][1] <= value:
-                maxq.pop()
-            maxq.append((k, value))
-            while minq and minq[-1][1] >= value:
-                minq.pop()
-            minq.append((k, value))
-            while maxq[0][1] - minq[0][1] > limit:
-                if maxq[0][0] < minq[0][0]:
-                    self._start = maxq.popleft()[0] + 1
-                else:
-                    self._start = minq.popleft()[0] + 1
-                while maxq[0][0] < self._start:
-                    maxq.popleft()
-                while minq[0][0] < self._start:
-                    minq.popleft()
-            start = self._start
-            while win[0][0] < start:
-                self._sum -= win.popleft()[2]
-            t_start = win[0][1]
-            if t - t_start >= hold:
-                mean = self._sum / len(win)
-                self.converged = True
-                self.declared_at_s = float(t)
-                self.window_start_s = float(t_start)
-                self.solution_rad = _wrap(mean, period) if period is not None else mean
-                win.clear()
-                maxq.clear()
-                minq.clear()
-                return i
-        return -1
+        if jit.ENABLED and not self._lists:
+            x: Any = np.empty((len(theta_hat_rad), 2))
+            x[:, 0] = t_s
+            x[:, 1] = theta_hat_rad
+        else:
+            x = list(zip(t_s, theta_hat_rad, strict=True))
+        return self.update_rows(x, 0, len(x), 0, 1)
+
+    def update_rows(self, rows: Any, i0: int, n: int, col_t: int, col_theta: int) -> int:
+        """:meth:`update_many` on ``rows[i0:n, col_t]`` (times) and ``rows[i0:n, col_theta]``
+        (θ̂), e.g. the tick's telemetry rows, without copying them; compiled with
+        :data:`core.jit.ENABLED` (at construction and now; ``rows`` then a C-contiguous float64
+        array; with the kernels off at construction the state is in lists and Python runs it). Returns the row
+        index of the declaration, -1 when there was none (or one before)."""
+        if self._st[S_CONV] != 0.0:
+            return -1
+        fn = run_samples
+        if jit.ENABLED and not self._lists:
+            fn = self._kernel
+            if fn is None:
+                from backend.control import _kernels
+
+                fn = self._kernel = _kernels.convergence_run
+            rows = kernel_array(rows)
+        st, ring = self._st, self._ring
+        while True:
+            r = fn(st, ring, rows, i0, n, col_t, col_theta)
+            if r >= -1:
+                return int(r)
+            i0 = -2 - r
+            self._grow()
+            ring = self._ring
 
 
 def analyze(
@@ -311,7 +355,5 @@ def analyze(
     if t.size > 1 and np.any(np.diff(t) < 0.0):
         raise ConvergenceError("t_s must be nondecreasing")
     det = ConvergenceDetector(band_rad, hold_s, wrap_period_rad)
-    for tk, vk in zip(t.tolist(), th.tolist(), strict=True):
-        if det.update(tk, vk):
-            break
+    det.update_many(np.ascontiguousarray(t), np.ascontiguousarray(th))  # stops at the declaration
     return det.result()
