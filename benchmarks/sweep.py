@@ -4,7 +4,8 @@
 
 Each trial runs the full simulated rig for ``--duration-s`` (no early stop), so the figure is
 independent of where the seeker converges. Every worker loads the compiled kernels before the
-clock starts. With ``--scheduler`` it also runs the same grid on that cluster and reports whether
+clock starts, and runs one 1-s trial (not counted) so that each process's first-trial imports
+are not in the figure either. With ``--scheduler`` it also runs the same grid on that cluster and reports whether
 its rows equal the local ones (all columns but ``wall_s`` and ``worker``).
 """
 
@@ -30,10 +31,22 @@ def _grid(trials: int, duration_s: float) -> list[dict]:
             for i in range(trials)]
 
 
+def _warm_trial() -> float:
+    """A 1-s trial on the worker before the clock starts: the first trial of a process also
+    imports and builds what a trial needs (subject model, profiles, the WAM model), ~1 s that
+    would otherwise count once per worker and favour the run with more workers."""
+    from backend.sweep import run_one
+
+    t0 = time.perf_counter()
+    run_one({**_grid(1, 1.0)[0], "seed": 10_000})
+    return time.perf_counter() - t0
+
+
 def measure(grid: list[dict], workers: int | None = None, scheduler: str | None = None
             ) -> tuple[float, list[dict]]:
     client, cluster = open_client(scheduler, workers)
     try:
+        client.run(_warm_trial)
         t0 = time.perf_counter()
         rows = list(run_grid(grid, client))
         rate = len(rows) / ((time.perf_counter() - t0) / 60.0)
