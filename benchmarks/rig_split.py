@@ -7,7 +7,9 @@ Wraps the rig's calls with ``time.perf_counter`` (each wrapper adds ~0.2 µs) an
 ``SimEmg.read``, and inside write the subject's ``step`` (with its muscle update, also shown
 alone) and ``emg`` (on the fused path, ``hardware.sim.rig.SimRobot._fused_period``, the subject's step is
 inside write's compiled call and not counted under ``subject_step``, nor the EMG the chunk
-serves there under ``subject_emg``; the muscle update is). ``rig_total`` = write + both reads: what the issue-12 budget counts (target
+serves there under ``subject_emg``; the muscle update is, under ``muscle_fused``, the subject's
+compiled update, which there also writes the EMG of a muscle-update period into the ring, and
+``muscle_update``, its caller, which the fused path skips). ``rig_total`` = write + both reads: what the issue-12 budget counts (target
 <= 25 µs). The unwrapped trial's speed factor is printed too. With the kernels (the default),
 then, in the same run, the kernels without the rig's fused period (``hardware.sim.rig.FUSED``
 off: ``compiled_unfused``, ``fused_ratio``) and the pure-Python reference paths
@@ -76,6 +78,7 @@ def split(duration_s: float) -> dict[str, float]:
     _wrap(rig.SimEmg, "read", "emg_read")
     _wrap(subject.SimSubject, "step", "subject_step")
     _wrap(subject.SimSubject, "_muscle_update", "muscle_update")
+    _wrap(subject.SimSubject, "_muscle_fused", "muscle_fused")
     _wrap(subject.SimSubject, "emg", "subject_emg")
     try:
         _trial(duration_s)

@@ -45,7 +45,7 @@ from numba import njit  # noqa: E402
 
 from hardware.sim._kernels import rk4_free_steps_kin  # noqa: E402
 from hardware.sim._muscle_kernels import arm_update, muscle_step  # noqa: E402
-from hardware.sim._subject_kernels import track_force  # noqa: E402
+from hardware.sim._subject_kernels import ramp_chunk, track_force  # noqa: E402
 
 Q = 0
 DQ = 4
@@ -188,6 +188,38 @@ def muscle_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force: np
     return ok, it, feasible, a, m_r2, m_a2, m_f2, ch, fsc, r0, dr
 
 
+@njit(cache=True, nogil=True)
+def muscle_emg_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force: np.ndarray,
+                      lam: np.ndarray, a_prev: np.ndarray, m_r: np.ndarray, m_a: np.ndarray,
+                      m_f: np.ndarray, ch_prev: np.ndarray, hx: float, hy: float, hz: float,
+                      dt: float, alpha: float, k_act: float, k_deact: float, n_sub: int,
+                      fatigue_on: bool, buf: np.ndarray, floor: np.ndarray, p: int,
+                      chunk: np.ndarray, t0s: np.ndarray, ring: np.ndarray, offs: np.ndarray,
+                      t0: float, emg_dt: float, n: int, calls: int, period: float,
+                      t_prev: float, t: float, tail: int, base: float):
+    """:func:`muscle_period`, then, when the update ran (``it >= 0``), the EMG of the period
+    that follows it: the subject's chunk (``SimSubject._emg_chunk_compiled``: ``ramp_chunk`` of
+    the new ramp from the noise block rows ``p :`` of ``buf``/``floor`` into ``chunk`` and
+    ``t0s``, the ramp's inverse duration ``1 / (t - t_prev)`` as ``SimSubject`` computes it) and
+    the copy of its first ``n`` rows into the EMG source's ring at ``tail`` stamped
+    ``base + offs[r]`` (``SimEmg.push_from``'s fast case, as in :func:`rig_period`). Returns
+    :func:`muscle_period`'s results."""
+    res = muscle_period(arm_par, mc, st, force, lam, a_prev, m_r, m_a, m_f, ch_prev, hx, hy, hz,
+                        dt, alpha, k_act, k_deact, n_sub, fatigue_on)
+    if res[1] >= 0:
+        rows = chunk.shape[0]
+        ramp_chunk(t0, emg_dt, n, calls, period, t_prev, 1.0 / (t - t_prev), res[9], res[10],
+                   buf[p : p + rows], floor[p : p + rows], chunk, t0s)
+        ch = chunk.shape[1]
+        cap = ring.shape[0] // (ch + 1)
+        ring_x = ring[cap:].reshape(cap, ch)
+        for r in range(n):
+            ring[tail + r] = base + offs[r]
+            for c in range(ch):
+                ring_x[tail + r, c] = chunk[r, c]
+    return res
+
+
 def warm() -> None:
     """Load (or compile, the first time on a machine) every kernel of this module."""
     from hardware.sim import _subject_kernels as sk
@@ -210,3 +242,7 @@ def warm() -> None:
     subj = load_subject("default")
     hx, hy, hz = subj.arm.fk(np.array(subj._q)).tolist()
     subj._muscle_fused(0.008, 0.008, hx, hy, hz, np.zeros(3))
+    subj._ck_calls = 4  # with the next period's EMG into a ring (muscle_emg_period)
+    subj._emg._next_block(None)  # a noise block to build the chunk from (a throwaway subject)
+    subj._muscle_fused(0.016, 0.008, hx, hy, hz, np.zeros(3), np.zeros(5 * 64), 0, 0.0,
+                       np.arange(1, 6) * 5e-4, 4)

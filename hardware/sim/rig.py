@@ -376,6 +376,9 @@ class SimRobot(Robot):
         self._fusable = FUSED and _fusable(subject, sim) and emg.n_channels == 4
         # ... and may write the period's EMG straight into the ring (SimEmg's own, no faults).
         self._ring_ok = type(emg) is SimEmg and not emg._any_fault
+        # ... and run a muscle-update period's EMG in the muscle update's compiled call (the
+        # subject's muscle update is SimSubject's own).
+        self._muscle_emg_ok = self._fusable and self._ring_ok and _own_muscle_update(subject)
         self._no_robot_faults = (self.faults.robot_fault_at_s is None
                                  and self.faults.robot_read_error_s is None)
         self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
@@ -621,8 +624,28 @@ class SimRobot(Robot):
         if s._ck_dt != T:
             s._ck_dt = T
             s._ck_calls = int(s._ms_period / T + 1e-6)
+        emg_done = False
         if muscles_due:
-            s._muscle_update(t, kin[0:3], f)
+            if (self._muscle_emg_ok and n > 0 and s._effort_drive is None and s._fused_muscles
+                    and em.state is DeviceState.ACTIVE):
+                # SimSubject._muscle_update's fused branch, with the period's EMG (emg(n)'s new
+                # chunk) written into the ring by the same compiled call when push_from's fast
+                # case (no wrap) holds
+                count, cap = em._count, em._cap
+                tail = em._head + count
+                if tail >= cap:
+                    tail -= cap
+                dtm = t - s._t_ms
+                if n <= cap - count and tail + n <= cap and dtm > 0.0:
+                    s._emg_in_ring = False
+                    if not s._muscle_fused(t, dtm, float(kin[0]), float(kin[1]), float(kin[2]),
+                                           f, em._ring, tail, base, self._stamp_offsets, n):
+                        s._muscle_update_rest(t, dtm, f)
+                    emg_done = s._emg_in_ring
+                else:
+                    s._muscle_update(t, kin[0:3], f)
+            else:
+                s._muscle_update(t, kin[0:3], f)
         s._t = t
         self._t_view = t
         if code == 0:
@@ -657,6 +680,13 @@ class SimRobot(Robot):
                 syn = s._emg
                 syn._pos += n
                 syn._n += n
+                ring_t = em._t
+                if count and ring_t[tail] < em._last_push_t:
+                    em._ascending = False
+                em._last_push_t = float(ring_t[tail + n - 1])
+                em._count = count + n
+            elif emg_done:
+                # SimSubject.emg and push_from's bookkeeping: the muscle kernel wrote the ring
                 ring_t = em._t
                 if count and ring_t[tail] < em._last_push_t:
                     em._ascending = False
@@ -719,6 +749,16 @@ def _fusable(subject: Any, sim: Any) -> bool:
     cls = type(subject)
     return all(getattr(cls, m) is getattr(SimSubject, m)
                for m in ("step", "_track", "_track_compiled", "_track_pack", "emg"))
+
+
+def _own_muscle_update(subject: Any) -> bool:
+    """Whether the subject's muscle update and EMG chunk are SimSubject's own (a subclass may
+    change them: then the fused period calls its ``_muscle_update``)."""
+    SimSubject = sys.modules["hardware.sim.subject"].SimSubject  # noqa: N806
+    cls = type(subject)
+    return all(getattr(cls, m) is getattr(SimSubject, m)
+               for m in ("_muscle_update", "_muscle_fused", "_muscle_update_rest",
+                         "_emg_chunk_compiled"))
 
 
 def _load_rig_kernel() -> None:

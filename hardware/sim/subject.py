@@ -207,6 +207,7 @@ _ramp_chunk: Any = None
 _arm_update: Any = None
 #: ``hardware.sim._rig_kernels.muscle_period`` once loaded (arm_update + muscle_step in one call).
 _muscle_period: Any = None
+_muscle_emg_period: Any = None
 
 
 class SubjectError(ConfigurationError, ValueError):
@@ -1128,6 +1129,12 @@ class SimSubject:
             self._dq = dq
             self._q = q
             self._tau = self.arm.joint_torques(np.array(q), np.array(dq), np.array(ddq), force_w)
+        self._muscle_update_rest(t, dt)
+
+    def _muscle_update_rest(self, t: float, dt: float) -> None:
+        """:meth:`_muscle_update` after the inverse dynamics (``_q``, ``_dq``, ``_tau`` set): the
+        static optimisation, activation and fatigue dynamics, the new EMG ramp."""
+        q, dq = self._q, self._dq
         rc = self._fatigue.residual_capacity
         u = self._solve(q, self._tau, dq, rc)
         drive = self._effort_drive
@@ -1176,17 +1183,28 @@ class SimSubject:
         return st
 
     def _muscle_fused(
-        self, t: float, dt: float, hx: float, hy: float, hz: float, force_w: np.ndarray
+        self, t: float, dt: float, hx: float, hy: float, hz: float, force_w: np.ndarray,
+        ring: np.ndarray | None = None, tail: int = 0, base: float = 0.0,
+        offsets: np.ndarray | None = None, n: int = 0,
     ) -> bool:
         """:meth:`_arm_compiled` then :meth:`_muscle_compiled` (no effort override) as one
         compiled call, ``hardware.sim._rig_kernels.muscle_period`` (the same two kernels, the
         constants in one array: bit-identical). The arm's state is updated either way; False
-        where the muscle kernel hands the update back (the reference finishes it)."""
-        global _muscle_period
+        where the muscle kernel hands the update back (the reference finishes it).
+
+        With ``ring`` (``SimRobot._fused_period``: a ``SimEmg`` ring with room for ``n`` samples
+        at ``tail`` without wrapping), the ``n`` EMG samples of the period that follows the
+        update, :meth:`emg`'s call with its chunk (:meth:`_emg_chunk_compiled`), go into the ring
+        in the same compiled call (``_rig_kernels.muscle_emg_period``), stamped
+        ``base + offsets[r]``, when that chunk applies; :attr:`_emg_in_ring` says whether they
+        did (the caller then does ``SimEmg.push_from``'s bookkeeping)."""
+        global _muscle_period, _muscle_emg_period
         if _muscle_period is None:
-            from hardware.sim._rig_kernels import muscle_period
+            from hardware.sim._rig_kernels import muscle_emg_period, muscle_period
 
             _muscle_period = muscle_period
+            _muscle_emg_period = muscle_emg_period
+        self._emg_in_ring = False
         d = self.__dict__
         par = d.get("_arm_par")
         if par is None:
@@ -1214,10 +1232,27 @@ class SimSubject:
         st = np.array((self._q, self._dq, self._ddq, self._q))
         k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled
-        ok, it, feasible, a, m_r, m_a, m_f, ch, fsc, r0, dr = _muscle_period(
-            par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a, fat.m_f,
-            self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
-            max(1, math.ceil(dt / fat._h_max)), fatigue_on)
+        m = 0
+        if ring is not None and n > 0 and self._ck_allowed and self._ck_calls > 1:
+            # emg(n) right after this update: its chunk (_emg_chunk_compiled) when it applies
+            if syn.amplitude_exponent == 1.0:
+                m = syn.samples_in_block(self._ck_calls * n) // n
+        if m > 1:
+            calls = self._ck_calls
+            chunk = np.empty((m * n, syn.n_channels))
+            t0s = np.empty(calls + 1)
+            t_prev = self._t_ms
+            ok, it, feasible, a, m_r, m_a, m_f, ch, fsc, r0, dr = _muscle_emg_period(
+                par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
+                fat.m_f, self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
+                max(1, math.ceil(dt / fat._h_max)), fatigue_on, syn._buf, syn._floor, syn._pos,
+                chunk, t0s, ring, offsets, self._emg_t, self._emg_dt, n, calls,
+                self._ms_period, t_prev, t, tail, base)
+        else:
+            ok, it, feasible, a, m_r, m_a, m_f, ch, fsc, r0, dr = _muscle_period(
+                par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
+                fat.m_f, self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
+                max(1, math.ceil(dt / fat._h_max)), fatigue_on)
         if not ok:
             self.ik_failures += 1
         q, dq, ddq = st[:3].tolist()
@@ -1240,7 +1275,20 @@ class SimSubject:
         self._t_ms = t
         self._ramp_a0, self._ramp_da = r0, dr
         self._ramp_inv_s = 1.0 / (t - self._t_ms_prev)
-        self._ck = None
+        if m > 1:
+            # emg(n)'s chunk branch (_emg_chunk_compiled): the kernel built it
+            t0l = t0s.tolist()
+            self._ck = chunk
+            self._ck_n = n
+            self._ck_m = m
+            self._ck_i = 1
+            self._ck_t0 = t0l
+            self._emg_t = t0l[1]
+            syn._pos += n
+            syn._n += n
+            self._emg_in_ring = True
+        else:
+            self._ck = None
         return True
 
     def _muscle_compiled(

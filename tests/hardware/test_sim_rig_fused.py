@@ -233,7 +233,9 @@ def test_muscle_update_in_one_call_equals_the_two_kernels(monkeypatch: pytest.Mo
     fused = _run(True, 1200, event)
 
     def two_calls(self: Any, t: float, dt: float, hx: float, hy: float, hz: float,
-                  force_w: np.ndarray) -> bool:
+                  force_w: np.ndarray, *ring_args: Any) -> bool:
+        # the fused period's ring arguments (a muscle-update period's EMG) are ignored: its EMG
+        # then goes through SimSubject.emg and SimEmg.push_from
         st = self._arm_compiled(dt, hx, hy, hz, force_w)
         return bool(self._muscle_compiled(t, st[0], st[1], dt))
 
