@@ -367,6 +367,7 @@ class SimRobot(Robot):
         self._emg_dt = 1.0 / emg.sample_rate_hz
         n_max = int(math.ceil(self._emg_per_period)) + 1
         self._stamp_offsets = np.arange(1, n_max + 1) * self._emg_dt
+        self._offsets_l: list[float] = self._stamp_offsets.tolist()
         #: Force (N, world) the subject applied during the last period.
         self.hand_force_w = np.zeros(3)
         #: Periods that ran with gravity support only because the command was refused or bad.
@@ -583,7 +584,7 @@ class SimRobot(Robot):
             prev[16:34] = kin
         t = self._t
         k = self._k + 1
-        due = int(math.floor(k * self._emg_per_period + 1e-9))
+        due = int(k * self._emg_per_period + 1e-9)  # floor: the sum is > 0
         n = due - self._emg_count
         em = self.emg
         base = self._t0 + self._emg_count * self._emg_dt
@@ -610,9 +611,12 @@ class SimRobot(Robot):
             row0 = -1
         if row0 < 0:
             ck = _NO_CHUNK
+        fl = tau_nm.flags  # write() checked its type, dtype and shape (jit.kernel_array)
+        if not (fl.c_contiguous and fl.writeable):
+            tau_nm = np.array(tau_nm)
         out = np.empty(_OUT_SIZE)
-        code = _rig_period(s._trk, s._hist, buf, kc, prev, jit.kernel_array(tau_nm), out, ck,
-                           em._ring, i, s._h_start, s._h_n, t, row0, n, tail, base)
+        code = _rig_period(s._trk, s._hist, buf, kc, prev, tau_nm, out, ck, em._ring, i,
+                           s._h_start, s._h_n, t, row0, n, tail, base)
         if code == 1:
             return False  # a non-finite torque: nothing ran
         # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable)
@@ -638,8 +642,9 @@ class SimRobot(Robot):
                 dtm = t - s._t_ms
                 if n <= cap - count and tail + n <= cap and dtm > 0.0:
                     s._emg_in_ring = False
-                    if not s._muscle_fused(t, dtm, float(kin[0]), float(kin[1]), float(kin[2]),
-                                           f, em._ring, tail, base, self._stamp_offsets, n):
+                    hx, hy, hz = kin[0:3].tolist()
+                    if not s._muscle_fused(t, dtm, hx, hy, hz, f, em._ring, tail, base,
+                                           self._stamp_offsets, n):
                         s._muscle_update_rest(t, dtm, f)
                     emg_done = s._emg_in_ring
                 else:
@@ -650,7 +655,7 @@ class SimRobot(Robot):
         self._t_view = t
         if code == 0:
             self.hand_force_w = f
-            self._wam = new = WamSimState(q=out[0:4], dq=out[4:8])
+            self._wam = new = WamSimState(out[0:4], out[4:8])
             self._kin = out[16:34]
             self._kin_of = new
             self._spare = self._out = out
@@ -680,17 +685,18 @@ class SimRobot(Robot):
                 syn = s._emg
                 syn._pos += n
                 syn._n += n
-                ring_t = em._t
-                if count and ring_t[tail] < em._last_push_t:
+                # the stamps the kernel wrote, base + offsets[r], as the same float sums
+                offs = self._offsets_l
+                if count and base + offs[0] < em._last_push_t:
                     em._ascending = False
-                em._last_push_t = float(ring_t[tail + n - 1])
+                em._last_push_t = base + offs[n - 1]
                 em._count = count + n
             elif emg_done:
                 # SimSubject.emg and push_from's bookkeeping: the muscle kernel wrote the ring
-                ring_t = em._t
-                if count and ring_t[tail] < em._last_push_t:
+                offs = self._offsets_l
+                if count and base + offs[0] < em._last_push_t:
                     em._ascending = False
-                em._last_push_t = float(ring_t[tail + n - 1])
+                em._last_push_t = base + offs[n - 1]
                 em._count = count + n
             else:
                 em.push_from(base, self._stamp_offsets, s.emg(n))

@@ -96,6 +96,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
+from operator import is_not
 from pathlib import Path
 from typing import Any
 
@@ -1221,7 +1222,7 @@ class SimSubject:
                syn.gains_v, syn.amplitude_exponent)
         mc = d.get("_muscle_consts")
         old = d.get("_muscle_consts_of")
-        if mc is None or old is None or any(x is not y for x, y in zip(key, old, strict=True)):
+        if mc is None or old is None or any(map(is_not, key, old)):
             from hardware.sim._rig_kernels import muscle_constants
 
             mc = self._muscle_consts = muscle_constants(*key[:-1], key[-1] == 1.0)
@@ -1229,14 +1230,17 @@ class SimSubject:
         if dt != self._fd_dt:
             self._fd_dt = dt
             self._fd_alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * dt)
-        st = np.array((self._q, self._dq, self._ddq, self._q))
+        st = np.array((*self._q, *self._dq, *self._ddq, *self._q)).reshape(4, 4)
         k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled
         m = 0
         if ring is not None and n > 0 and self._ck_allowed and self._ck_calls > 1:
             # emg(n) right after this update: its chunk (_emg_chunk_compiled) when it applies
             if syn.amplitude_exponent == 1.0:
-                m = syn.samples_in_block(self._ck_calls * n) // n
+                # syn.samples_in_block(calls * n) // n
+                left = syn.block - syn._pos
+                need = self._ck_calls * n
+                m = (need if need < left else left) // n
         if m > 1:
             calls = self._ck_calls
             chunk = np.empty((m * n, syn.n_channels))
