@@ -228,7 +228,9 @@ class SimEmg(EmgSource):
             if n == first and count > first:
                 n += int(np.searchsorted(self._t[: count - first], limit, side="right"))
         if max_samples is not None:
-            n = min(n, max(int(max_samples), 0))
+            m = max_samples if type(max_samples) is int else int(max_samples)
+            if m < n:
+                n = m if m > 0 else 0
         if n == 0:
             return IoStatus.OK, self._empty
         end = head + n
@@ -382,6 +384,7 @@ class SimRobot(Robot):
         self._muscle_emg_ok = self._fusable and self._ring_ok and _own_muscle_update(subject)
         self._no_robot_faults = (self.faults.robot_fault_at_s is None
                                  and self.faults.robot_read_error_s is None)
+        self._fast_write = self._fusable and self._no_robot_faults
         self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
         self._kc_sub = 0
         self.reset_state(q0_rad, seed)
@@ -521,6 +524,14 @@ class SimRobot(Robot):
     def write(self, tau_nm: np.ndarray) -> IoStatus:
         """Command joint torques (4,) N·m for one robot period and run that period."""
         st = self.state
+        tried = False
+        if (st is DeviceState.ACTIVE and self._fast_write and jit.ENABLED
+                and type(tau_nm) is np.ndarray and tau_nm.dtype is _F64
+                and tau_nm.shape == (4,)):
+            # the common period first (no injected robot faults to check): the fused call
+            if self._fused_period(tau_nm):
+                return IoStatus.OK
+            tried = True
         if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
             return IoStatus.ERROR
         if not self._no_robot_faults:
@@ -528,7 +539,7 @@ class SimRobot(Robot):
         status = IoStatus.OK
         tau: np.ndarray | None = None
         if self.state is DeviceState.ACTIVE:
-            if (self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
+            if (not tried and self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
                     and tau_nm.dtype is _F64 and tau_nm.shape == (4,)
                     and self._fused_period(tau_nm)):
                 return status
