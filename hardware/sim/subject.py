@@ -1230,7 +1230,13 @@ class SimSubject:
         if dt != self._fd_dt:
             self._fd_dt = dt
             self._fd_alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * dt)
-        st = np.array((*self._q, *self._dq, *self._ddq, *self._q)).reshape(4, 4)
+        st = d.get("_st")
+        st_of = d.get("_st_of")
+        if (st is None or st_of is None or st_of[0] is not self._q or st_of[1] is not self._dq
+                or st_of[2] is not self._ddq):
+            # rows q, dq, ddq and (written by the kernel) tau; kept while the rows are the
+            # attributes' values (the kernel wrote both), else built from them
+            st = self._st = np.array((*self._q, *self._dq, *self._ddq, *self._q)).reshape(4, 4)
         k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled
         m = 0
@@ -1260,9 +1266,10 @@ class SimSubject:
         if not ok:
             self.ik_failures += 1
         q, dq, ddq = st[:3].tolist()
-        self._q = tuple(q)
-        self._dq = tuple(dq)
-        self._ddq = tuple(ddq)
+        self._q = q = tuple(q)
+        self._dq = dq = tuple(dq)
+        self._ddq = ddq = tuple(ddq)
+        self._st_of = (q, dq, ddq)
         self._tau = st[3]
         if it < 0:
             return False
