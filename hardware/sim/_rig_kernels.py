@@ -13,6 +13,10 @@
   (:func:`muscle_constants`): the same kernels in the same order, bit-identical to the two calls
   (``SimSubject._muscle_fused``). The same kernels in the same order as the two
   calls it replaces (``SimSubject._track_compiled``, ``SimWam.step_rig``): bit-identical.
+- :func:`muscle_emg_period`: :func:`muscle_period` and then, in the same call, the EMG of the
+  period that follows the update (``SimSubject._emg_chunk_compiled``'s chunk, the first samples
+  into the EMG source's ring as :func:`rig_period` writes them): ``SimRobot._fused_period`` on a
+  muscle-update period, through ``SimSubject._muscle_fused``.
 
 Layout of ``out`` (:data:`OUT_SIZE`): ``q`` 0:4, ``dq`` 4:8, the read copy ``q`` 8:12, ``dq``
 12:16, the kinematics ``kin`` 16:34 (``[p, J row-major, J·dq]``), the force 34:37, ``τ + FᵀJ``

@@ -564,7 +564,9 @@ class SimRobot(Robot):
         (``SimSubject.step`` through its compiled force), the period's EMG when the subject's
         chunk holds it (``SimSubject.emg`` serving the chunk, ``SimEmg.push_from``) and the WAM
         step are one compiled call, ``hardware.sim._rig_kernels.rig_period`` (the same kernels
-        in the same order: bit-identical). This method does the bookkeeping of those calls
+        in the same order: bit-identical); on a muscle-update period the subject's compiled
+        muscle update (``SimSubject._muscle_fused``) then writes that period's EMG into the ring
+        too (``_rig_kernels.muscle_emg_period``). This method does the bookkeeping of those calls
         itself, on the subject's and the EMG source's attributes (their classes are checked by
         :func:`_fusable`). False, nothing changed, where it does not apply (the state's
         kinematics unknown, the subject's reference force due — an effort override, the first

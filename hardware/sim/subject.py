@@ -1240,13 +1240,13 @@ class SimSubject:
         k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled
         m = 0
-        if ring is not None and n > 0 and self._ck_allowed and self._ck_calls > 1:
-            # emg(n) right after this update: its chunk (_emg_chunk_compiled) when it applies
-            if syn.amplitude_exponent == 1.0:
-                # syn.samples_in_block(calls * n) // n
-                left = syn.block - syn._pos
-                need = self._ck_calls * n
-                m = (need if need < left else left) // n
+        if (ring is not None and n > 0 and self._ck_allowed and self._ck_calls > 1
+                and syn.amplitude_exponent == 1.0):
+            # emg(n) right after this update: its chunk (_emg_chunk_compiled) when it applies;
+            # syn.samples_in_block(calls * n) // n
+            left = syn.block - syn._pos
+            need = self._ck_calls * n
+            m = (need if need < left else left) // n
         if m > 1:
             calls = self._ck_calls
             chunk = np.empty((m * n, syn.n_channels))

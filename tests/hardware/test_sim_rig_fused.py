@@ -242,3 +242,24 @@ def test_muscle_update_in_one_call_equals_the_two_kernels(monkeypatch: pytest.Mo
     monkeypatch.setattr(SimSubject, "_muscle_fused", two_calls)
     plain = _run(True, 1200, event)
     _same(fused, plain)
+
+
+
+def test_muscle_update_period_emg_goes_into_the_ring_in_the_muscle_kernel(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A muscle-update period's EMG is written by _rig_kernels.muscle_emg_period (most muscle
+    updates; the rest, a noise block about to end, go through emg/push_from), bit-identical to
+    the unfused path."""
+    import hardware.sim.subject as subjmod
+    from hardware.sim._rig_kernels import muscle_emg_period, muscle_period
+
+    calls = [0]
+
+    def counted(*a: Any) -> Any:
+        calls[0] += 1
+        return muscle_emg_period(*a)
+
+    monkeypatch.setattr(subjmod, "_muscle_period", muscle_period)
+    monkeypatch.setattr(subjmod, "_muscle_emg_period", counted)
+    _both(800)
+    assert calls[0] > 100  # ~200 muscle updates in 800 periods, most of them this way
