@@ -228,7 +228,9 @@ class SimEmg(EmgSource):
             if n == first and count > first:
                 n += int(np.searchsorted(self._t[: count - first], limit, side="right"))
         if max_samples is not None:
-            n = min(n, max(int(max_samples), 0))
+            m = max_samples if type(max_samples) is int else int(max_samples)
+            if m < n:
+                n = m if m > 0 else 0
         if n == 0:
             return IoStatus.OK, self._empty
         end = head + n
@@ -367,6 +369,7 @@ class SimRobot(Robot):
         self._emg_dt = 1.0 / emg.sample_rate_hz
         n_max = int(math.ceil(self._emg_per_period)) + 1
         self._stamp_offsets = np.arange(1, n_max + 1) * self._emg_dt
+        self._offsets_l: list[float] = self._stamp_offsets.tolist()
         #: Force (N, world) the subject applied during the last period.
         self.hand_force_w = np.zeros(3)
         #: Periods that ran with gravity support only because the command was refused or bad.
@@ -376,8 +379,12 @@ class SimRobot(Robot):
         self._fusable = FUSED and _fusable(subject, sim) and emg.n_channels == 4
         # ... and may write the period's EMG straight into the ring (SimEmg's own, no faults).
         self._ring_ok = type(emg) is SimEmg and not emg._any_fault
+        # ... and run a muscle-update period's EMG in the muscle update's compiled call (the
+        # subject's muscle update is SimSubject's own).
+        self._muscle_emg_ok = self._fusable and self._ring_ok and _own_muscle_update(subject)
         self._no_robot_faults = (self.faults.robot_fault_at_s is None
                                  and self.faults.robot_read_error_s is None)
+        self._fast_write = self._fusable and self._no_robot_faults
         self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
         self._kc_sub = 0
         self.reset_state(q0_rad, seed)
@@ -517,6 +524,14 @@ class SimRobot(Robot):
     def write(self, tau_nm: np.ndarray) -> IoStatus:
         """Command joint torques (4,) N·m for one robot period and run that period."""
         st = self.state
+        tried = False
+        if (st is DeviceState.ACTIVE and self._fast_write and jit.ENABLED
+                and type(tau_nm) is np.ndarray and tau_nm.dtype is _F64
+                and tau_nm.shape == (4,)):
+            # the common period first (no injected robot faults to check): the fused call
+            if self._fused_period(tau_nm):
+                return IoStatus.OK
+            tried = True
         if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
             return IoStatus.ERROR
         if not self._no_robot_faults:
@@ -524,7 +539,7 @@ class SimRobot(Robot):
         status = IoStatus.OK
         tau: np.ndarray | None = None
         if self.state is DeviceState.ACTIVE:
-            if (self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
+            if (not tried and self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
                     and tau_nm.dtype is _F64 and tau_nm.shape == (4,)
                     and self._fused_period(tau_nm)):
                 return status
@@ -549,7 +564,9 @@ class SimRobot(Robot):
         (``SimSubject.step`` through its compiled force), the period's EMG when the subject's
         chunk holds it (``SimSubject.emg`` serving the chunk, ``SimEmg.push_from``) and the WAM
         step are one compiled call, ``hardware.sim._rig_kernels.rig_period`` (the same kernels
-        in the same order: bit-identical). This method does the bookkeeping of those calls
+        in the same order: bit-identical); on a muscle-update period the subject's compiled
+        muscle update (``SimSubject._muscle_fused``) then writes that period's EMG into the ring
+        too (``_rig_kernels.muscle_emg_period``). This method does the bookkeeping of those calls
         itself, on the subject's and the EMG source's attributes (their classes are checked by
         :func:`_fusable`). False, nothing changed, where it does not apply (the state's
         kinematics unknown, the subject's reference force due — an effort override, the first
@@ -580,7 +597,7 @@ class SimRobot(Robot):
             prev[16:34] = kin
         t = self._t
         k = self._k + 1
-        due = int(math.floor(k * self._emg_per_period + 1e-9))
+        due = int(k * self._emg_per_period + 1e-9)  # floor: the sum is > 0
         n = due - self._emg_count
         em = self.emg
         base = self._t0 + self._emg_count * self._emg_dt
@@ -607,9 +624,12 @@ class SimRobot(Robot):
             row0 = -1
         if row0 < 0:
             ck = _NO_CHUNK
+        fl = tau_nm.flags  # write() checked its type, dtype and shape (jit.kernel_array)
+        if not (fl.c_contiguous and fl.writeable):
+            tau_nm = np.array(tau_nm)
         out = np.empty(_OUT_SIZE)
-        code = _rig_period(s._trk, s._hist, buf, kc, prev, jit.kernel_array(tau_nm), out, ck,
-                           em._ring, i, s._h_start, s._h_n, t, row0, n, tail, base)
+        code = _rig_period(s._trk, s._hist, buf, kc, prev, tau_nm, out, ck, em._ring, i,
+                           s._h_start, s._h_n, t, row0, n, tail, base)
         if code == 1:
             return False  # a non-finite torque: nothing ran
         # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable)
@@ -621,13 +641,34 @@ class SimRobot(Robot):
         if s._ck_dt != T:
             s._ck_dt = T
             s._ck_calls = int(s._ms_period / T + 1e-6)
+        emg_done = False
         if muscles_due:
-            s._muscle_update(t, kin[0:3], f)
+            if (self._muscle_emg_ok and n > 0 and s._effort_drive is None and s._fused_muscles
+                    and em.state is DeviceState.ACTIVE):
+                # SimSubject._muscle_update's fused branch, with the period's EMG (emg(n)'s new
+                # chunk) written into the ring by the same compiled call when push_from's fast
+                # case (no wrap) holds
+                count, cap = em._count, em._cap
+                tail = em._head + count
+                if tail >= cap:
+                    tail -= cap
+                dtm = t - s._t_ms
+                if n <= cap - count and tail + n <= cap and dtm > 0.0:
+                    s._emg_in_ring = False
+                    hx, hy, hz = kin[0:3].tolist()
+                    if not s._muscle_fused(t, dtm, hx, hy, hz, f, em._ring, tail, base,
+                                           self._stamp_offsets, n):
+                        s._muscle_update_rest(t, dtm, f)
+                    emg_done = s._emg_in_ring
+                else:
+                    s._muscle_update(t, kin[0:3], f)
+            else:
+                s._muscle_update(t, kin[0:3], f)
         s._t = t
         self._t_view = t
         if code == 0:
             self.hand_force_w = f
-            self._wam = new = WamSimState(q=out[0:4], dq=out[4:8])
+            self._wam = new = WamSimState(out[0:4], out[4:8])
             self._kin = out[16:34]
             self._kin_of = new
             self._spare = self._out = out
@@ -657,10 +698,18 @@ class SimRobot(Robot):
                 syn = s._emg
                 syn._pos += n
                 syn._n += n
-                ring_t = em._t
-                if count and ring_t[tail] < em._last_push_t:
+                # the stamps the kernel wrote, base + offsets[r], as the same float sums
+                offs = self._offsets_l
+                if count and base + offs[0] < em._last_push_t:
                     em._ascending = False
-                em._last_push_t = float(ring_t[tail + n - 1])
+                em._last_push_t = base + offs[n - 1]
+                em._count = count + n
+            elif emg_done:
+                # SimSubject.emg and push_from's bookkeeping: the muscle kernel wrote the ring
+                offs = self._offsets_l
+                if count and base + offs[0] < em._last_push_t:
+                    em._ascending = False
+                em._last_push_t = base + offs[n - 1]
                 em._count = count + n
             else:
                 em.push_from(base, self._stamp_offsets, s.emg(n))
@@ -719,6 +768,16 @@ def _fusable(subject: Any, sim: Any) -> bool:
     cls = type(subject)
     return all(getattr(cls, m) is getattr(SimSubject, m)
                for m in ("step", "_track", "_track_compiled", "_track_pack", "emg"))
+
+
+def _own_muscle_update(subject: Any) -> bool:
+    """Whether the subject's muscle update and EMG chunk are SimSubject's own (a subclass may
+    change them: then the fused period calls its ``_muscle_update``)."""
+    SimSubject = sys.modules["hardware.sim.subject"].SimSubject  # noqa: N806
+    cls = type(subject)
+    return all(getattr(cls, m) is getattr(SimSubject, m)
+               for m in ("_muscle_update", "_muscle_fused", "_muscle_update_rest",
+                         "_emg_chunk_compiled"))
 
 
 def _load_rig_kernel() -> None:

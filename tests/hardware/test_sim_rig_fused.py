@@ -233,10 +233,33 @@ def test_muscle_update_in_one_call_equals_the_two_kernels(monkeypatch: pytest.Mo
     fused = _run(True, 1200, event)
 
     def two_calls(self: Any, t: float, dt: float, hx: float, hy: float, hz: float,
-                  force_w: np.ndarray) -> bool:
+                  force_w: np.ndarray, *ring_args: Any) -> bool:
+        # the fused period's ring arguments (a muscle-update period's EMG) are ignored: its EMG
+        # then goes through SimSubject.emg and SimEmg.push_from
         st = self._arm_compiled(dt, hx, hy, hz, force_w)
         return bool(self._muscle_compiled(t, st[0], st[1], dt))
 
     monkeypatch.setattr(SimSubject, "_muscle_fused", two_calls)
     plain = _run(True, 1200, event)
     _same(fused, plain)
+
+
+
+def test_muscle_update_period_emg_goes_into_the_ring_in_the_muscle_kernel(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A muscle-update period's EMG is written by _rig_kernels.muscle_emg_period (most muscle
+    updates; the rest, a noise block about to end, go through emg/push_from), bit-identical to
+    the unfused path."""
+    import hardware.sim.subject as subjmod
+    from hardware.sim._rig_kernels import muscle_emg_period, muscle_period
+
+    calls = [0]
+
+    def counted(*a: Any) -> Any:
+        calls[0] += 1
+        return muscle_emg_period(*a)
+
+    monkeypatch.setattr(subjmod, "_muscle_period", muscle_period)
+    monkeypatch.setattr(subjmod, "_muscle_emg_period", counted)
+    _both(800)
+    assert calls[0] > 100  # ~200 muscle updates in 800 periods, most of them this way
