@@ -374,7 +374,27 @@ class EmgChain:
         for f in (self._bp, self._lp):
             if f is not None:
                 f._initialised = True
+        # process_block's shortcut: the same call while the filters keep these state arrays
+        # (reset, a steady start, the matrix path or a per-sample step in lists replace or leave them)
+        self._kfast = (self._norm, self._bp, bp_zi, self._lp, lp_zi, kn.emg_envelope,
+                       (bp_k, bp_zi, lp_k, lp_zi, norm_k, flags & ~(kn.BP_INIT | kn.LP_INIT)))
         return out
+
+    def process_block(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`process` (the same numbers) for a caller that owns ``x``: a float64 C-contiguous
+        writeable ``(n, n_channels)`` array, ``n >= 1``, not checked here (the tick's EMG block
+        after :func:`core.jit.kernel_array`). With the kernels on and the filters' state where
+        the last compiled call left it, one call to the kernel; otherwise :meth:`process`."""
+        kf = self.__dict__.get("_kfast")
+        if kf is not None and jit.ENABLED and kf[0] is self._norm:
+            bp = kf[1]
+            lp = kf[3]
+            if ((bp is None or (bp._zi is kf[2] and not bp._list_live)) and bp is self._bp
+                    and (lp is None or (lp._zi is kf[4] and not lp._list_live)) and lp is self._lp):
+                out = np.empty(x.shape)
+                kf[5](x, out, *kf[6])
+                return out
+        return self.process(x)
 
     def step(self, emg_v: np.ndarray) -> np.ndarray:
         """One sample ``(n_channels,)`` volts -> ``(n_channels,)`` envelopes (the real-time path)."""

@@ -373,7 +373,12 @@ class Tick:
                 if not all_valid:
                     break
             if all_valid:
-                env = self.chain.step(samples[0]) if n_new == 1 else self.chain.process(samples)
+                if jit.ENABLED:
+                    # the kernel's array type once (the trial kernel takes the same array)
+                    samples = kernel_array(samples)
+                    env = self.chain.process_block(samples)
+                else:
+                    env = self.chain.step(samples[0]) if n_new == 1 else self.chain.process(samples)
             else:
                 valid = (np.abs(samples) < lim).all(axis=1)
                 flags_emg |= _F_EMG_INVALID
@@ -559,7 +564,7 @@ class Tick:
             if det.converged or run.t + self.block * self.dt - since >= det.hold_s - 1e-6:
                 return 0
         rows = self.rows
-        n = kp.run_block(rows, kernel_array(samples), env if env.ndim == 2 else env[None, :],
+        n = kp.run_block(rows, samples, env if env.ndim == 2 else env[None, :],
                          self._p_uv_l, base_flags, self.q, self.dq, self.tau)
         if n and esc is not None and run.t >= run._conv_arm_s and not det.converged:
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂

@@ -91,3 +91,28 @@ def test_read_only_and_strided_input_do_not_compile_new_specialisations(kernels)
     chain.process(x[24:40:2])
     chain.step(x[40])
     assert len(kn.emg_envelope.signatures) == before == 1
+
+
+@pytest.mark.parametrize("norm", [None, Normalization(rest_v=np.full(4, 1e-5), mvc_v=np.full(4, 2e-4))])
+def test_process_block_is_process_through_resets_reference_steps_and_normalisation(kernels, norm) -> None:
+    """The tick's shortcut (EmgChain.process_block) gives the per-sample path's numbers while the
+    filters' state moves between the compiled call, the reference's lists, a reset and a steady start."""
+    x = _emg(1200, seed=4)
+    ref = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4), norm)
+    want = np.array([ref.step(row) for row in x])
+    chain = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4), norm)
+    got = []
+    for i in range(0, 1200, 8):
+        kernels(True)
+        got.append(chain.process_block(np.ascontiguousarray(x[i : i + 4])))
+        if i % 32 == 0:
+            kernels(False)  # per-sample steps in the filters' lists
+        got.extend(chain.step(row)[None, :] for row in x[i + 4 : i + 8])
+    assert np.array_equal(np.vstack(got), want)
+    kernels(True)
+    chain.reset()  # a new state array: the shortcut does not apply, the start-up runs again
+    np.testing.assert_array_equal(chain.process_block(np.ascontiguousarray(x[:50])), want[:50])
+    chain.set_normalization(None)
+    plain = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
+    plain.process(x[:50])
+    np.testing.assert_array_equal(chain.process_block(np.ascontiguousarray(x[50:54])), plain.process(x[50:54]))
