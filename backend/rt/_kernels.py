@@ -653,7 +653,8 @@ def warm_robot() -> None:
 # ---- the robot cycle: kinematics, display-plane projection, the safety motion check, the law ---
 # constants (cp): joints, plane centre c, u, v, normal n (3 each), workspace radius², depth limit,
 # the end-effector point in the last joint's frame (3), the joints' velocity limits (n), then per
-# joint its placement in the parent's frame: R (9, row-major), p (3)
+# joint its placement in the parent's frame: R (9, row-major), p (3); then the gravity vector (3)
+# and per joint its body's mass and centre of mass in the joint's frame (4)
 Y_N = 0
 Y_C = 1
 Y_U = 4
@@ -733,6 +734,47 @@ def _kinematics(cp: np.ndarray, q: np.ndarray, jac: np.ndarray, wk: np.ndarray, 
         jac[2, i] = zx * dy - zy * dx
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _gravity(cp: np.ndarray, wk: np.ndarray, g: np.ndarray) -> None:
+    """The generalized gravity torques (what holds the arm still; Pinocchio's
+    ``computeGeneralizedGravity`` of the chain in ``cp``) at the joint frames :func:`_kinematics`
+    left in ``wk``: ``g_i = -z_i · ((S_i - M_i o_i) × g)`` with ``M_i``, ``S_i`` the mass and the
+    first mass moment of the bodies from joint i to the tip (summed from the tip)."""
+    n = int(cp[Y_N])
+    k = Y_DQLIM + 13 * n
+    gx = cp[k]
+    gy = cp[k + 1]
+    gz = cp[k + 2]
+    m_sum = 0.0
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    for i in range(n - 1, -1, -1):
+        w = 12 * i
+        b = k + 3 + 4 * i
+        m = cp[b]
+        lx = cp[b + 1]
+        ly = cp[b + 2]
+        lz = cp[b + 3]
+        ox = wk[w + 9]
+        oy = wk[w + 10]
+        oz = wk[w + 11]
+        # the body's centre of mass in the world: o_i + R_i · lever
+        cx = ox + wk[w] * lx + wk[w + 1] * ly + wk[w + 2] * lz
+        cy = oy + wk[w + 3] * lx + wk[w + 4] * ly + wk[w + 5] * lz
+        cz = oz + wk[w + 6] * lx + wk[w + 7] * ly + wk[w + 8] * lz
+        m_sum += m
+        sx += m * cx
+        sy += m * cy
+        sz += m * cz
+        rx = sx - m_sum * ox
+        ry = sy - m_sum * oy
+        rz = sz - m_sum * oz
+        # z_i · (r × g)
+        g[i] = -(wk[w + 2] * (ry * gz - rz * gy) + wk[w + 5] * (rz * gx - rx * gz)
+                 + wk[w + 8] * (rx * gy - ry * gx))
+
+
 @njit(cache=True, nogil=True)
 def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, dq: np.ndarray,
                 g: np.ndarray, jac: np.ndarray, wk: np.ndarray, co: np.ndarray, tau: np.ndarray) -> int:
@@ -742,7 +784,9 @@ def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, d
     check of :meth:`backend.rt.safety.SafetySupervisor.check_motion` (the same comparisons on the
     same values: it returns CYCLE_TRIP, the law not run, exactly when that method trips on
     ``dq`` and ``co``'s p_uv and depth), then :func:`robot_law` (``rs[R_PU:R_PV+1]`` set here
-    from this cycle's P when the fade runs). Returns CYCLE_DONE, CYCLE_TRIP or CYCLE_LAW."""
+    from this cycle's P when the fade runs) with the gravity torques ``g``, or, when ``g`` is
+    empty, with the chain's own (:func:`_gravity`, into ``wk[12 n:13 n]``). Returns CYCLE_DONE,
+    CYCLE_TRIP or CYCLE_LAW."""
     n = int(cp[Y_N])
     _kinematics(cp, q, jac, wk, co)
     dx = co[O_PX] - cp[Y_C]
@@ -767,7 +811,12 @@ def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, d
     if rs[R_USE_FADE] != 0.0:
         rs[R_PU] = pu
         rs[R_PV] = pv
-    if not robot_law(rs, rp, q, dq, g, jac, tau):
+    if g.shape[0] == 0:
+        gg = wk[12 * n:13 * n]
+        _gravity(cp, wk, gg)
+        if not robot_law(rs, rp, q, dq, gg, jac, tau):
+            return CYCLE_LAW
+    elif not robot_law(rs, rp, q, dq, g, jac, tau):
         return CYCLE_LAW
     return CYCLE_DONE
 
@@ -794,6 +843,10 @@ def cycle_params(pin_model: object, frame_id: int, center: np.ndarray, u: np.nda
         pl = pm.jointPlacements[i]  # type: ignore[attr-defined]
         out += np.asarray(pl.rotation, float).ravel().tolist()
         out += np.asarray(pl.translation, float).tolist()
+    out += np.asarray(pm.gravity.linear, float).tolist()  # type: ignore[attr-defined]
+    for i in range(1, n + 1):
+        inertia = pm.inertias[i]  # type: ignore[attr-defined]
+        out += [float(inertia.mass), *np.asarray(inertia.lever, float).tolist()]
     return np.array(out)
 
 
@@ -801,7 +854,8 @@ def warm_cycle() -> None:
     rs = np.zeros(R_SIZE)
     rp = np.zeros(P_KP + 16)
     rp[P_N] = 4
-    cp = np.zeros(Y_DQLIM + 4 + 48)
+    cp = np.zeros(Y_DQLIM + 4 + 48 + 3 + 16)
     cp[Y_N] = 4
-    robot_cycle(rs, rp, cp, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((3, 4)), np.zeros(48),
-                np.zeros(O_SIZE), np.zeros(4))
+    for g in (np.zeros(4), np.zeros(0)):
+        robot_cycle(rs, rp, cp, np.zeros(4), np.zeros(4), g, np.zeros((3, 4)), np.zeros(52),
+                    np.zeros(O_SIZE), np.zeros(4))

@@ -169,6 +169,10 @@ class Tick:
     #: motion check, law) as one compiled call (backend.rt._kernels.robot_cycle); P and the
     #: Jacobian then differ from Pinocchio's in the last bits (docs/kernels.md).
     compiled_cycle: ClassVar[bool] = True
+    #: The compiled robot cycle computes the gravity torques itself (backend.rt._kernels._gravity)
+    #: for a WamModel whose gravity the controller uses; off: Pinocchio's, passed in (comparisons).
+    #: A different formula from Pinocchio's RNEA: equal within 1e-12 N·m (docs/kernels.md).
+    compiled_gravity: ClassVar[bool] = True
 
     # the running trial's interaction work and peak force (set by _reset_interaction_stats)
     _iwork: float
@@ -273,8 +277,10 @@ class Tick:
         self._cycle_params: np.ndarray | None | bool = None
         self._cycle_key: tuple[Any, Any] = (None, None)
         self._cycle_jac = np.zeros((3, n_joints))
-        self._cycle_wk = np.zeros(12 * n_joints)
+        self._cycle_wk = np.zeros(13 * n_joints)
         self._cycle_out = np.zeros(6)
+        self._cycle_grav = False  # the cycle kernel computes the gravity torques (set by _cycle_setup)
+        self._g_kernel = np.zeros(0)  # robot_cycle's "compute g" argument
         # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
         self._fk_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = getattr(
             model, "fk_jacobian", None)
@@ -737,8 +743,9 @@ class Tick:
         rp = self._law_pack(kn, use_fade)
         q = self.q
         co = self._cycle_out
-        code = kn.robot_cycle(self._law_state, rp, cp, q, self.dq, kernel_array(self.controller._gravity(q)),
-                              self._cycle_jac, self._cycle_wk, co, self.tau)
+        # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
+        g = self._g_kernel if self._cycle_grav and self.compiled_gravity else kernel_array(self.controller._gravity(q))
+        code = kn.robot_cycle(self._law_state, rp, cp, q, self.dq, g, self._cycle_jac, self._cycle_wk, co, self.tau)
         pu, pv, depth, _, _, _ = co.tolist()
         self.p_uv[0] = pu
         self.p_uv[1] = pv
@@ -773,8 +780,12 @@ class Tick:
         self._cycle_params = cp
         self._cycle_key = (sl, model)  # the limits and the model the constants were taken from
         self._cycle_jac = np.zeros((3, n))
-        self._cycle_wk = np.zeros(12 * n)
+        self._cycle_wk = np.zeros(13 * n)
         self._cycle_out = np.zeros(kn.O_SIZE)
+        # the kernel's gravity applies when the controller's gravity is this model's WamModel.gravity
+        grav = self.controller._gravity
+        self._cycle_grav = (getattr(grav, "__func__", None) is WamModel.gravity
+                            and getattr(grav, "__self__", None) is model)
         return cp
 
     def _interaction_cycle(self, p_des_uv: list[float]) -> None:

@@ -9,7 +9,11 @@ they too agree to rounding (held here to 1e-15 m). The motion check's decisions 
 check_motion's own expressions on the kernel's P and depth, so the tick's trip decision is always
 check_motion's on the values it reports (asserted on every state); against P from Pinocchio a
 decision can differ only for a state within ~1e-15 m of the workspace limits (none on these
-states). Torques agree with the reference law on Pinocchio's Jacobian within 1e-12 N·m.
+states). Torques agree with the reference law on Pinocchio's Jacobian and gravity within 1e-12 N·m.
+
+The gravity torques are the kernel's own (backend.rt._kernels._gravity: the bodies' mass moments
+summed from the tip), a different formula from Pinocchio's RNEA (computeGeneralizedGravity): held
+to 1e-12 N·m on random postures over the whole joint circle (measured ~9e-15 N·m, |g| up to ~14 N·m).
 """
 
 from __future__ import annotations
@@ -156,3 +160,52 @@ def test_robot_cycle_runs_the_kernel_and_trips_as_check_motion() -> None:
         finally:
             Tick.compiled_cycle = True
     assert out[0] == out[1] and out[0][0]
+
+
+def test_kernel_gravity_equals_pinocchio_on_random_postures() -> None:
+    if not jit.ENABLED:
+        pytest.skip("kernels are off (MYOSEEK_KERNELS=0)")
+    from backend.rt import _kernels as kn
+
+    tick = _wam_tick()
+    model = tick.model
+    cp = kn.cycle_params(model.pin_model, model.ee_frame_id, tick._c, tick._u, tick._v, tick._n, 1e9, 1e9,
+                         [1e9] * 4)
+    rp = np.zeros(kn.P_KP + 16)
+    rp[kn.P_N] = 4
+    rp[kn.P_KP + 12:] = 1e9  # no torque limit
+    wk, jac, co, tau = np.zeros(52), np.zeros((3, 4)), np.zeros(kn.O_SIZE), np.zeros(4)
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for _ in range(3000):
+        q = rng.uniform(-math.pi, math.pi, 4)
+        rs = np.zeros(kn.R_SIZE)
+        assert kn.robot_cycle(rs, rp, cp, q, np.zeros(4), np.zeros(0), jac, wk, co, tau) == kn.CYCLE_DONE
+        g_ref = model.gravity(q)
+        worst = max(worst, float(np.abs(wk[48:52] - g_ref).max()))
+        # kp = kd = 0: the law's torques are the gravity torques
+        assert np.abs(tau - g_ref).max() <= 1e-12
+    assert worst <= 1e-12
+
+
+def test_cycle_uses_the_controllers_gravity_when_it_is_not_the_models() -> None:
+    """A controller whose gravity is not the model's WamModel.gravity gets its own torques passed in."""
+    if not jit.ENABLED:
+        pytest.skip("kernels are off (MYOSEEK_KERNELS=0)")
+    tick = _wam_tick()
+    tick._cycle_kernel()
+    assert tick._cycle_grav
+    tick2 = _wam_tick()
+    tick2.controller._gravity = lambda q: np.full(4, 1.5)
+    tick2._cycle_kernel()
+    assert not tick2._cycle_grav
+    tick3 = _wam_tick()
+    tick3.controller._gravity = lambda q: np.full(4, 1.5)
+    Tick.compiled_cycle = False
+    try:
+        tick3._robot_cycle()
+    finally:
+        Tick.compiled_cycle = True
+    tick2.tau[:] = 0.0
+    tick2._robot_cycle()
+    np.testing.assert_allclose(tick2.tau, tick3.tau, rtol=0, atol=1e-12)
