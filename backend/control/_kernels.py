@@ -77,6 +77,21 @@ def emg_envelope(x: np.ndarray, out: np.ndarray, bp_k: np.ndarray, bp_zi: np.nda
             out[i, ch] = v
 
 
+@njit(cache=True, nogil=True)
+def emg_envelope_checked(x: np.ndarray, out: np.ndarray, lim: float, bp_k: np.ndarray, bp_zi: np.ndarray,
+                         lp_k: np.ndarray, lp_zi: np.ndarray, norm_k: np.ndarray, flags: int) -> bool:
+    """:func:`emg_envelope` when every sample is within ``±lim`` (``-lim < v < lim``: NaN fails,
+    the tick's saturation test); False, nothing changed, when one is not."""
+    n, nch = x.shape
+    for i in range(n):
+        for ch in range(nch):
+            v = x[i, ch]
+            if not -lim < v < lim:
+                return False
+    emg_envelope(x, out, bp_k, bp_zi, lp_k, lp_zi, norm_k, flags)
+    return True
+
+
 def warm() -> None:
     """Load (or compile, the first time on a machine) every kernel of this module."""
     x = np.zeros((2, 1))
@@ -84,6 +99,8 @@ def warm() -> None:
     zi = np.zeros((1, 2, 1))
     emg_envelope(x, np.empty((2, 1)), k, zi, k, zi.copy(), np.zeros((3, 1)),
                  HAS_BP | BP_INIT | RECTIFY | HAS_LP | LP_INIT | HAS_NORM)
+    emg_envelope_checked(x, np.empty((2, 1)), 1.0, k, zi, k, zi.copy(), np.zeros((3, 1)),
+                         HAS_BP | BP_INIT | RECTIFY | HAS_LP | LP_INIT | HAS_NORM)
     warm_convergence()
 
 

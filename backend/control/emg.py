@@ -377,8 +377,25 @@ class EmgChain:
         # process_block's shortcut: the same call while the filters keep these state arrays
         # (reset, a steady start, the matrix path or a per-sample step in lists replace or leave them)
         self._kfast = (self._norm, self._bp, bp_zi, self._lp, lp_zi, kn.emg_envelope,
-                       (bp_k, bp_zi, lp_k, lp_zi, norm_k, flags & ~(kn.BP_INIT | kn.LP_INIT)))
+                       (bp_k, bp_zi, lp_k, lp_zi, norm_k, flags & ~(kn.BP_INIT | kn.LP_INIT)),
+                       kn.emg_envelope_checked)
         return out
+
+    def process_block_checked(self, x: np.ndarray, lim: float) -> np.ndarray | None:
+        """:meth:`process_block` (same ``x``) in one compiled call that first checks every
+        sample is within ``±lim`` (``-lim < v < lim``; NaN fails); None, the chain unchanged,
+        when one is not or when the shortcut does not apply (the caller then checks and calls
+        :meth:`process_block`)."""
+        kf = self.__dict__.get("_kfast")
+        if kf is not None and jit.ENABLED and kf[0] is self._norm:
+            bp = kf[1]
+            lp = kf[3]
+            if ((bp is None or (bp._zi is kf[2] and not bp._list_live)) and bp is self._bp
+                    and (lp is None or (lp._zi is kf[4] and not lp._list_live)) and lp is self._lp):
+                out = np.empty(x.shape)
+                if kf[7](x, out, lim, *kf[6]):
+                    return out
+        return None
 
     def process_block(self, x: np.ndarray) -> np.ndarray:
         """:meth:`process` (the same numbers) for a caller that owns ``x``: a float64 C-contiguous

@@ -366,8 +366,14 @@ class Tick:
                 self.fault = f"EMG source: {rig.emg.fault_reason() or status.name}"
         env = None
         valid: np.ndarray | None = None  # per-sample validity, computed only when one is invalid
-        samples_l: list[list[float]] = samples.tolist() if n_new else []
-        if n_new:
+        samples_l: list[list[float]] | None = None  # the samples as lists, when the Python path needs them
+        if n_new and jit.ENABLED:
+            # the kernel's array type once (the chain and the trial kernel take the same array);
+            # every sample valid: the envelopes in one compiled call that also checks them
+            samples = kernel_array(samples)
+            env = self.chain.process_block_checked(samples, self._emg_sat_v)
+        if n_new and env is None:
+            samples_l = samples.tolist()
             # NaN fails the comparisons, so this also rejects non-finite samples
             lim = self._emg_sat_v
             all_valid = True
@@ -380,8 +386,6 @@ class Tick:
                     break
             if all_valid:
                 if jit.ENABLED:
-                    # the kernel's array type once (the trial kernel takes the same array)
-                    samples = kernel_array(samples)
                     env = self.chain.process_block(samples)
                 else:
                     env = self.chain.step(samples[0]) if n_new == 1 else self.chain.process(samples)
@@ -409,12 +413,14 @@ class Tick:
                 and self.compiled_path and not (nx and self._extra_names)):
             j0 = self._kernel_block(run, samples, env, base_flags)
             if j0 == block:
-                self.emg_last = samples[n_new - 1]
-                self._emg_last_l = samples_l[n_new - 1]
+                self.emg_last = last = samples[n_new - 1]
+                self._emg_last_l = last.tolist()
                 self.act = env[n_new - 1] if env.ndim == 2 else env
                 self._act_l = self.act.tolist()
                 return
         self._drop_kplan()  # the Python path changes the state the kernel would hold
+        if samples_l is None:
+            samples_l = samples.tolist() if n_new else []
 
         emg_timeout = self._emg_timeout_s
         # Rows are built as plain-float tuples and written in one assignment at the end: numpy

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -116,3 +118,17 @@ def test_process_block_is_process_through_resets_reference_steps_and_normalisati
     plain = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
     plain.process(x[:50])
     np.testing.assert_array_equal(chain.process_block(np.ascontiguousarray(x[50:54])), plain.process(x[50:54]))
+
+
+def test_process_block_checked_refuses_a_block_with_a_bad_sample_and_leaves_the_state(kernels) -> None:
+    kernels(True)
+    x = _emg(40, seed=5)
+    chain = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
+    ref = EmgChain(EmgChainConfig(fs_hz=2000.0, n_channels=4))
+    assert chain.process_block_checked(np.ascontiguousarray(x[:4]), 1.0) is None  # no shortcut yet
+    np.testing.assert_array_equal(chain.process_block(np.ascontiguousarray(x[:4])), ref.process(x[:4]))
+    for bad in (math.nan, 1.0, -1.0, math.inf):
+        b = x[4:8].copy()
+        b[2, 1] = bad
+        assert chain.process_block_checked(b, 1.0) is None
+    np.testing.assert_array_equal(chain.process_block_checked(np.ascontiguousarray(x[4:8]), 1.0), ref.process(x[4:8]))
