@@ -306,12 +306,13 @@ class ConvergenceDetector:
             x = list(zip(t_s, theta_hat_rad, strict=True))
         return self.update_rows(x, 0, len(x), 0, 1)
 
-    def update_rows(self, rows: Any, i0: int, n: int, col_t: int, col_theta: int) -> int:
+    def update_rows(self, rows: Any, i0: int, n: int, col_t: int, col_theta: int, owned: bool = False) -> int:
         """:meth:`update_many` on ``rows[i0:n, col_t]`` (times) and ``rows[i0:n, col_theta]``
         (θ̂), e.g. the tick's telemetry rows, without copying them; compiled with
         :data:`core.jit.ENABLED` (at construction and now; ``rows`` then a C-contiguous float64
         array; with the kernels off at construction the state is in lists and Python runs it). Returns the row
-        index of the declaration, -1 when there was none (or one before)."""
+        index of the declaration, -1 when there was none (or one before). ``owned``: ``rows`` is
+        known to be a C-contiguous writeable float64 array (the tick's), not checked again."""
         if self._st[S_CONV] != 0.0:
             return -1
         fn = run_samples
@@ -321,7 +322,8 @@ class ConvergenceDetector:
                 from backend.control import _kernels
 
                 fn = self._kernel = _kernels.convergence_run
-            rows = kernel_array(rows)
+            if not owned:
+                rows = kernel_array(rows)
         st, ring = self._st, self._ring
         while True:
             r = fn(st, ring, rows, i0, n, col_t, col_theta)

@@ -584,7 +584,7 @@ class Tick:
             i0 = 0
             while rows[i0, 0] < arm:  # the first sample at t >= arm
                 i0 += 1
-            j = det.update_rows(rows, i0, n, 0, self._col_theta_hat)
+            j = det.update_rows(rows, i0, n, 0, self._col_theta_hat, True)  # the tick's own rows
             if j >= 0 and not run.converged_sent:
                 run.converged_sent = True
                 t_loop = self.t_loop
