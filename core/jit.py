@@ -34,10 +34,16 @@ def kernel_array(x: object) -> Any:
     ``x`` itself when it already is one. Any other type (a read-only view of a device buffer,
     float32, a strided slice) would make numba compile a new specialisation on the spot, which in
     the RT loop would be a stall of seconds."""
-    if (type(x) is np.ndarray and x.dtype == np.float64 and x.flags.c_contiguous
-            and x.flags.writeable):
-        return x
+    if type(x) is np.ndarray:
+        dt = x.dtype
+        if dt is _F64 or dt == _F64:  # the interned float64 dtype first (cheaper than ==)
+            f = x.flags  # one flags object for both tests
+            if f.c_contiguous and f.writeable:
+                return x
     return np.array(x, dtype=np.float64, order="C")
+
+
+_F64 = np.dtype(np.float64)
 
 
 def guard_cache(module_file: str, *dependencies: str) -> bool:

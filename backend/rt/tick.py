@@ -272,6 +272,7 @@ class Tick:
         self._law_key: tuple[Any, Any] = (None, None)
         self._law_state = np.zeros(0)
         self._law_engaging = False
+        self._law_stamp: tuple[Any, ...] | None = None  # see _law_pack
         self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
         # the compiled robot cycle's constants (None: not built yet, False: the model is not covered)
         self._cycle_params: np.ndarray | None | bool = None
@@ -667,9 +668,12 @@ class Tick:
             self._engage_step()
         rig.robot.write(self.tau)
 
-    def _law_pack(self, kn: Any, use_fade: bool) -> np.ndarray:
+    def _law_pack(self, kn: Any, use_fade: bool, cycle: bool = False) -> np.ndarray:
         """The compiled robot law's constants (rebuilt when the law or the held posture changes)
-        and its state vector packed from the objects; returns the constants."""
+        and its state vector packed from the objects; returns the constants. ``cycle`` (the
+        compiled cycle, which sets P itself): when the state vector holds the fade's and the
+        interaction's values the last compiled cycle wrote back and those objects are still the
+        ones it wrote (``_law_stamp``, identities), only the target is packed."""
         ctl = self.controller
         law = self._ilaw
         rp = self._law_params
@@ -690,10 +694,21 @@ class Tick:
         rs = self._law_state
         if use_fade:
             fade = self._fade
-            rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
-                       *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
+            sp = self._law_stamp
+            if (cycle and sp is not None and sp[0] is rs and fade.value is sp[1] and fade.rate is sp[2]
+                    and self._iwork is sp[3] and self._iforce_max is sp[4] and self._ip_prev is sp[5]
+                    and self.interaction_force_uv is sp[6]):
+                p0, p1 = self._p_des_l
+                rs[kn.R_FADE_ACTIVE] = 1.0
+                rs[kn.R_PDES0] = p0
+                rs[kn.R_PDES1] = p1
+                rs[kn.R_USE_FADE] = 1.0
+            else:
+                rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
+                           *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
         else:
             rs[kn.R_USE_FADE] = 0.0
+        self._law_stamp = None  # a kernel call follows: it changes the state vector
         return rp
 
     def _law_unpack(self, use_fade: bool) -> None:
@@ -746,7 +761,7 @@ class Tick:
             if cp is None:
                 return -1
         use_fade = self._fade.active
-        rp = self._law_pack(kn, use_fade)
+        rp = self._law_pack(kn, use_fade, True)
         q = self.q
         co = self._cycle_out
         # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
@@ -760,6 +775,9 @@ class Tick:
         self._jac_now = self._cycle_jac
         if code == kn.CYCLE_DONE:
             self._law_unpack(use_fade)
+            if use_fade:  # the objects _law_unpack just wrote, for the next cycle's _law_pack
+                self._law_stamp = (self._law_state, self._fade.value, self._fade.rate, self._iwork,
+                                   self._iforce_max, self._ip_prev, self.interaction_force_uv)
         return int(code)
 
     def _cycle_setup(self, kn: Any) -> np.ndarray | None:
