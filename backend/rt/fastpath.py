@@ -179,6 +179,10 @@ class TrialKernel:
             self._unpack_seeker = self._unpack_model
         assert len(st) == kn.STATE_SIZE
         self.st = np.array(st, dtype=np.float64)
+        # the write-back's three runs of the state vector, as views made once (the vector is never replaced)
+        self._st_tick = self.st[:10]
+        self._st_trial = self.st[kn.K_T:kn.K_THETA_HAT + 1]
+        self._st_traj = self.st[kn.K_PHASE:kn.K_MORPH_LEFT + 1]
         self._kernel = kn.trial_block
         self._morphing = tr._morph_left > 0.0
         self.dirty = False  # the objects lack state only the kernel holds (flush writes it back)
@@ -204,10 +208,10 @@ class TrialKernel:
     # ------------------------------------------------------------------ write back
     def _unpack(self) -> None:
         # contiguous index runs unpacked in one assignment each (order asserted at import)
-        st = self.st
         tick = self.tick
         # three short tolist calls: one of the whole vector costs more than all three
-        k, tick.t_loop, tick.theta, flags, tick.safety.last_emg_t, ramp_x, ramp_stopped, _, p0, p1 = st[:10].tolist()
+        k, tick.t_loop, tick.theta, flags, tick.safety.last_emg_t, ramp_x, ramp_stopped, _, p0, p1 = \
+            self._st_tick.tolist()
         tick.k = int(k)
         tick.flags = int(flags)
         ramp = tick._ramp
@@ -217,9 +221,9 @@ class TrialKernel:
         tick._p_des_l = p
         tick.p_des = np.array(p)
         run = self.run
-        run.t, _, run.J, run.J_f, run.theta_hat = st[kn.K_T:kn.K_THETA_HAT + 1].tolist()
+        run.t, _, run.J, run.J_f, run.theta_hat = self._st_trial.tolist()
         tr = self.traj
-        phase, has_tlast, tlast, ta, tb, morph_left = st[kn.K_PHASE:kn.K_MORPH_LEFT + 1].tolist()
+        phase, has_tlast, tlast, ta, tb, morph_left = self._st_traj.tolist()
         tr.phase_rad = phase
         if has_tlast != 0.0:
             tr._theta_last = tlast
