@@ -169,6 +169,10 @@ class Tick:
     #: motion check, law) as one compiled call (backend.rt._kernels.robot_cycle); P and the
     #: Jacobian then differ from Pinocchio's in the last bits (docs/kernels.md).
     compiled_cycle: ClassVar[bool] = True
+    #: The compiled robot cycle computes the gravity torques itself (backend.rt._kernels._gravity)
+    #: for a WamModel whose gravity the controller uses; off: Pinocchio's, passed in (comparisons).
+    #: A different formula from Pinocchio's RNEA: equal within 1e-12 N·m (docs/kernels.md).
+    compiled_gravity: ClassVar[bool] = True
 
     # the running trial's interaction work and peak force (set by _reset_interaction_stats)
     _iwork: float
@@ -268,13 +272,16 @@ class Tick:
         self._law_key: tuple[Any, Any] = (None, None)
         self._law_state = np.zeros(0)
         self._law_engaging = False
+        self._law_stamp: tuple[Any, ...] | None = None  # see _law_pack
         self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
         # the compiled robot cycle's constants (None: not built yet, False: the model is not covered)
         self._cycle_params: np.ndarray | None | bool = None
         self._cycle_key: tuple[Any, Any] = (None, None)
         self._cycle_jac = np.zeros((3, n_joints))
-        self._cycle_wk = np.zeros(12 * n_joints)
+        self._cycle_wk = np.zeros(13 * n_joints)
         self._cycle_out = np.zeros(6)
+        self._cycle_grav = False  # the cycle kernel computes the gravity torques (set by _cycle_setup)
+        self._g_kernel = np.zeros(0)  # robot_cycle's "compute g" argument
         # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
         self._fk_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = getattr(
             model, "fk_jacobian", None)
@@ -360,8 +367,14 @@ class Tick:
                 self.fault = f"EMG source: {rig.emg.fault_reason() or status.name}"
         env = None
         valid: np.ndarray | None = None  # per-sample validity, computed only when one is invalid
-        samples_l: list[list[float]] = samples.tolist() if n_new else []
-        if n_new:
+        samples_l: list[list[float]] | None = None  # the samples as lists, when the Python path needs them
+        if n_new and jit.ENABLED:
+            # the kernel's array type once (the chain and the trial kernel take the same array);
+            # every sample valid: the envelopes in one compiled call that also checks them
+            samples = kernel_array(samples)
+            env = self.chain.process_block_checked(samples, self._emg_sat_v)
+        if n_new and env is None:
+            samples_l = samples.tolist()
             # NaN fails the comparisons, so this also rejects non-finite samples
             lim = self._emg_sat_v
             all_valid = True
@@ -373,7 +386,10 @@ class Tick:
                 if not all_valid:
                     break
             if all_valid:
-                env = self.chain.step(samples[0]) if n_new == 1 else self.chain.process(samples)
+                if jit.ENABLED:
+                    env = self.chain.process_block(samples)
+                else:
+                    env = self.chain.step(samples[0]) if n_new == 1 else self.chain.process(samples)
             else:
                 valid = (np.abs(samples) < lim).all(axis=1)
                 flags_emg |= _F_EMG_INVALID
@@ -398,12 +414,14 @@ class Tick:
                 and self.compiled_path and not (nx and self._extra_names)):
             j0 = self._kernel_block(run, samples, env, base_flags)
             if j0 == block:
-                self.emg_last = samples[n_new - 1]
-                self._emg_last_l = samples_l[n_new - 1]
+                self.emg_last = last = samples[n_new - 1]
+                self._emg_last_l = last.tolist()
                 self.act = env[n_new - 1] if env.ndim == 2 else env
                 self._act_l = self.act.tolist()
                 return
         self._drop_kplan()  # the Python path changes the state the kernel would hold
+        if samples_l is None:
+            samples_l = samples.tolist() if n_new else []
 
         emg_timeout = self._emg_timeout_s
         # Rows are built as plain-float tuples and written in one assignment at the end: numpy
@@ -559,7 +577,7 @@ class Tick:
             if det.converged or run.t + self.block * self.dt - since >= det.hold_s - 1e-6:
                 return 0
         rows = self.rows
-        n = kp.run_block(rows, kernel_array(samples), env if env.ndim == 2 else env[None, :],
+        n = kp.run_block(rows, samples, env if env.ndim == 2 else env[None, :],
                          self._p_uv_l, base_flags, self.q, self.dq, self.tau)
         if n and esc is not None and run.t >= run._conv_arm_s and not det.converged:
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂
@@ -567,7 +585,7 @@ class Tick:
             i0 = 0
             while rows[i0, 0] < arm:  # the first sample at t >= arm
                 i0 += 1
-            j = det.update_rows(rows, i0, n, 0, self._col_theta_hat)
+            j = det.update_rows(rows, i0, n, 0, self._col_theta_hat, True)  # the tick's own rows
             if j >= 0 and not run.converged_sent:
                 run.converged_sent = True
                 t_loop = self.t_loop
@@ -650,9 +668,12 @@ class Tick:
             self._engage_step()
         rig.robot.write(self.tau)
 
-    def _law_pack(self, kn: Any, use_fade: bool) -> np.ndarray:
+    def _law_pack(self, kn: Any, use_fade: bool, cycle: bool = False) -> np.ndarray:
         """The compiled robot law's constants (rebuilt when the law or the held posture changes)
-        and its state vector packed from the objects; returns the constants."""
+        and its state vector packed from the objects; returns the constants. ``cycle`` (the
+        compiled cycle, which sets P itself): when the state vector holds the fade's and the
+        interaction's values the last compiled cycle wrote back and those objects are still the
+        ones it wrote (``_law_stamp``, identities), only the target is packed."""
         ctl = self.controller
         law = self._ilaw
         rp = self._law_params
@@ -673,10 +694,21 @@ class Tick:
         rs = self._law_state
         if use_fade:
             fade = self._fade
-            rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
-                       *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
+            sp = self._law_stamp
+            if (cycle and sp is not None and sp[0] is rs and fade.value is sp[1] and fade.rate is sp[2]
+                    and self._iwork is sp[3] and self._iforce_max is sp[4] and self._ip_prev is sp[5]
+                    and self.interaction_force_uv is sp[6]):
+                p0, p1 = self._p_des_l
+                rs[kn.R_FADE_ACTIVE] = 1.0
+                rs[kn.R_PDES0] = p0
+                rs[kn.R_PDES1] = p1
+                rs[kn.R_USE_FADE] = 1.0
+            else:
+                rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
+                           *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
         else:
             rs[kn.R_USE_FADE] = 0.0
+        self._law_stamp = None  # a kernel call follows: it changes the state vector
         return rp
 
     def _law_unpack(self, use_fade: bool) -> None:
@@ -729,11 +761,12 @@ class Tick:
             if cp is None:
                 return -1
         use_fade = self._fade.active
-        rp = self._law_pack(kn, use_fade)
+        rp = self._law_pack(kn, use_fade, True)
         q = self.q
         co = self._cycle_out
-        code = kn.robot_cycle(self._law_state, rp, cp, q, self.dq, kernel_array(self.controller._gravity(q)),
-                              self._cycle_jac, self._cycle_wk, co, self.tau)
+        # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
+        g = self._g_kernel if self._cycle_grav and self.compiled_gravity else kernel_array(self.controller._gravity(q))
+        code = kn.robot_cycle(self._law_state, rp, cp, q, self.dq, g, self._cycle_jac, self._cycle_wk, co, self.tau)
         pu, pv, depth, _, _, _ = co.tolist()
         self.p_uv[0] = pu
         self.p_uv[1] = pv
@@ -742,6 +775,9 @@ class Tick:
         self._jac_now = self._cycle_jac
         if code == kn.CYCLE_DONE:
             self._law_unpack(use_fade)
+            if use_fade:  # the objects _law_unpack just wrote, for the next cycle's _law_pack
+                self._law_stamp = (self._law_state, self._fade.value, self._fade.rate, self._iwork,
+                                   self._iforce_max, self._ip_prev, self.interaction_force_uv)
         return int(code)
 
     def _cycle_setup(self, kn: Any) -> np.ndarray | None:
@@ -768,8 +804,12 @@ class Tick:
         self._cycle_params = cp
         self._cycle_key = (sl, model)  # the limits and the model the constants were taken from
         self._cycle_jac = np.zeros((3, n))
-        self._cycle_wk = np.zeros(12 * n)
+        self._cycle_wk = np.zeros(13 * n)
         self._cycle_out = np.zeros(kn.O_SIZE)
+        # the kernel's gravity applies when the controller's gravity is this model's WamModel.gravity
+        grav = self.controller._gravity
+        self._cycle_grav = (getattr(grav, "__func__", None) is WamModel.gravity
+                            and getattr(grav, "__self__", None) is model)
         return cp
 
     def _interaction_cycle(self, p_des_uv: list[float]) -> None:
