@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -62,5 +63,10 @@ def test_an_edited_dependency_is_recompiled_into_the_caller(tmp_path: Path) -> N
         return out.stdout.strip()
 
     assert run() == "11.0"
-    (pkg / "leaf.py").write_text("from numba import njit\n\n@njit(cache=True)\ndef f():\n    return 2.0\n")
+    leaf = pkg / "leaf.py"
+    before = leaf.stat().st_mtime
+    leaf.write_text("from numba import njit\n\n@njit(cache=True)\ndef f():\n    return 2.0\n")
+    # numba's own check of leaf.py is its mtime and size: the same size within the same second
+    # would look unchanged to it (not what this test is about), so the edit is dated later
+    os.utime(leaf, (before + 10.0, before + 10.0))
     assert run() == "12.0"
