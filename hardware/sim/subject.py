@@ -1273,19 +1273,7 @@ class SimSubject:
         self._tau = st[3]
         if it < 0:
             return False
-        if not feasible:
-            self.infeasible_count += 1
-        act.a = a
-        if fatigue_on:
-            fat.m_r, fat.m_a, fat.m_f = m_r, m_a, m_f
-            self._freq_scale = fsc
-        self._muscle_a = a
-        self._ch_prev = self._ch_cur
-        self._ch_cur = ch
-        self._t_ms_prev = self._t_ms
-        self._t_ms = t
-        self._ramp_a0, self._ramp_da = r0, dr
-        self._ramp_inv_s = 1.0 / (t - self._t_ms_prev)
+        self._apply_muscle_step(t, feasible, a, fatigue_on, m_r, m_a, m_f, ch, fsc, r0, dr)
         if m > 1:
             # emg(n)'s chunk branch (_emg_chunk_compiled): the kernel built it
             t0l = t0s.tolist()
@@ -1331,10 +1319,20 @@ class SimSubject:
         )
         if it < 0:
             return False
+        self._apply_muscle_step(t, feasible, a, fatigue_on, m_r, m_a, m_f, ch, fsc, r0, dr)
+        self._ck = None
+        return True
+
+    def _apply_muscle_step(self, t: float, feasible: bool, a: np.ndarray, fatigue_on: bool,
+                           m_r: np.ndarray, m_a: np.ndarray, m_f: np.ndarray, ch: np.ndarray,
+                           fsc: np.ndarray, r0: np.ndarray, dr: np.ndarray) -> None:
+        """Take a compiled muscle update's results (``muscle_step``'s outputs, also those of the
+        fused ``muscle_period``/``muscle_emg_period``) into the subject's state at ``t``."""
         if not feasible:
             self.infeasible_count += 1
-        act.a = a
+        self._act.a = a
         if fatigue_on:
+            fat = self._fatigue
             fat.m_r, fat.m_a, fat.m_f = m_r, m_a, m_f
             self._freq_scale = fsc
         self._muscle_a = a
@@ -1343,9 +1341,7 @@ class SimSubject:
         self._t_ms_prev = self._t_ms
         self._t_ms = t
         self._ramp_a0, self._ramp_da = r0, dr
-        self._ramp_inv_s = 1.0 / (self._t_ms - self._t_ms_prev)
-        self._ck = None
-        return True
+        self._ramp_inv_s = 1.0 / (t - self._t_ms_prev)
 
 # --- loading --------------------------------------------------------------------------------
 def list_subjects() -> list[str]:
