@@ -168,13 +168,23 @@ class ConvergenceDetector:
         self._alloc(2 * old)
         cap = 2 * old
         dst = self._ring
-        for k in range(int(st[S_WH]), int(st[S_INDEX])):
-            dst[0][k % cap] = src[0][k % old]
-            dst[1][k % cap] = src[1][k % old]
+        wh, index = int(st[S_WH]), int(st[S_INDEX])
+        if self._lists:
+            for k in range(wh, index):
+                dst[0][k % cap] = src[0][k % old]
+                dst[1][k % cap] = src[1][k % old]
+        else:
+            # the same copies as the loop above, by index arrays (a ring of tens of thousands of
+            # samples costs tens of ms in Python)
+            ks = np.arange(wh, index)
+            dst[0:2, ks % cap] = src[0:2, ks % old]
         for h, t, row in ((S_XH, S_XT, 2), (S_NH, S_NT, 3)):
             a, b = int(st[h]), int(st[t])
-            for j in range(a, b):
-                dst[row][j - a] = src[row][j % old]
+            if self._lists:
+                for j in range(a, b):
+                    dst[row][j - a] = src[row][j % old]
+            else:
+                dst[row, : b - a] = src[row, np.arange(a, b) % old]
             st[h] = 0.0
             st[t] = float(b - a)
 

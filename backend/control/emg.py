@@ -386,15 +386,27 @@ class EmgChain:
         sample is within ``±lim`` (``-lim < v < lim``; NaN fails); None, the chain unchanged,
         when one is not or when the shortcut does not apply (the caller then checks and calls
         :meth:`process_block`)."""
+        args = self.block_args()
+        if args is not None:
+            out = np.empty(x.shape)
+            if self._kfast[7](x, out, lim, *args):
+                return out
+        return None
+
+    def block_args(self) -> tuple[Any, ...] | None:
+        """The compiled chain's arguments after the block and its output (``bp_k, bp_zi, lp_k,
+        lp_zi, norm_k, flags`` of ``backend.control._kernels.emg_envelope``) when
+        :meth:`process_block`'s shortcut applies, for a caller that runs the chain inside its own
+        compiled call (the tick's ``backend.rt._kernels.tick_block``) on these very state
+        arrays; None when it does not (the caller then goes through :meth:`process_block_checked`
+        or :meth:`process`)."""
         kf = self.__dict__.get("_kfast")
         if kf is not None and jit.ENABLED and kf[0] is self._norm:
             bp = kf[1]
             lp = kf[3]
             if ((bp is None or (bp._zi is kf[2] and not bp._list_live)) and bp is self._bp
                     and (lp is None or (lp._zi is kf[4] and not lp._list_live)) and lp is self._lp):
-                out = np.empty(x.shape)
-                if kf[7](x, out, lim, *kf[6]):
-                    return out
+                return kf[6]
         return None
 
     def process_block(self, x: np.ndarray) -> np.ndarray:
@@ -402,15 +414,11 @@ class EmgChain:
         writeable ``(n, n_channels)`` array, ``n >= 1``, not checked here (the tick's EMG block
         after :func:`core.jit.kernel_array`). With the kernels on and the filters' state where
         the last compiled call left it, one call to the kernel; otherwise :meth:`process`."""
-        kf = self.__dict__.get("_kfast")
-        if kf is not None and jit.ENABLED and kf[0] is self._norm:
-            bp = kf[1]
-            lp = kf[3]
-            if ((bp is None or (bp._zi is kf[2] and not bp._list_live)) and bp is self._bp
-                    and (lp is None or (lp._zi is kf[4] and not lp._list_live)) and lp is self._lp):
-                out = np.empty(x.shape)
-                kf[5](x, out, *kf[6])
-                return out
+        args = self.block_args()
+        if args is not None:
+            out = np.empty(x.shape)
+            self._kfast[5](x, out, *args)
+            return out
         return self.process(x)
 
     def step(self, emg_v: np.ndarray) -> np.ndarray:

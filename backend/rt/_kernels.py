@@ -31,7 +31,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from core.jit import guard_cache
+
+# tick_block compiles in the EMG chain's kernel (numba's cache checks this file only)
+guard_cache(__file__, "../control/_kernels.py")
+
+from numba import njit  # noqa: E402
+
+from backend.control._kernels import emg_envelope_checked  # noqa: E402
 
 # ---- indices into the state vector (st) -------------------------------------------------------
 # tick
@@ -452,6 +460,20 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
     return n_blk
 
 
+@njit(cache=True, nogil=True)
+def tick_block(emg: np.ndarray, act: np.ndarray, lim: float, bp_k: np.ndarray, bp_zi: np.ndarray,
+               lp_k: np.ndarray, lp_zi: np.ndarray, norm_k: np.ndarray, flags: int, st: np.ndarray,
+               buf: np.ndarray, rows: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> int:
+    """The tick's block in one call: the EMG chain with its saturation check
+    (``backend.control._kernels.emg_envelope_checked``: the block's activations into ``act``),
+    then :func:`trial_block` from the first sample. Returns -1, nothing changed, when a sample
+    is out of ``±lim`` (or NaN): the tick's Python check then handles the block; else what
+    :func:`trial_block` returns (the activations of the whole block are in ``act`` either way)."""
+    if not emg_envelope_checked(emg, act, lim, bp_k, bp_zi, lp_k, lp_zi, norm_k, flags):
+        return -1
+    return trial_block(st, buf, rows, emg, act, q, dq, tau, 0)
+
+
 def warm() -> None:
     """Load (or compile, the first time on a machine) the kernels."""
     warm_robot()
@@ -461,6 +483,12 @@ def warm() -> None:
     st[K_T_END] = -1.0  # stops at once: loads the code without running a sample
     trial_block(st, np.zeros((4, 4)), np.zeros((1, 40)), np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(4),
                 np.zeros(4), np.zeros(4), 0)
+    # the EMG chain's argument types as EmgChain builds them: band-pass and low-pass coefficients
+    # (sections, 7) and states (sections, 2, channels), normalisation (3, channels), int flags
+    k = np.zeros((1, 7))
+    zi = np.zeros((1, 2, 4))
+    tick_block(np.zeros((1, 4)), np.empty((1, 4)), 1.0, k, zi, k, zi.copy(), np.zeros((3, 4)), 0, st,
+               np.zeros((4, 4)), np.zeros((1, 40)), np.zeros(4), np.zeros(4), np.zeros(4))
 
 
 # ---- the robot cycle's interaction and control law --------------------------------------------

@@ -184,6 +184,7 @@ class TrialKernel:
         self._st_trial = self.st[kn.K_T:kn.K_THETA_HAT + 1]
         self._st_traj = self.st[kn.K_PHASE:kn.K_MORPH_LEFT + 1]
         self._kernel = kn.trial_block
+        self._fused = kn.tick_block
         self._morphing = tr._morph_left > 0.0
         self.dirty = False  # the objects lack state only the kernel holds (flush writes it back)
 
@@ -197,6 +198,22 @@ class TrialKernel:
         st[kn.K_BASE_FLAGS] = base_flags
         n = self._kernel(st, self.buf, rows, samples, env, q, dq, tau, 0)
         if n:
+            self._unpack()
+            self.dirty = True
+        return n
+
+    def run_fused(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, lim: float,
+                  chain_args: tuple[Any, ...], p_uv: list[float], base_flags: int, q: np.ndarray,
+                  dq: np.ndarray, tau: np.ndarray) -> int:
+        """:meth:`run_block` with the EMG chain in the same compiled call
+        (``backend.rt._kernels.tick_block``: the envelopes into ``env``, ``chain_args`` from
+        ``EmgChain.block_args``); -1, nothing changed, when a sample is out of ``±lim``."""
+        st = self.st
+        st[kn.K_PUV] = p_uv[0]
+        st[kn.K_PUV + 1] = p_uv[1]
+        st[kn.K_BASE_FLAGS] = base_flags
+        n = self._fused(samples, env, lim, *chain_args, st, self.buf, rows, q, dq, tau)
+        if n > 0:
             self._unpack()
             self.dirty = True
         return n

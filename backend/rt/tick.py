@@ -368,11 +368,27 @@ class Tick:
         env = None
         valid: np.ndarray | None = None  # per-sample validity, computed only when one is invalid
         samples_l: list[list[float]] | None = None  # the samples as lists, when the Python path needs them
+        j_fused = -1  # samples the one-call block (chain + trial kernel) ran; -1: it did not run
         if n_new and jit.ENABLED:
-            # the kernel's array type once (the chain and the trial kernel take the same array);
-            # every sample valid: the envelopes in one compiled call that also checks them
+            # the kernel's array type once (the chain and the trial kernel take the same array)
             samples = kernel_array(samples)
-            env = self.chain.process_block_checked(samples, self._emg_sat_v)
+            if (run is not None and n_new == block and self.compiled_path
+                    and not (self.layout.extra_slots and self._extra_names)):
+                # a trial the compiled path covers: the chain and the trial kernel in one call
+                kp = self._kernel_ready(run)
+                args = self.chain.block_args() if kp is not None else None
+                if args is not None:
+                    env = np.empty(samples.shape)
+                    j_fused = kp.run_fused(rows, samples, env, self._emg_sat_v, args, self._p_uv_l,
+                                           self.safety.latched_flags | (_F_SAT if self._sat_this_cycle else 0),
+                                           self.q, self.dq, self.tau)
+                    if j_fused < 0:
+                        env = None  # a sample out of range: nothing ran; the checks below handle it
+                    else:
+                        self._kernel_after(run, kp, j_fused)
+            if env is None:
+                # every sample valid: the envelopes in one compiled call that also checks them
+                env = self.chain.process_block_checked(samples, self._emg_sat_v)
         if n_new and env is None:
             samples_l = samples.tolist()
             # NaN fails the comparisons, so this also rejects non-finite samples
@@ -410,9 +426,12 @@ class Tick:
         # -- the compiled path (backend.rt.fastpath): a trial it covers, every sample of the block
         # valid; it runs the samples up to the first it does not cover, the loop below the rest
         j0 = 0
-        if (run is not None and env is not None and valid is None and n_new == block and jit.ENABLED
+        if j_fused >= 0:
+            j0 = j_fused
+        elif (run is not None and env is not None and valid is None and n_new == block and jit.ENABLED
                 and self.compiled_path and not (nx and self._extra_names)):
             j0 = self._kernel_block(run, samples, env, base_flags)
+        if j0:
             if j0 == block:
                 self.emg_last = last = samples[n_new - 1]
                 self._emg_last_l = last.tolist()
@@ -554,32 +573,45 @@ class Tick:
         self._flush_kplan()
         self._kplan = None
 
-    def _kernel_block(self, run: RunningTrial, samples: np.ndarray, env: np.ndarray, base_flags: int) -> int:
-        """The block's samples on the compiled path, from the first up to the first it does not
-        cover; returns how many it ran (0: none, the trial or this block is not covered). Feeds
-        the convergence criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
+    def _kernel_ready(self, run: RunningTrial) -> Any:
+        """The compiled path's plan for this block (a ``backend.rt.fastpath.TrialKernel``), or
+        None when the trial or this block is not covered (the Python path runs it)."""
         kp = self._kplan
         if kp is None or kp.run is not run or kp.esc is not run.esc:
             self._drop_kplan()
             from backend.rt import fastpath
 
             if not fastpath.supports(run):
-                return 0
+                return None
             kp = self._kplan = fastpath.TrialKernel(self, run)
-        det = run.detector
-        esc = run.esc
-        if esc is not None and run.cfg.stop_on_convergence:
+        if run.esc is not None and run.cfg.stop_on_convergence:
             # the criterion could end the trial within this block: its samples after the
             # declaration would be idle rows; the Python path runs the block
+            det = run.detector
             since = det.settled_since_s
             if since is None:
                 since = run.t  # no stretch yet: the next sample starts one (earlier: on the safe side)
             if det.converged or run.t + self.block * self.dt - since >= det.hold_s - 1e-6:
-                return 0
-        rows = self.rows
-        n = kp.run_block(rows, samples, env if env.ndim == 2 else env[None, :],
+                return None
+        return kp
+
+    def _kernel_block(self, run: RunningTrial, samples: np.ndarray, env: np.ndarray, base_flags: int) -> int:
+        """The block's samples on the compiled path, from the first up to the first it does not
+        cover; returns how many it ran (0: none, the trial or this block is not covered). Feeds
+        the convergence criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
+        kp = self._kernel_ready(run)
+        if kp is None:
+            return 0
+        n = kp.run_block(self.rows, samples, env if env.ndim == 2 else env[None, :],
                          self._p_uv_l, base_flags, self.q, self.dq, self.tau)
-        if n and esc is not None and run.t >= run._conv_arm_s and not det.converged:
+        self._kernel_after(run, kp, n)
+        return n
+
+    def _kernel_after(self, run: RunningTrial, kp: Any, n: int) -> None:
+        """After ``n`` samples on the compiled path: the convergence criterion on their rows."""
+        det = run.detector
+        if n and run.esc is not None and run.t >= run._conv_arm_s and not det.converged:
+            rows = self.rows
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂
             arm = run._conv_arm_s
             i0 = 0
@@ -595,7 +627,6 @@ class Tick:
                 self.t_loop = t_loop
                 rows[j:n, self.layout.fields["converged"].start] = 1.0
                 kp.converged()
-        return n
 
     # ------------------------------------------------------------------ pieces of the step
     def _robot_cycle(self) -> None:

@@ -18,10 +18,23 @@ every 1000th row for a readable first difference; events and replies as JSON (fl
 every value the reference holds must be equal. The compiled kernels and the pure-Python reference
 paths differ in the last bits (see test_kernels_trial), so there is one reference per path.
 
+The last bits also depend on the machine: numpy dispatches its SIMD loops (exp, sin, sums) and
+OpenBLAS its kernels by the CPU's features, so the same code gives rows that differ in the last
+bits on another CPU (measured on an AVX2-only machine against the reference from an earlier one:
+every column within 1.2e-13 of its scale, flags and events' decisions identical). A reference
+therefore records the machine it came from (:func:`machine_class`) and is stored under a name
+carrying that class; where this machine's class has a reference, the comparison is bit for bit;
+where it has none, the test compares with the other references within a tolerance (1e-9 of each
+column's scale on the stored rows, the flags, trial ids, convergence and weights exactly, events'
+floats to 1e-9 relative) and says so in a warning, so that a test run shows which check it made.
+
 Regenerate only when a change of behaviour is intended (or numpy/numba change the last bits),
 from the code whose behaviour is the reference: ``python tests/rt/test_tick_golden.py --write``
 (kernels on) and again with ``MYOSEEK_KERNELS=0``; to record from another checkout of the code,
 ``MYOSEEK_GOLDEN_BASE=1 PYTHONPATH=<that checkout> python tests/rt/test_tick_golden.py --write``.
+A machine of a class with no reference yet gets its own by the same commands, from code that
+passes the tolerance comparison against the existing references (the code whose behaviour is
+the reference), not from changed code.
 """
 
 from __future__ import annotations
@@ -52,9 +65,49 @@ CORE_FIELDS = ("t_s", "emg_v", "act_v", "J", "J_f", "theta_rad", "theta_hat_rad"
                "q_rad", "dq_rad_s", "tau_nm", "flags", "trial_id", "converged", "weights")
 
 
-def _path(kind: str) -> Path:
+#: the tolerance comparison (a machine with no reference of its class): of each column's scale
+TOLERANCE = 1e-9
+#: fields compared exactly even then (decisions and bookkeeping, not arithmetic)
+EXACT_FIELDS = ("t_s", "flags", "trial_id", "converged", "weights")
+
+
+def machine_class() -> str:
+    """What decides the last bits of the rows besides the code: the processor architecture, the
+    SIMD extensions numpy's dispatch finds, and the CPU model (OpenBLAS picks its kernels by it)."""
+    import platform
+
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    simd = "+".join(f for f in __cpu_dispatch__ if __cpu_features__.get(f))
+    model = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.machine()} | numpy {np.__version__} | {simd} | {model}"
+
+
+def _class_tag(cls: str) -> str:
+    return hashlib.sha256(cls.encode()).hexdigest()[:10]
+
+
+def _path(kind: str, cls: str | None = None) -> Path:
+    """This path's reference for machine class ``cls`` (None: the one recorded before references
+    carried their machine, on a machine of unrecorded class)."""
     tag = "kernels" if _jit.ENABLED else "reference"
-    return DATA / f"tick_golden_{tag}.{kind}"
+    suffix = "" if cls is None else f".{_class_tag(cls)}"
+    return DATA / f"tick_golden_{tag}{suffix}.{kind}"
+
+
+def _references() -> list[Path]:
+    """Every reference of this path (kernels or reference), this machine class's first if any."""
+    tag = "kernels" if _jit.ENABLED else "reference"
+    own = _path("json", machine_class())
+    found = sorted(p for p in DATA.glob(f"tick_golden_{tag}*.json") if p != own)
+    return ([own] if own.exists() else []) + found
 
 
 def _clean(x: Any) -> Any:
@@ -184,50 +237,102 @@ def _digest(rows: np.ndarray) -> dict[str, str]:
 
 
 def write() -> None:
+    """Record this path's reference for this machine's class."""
     rows, log = run_script()
     DATA.mkdir(exist_ok=True)
+    cls = machine_class()
     sub = {f"rows_{name}": rows[::SUBSAMPLE, sl] for name, sl in FIELDS.items()}
-    np.savez_compressed(_path("npz"), n_rows=np.array(rows.shape[0]), **sub)
-    _path("json").write_text(json.dumps({"digest": _digest(rows), "log": log}, indent=0) + "\n")
-    print(f"wrote {_path('npz')} and {_path('json')}: {rows.shape[0]} rows")
+    np.savez_compressed(_path("npz", cls), n_rows=np.array(rows.shape[0]), **sub)
+    _path("json", cls).write_text(json.dumps({"machine": cls, "digest": _digest(rows), "log": log},
+                                             indent=0) + "\n")
+    print(f"wrote {_path('npz', cls)} and {_path('json', cls)}: {rows.shape[0]} rows, machine {cls}")
 
 
 def test_rows_events_and_replies_are_bit_identical_to_the_reference() -> None:
     import pytest
 
-    if not _path("json").exists():
+    import warnings
+
+    refs = _references()
+    if not refs:
         pytest.skip(f"no reference recorded for this path ({_path('json').name})")
-    ref = json.loads(_path("json").read_text())
-    ref_rows = np.load(_path("npz"))
+    cls = machine_class()
     rows, log = run_script()
-    assert rows.shape[0] == int(ref_rows["n_rows"])
     assert set(CORE_FIELDS) <= set(FIELDS), "the reference's fields left the telemetry layout"
-    digest = _digest(rows)
-    for name in CORE_FIELDS:
-        if digest[name] != ref["digest"][name]:
-            got = rows[::SUBSAMPLE, FIELDS[name]]
-            want = ref_rows[f"rows_{name}"]
-            bad = np.argwhere(~((got == want) | (np.isnan(got) & np.isnan(want))))
-            where = f"first subsampled difference at row {bad[0][0] * SUBSAMPLE}" if bad.size else \
-                "between the subsampled rows"
-            raise AssertionError(f"telemetry field {name!r} differs from the reference ({where})")
     # JSON round trip of today's log so that both sides compare as the same types
     got_log = json.loads(json.dumps(log))
-    assert len(got_log) == len(ref["log"])
-    for i, (g, w) in enumerate(zip(got_log, ref["log"], strict=True)):
-        assert _contains(g, w), f"log entry {i} differs: {g!r} != {w!r}"
+    ref = json.loads(refs[0].read_text())
+    ref_rows = np.load(refs[0].with_suffix(".npz"))
+    assert rows.shape[0] == int(ref_rows["n_rows"])
+    if ref.get("machine") == cls:
+        digest = _digest(rows)
+        for name in CORE_FIELDS:
+            if digest[name] != ref["digest"][name]:
+                got = rows[::SUBSAMPLE, FIELDS[name]]
+                want = ref_rows[f"rows_{name}"]
+                bad = np.argwhere(~((got == want) | (np.isnan(got) & np.isnan(want))))
+                where = f"first subsampled difference at row {bad[0][0] * SUBSAMPLE}" if bad.size else \
+                    "between the subsampled rows"
+                raise AssertionError(f"telemetry field {name!r} differs from the reference ({where})")
+        assert len(got_log) == len(ref["log"])
+        for i, (g, w) in enumerate(zip(got_log, ref["log"], strict=True)):
+            assert _contains(g, w), f"log entry {i} differs: {g!r} != {w!r}"
+        return
+    # No reference of this machine's class: every reference within the tolerance.
+    worst = 0.0
+    for path in refs:
+        ref = json.loads(path.read_text())
+        ref_rows = np.load(path.with_suffix(".npz"))
+        assert rows.shape[0] == int(ref_rows["n_rows"])
+        for name in CORE_FIELDS:
+            got = rows[::SUBSAMPLE, FIELDS[name]]
+            want = ref_rows[f"rows_{name}"]
+            same = (got == want) | (np.isnan(got) & np.isnan(want))
+            if name in EXACT_FIELDS:
+                assert same.all(), f"telemetry field {name!r} differs from {path.name} (compared exactly)"
+                continue
+            scale = 1.0 + np.nanmax(np.abs(want), axis=0)
+            err = np.where(same, 0.0, np.abs(got - want) / scale)  # NaN against a number: NaN, fails
+            assert not np.isnan(err).any() and err.max() <= TOLERANCE, (
+                f"telemetry field {name!r} differs from {path.name} by {np.nanmax(err):.3g} of its scale "
+                f"(tolerance {TOLERANCE:g}; this machine has no reference of its own class)")
+            worst = max(worst, float(err.max()))
+        assert len(got_log) == len(ref["log"])
+        for i, (g, w) in enumerate(zip(got_log, ref["log"], strict=True)):
+            assert _contains(g, w, TOLERANCE), f"log entry {i} differs from {path.name}: {g!r} != {w!r}"
+    warnings.warn(f"test_tick_golden: no reference recorded on this machine's class ({cls}); compared "
+                  f"with {', '.join(p.name for p in refs)} within {TOLERANCE:g} of each column's scale "
+                  f"(largest difference {worst:.3g}), not bit for bit", stacklevel=1)
 
 
-def _contains(got: Any, want: Any) -> bool:
+def _contains(got: Any, want: Any, rel: float = 0.0) -> bool:
     """``got`` equals ``want`` exactly, except that dicts in ``got`` may hold keys ``want`` has not
-    (fields added to events and results later); NaN equals NaN."""
+    (fields added to events and results later); NaN equals NaN; with ``rel`` > 0, floats within
+    ``rel`` of ``1 + |want|``."""
     if isinstance(want, dict):
-        return isinstance(got, dict) and all(k in got and _contains(got[k], v) for k, v in want.items())
+        return isinstance(got, dict) and all(k in got and _contains(got[k], v, rel) for k, v in want.items())
     if isinstance(want, list):
-        return isinstance(got, list) and len(got) == len(want) and all(map(_contains, got, want))
+        return isinstance(got, list) and len(got) == len(want) and all(
+            _contains(g, w, rel) for g, w in zip(got, want, strict=True))
     if isinstance(want, float) and math.isnan(want):
         return isinstance(got, float) and math.isnan(got)
+    if rel and isinstance(want, float):
+        return isinstance(got, float) and abs(got - want) <= rel * (1.0 + abs(want))
     return type(got) is type(want) and got == want
+
+def test_the_tolerance_comparison_of_log_entries_accepts_rounding_and_refuses_more() -> None:
+    """The comparison a machine without a reference of its class makes of events and replies."""
+    want = {"type": "trial_ended", "result": {"final_theta_rad": 0.7, "samples": 12, "evidence": [1.0, math.nan]}}
+    near = {"type": "trial_ended", "result": {"final_theta_rad": 0.7 + 1e-13, "samples": 12,
+                                              "evidence": [1.0, math.nan], "added_later": 1}}
+    assert not _contains(near, want)  # bit for bit
+    assert _contains(near, want, TOLERANCE)
+    far = json.loads(json.dumps(near).replace("0.7000000000001", "0.7001"))
+    assert not _contains(far, want, TOLERANCE)
+    assert not _contains({**near, "result": {**near["result"], "samples": 13}}, want, TOLERANCE)  # ints exactly
+    assert not _contains({**near, "type": "trial_started"}, want, TOLERANCE)
+    assert _class_tag(machine_class()) == _path("json", machine_class()).name.split(".")[1]
+
 
 if __name__ == "__main__":
     if "--write" in sys.argv:

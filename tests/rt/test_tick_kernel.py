@@ -48,21 +48,31 @@ def _clean(x: Any) -> Any:
     return x
 
 
+def _count_kernel_samples(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """A counter (``[n]``) of the samples the trial kernel runs, alone (``run_block``) or with the
+    EMG chain in the same call (``run_fused``)."""
+    from backend.rt import fastpath
+
+    ran = [0]
+    for name in ("run_block", "run_fused"):
+        real = getattr(fastpath.TrialKernel, name)
+
+        def counting(self: Any, *a: Any, real: Any = real) -> int:
+            n = real(self, *a)
+            ran[0] += max(n, 0)  # run_fused: -1 when a sample is out of range (nothing ran)
+            return n
+
+        monkeypatch.setattr(fastpath.TrialKernel, name, counting)
+    return ran
+
+
 def _script(compiled: bool, block: int, seeker: str, monkeypatch: pytest.MonkeyPatch,
             objective: str = "weighted") -> tuple[np.ndarray, list[Any], int]:
     """Run the script; (all rows, events and replies, samples the trial kernel ran)."""
     monkeypatch.setattr(Tick, "compiled_path", compiled)
     from backend.rt import fastpath
 
-    ran = [0]
-    real = fastpath.TrialKernel.run_block
-
-    def counting(self: Any, *a: Any) -> int:
-        n = real(self, *a)
-        ran[0] += n
-        return n
-
-    monkeypatch.setattr(fastpath.TrialKernel, "run_block", counting)
+    ran = _count_kernel_samples(monkeypatch)
     tick, emg = _tick(block)
     rows: list[np.ndarray] = []
     log: list[Any] = []
@@ -234,22 +244,15 @@ def test_full_chain_headless_trial_is_bit_identical(monkeypatch: pytest.MonkeyPa
     from backend.rt import fastpath
     from backend.rt.runner import HeadlessSession
 
-    ran = [0]
-    real = fastpath.TrialKernel.run_block
+    ran = _count_kernel_samples(monkeypatch)
     cycles = [0]
     real_cycle = Tick._cycle_kernel
-
-    def counting(self: Any, *a: Any) -> int:
-        n = real(self, *a)
-        ran[0] += n
-        return n
 
     def counting_cycle(self: Any) -> int:
         code = real_cycle(self)
         cycles[0] += code == 0
         return code
 
-    monkeypatch.setattr(fastpath.TrialKernel, "run_block", counting)
     monkeypatch.setattr(Tick, "_cycle_kernel", counting_cycle)
     out = []
     for compiled, cycle in ((False, False), (True, False), (True, True)):
