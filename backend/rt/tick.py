@@ -293,9 +293,9 @@ class Tick:
         self.p_des = self.trajectory.position(0.0)
         self._p_des_l: list[float] = self.p_des.tolist()
         self.act = np.zeros(rig.emg.n_channels)
-        self._act_l: list[float] = self.act.tolist()
+        self._act_l: list[float] | None = self.act.tolist()  # None: not made since act changed
         self.emg_last = np.zeros(rig.emg.n_channels)
-        self._emg_last_l: list[float] = self.emg_last.tolist()
+        self._emg_last_l: list[float] | None = self.emg_last.tolist()  # None: as _act_l
         self.theta = 0.0  # orientation shown to the subject (rate-limited), rad
         self.flags = 0
         self.display_message: str | None = None
@@ -433,10 +433,9 @@ class Tick:
             j0 = self._kernel_block(run, samples, env, base_flags)
         if j0:
             if j0 == block:
-                self.emg_last = last = samples[n_new - 1]
-                self._emg_last_l = last.tolist()
+                self.emg_last = samples[n_new - 1]
                 self.act = env[n_new - 1] if env.ndim == 2 else env
-                self._act_l = self.act.tolist()
+                self._emg_last_l = self._act_l = None  # their lists, when the Python path needs them
                 return
         self._drop_kplan()  # the Python path changes the state the kernel would hold
         if samples_l is None:
@@ -451,7 +450,11 @@ class Tick:
         rp_l = [*self.q.tolist(), *self.dq.tolist(), *self.tau.tolist()]  # as of the last robot cycle
         p_uv0, p_uv1 = self._p_uv_l
         emg_l = self._emg_last_l
+        if emg_l is None:
+            emg_l = self.emg_last.tolist()
         act_l = self._act_l
+        if act_l is None:
+            act_l = self.act.tolist()
         j_act = -1  # the last sample whose envelope was taken
         if run is not None:
             # the trial's id and weights change only between steps (commands)
