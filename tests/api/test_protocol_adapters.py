@@ -12,6 +12,7 @@ background tasks do every 0.1 s of wall time at ``--time-scale 1``."""
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 import numpy as np
@@ -43,9 +44,15 @@ SEED = 3
 
 class TickRtClient:
     """An RT client over a headless tick: commands go to ``Tick.command``, rows into a ring,
-    events are kept for ``poll_events``; time passes only in :meth:`advance`."""
+    events are kept for ``poll_events``; time passes only in :meth:`advance`.
+
+    As in the RT process, a command runs between two steps, never during one: the server's
+    background tasks send ``status`` from their own threads while the test's thread steps the tick
+    (the tick is not thread-safe: a command landing inside a step, e.g. while a compiled block runs
+    without the GIL, could see or write back half of that block's state)."""
 
     def __init__(self, sess: HeadlessSession, capacity: int = 200_000) -> None:
+        self._lock = threading.Lock()
         self.sess = sess
         self.capacity = capacity
         self._ring = np.zeros((capacity, ROW_WIDTH))
@@ -65,7 +72,8 @@ class TickRtClient:
     def advance(self, seconds: float) -> None:
         tick = self.sess.tick
         for _ in range(int(round(seconds / (tick.block * tick.dt)))):
-            self.sess.advance()
+            with self._lock:
+                self.sess.advance()
             n = len(tick.rows)
             pos = np.arange(self.write_count, self.write_count + n) % self.capacity
             self._ring[pos] = tick.rows
@@ -77,12 +85,14 @@ class TickRtClient:
         if cmd.get("type") == "start_trial":
             self.started.append(dict(cmd["config"]))
         try:
-            return dict(self.sess.tick.command(cmd))
+            with self._lock:
+                return dict(self.sess.tick.command(cmd))
         except Exception as exc:
             return {"ok": False, "error": str(exc)}
 
     def latch_estop(self, reason: str, timeout_s: float = 0.5) -> bool:
-        self.sess.tick.command({"type": "estop", "reason": reason})
+        with self._lock:
+            self.sess.tick.command({"type": "estop", "reason": reason})
         return True
 
     def read_new(self, cursor: int, max_rows: int | None = None) -> tuple[np.ndarray, int, int]:
