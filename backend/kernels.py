@@ -7,11 +7,37 @@ that may import both.
 
 from __future__ import annotations
 
+import os
 import time
+from pathlib import Path
 
 from core import jit
 
-__all__ = ["warm_up"]
+__all__ = ["cache_cold", "warm_up"]
+
+#: the kernel modules (what warm_up loads), relative to the repository's root
+_MODULES = ("backend/control/_kernels.py", "backend/rt/_kernels.py", "hardware/sim/_emg_kernels.py",
+            "hardware/sim/_kernels.py", "hardware/sim/_muscle_kernels.py", "hardware/sim/_rig_kernels.py",
+            "hardware/sim/_static_opt.py", "hardware/sim/_subject_kernels.py")
+
+
+def cache_cold() -> bool:
+    """True when some kernel module has no compiled code cached yet (a fresh install or clone,
+    an edited kernel module's cache dropped by ``core.jit.guard_cache``): :func:`warm_up` will
+    then compile, which takes about a minute on 2 cores (44-140 s measured), not ~1-2 s. Looks for
+    numba's index files (``<module>.*.nbi``) in ``__pycache__`` beside each module; with
+    ``NUMBA_CACHE_DIR`` set, anywhere under it. False with the kernels off."""
+    if not jit.ENABLED:
+        return False
+    root = Path(__file__).resolve().parents[1]
+    cache_dir = os.environ.get("NUMBA_CACHE_DIR")
+    for rel in _MODULES:
+        path = root / rel
+        pattern = f"{path.stem}.*.nbi"
+        where = Path(cache_dir).rglob(pattern) if cache_dir else (path.parent / "__pycache__").glob(pattern)
+        if next(iter(where), None) is None:
+            return True
+    return False
 
 
 def warm_up() -> float:

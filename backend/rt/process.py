@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from backend.control.evidence import complete_evidence
-from backend.kernels import warm_up
+from backend.kernels import cache_cold, warm_up
 from backend.rt.channel import (
     DEADLINE_KEY,
     ChannelClosed,
@@ -77,6 +77,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: how long RtClient.start waits for a child that compiles the kernels first (backend.kernels.cache_cold)
+COLD_START_TIMEOUT_S = 600.0
 
 DEFAULT_TICK_FACTORY = "backend.rt.tick:build_tick"
 
@@ -937,9 +940,15 @@ class RtClient:
             raise
         # Our copy of the child's pipe end must go, or the child never sees EOF when we die.
         self._channel.close_rt_end()
+        timeout_s = self._start_timeout_s
+        if cache_cold():
+            # the child compiles the kernels before its first deadline (once per install):
+            # a minute or two on a small machine, which start_timeout_s is not meant to cover
+            timeout_s = max(timeout_s, COLD_START_TIMEOUT_S)
+            log.warning("first start of the RT process with these kernels: compiling them into the "
+                        "numba cache (about a minute; later starts load them in ~2 s)")
         try:
-            self._info = self._channel.wait_ready(self._start_timeout_s,
-                                                  is_alive=self._proc.is_alive)
+            self._info = self._channel.wait_ready(timeout_s, is_alive=self._proc.is_alive)
         except (ChannelError, CommandTimeout) as exc:
             self._stopping = True
             self._proc.join(2.0)  # a child that announced its failure exits by itself
