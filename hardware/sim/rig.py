@@ -88,6 +88,7 @@ __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make
 
 _SUBJECT_METHODS = ("reset", "see", "step", "emg")
 _F64 = np.dtype(np.float64)
+_ACTIVE = DeviceState.ACTIVE
 #: Whether robots made from now on may run the fused period (SimRobot._fused_period) with the
 #: kernels on; tests and benchmarks/rig_split.py turn it off to compare with the unfused path.
 FUSED = True
@@ -370,6 +371,9 @@ class SimRobot(Robot):
         n_max = int(math.ceil(self._emg_per_period)) + 1
         self._stamp_offsets = np.arange(1, n_max + 1) * self._emg_dt
         self._offsets_l: list[float] = self._stamp_offsets.tolist()
+        # EMG samples per period when that is a whole number (the fused period's count), else 0
+        epp = self._emg_per_period
+        self._n_per = int(epp) if epp == int(epp) and epp >= 1 else 0
         #: Force (N, world) the subject applied during the last period.
         self.hand_force_w = np.zeros(3)
         #: Periods that ran with gravity support only because the command was refused or bad.
@@ -387,7 +391,39 @@ class SimRobot(Robot):
         self._fast_write = self._fusable and self._no_robot_faults
         self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
         self._kc_sub = 0
+        # The fused period's output when it made the current state and that state's objects
+        # (WamSimState, kinematics view) are not made yet (see _materialize).
+        self._cur: np.ndarray | None = None
+        self._cur_spare = False  # _cur's read copy not handed out yet
+        # The fused period's input state (fused layout) whose hand velocity the subject's
+        # reference step takes as the previous one (SimSubject._hand_prev_v), when it next runs.
+        self._hpv: np.ndarray | None = None
         self.reset_state(q0_rad, seed)
+
+    @property
+    def _wam(self) -> WamSimState:
+        # The current joint state (the fused period's output made into objects when needed).
+        if self._cur is not None:
+            self._materialize()
+        return self._wam_s
+
+    @_wam.setter
+    def _wam(self, w: WamSimState) -> None:
+        self._cur = None
+        self._wam_s = w
+
+    def _materialize(self) -> None:
+        """Make the objects of the state the last fused period wrote (``_cur``): what that
+        period set before the fused state was kept as one array (the same views of it)."""
+        c = self._cur
+        assert c is not None
+        self._cur = None
+        w = self._wam_s = WamSimState(c[0:4], c[4:8])
+        self._kin = c[16:34]
+        self._kin_of = w
+        self._out = self._spare = c
+        self._out_of = w
+        self._spare_of = w if self._cur_spare else None
 
     # --- physics control (outside the lifecycle) ---------------------------------------------
     def reset_state(self, q_rad: np.ndarray | None = None, seed: int | None = None) -> None:
@@ -408,6 +444,7 @@ class SimRobot(Robot):
         # The fused period's output of the state _out_of (its next period's input).
         self._out: np.ndarray | None = None
         self._out_of: WamSimState | None = None
+        self._hpv = None
         self._t0 = float(self.clock.now())
         self._t = self._t0
         self._k = 0
@@ -489,9 +526,18 @@ class SimRobot(Robot):
         """Latest joint state (copies). ERROR when not configured or a read error is injected,
         FAULT in the fault state (with the state anyway)."""
         st = self.state
-        if self._spare_of is self._wam and self._no_robot_faults and (
-                st is DeviceState.ACTIVE or st is DeviceState.INACTIVE):
+        c = self._cur
+        if c is not None and self._cur_spare and self._no_robot_faults and (
+                st is _ACTIVE or st is DeviceState.INACTIVE):
             # The fused period wrote a copy of this state beside it: hand that out, once.
+            self._cur_spare = False
+            self._t_view = t = self._t
+            rs = self._last_read = RobotState(c[8:12], c[12:16], t)
+            return IoStatus.OK, rs
+        w = self._wam
+        if self._spare_of is w and self._no_robot_faults and (
+                st is _ACTIVE or st is DeviceState.INACTIVE):
+            # The same for a state made into objects (_materialize) before this read.
             self._spare_of = None
             o = self._spare
             self._t_view = t = self._t
@@ -571,36 +617,50 @@ class SimRobot(Robot):
         :func:`_fusable`). False, nothing changed, where it does not apply (the state's
         kinematics unknown, the subject's reference force due — an effort override, the first
         period after a reset —, a non-finite torque): the caller then runs :meth:`_run_period`."""
-        w = self._wam
-        kin = self._kin
         s = self.subject
-        if (kin is None or self._kin_of is not w or not s._trk_live or not s._stepped
-                or s._effort_on):
+        c = self._cur
+        if c is not None:
+            prev = c  # the last fused period's output is the state (not yet materialized)
+        else:
+            w = self._wam_s
+            kin = self._kin
+            if kin is None or self._kin_of is not w:
+                return False
+            prev = self._out
+            if self._out_of is not w:
+                prev = None  # packed below, once the period is known to run fused
+        if not s._trk_live or not s._stepped or s._effort_on:
             return False
         kc = self._kc
-        if kc is None or self._kc_sub != self.sim.substeps:
-            kpar = self.sim.__dict__.get("_kconst")
+        sim = self.sim
+        if kc is None or self._kc_sub != sim.substeps:
+            kpar = sim.__dict__.get("_kconst")
             if kpar is None:
                 return False  # the WAM's compiled step not loaded yet (it loads on its first)
             _load_rig_kernel()
             from hardware.sim._rig_kernels import rig_constants
 
-            self._kc_sub = sub = self.sim.substeps
-            kc = self._kc = rig_constants(kpar, self.sim._kee, self._stamp_offsets,
-                                          self.period_s, sub)
-        prev = self._out
-        if self._out_of is not w:
+            self._kc_sub = sub = sim.substeps
+            kc = self._kc = rig_constants(kpar, sim._kee, self._stamp_offsets, self.period_s, sub)
+        if prev is None:
             # The state came from the unfused path: its arrays in the fused layout.
+            w = self._wam_s
             prev = np.empty(_OUT_SIZE)
             prev[0:4] = w.q
             prev[4:8] = w.dq
-            prev[16:34] = kin
+            prev[16:34] = self._kin
         t = self._t
         k = self._k + 1
-        due = int(k * self._emg_per_period + 1e-9)  # floor: the sum is > 0
-        n = due - self._emg_count
+        ec = self._emg_count
+        n_per = self._n_per
+        if n_per:
+            n = n_per  # a whole number of EMG samples per period: floor(k * n_per) - floor(...)
+            due = ec + n
+        else:
+            due = int(k * self._emg_per_period + 1e-9)  # floor: the sum is > 0
+            n = due - ec
         em = self.emg
-        base = self._t0 + self._emg_count * self._emg_dt
+        base = self._t0 + ec * self._emg_dt
         # The subject's step (SimSubject.step, _track_compiled): motor noise from its buffer;
         # the muscle update, when due, runs after the kernel (it needs the period's force).
         i = s._noise_i
@@ -610,18 +670,19 @@ class SimRobot(Robot):
             i = 0
         muscles_due = t - s._t_ms >= s._ms_period - 1e-9
         ck = s._ck
-        row0 = tail = count = 0
-        if (n > 0 and ck is not None and not muscles_due and self._ring_ok
+        row0 = -1
+        count = tail = 0
+        if (ck is not None and not muscles_due and n > 0 and self._ring_ok
                 and n == s._ck_n and s._emg_t == s._ck_t0[s._ck_i]
-                and em.state is DeviceState.ACTIVE):
+                and em.state is _ACTIVE):
             # SimSubject.emg would serve the chunk; SimEmg.push_from's fast case (no wrap)?
-            count, cap = em._count, em._cap
+            count = em._count
+            cap = em._cap
             tail = em._head + count
             if tail >= cap:
                 tail -= cap
-            row0 = s._ck_i * n if n <= cap - count and tail + n <= cap else -1
-        else:
-            row0 = -1
+            if n <= cap - count and tail + n <= cap:
+                row0 = s._ck_i * n
         if row0 < 0:
             ck = _NO_CHUNK
         fl = tau_nm.flags  # write() checked its type, dtype and shape (jit.kernel_array)
@@ -632,19 +693,21 @@ class SimRobot(Robot):
                            s._h_start, s._h_n, t, row0, n, tail, base)
         if code == 1:
             return False  # a non-finite torque: nothing ran
-        # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable)
+        # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable);
+        # the hand's velocity it keeps (_hand_prev_v) is prev's, set when the reference next
+        # steps the subject (_run_period)
         s._noise_i = i + 2
         f = out[34:37]
         s._force_w = f
+        self._hpv = prev
         T = self.period_s
-        s._hand_prev_v = kin[15:18]
         if s._ck_dt != T:
             s._ck_dt = T
             s._ck_calls = int(s._ms_period / T + 1e-6)
         emg_done = False
         if muscles_due:
             if (self._muscle_emg_ok and n > 0 and s._effort_drive is None and s._fused_muscles
-                    and em.state is DeviceState.ACTIVE):
+                    and em.state is _ACTIVE):
                 # SimSubject._muscle_update's fused branch, with the period's EMG (emg(n)'s new
                 # chunk) written into the ring by the same compiled call when push_from's fast
                 # case (no wrap) holds
@@ -655,33 +718,34 @@ class SimRobot(Robot):
                 dtm = t - s._t_ms
                 if n <= cap - count and tail + n <= cap and dtm > 0.0:
                     s._emg_in_ring = False
-                    hx, hy, hz = kin[0:3].tolist()
+                    hx, hy, hz = prev[16:19].tolist()
                     if not s._muscle_fused(t, dtm, hx, hy, hz, f, em._ring, tail, base,
                                            self._stamp_offsets, n):
                         s._muscle_update_rest(t, dtm, f)
                     emg_done = s._emg_in_ring
                 else:
-                    s._muscle_update(t, kin[0:3], f)
+                    s._muscle_update(t, prev[16:19], f)
             else:
-                s._muscle_update(t, kin[0:3], f)
+                s._muscle_update(t, prev[16:19], f)
         s._t = t
         self._t_view = t
         if code == 0:
             self.hand_force_w = f
-            self._wam = new = WamSimState(out[0:4], out[4:8])
-            self._kin = out[16:34]
-            self._kin_of = new
-            self._spare = self._out = out
-            self._spare_of = self._out_of = new
+            # the new state is out (q, dq, its kinematics, a read copy): WamSimState and the
+            # views are made only when asked for (_materialize)
+            self._cur = out
+            self._cur_spare = True
         elif code == 2:
+            w = self._wam  # prev's state (materialized)
             self._go_fault(f"subject model returned an invalid hand force {f!r}")
             self.hand_force_w = np.zeros(3)
-            self._wam, self._kin = self.sim.step_rig(w, tau_nm, self.hand_force_w,
-                                                     kin[3:15].reshape(3, 4), T)
+            self._wam, self._kin = sim.step_rig(w, tau_nm, self.hand_force_w,
+                                                prev[19:31].reshape(3, 4), T)
             self._kin_of = self._wam
         else:  # near a joint stop: the reference step of the summed torque
+            w = self._wam
             self.hand_force_w = f
-            self._wam = self.sim.step_generalized(w, out[37:41], T)
+            self._wam = sim.step_generalized(w, out[37:41], T)
             self._kin = None
         self._k = k
         self._t = self._t0 + k * T
@@ -719,6 +783,11 @@ class SimRobot(Robot):
 
     def _run_period(self, tau: np.ndarray) -> None:
         model, w = self.model, self._wam
+        hpv = self._hpv
+        if hpv is not None:
+            # the last fused period's SimSubject.step bookkeeping: the hand's velocity then
+            self._hpv = None
+            self.subject._hand_prev_v = hpv[31:34]
         t, T = self._t, self.period_s
         self._t_view = t
         kin = self._kin

@@ -204,7 +204,17 @@ def test_read_hands_out_arrays_of_its_own() -> None:
     for _ in range(5):
         r.read()
         r.write(tau)
-    assert r._spare_of is r.sim_state  # the fused period ran
+    assert r._cur is not None and r._cur_spare  # the fused period ran: its state, a read copy
+    held = [r.read()[1] for _ in range(3)]  # the copy, then materialized reads
+    q_held = [h.q_rad.copy() for h in held]
+    for _ in range(20):  # later periods, fused, do not write what a caller holds
+        r.write(tau + 0.5)
+        r.read()
+        rig.emg.read()
+    for h, q in zip(held, q_held, strict=True):
+        np.testing.assert_array_equal(h.q_rad, q)
+        assert not np.shares_memory(h.q_rad, r.sim_state.q)
+    r.write(tau)
     _, a = r.read()
     _, b = r.read()
     q = r.sim_state.q.copy()
