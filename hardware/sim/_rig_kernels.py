@@ -163,15 +163,50 @@ def muscle_constants(map_t: np.ndarray, neg_inv_vmax: np.ndarray, fmax: np.ndarr
     return np.ascontiguousarray(np.concatenate([np.asarray(x, dtype=float) for x in parts]))
 
 
+# :func:`muscle_period`'s return code: bits of the IK's success, the static optimisation's
+# feasibility, and whether the update ran (``muscle_step``'s iterations >= 0; else it handed the
+# update back and ``res`` is unchanged).
+MR_IK_OK = 1
+MR_FEASIBLE = 2
+MR_RAN = 4
+
+
+def muscle_results_size(n: int) -> int:
+    """Length of :func:`muscle_period`'s results buffer for ``n`` muscles: the activations,
+    the fatigue compartments M_R, M_A, M_F (``n`` each), then the channel activations, the
+    frequency scale and the EMG ramp's start and change (4 each)."""
+    return 4 * n + 16
+
+
+@njit(cache=True, nogil=True)
+def _store_results(res: np.ndarray, fatigue_on: bool, a: np.ndarray, m_r: np.ndarray,
+                   m_a: np.ndarray, m_f: np.ndarray, ch: np.ndarray, fsc: np.ndarray,
+                   r0: np.ndarray, dr: np.ndarray) -> None:
+    # the fatigue compartments and the frequency scale only when fatigue ran: otherwise the
+    # subject keeps its own (which may be this buffer's views: they are left as they are)
+    n = a.shape[0]
+    res[0:n] = a
+    if fatigue_on:
+        res[n:2 * n] = m_r
+        res[2 * n:3 * n] = m_a
+        res[3 * n:4 * n] = m_f
+        res[4 * n + 4:4 * n + 8] = fsc
+    res[4 * n:4 * n + 4] = ch
+    res[4 * n + 8:4 * n + 12] = r0
+    res[4 * n + 12:4 * n + 16] = dr
+
+
 @njit(cache=True, nogil=True)
 def muscle_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force: np.ndarray,
                   lam: np.ndarray, a_prev: np.ndarray, m_r: np.ndarray, m_a: np.ndarray,
                   m_f: np.ndarray, ch_prev: np.ndarray, hx: float, hy: float, hz: float,
                   dt: float, alpha: float, k_act: float, k_deact: float, n_sub: int,
-                  fatigue_on: bool):
+                  fatigue_on: bool, res: np.ndarray) -> int:
     """``arm_update(arm_par, hx, hy, hz, dt, alpha, st, force)`` then ``muscle_step`` of the rows
-    ``st[0], st[1], st[3]`` with the constants ``mc``; returns ``(ik_ok, *muscle_step's
-    results)``."""
+    ``st[0], st[1], st[3]`` with the constants ``mc``; ``muscle_step``'s result arrays are
+    copied into ``res`` (layout: :func:`muscle_results_size`; no new arrays to box for Python,
+    which cost more than the copy) after every input was read, so ``res`` may be the inputs'
+    buffer. Returns the ``MR_*`` bits."""
     ok = arm_update(arm_par, hx, hy, hz, dt, alpha, st, force)
     n = int(mc[0])
     rows = int(mc[1])
@@ -189,7 +224,13 @@ def muscle_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force: np
         st[0], st[1], st[3], map_t, niv, fmax, mc[2] != 0.0, lam, mc[3], mc[4], int(mc[5]),
         a_prev, k_act, k_deact, fatigue_on, m_r, m_a, m_f, fr, rr, mc[6], mc[7], n_sub,
         dt / n_sub, mix, mc[8], gains, mc[9] != 0.0, ch_prev)
-    return ok, it, feasible, a, m_r2, m_a2, m_f2, ch, fsc, r0, dr
+    code = MR_IK_OK if ok else 0
+    if it >= 0:
+        code |= MR_RAN
+        if feasible:
+            code |= MR_FEASIBLE
+        _store_results(res, fatigue_on, a, m_r2, m_a2, m_f2, ch, fsc, r0, dr)
+    return code
 
 
 @njit(cache=True, nogil=True)
@@ -200,20 +241,21 @@ def muscle_emg_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force
                       fatigue_on: bool, buf: np.ndarray, floor: np.ndarray, p: int,
                       chunk: np.ndarray, t0s: np.ndarray, ring: np.ndarray, offs: np.ndarray,
                       t0: float, emg_dt: float, n: int, calls: int, period: float,
-                      t_prev: float, t: float, tail: int, base: float):
+                      t_prev: float, t: float, tail: int, base: float, res: np.ndarray) -> int:
     """:func:`muscle_period`, then, when the update ran (``it >= 0``), the EMG of the period
     that follows it: the subject's chunk (``SimSubject._emg_chunk_compiled``: ``ramp_chunk`` of
     the new ramp from the noise block rows ``p :`` of ``buf``/``floor`` into ``chunk`` and
     ``t0s``, the ramp's inverse duration ``1 / (t - t_prev)`` as ``SimSubject`` computes it) and
     the copy of its first ``n`` rows into the EMG source's ring at ``tail`` stamped
     ``base + offs[r]`` (``SimEmg.push_from``'s fast case, as in :func:`rig_period`). Returns
-    :func:`muscle_period`'s results."""
-    res = muscle_period(arm_par, mc, st, force, lam, a_prev, m_r, m_a, m_f, ch_prev, hx, hy, hz,
-                        dt, alpha, k_act, k_deact, n_sub, fatigue_on)
-    if res[1] >= 0:
+    :func:`muscle_period`'s code (its results in ``res``)."""
+    code = muscle_period(arm_par, mc, st, force, lam, a_prev, m_r, m_a, m_f, ch_prev, hx, hy, hz,
+                         dt, alpha, k_act, k_deact, n_sub, fatigue_on, res)
+    if code & MR_RAN:
         rows = chunk.shape[0]
-        ramp_chunk(t0, emg_dt, n, calls, period, t_prev, 1.0 / (t - t_prev), res[9], res[10],
-                   buf[p : p + rows], floor[p : p + rows], chunk, t0s)
+        k = res.shape[0] - 16  # 4 n: the ramp's start and change follow
+        ramp_chunk(t0, emg_dt, n, calls, period, t_prev, 1.0 / (t - t_prev), res[k + 8:k + 12],
+                   res[k + 12:k + 16], buf[p : p + rows], floor[p : p + rows], chunk, t0s)
         ch = chunk.shape[1]
         cap = ring.shape[0] // (ch + 1)
         ring_x = ring[cap:].reshape(cap, ch)
@@ -221,7 +263,7 @@ def muscle_emg_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force
             ring[tail + r] = base + offs[r]
             for c in range(ch):
                 ring_x[tail + r, c] = chunk[r, c]
-    return res
+    return code
 
 
 def warm() -> None:

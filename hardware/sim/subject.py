@@ -1239,6 +1239,19 @@ class SimSubject:
             st = self._st = np.array((*self._q, *self._dq, *self._ddq, *self._q)).reshape(4, 4)
         k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled
+        # The kernel's results go into one of two buffers, in turn, whose views become the
+        # state (activations, fatigue, channel activations, frequency scale, EMG ramp): the
+        # buffer written now is never the one the state's current arrays are views of (their
+        # previous values are still read as inputs and, the channel activations, kept as the
+        # ramp's start); see _rig_kernels.muscle_period.
+        mres = d.get("_mres")
+        if mres is None or mres[0][0].shape[0] != 4 * act.a.shape[0] + 16:
+            mres = self._mres = (self._results_buffer(act.a.shape[0]),
+                                 self._results_buffer(act.a.shape[0]))
+            self._mres_i = 0
+        j = self._mres_i
+        self._mres_i = 1 - j
+        res, views = mres[j]
         m = 0
         if (ring is not None and n > 0 and self._ck_allowed and self._ck_calls > 1
                 and syn.amplitude_exponent == 1.0):
@@ -1252,18 +1265,18 @@ class SimSubject:
             chunk = np.empty((m * n, syn.n_channels))
             t0s = np.empty(calls + 1)
             t_prev = self._t_ms
-            ok, it, feasible, a, m_r, m_a, m_f, ch, fsc, r0, dr = _muscle_emg_period(
+            code = _muscle_emg_period(
                 par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
                 fat.m_f, self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
                 max(1, math.ceil(dt / fat._h_max)), fatigue_on, syn._buf, syn._floor, syn._pos,
                 chunk, t0s, ring, offsets, self._emg_t, self._emg_dt, n, calls,
-                self._ms_period, t_prev, t, tail, base)
+                self._ms_period, t_prev, t, tail, base, res)
         else:
-            ok, it, feasible, a, m_r, m_a, m_f, ch, fsc, r0, dr = _muscle_period(
+            code = _muscle_period(
                 par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
                 fat.m_f, self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
-                max(1, math.ceil(dt / fat._h_max)), fatigue_on)
-        if not ok:
+                max(1, math.ceil(dt / fat._h_max)), fatigue_on, res)
+        if not code & 1:  # _rig_kernels.MR_IK_OK
             self.ik_failures += 1
         q, dq, ddq = st[:3].tolist()
         self._q = q = tuple(q)
@@ -1271,9 +1284,10 @@ class SimSubject:
         self._ddq = ddq = tuple(ddq)
         self._st_of = (q, dq, ddq)
         self._tau = st[3]
-        if it < 0:
+        if not code & 4:  # MR_RAN: the kernel handed the update back
             return False
-        self._apply_muscle_step(t, feasible, a, fatigue_on, m_r, m_a, m_f, ch, fsc, r0, dr)
+        a, m_r, m_a, m_f, ch, fsc, r0, dr = views
+        self._apply_muscle_step(t, bool(code & 2), a, fatigue_on, m_r, m_a, m_f, ch, fsc, r0, dr)
         if m > 1:
             # emg(n)'s chunk branch (_emg_chunk_compiled): the kernel built it
             t0l = t0s.tolist()
@@ -1289,6 +1303,15 @@ class SimSubject:
         else:
             self._ck = None
         return True
+
+    @staticmethod
+    def _results_buffer(n: int) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """A results buffer of ``_rig_kernels.muscle_period`` for ``n`` muscles and its views
+        (a, m_r, m_a, m_f, ch, fsc, r0, dr), made once."""
+        res = np.zeros(4 * n + 16)
+        views = (res[0:n], res[n:2 * n], res[2 * n:3 * n], res[3 * n:4 * n], res[4 * n:4 * n + 4],
+                 res[4 * n + 4:4 * n + 8], res[4 * n + 8:4 * n + 12], res[4 * n + 12:4 * n + 16])
+        return res, views
 
     def _muscle_compiled(
         self, t: float, q: Sequence[float] | np.ndarray, dq: Sequence[float] | np.ndarray,

@@ -237,6 +237,12 @@ def test_muscle_update_in_one_call_equals_the_two_kernels(monkeypatch: pytest.Mo
         s = rig.subject
         if i == 400:
             s._fatigue.fatigue_rate = s._fatigue.fatigue_rate * 200.0
+        elif i == 600:
+            # fatigue frozen: the kernel leaves the compartments (views of its results buffers)
+            # as they are while the other results alternate between the two buffers
+            s.set_fatigue_enabled(False)
+        elif i == 700:
+            s.set_fatigue_enabled(True)
         elif i == 800:
             s._emg.gains_v = s._emg.gains_v * 1.5
 
