@@ -88,7 +88,16 @@ __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make
 
 _SUBJECT_METHODS = ("reset", "see", "step", "emg")
 _F64 = np.dtype(np.float64)
+# The lifecycle and I/O states as module constants: the same members, for the per-period paths
+# (an Enum member looked up on its class costs 150-250 ns on Python 3.11, EnumType.__getattr__).
 _ACTIVE = DeviceState.ACTIVE
+_INACTIVE = DeviceState.INACTIVE
+_UNCONFIGURED = DeviceState.UNCONFIGURED
+_CLOSED = DeviceState.CLOSED
+_FAULT = DeviceState.FAULT
+_OK = IoStatus.OK
+_ERROR = IoStatus.ERROR
+_IO_FAULT = IoStatus.FAULT
 #: Whether robots made from now on may run the fused period (SimRobot._fused_period) with the
 #: kernels on; tests and benchmarks/rig_split.py turn it off to compare with the unfused path.
 FUSED = True
@@ -171,7 +180,7 @@ class SimEmg(EmgSource):
         self.n_channels = int(n_channels)
         self.faults = faults or SimFaults()
         self._any_fault = self.faults.any_emg  # SimFaults is frozen
-        self.state = DeviceState.UNCONFIGURED
+        self.state = _UNCONFIGURED
         cap = max(int(math.ceil(buffer_s * self.sample_rate_hz)), 16)
         # One buffer, stamps then samples (the robot's fused period writes it in one argument).
         self._ring = np.zeros(cap * (1 + self.n_channels))
@@ -194,14 +203,14 @@ class SimEmg(EmgSource):
 
     def start(self) -> None:
         """Start streaming (from UNCONFIGURED or INACTIVE)."""
-        if self.state is DeviceState.CLOSED:
+        if self.state is _CLOSED:
             raise DeviceError("simulated EMG source is closed")
-        self.state = DeviceState.ACTIVE
+        self.state = _ACTIVE
 
     def stop(self) -> None:
         """Stop streaming; buffered samples are dropped."""
-        if self.state is DeviceState.ACTIVE:
-            self.state = DeviceState.INACTIVE
+        if self.state is _ACTIVE:
+            self.state = _INACTIVE
         self._head = 0
         self._count = 0
         self._ascending = True
@@ -213,11 +222,11 @@ class SimEmg(EmgSource):
 
     def read(self, max_samples: int | None = None) -> tuple[IoStatus, np.ndarray]:
         """Samples (n, n_channels), volts, with stamps <= clock.now(), oldest first."""
-        if self.state is not DeviceState.ACTIVE:
-            return IoStatus.ERROR, self._empty
+        if self.state is not _ACTIVE:
+            return _ERROR, self._empty
         count = self._count
         if count == 0:
-            return IoStatus.OK, self._empty
+            return _OK, self._empty
         limit = self.clock.now() + self._tol_s
         head, cap = self._head, self._cap
         if self._ascending and self._last_push_t <= limit:
@@ -233,7 +242,7 @@ class SimEmg(EmgSource):
             if m < n:
                 n = m if m > 0 else 0
         if n == 0:
-            return IoStatus.OK, self._empty
+            return _OK, self._empty
         end = head + n
         if end <= cap:
             out = self._x[head:end].copy()
@@ -246,12 +255,12 @@ class SimEmg(EmgSource):
         if self._count == 0:
             self._ascending = True
         self.last_sample_t_s = last
-        return IoStatus.OK, out
+        return _OK, out
 
     def push(self, stamps_s: np.ndarray, emg_v: np.ndarray) -> None:
         """Append samples (stamps (n,), volts (n, n_channels)); the rig's robot calls this.
         Injected EMG faults are applied here."""
-        if self.state is not DeviceState.ACTIVE:
+        if self.state is not _ACTIVE:
             return
         if self._any_fault:
             stamps_s, emg_v = self._apply_faults(stamps_s, emg_v)
@@ -290,7 +299,7 @@ class SimEmg(EmgSource):
         tail = self._head + count
         if tail >= cap:
             tail -= cap
-        if (self._any_fault or self.state is not DeviceState.ACTIVE or n == 0
+        if (self._any_fault or self.state is not _ACTIVE or n == 0
                 or n > cap - count or tail + n > cap):
             self.push(base_s + offsets_s[:n], emg_v)
             return
@@ -362,7 +371,7 @@ class SimRobot(Robot):
         self.period_s = 1.0 / self.rate_hz
         self.faults = faults or SimFaults()
         self.self_paced = bool(self_paced)
-        self.state = DeviceState.UNCONFIGURED
+        self.state = _UNCONFIGURED
         self._fault: str | None = None
         self._fault_fired = False
         self._read_error_fired = False
@@ -481,38 +490,38 @@ class SimRobot(Robot):
 
     # --- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
-        if self.state is DeviceState.CLOSED:
+        if self.state is _CLOSED:
             raise DeviceError("simulated robot is closed")
-        if self.state is DeviceState.FAULT:
+        if self.state is _FAULT:
             raise DeviceError(f"simulated robot is in FAULT ({self._fault}); deactivate() first")
-        if self.state is DeviceState.UNCONFIGURED:
-            self.state = DeviceState.INACTIVE
+        if self.state is _UNCONFIGURED:
+            self.state = _INACTIVE
 
     def activate(self) -> None:
-        if self.state is DeviceState.ACTIVE:
+        if self.state is _ACTIVE:
             return
-        if self.state is not DeviceState.INACTIVE:
+        if self.state is not _INACTIVE:
             raise DeviceError(
                 f"simulated robot can be activated only from INACTIVE, it is {self.state.name}"
             )
-        self.state = DeviceState.ACTIVE
+        self.state = _ACTIVE
 
     def deactivate(self) -> None:
-        if self.state is DeviceState.ACTIVE:
-            self.state = DeviceState.INACTIVE
-        elif self.state is DeviceState.FAULT:
+        if self.state is _ACTIVE:
+            self.state = _INACTIVE
+        elif self.state is _FAULT:
             # The injected causes are one-shot, so the fault is gone: back to UNCONFIGURED.
-            self.state = DeviceState.UNCONFIGURED
+            self.state = _UNCONFIGURED
             self._fault = None
 
     def close(self) -> None:
-        self.state = DeviceState.CLOSED
+        self.state = _CLOSED
 
     def fault_reason(self) -> str | None:
         return self._fault
 
     def _go_fault(self, reason: str) -> None:
-        self.state = DeviceState.FAULT
+        self.state = _FAULT
         self._fault = reason
 
     def _check_injected_fault(self) -> None:
@@ -528,63 +537,63 @@ class SimRobot(Robot):
         st = self.state
         c = self._cur
         if c is not None and self._cur_spare and self._no_robot_faults and (
-                st is _ACTIVE or st is DeviceState.INACTIVE):
+                st is _ACTIVE or st is _INACTIVE):
             # The fused period wrote a copy of this state beside it: hand that out, once.
             self._cur_spare = False
             self._t_view = t = self._t
             rs = self._last_read = RobotState(c[8:12], c[12:16], t)
-            return IoStatus.OK, rs
+            return _OK, rs
         w = self._wam
         if self._spare_of is w and self._no_robot_faults and (
-                st is _ACTIVE or st is DeviceState.INACTIVE):
+                st is _ACTIVE or st is _INACTIVE):
             # The same for a state made into objects (_materialize) before this read.
             self._spare_of = None
             o = self._spare
             self._t_view = t = self._t
             rs = self._last_read = RobotState(o[8:12], o[12:16], t)  # type: ignore[index]
-            return IoStatus.OK, rs
-        if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
-            return IoStatus.ERROR, self._last_read
+            return _OK, rs
+        if st is _UNCONFIGURED or st is _CLOSED:
+            return _ERROR, self._last_read
         self._check_injected_fault()
         w = self._wam
         self._t_view = self._t
-        if self.state is DeviceState.FAULT:
-            return IoStatus.FAULT, RobotState(w.q.copy(), w.dq.copy(), self._t)
+        if self.state is _FAULT:
+            return _IO_FAULT, RobotState(w.q.copy(), w.dq.copy(), self._t)
         rre = self.faults.robot_read_error_s
         if rre is not None:
             now = self.clock.now()
             if isinstance(rre, tuple):
                 if rre[0] <= now < rre[1]:
-                    return IoStatus.ERROR, self._last_read
+                    return _ERROR, self._last_read
             elif not self._read_error_fired and now >= rre:
                 self._read_error_fired = True
-                return IoStatus.ERROR, self._last_read
+                return _ERROR, self._last_read
         if self._spare_of is w:
             self._spare_of = None
             o = self._spare
             self._last_read = RobotState(o[8:12], o[12:16], self._t)  # type: ignore[index]
         else:
             self._last_read = RobotState(w.q.copy(), w.dq.copy(), self._t)
-        return IoStatus.OK, self._last_read
+        return _OK, self._last_read
 
     def write(self, tau_nm: np.ndarray) -> IoStatus:
         """Command joint torques (4,) N·m for one robot period and run that period."""
         st = self.state
         tried = False
-        if (st is DeviceState.ACTIVE and self._fast_write and jit.ENABLED
+        if (st is _ACTIVE and self._fast_write and jit.ENABLED
                 and type(tau_nm) is np.ndarray and tau_nm.dtype is _F64
                 and tau_nm.shape == (4,)):
             # the common period first (no injected robot faults to check): the fused call
             if self._fused_period(tau_nm):
-                return IoStatus.OK
+                return _OK
             tried = True
-        if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
-            return IoStatus.ERROR
+        if st is _UNCONFIGURED or st is _CLOSED:
+            return _ERROR
         if not self._no_robot_faults:
             self._check_injected_fault()
-        status = IoStatus.OK
+        status = _OK
         tau: np.ndarray | None = None
-        if self.state is DeviceState.ACTIVE:
+        if self.state is _ACTIVE:
             if (not tried and self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
                     and tau_nm.dtype is _F64 and tau_nm.shape == (4,)
                     and self._fused_period(tau_nm)):
@@ -595,9 +604,9 @@ class SimRobot(Robot):
                 tau = None
             if tau is None or tau.shape != (4,) or not all(map(math.isfinite, tau.tolist())):
                 tau = None
-                status = IoStatus.ERROR
+                status = _ERROR
         else:
-            status = IoStatus.FAULT if self.state is DeviceState.FAULT else IoStatus.ERROR
+            status = _IO_FAULT if self.state is _FAULT else _ERROR
         if tau is None:
             self.refused_writes += 1
             tau = self.model.gravity(self._wam.q)
