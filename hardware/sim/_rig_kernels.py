@@ -11,7 +11,9 @@
 - :func:`muscle_period`: the subject's compiled muscle update, ``_muscle_kernels.arm_update``
   then ``muscle_step``, in one call with the subject's constants in one array
   (:func:`muscle_constants`): the same kernels in the same order, bit-identical to the two calls
-  (``SimSubject._muscle_fused``). The same kernels in the same order as the two
+  (``SimSubject._muscle_fused``). Its results go into a buffer the caller gives
+  (:func:`muscle_results_size`) and it returns a code (``MR_*``): new arrays returned to Python
+  cost ~2-5 µs each to box (numba unpickles their type per array), more than the update's copy. The same kernels in the same order as the two
   calls it replaces (``SimSubject._track_compiled``, ``SimWam.step_rig``): bit-identical.
 - :func:`muscle_emg_period`: :func:`muscle_period` and then, in the same call, the EMG of the
   period that follows the update (``SimSubject._emg_chunk_compiled``'s chunk, the first samples

@@ -40,6 +40,10 @@ everything the fused call does not cover (see ``docs/kernels.md``); ``FUSED = Fa
 module turns it off for robots made afterwards. ``read()`` then returns a second copy of the new
 state that the same call wrote: as before, a returned :class:`RobotState`'s arrays belong to the
 caller (changing them changes nothing in the simulation, and the next read returns other arrays).
+The fused period's output array is then the new state itself (``SimRobot._cur``); its
+:class:`~hardware.sim.wam.WamSimState` and views are made only when something asks for them
+(:attr:`SimRobot.sim_state`, the unfused path: ``SimRobot._materialize``), with the same views of
+the same never-rewritten array as before.
 
 Clocks: with ``clock=None`` the rig makes its own :class:`~core.clock.VirtualClock` and is
 *self-paced*: every ``write()`` sets that clock to the new simulated time, so everything just
