@@ -40,6 +40,10 @@ everything the fused call does not cover (see ``docs/kernels.md``); ``FUSED = Fa
 module turns it off for robots made afterwards. ``read()`` then returns a second copy of the new
 state that the same call wrote: as before, a returned :class:`RobotState`'s arrays belong to the
 caller (changing them changes nothing in the simulation, and the next read returns other arrays).
+The fused period's output array is then the new state itself (``SimRobot._cur``); its
+:class:`~hardware.sim.wam.WamSimState` and views are made only when something asks for them
+(:attr:`SimRobot.sim_state`, the unfused path: ``SimRobot._materialize``), with the same views of
+the same never-rewritten array as before.
 
 Clocks: with ``clock=None`` the rig makes its own :class:`~core.clock.VirtualClock` and is
 *self-paced*: every ``write()`` sets that clock to the new simulated time, so everything just
@@ -88,6 +92,16 @@ __all__ = ["SimDisplay", "SimEmg", "SimFaults", "SimRigError", "SimRobot", "make
 
 _SUBJECT_METHODS = ("reset", "see", "step", "emg")
 _F64 = np.dtype(np.float64)
+# The lifecycle and I/O states as module constants: the same members, for the per-period paths
+# (an Enum member looked up on its class costs 150-250 ns on Python 3.11, EnumType.__getattr__).
+_ACTIVE = DeviceState.ACTIVE
+_INACTIVE = DeviceState.INACTIVE
+_UNCONFIGURED = DeviceState.UNCONFIGURED
+_CLOSED = DeviceState.CLOSED
+_FAULT = DeviceState.FAULT
+_OK = IoStatus.OK
+_ERROR = IoStatus.ERROR
+_IO_FAULT = IoStatus.FAULT
 #: Whether robots made from now on may run the fused period (SimRobot._fused_period) with the
 #: kernels on; tests and benchmarks/rig_split.py turn it off to compare with the unfused path.
 FUSED = True
@@ -170,7 +184,7 @@ class SimEmg(EmgSource):
         self.n_channels = int(n_channels)
         self.faults = faults or SimFaults()
         self._any_fault = self.faults.any_emg  # SimFaults is frozen
-        self.state = DeviceState.UNCONFIGURED
+        self.state = _UNCONFIGURED
         cap = max(int(math.ceil(buffer_s * self.sample_rate_hz)), 16)
         # One buffer, stamps then samples (the robot's fused period writes it in one argument).
         self._ring = np.zeros(cap * (1 + self.n_channels))
@@ -193,14 +207,14 @@ class SimEmg(EmgSource):
 
     def start(self) -> None:
         """Start streaming (from UNCONFIGURED or INACTIVE)."""
-        if self.state is DeviceState.CLOSED:
+        if self.state is _CLOSED:
             raise DeviceError("simulated EMG source is closed")
-        self.state = DeviceState.ACTIVE
+        self.state = _ACTIVE
 
     def stop(self) -> None:
         """Stop streaming; buffered samples are dropped."""
-        if self.state is DeviceState.ACTIVE:
-            self.state = DeviceState.INACTIVE
+        if self.state is _ACTIVE:
+            self.state = _INACTIVE
         self._head = 0
         self._count = 0
         self._ascending = True
@@ -212,11 +226,11 @@ class SimEmg(EmgSource):
 
     def read(self, max_samples: int | None = None) -> tuple[IoStatus, np.ndarray]:
         """Samples (n, n_channels), volts, with stamps <= clock.now(), oldest first."""
-        if self.state is not DeviceState.ACTIVE:
-            return IoStatus.ERROR, self._empty
+        if self.state is not _ACTIVE:
+            return _ERROR, self._empty
         count = self._count
         if count == 0:
-            return IoStatus.OK, self._empty
+            return _OK, self._empty
         limit = self.clock.now() + self._tol_s
         head, cap = self._head, self._cap
         if self._ascending and self._last_push_t <= limit:
@@ -232,7 +246,7 @@ class SimEmg(EmgSource):
             if m < n:
                 n = m if m > 0 else 0
         if n == 0:
-            return IoStatus.OK, self._empty
+            return _OK, self._empty
         end = head + n
         if end <= cap:
             out = self._x[head:end].copy()
@@ -245,12 +259,12 @@ class SimEmg(EmgSource):
         if self._count == 0:
             self._ascending = True
         self.last_sample_t_s = last
-        return IoStatus.OK, out
+        return _OK, out
 
     def push(self, stamps_s: np.ndarray, emg_v: np.ndarray) -> None:
         """Append samples (stamps (n,), volts (n, n_channels)); the rig's robot calls this.
         Injected EMG faults are applied here."""
-        if self.state is not DeviceState.ACTIVE:
+        if self.state is not _ACTIVE:
             return
         if self._any_fault:
             stamps_s, emg_v = self._apply_faults(stamps_s, emg_v)
@@ -289,7 +303,7 @@ class SimEmg(EmgSource):
         tail = self._head + count
         if tail >= cap:
             tail -= cap
-        if (self._any_fault or self.state is not DeviceState.ACTIVE or n == 0
+        if (self._any_fault or self.state is not _ACTIVE or n == 0
                 or n > cap - count or tail + n > cap):
             self.push(base_s + offsets_s[:n], emg_v)
             return
@@ -361,7 +375,7 @@ class SimRobot(Robot):
         self.period_s = 1.0 / self.rate_hz
         self.faults = faults or SimFaults()
         self.self_paced = bool(self_paced)
-        self.state = DeviceState.UNCONFIGURED
+        self.state = _UNCONFIGURED
         self._fault: str | None = None
         self._fault_fired = False
         self._read_error_fired = False
@@ -370,6 +384,9 @@ class SimRobot(Robot):
         n_max = int(math.ceil(self._emg_per_period)) + 1
         self._stamp_offsets = np.arange(1, n_max + 1) * self._emg_dt
         self._offsets_l: list[float] = self._stamp_offsets.tolist()
+        # EMG samples per period when that is a whole number (the fused period's count), else 0
+        epp = self._emg_per_period
+        self._n_per = int(epp) if epp == int(epp) and epp >= 1 else 0
         #: Force (N, world) the subject applied during the last period.
         self.hand_force_w = np.zeros(3)
         #: Periods that ran with gravity support only because the command was refused or bad.
@@ -387,7 +404,39 @@ class SimRobot(Robot):
         self._fast_write = self._fusable and self._no_robot_faults
         self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
         self._kc_sub = 0
+        # The fused period's output when it made the current state and that state's objects
+        # (WamSimState, kinematics view) are not made yet (see _materialize).
+        self._cur: np.ndarray | None = None
+        self._cur_spare = False  # _cur's read copy not handed out yet
+        # The fused period's input state (fused layout) whose hand velocity the subject's
+        # reference step takes as the previous one (SimSubject._hand_prev_v), when it next runs.
+        self._hpv: np.ndarray | None = None
         self.reset_state(q0_rad, seed)
+
+    @property
+    def _wam(self) -> WamSimState:
+        # The current joint state (the fused period's output made into objects when needed).
+        if self._cur is not None:
+            self._materialize()
+        return self._wam_s
+
+    @_wam.setter
+    def _wam(self, w: WamSimState) -> None:
+        self._cur = None
+        self._wam_s = w
+
+    def _materialize(self) -> None:
+        """Make the objects of the state the last fused period wrote (``_cur``): what that
+        period set before the fused state was kept as one array (the same views of it)."""
+        c = self._cur
+        assert c is not None
+        self._cur = None
+        w = self._wam_s = WamSimState(c[0:4], c[4:8])
+        self._kin = c[16:34]
+        self._kin_of = w
+        self._out = self._spare = c
+        self._out_of = w
+        self._spare_of = w if self._cur_spare else None
 
     # --- physics control (outside the lifecycle) ---------------------------------------------
     def reset_state(self, q_rad: np.ndarray | None = None, seed: int | None = None) -> None:
@@ -408,6 +457,7 @@ class SimRobot(Robot):
         # The fused period's output of the state _out_of (its next period's input).
         self._out: np.ndarray | None = None
         self._out_of: WamSimState | None = None
+        self._hpv = None
         self._t0 = float(self.clock.now())
         self._t = self._t0
         self._k = 0
@@ -444,38 +494,38 @@ class SimRobot(Robot):
 
     # --- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
-        if self.state is DeviceState.CLOSED:
+        if self.state is _CLOSED:
             raise DeviceError("simulated robot is closed")
-        if self.state is DeviceState.FAULT:
+        if self.state is _FAULT:
             raise DeviceError(f"simulated robot is in FAULT ({self._fault}); deactivate() first")
-        if self.state is DeviceState.UNCONFIGURED:
-            self.state = DeviceState.INACTIVE
+        if self.state is _UNCONFIGURED:
+            self.state = _INACTIVE
 
     def activate(self) -> None:
-        if self.state is DeviceState.ACTIVE:
+        if self.state is _ACTIVE:
             return
-        if self.state is not DeviceState.INACTIVE:
+        if self.state is not _INACTIVE:
             raise DeviceError(
                 f"simulated robot can be activated only from INACTIVE, it is {self.state.name}"
             )
-        self.state = DeviceState.ACTIVE
+        self.state = _ACTIVE
 
     def deactivate(self) -> None:
-        if self.state is DeviceState.ACTIVE:
-            self.state = DeviceState.INACTIVE
-        elif self.state is DeviceState.FAULT:
+        if self.state is _ACTIVE:
+            self.state = _INACTIVE
+        elif self.state is _FAULT:
             # The injected causes are one-shot, so the fault is gone: back to UNCONFIGURED.
-            self.state = DeviceState.UNCONFIGURED
+            self.state = _UNCONFIGURED
             self._fault = None
 
     def close(self) -> None:
-        self.state = DeviceState.CLOSED
+        self.state = _CLOSED
 
     def fault_reason(self) -> str | None:
         return self._fault
 
     def _go_fault(self, reason: str) -> None:
-        self.state = DeviceState.FAULT
+        self.state = _FAULT
         self._fault = reason
 
     def _check_injected_fault(self) -> None:
@@ -489,56 +539,65 @@ class SimRobot(Robot):
         """Latest joint state (copies). ERROR when not configured or a read error is injected,
         FAULT in the fault state (with the state anyway)."""
         st = self.state
-        if self._spare_of is self._wam and self._no_robot_faults and (
-                st is DeviceState.ACTIVE or st is DeviceState.INACTIVE):
+        c = self._cur
+        if c is not None and self._cur_spare and self._no_robot_faults and (
+                st is _ACTIVE or st is _INACTIVE):
             # The fused period wrote a copy of this state beside it: hand that out, once.
+            self._cur_spare = False
+            self._t_view = t = self._t
+            rs = self._last_read = RobotState(c[8:12], c[12:16], t)
+            return _OK, rs
+        w = self._wam
+        if self._spare_of is w and self._no_robot_faults and (
+                st is _ACTIVE or st is _INACTIVE):
+            # The same for a state made into objects (_materialize) before this read.
             self._spare_of = None
             o = self._spare
             self._t_view = t = self._t
             rs = self._last_read = RobotState(o[8:12], o[12:16], t)  # type: ignore[index]
-            return IoStatus.OK, rs
-        if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
-            return IoStatus.ERROR, self._last_read
+            return _OK, rs
+        if st is _UNCONFIGURED or st is _CLOSED:
+            return _ERROR, self._last_read
         self._check_injected_fault()
         w = self._wam
         self._t_view = self._t
-        if self.state is DeviceState.FAULT:
-            return IoStatus.FAULT, RobotState(w.q.copy(), w.dq.copy(), self._t)
+        if self.state is _FAULT:
+            return _IO_FAULT, RobotState(w.q.copy(), w.dq.copy(), self._t)
         rre = self.faults.robot_read_error_s
         if rre is not None:
             now = self.clock.now()
             if isinstance(rre, tuple):
                 if rre[0] <= now < rre[1]:
-                    return IoStatus.ERROR, self._last_read
+                    return _ERROR, self._last_read
             elif not self._read_error_fired and now >= rre:
                 self._read_error_fired = True
-                return IoStatus.ERROR, self._last_read
+                return _ERROR, self._last_read
         if self._spare_of is w:
             self._spare_of = None
             o = self._spare
             self._last_read = RobotState(o[8:12], o[12:16], self._t)  # type: ignore[index]
         else:
             self._last_read = RobotState(w.q.copy(), w.dq.copy(), self._t)
-        return IoStatus.OK, self._last_read
+        return _OK, self._last_read
 
     def write(self, tau_nm: np.ndarray) -> IoStatus:
         """Command joint torques (4,) N·m for one robot period and run that period."""
         st = self.state
         tried = False
-        if (st is DeviceState.ACTIVE and self._fast_write and jit.ENABLED
+        if (st is _ACTIVE and self._fast_write and jit.ENABLED
                 and type(tau_nm) is np.ndarray and tau_nm.dtype is _F64
                 and tau_nm.shape == (4,)):
             # the common period first (no injected robot faults to check): the fused call
             if self._fused_period(tau_nm):
-                return IoStatus.OK
+                return _OK
             tried = True
-        if st is DeviceState.UNCONFIGURED or st is DeviceState.CLOSED:
-            return IoStatus.ERROR
+        if st is _UNCONFIGURED or st is _CLOSED:
+            return _ERROR
         if not self._no_robot_faults:
             self._check_injected_fault()
-        status = IoStatus.OK
+        status = _OK
         tau: np.ndarray | None = None
-        if self.state is DeviceState.ACTIVE:
+        if self.state is _ACTIVE:
             if (not tried and self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
                     and tau_nm.dtype is _F64 and tau_nm.shape == (4,)
                     and self._fused_period(tau_nm)):
@@ -549,9 +608,9 @@ class SimRobot(Robot):
                 tau = None
             if tau is None or tau.shape != (4,) or not all(map(math.isfinite, tau.tolist())):
                 tau = None
-                status = IoStatus.ERROR
+                status = _ERROR
         else:
-            status = IoStatus.FAULT if self.state is DeviceState.FAULT else IoStatus.ERROR
+            status = _IO_FAULT if self.state is _FAULT else _ERROR
         if tau is None:
             self.refused_writes += 1
             tau = self.model.gravity(self._wam.q)
@@ -571,36 +630,50 @@ class SimRobot(Robot):
         :func:`_fusable`). False, nothing changed, where it does not apply (the state's
         kinematics unknown, the subject's reference force due — an effort override, the first
         period after a reset —, a non-finite torque): the caller then runs :meth:`_run_period`."""
-        w = self._wam
-        kin = self._kin
         s = self.subject
-        if (kin is None or self._kin_of is not w or not s._trk_live or not s._stepped
-                or s._effort_on):
+        c = self._cur
+        if c is not None:
+            prev = c  # the last fused period's output is the state (not yet materialized)
+        else:
+            w = self._wam_s
+            kin = self._kin
+            if kin is None or self._kin_of is not w:
+                return False
+            prev = self._out
+            if self._out_of is not w:
+                prev = None  # packed below, once the period is known to run fused
+        if not s._trk_live or not s._stepped or s._effort_on:
             return False
         kc = self._kc
-        if kc is None or self._kc_sub != self.sim.substeps:
-            kpar = self.sim.__dict__.get("_kconst")
+        sim = self.sim
+        if kc is None or self._kc_sub != sim.substeps:
+            kpar = sim.__dict__.get("_kconst")
             if kpar is None:
                 return False  # the WAM's compiled step not loaded yet (it loads on its first)
             _load_rig_kernel()
             from hardware.sim._rig_kernels import rig_constants
 
-            self._kc_sub = sub = self.sim.substeps
-            kc = self._kc = rig_constants(kpar, self.sim._kee, self._stamp_offsets,
-                                          self.period_s, sub)
-        prev = self._out
-        if self._out_of is not w:
+            self._kc_sub = sub = sim.substeps
+            kc = self._kc = rig_constants(kpar, sim._kee, self._stamp_offsets, self.period_s, sub)
+        if prev is None:
             # The state came from the unfused path: its arrays in the fused layout.
+            w = self._wam_s
             prev = np.empty(_OUT_SIZE)
             prev[0:4] = w.q
             prev[4:8] = w.dq
-            prev[16:34] = kin
+            prev[16:34] = self._kin
         t = self._t
         k = self._k + 1
-        due = int(k * self._emg_per_period + 1e-9)  # floor: the sum is > 0
-        n = due - self._emg_count
+        ec = self._emg_count
+        n_per = self._n_per
+        if n_per:
+            n = n_per  # a whole number of EMG samples per period: floor(k * n_per) - floor(...)
+            due = ec + n
+        else:
+            due = int(k * self._emg_per_period + 1e-9)  # floor: the sum is > 0
+            n = due - ec
         em = self.emg
-        base = self._t0 + self._emg_count * self._emg_dt
+        base = self._t0 + ec * self._emg_dt
         # The subject's step (SimSubject.step, _track_compiled): motor noise from its buffer;
         # the muscle update, when due, runs after the kernel (it needs the period's force).
         i = s._noise_i
@@ -610,18 +683,19 @@ class SimRobot(Robot):
             i = 0
         muscles_due = t - s._t_ms >= s._ms_period - 1e-9
         ck = s._ck
-        row0 = tail = count = 0
-        if (n > 0 and ck is not None and not muscles_due and self._ring_ok
+        row0 = -1
+        count = tail = 0
+        if (ck is not None and not muscles_due and n > 0 and self._ring_ok
                 and n == s._ck_n and s._emg_t == s._ck_t0[s._ck_i]
-                and em.state is DeviceState.ACTIVE):
+                and em.state is _ACTIVE):
             # SimSubject.emg would serve the chunk; SimEmg.push_from's fast case (no wrap)?
-            count, cap = em._count, em._cap
+            count = em._count
+            cap = em._cap
             tail = em._head + count
             if tail >= cap:
                 tail -= cap
-            row0 = s._ck_i * n if n <= cap - count and tail + n <= cap else -1
-        else:
-            row0 = -1
+            if n <= cap - count and tail + n <= cap:
+                row0 = s._ck_i * n
         if row0 < 0:
             ck = _NO_CHUNK
         fl = tau_nm.flags  # write() checked its type, dtype and shape (jit.kernel_array)
@@ -632,19 +706,21 @@ class SimRobot(Robot):
                            s._h_start, s._h_n, t, row0, n, tail, base)
         if code == 1:
             return False  # a non-finite torque: nothing ran
-        # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable)
+        # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable);
+        # the hand's velocity it keeps (_hand_prev_v) is prev's, set when the reference next
+        # steps the subject (_run_period)
         s._noise_i = i + 2
         f = out[34:37]
         s._force_w = f
+        self._hpv = prev
         T = self.period_s
-        s._hand_prev_v = kin[15:18]
         if s._ck_dt != T:
             s._ck_dt = T
             s._ck_calls = int(s._ms_period / T + 1e-6)
         emg_done = False
         if muscles_due:
             if (self._muscle_emg_ok and n > 0 and s._effort_drive is None and s._fused_muscles
-                    and em.state is DeviceState.ACTIVE):
+                    and em.state is _ACTIVE):
                 # SimSubject._muscle_update's fused branch, with the period's EMG (emg(n)'s new
                 # chunk) written into the ring by the same compiled call when push_from's fast
                 # case (no wrap) holds
@@ -655,33 +731,34 @@ class SimRobot(Robot):
                 dtm = t - s._t_ms
                 if n <= cap - count and tail + n <= cap and dtm > 0.0:
                     s._emg_in_ring = False
-                    hx, hy, hz = kin[0:3].tolist()
+                    hx, hy, hz = prev[16:19].tolist()
                     if not s._muscle_fused(t, dtm, hx, hy, hz, f, em._ring, tail, base,
                                            self._stamp_offsets, n):
                         s._muscle_update_rest(t, dtm, f)
                     emg_done = s._emg_in_ring
                 else:
-                    s._muscle_update(t, kin[0:3], f)
+                    s._muscle_update(t, prev[16:19], f)
             else:
-                s._muscle_update(t, kin[0:3], f)
+                s._muscle_update(t, prev[16:19], f)
         s._t = t
         self._t_view = t
         if code == 0:
             self.hand_force_w = f
-            self._wam = new = WamSimState(out[0:4], out[4:8])
-            self._kin = out[16:34]
-            self._kin_of = new
-            self._spare = self._out = out
-            self._spare_of = self._out_of = new
+            # the new state is out (q, dq, its kinematics, a read copy): WamSimState and the
+            # views are made only when asked for (_materialize)
+            self._cur = out
+            self._cur_spare = True
         elif code == 2:
+            w = self._wam  # prev's state (materialized)
             self._go_fault(f"subject model returned an invalid hand force {f!r}")
             self.hand_force_w = np.zeros(3)
-            self._wam, self._kin = self.sim.step_rig(w, tau_nm, self.hand_force_w,
-                                                     kin[3:15].reshape(3, 4), T)
+            self._wam, self._kin = sim.step_rig(w, tau_nm, self.hand_force_w,
+                                                prev[19:31].reshape(3, 4), T)
             self._kin_of = self._wam
         else:  # near a joint stop: the reference step of the summed torque
+            w = self._wam
             self.hand_force_w = f
-            self._wam = self.sim.step_generalized(w, out[37:41], T)
+            self._wam = sim.step_generalized(w, out[37:41], T)
             self._kin = None
         self._k = k
         self._t = self._t0 + k * T
@@ -719,6 +796,11 @@ class SimRobot(Robot):
 
     def _run_period(self, tau: np.ndarray) -> None:
         model, w = self.model, self._wam
+        hpv = self._hpv
+        if hpv is not None:
+            # the last fused period's SimSubject.step bookkeeping: the hand's velocity then
+            self._hpv = None
+            self.subject._hand_prev_v = hpv[31:34]
         t, T = self._t, self.period_s
         self._t_view = t
         kin = self._kin
