@@ -57,6 +57,9 @@ from hardware.interfaces import DeviceState, IoStatus, Rig, SubjectHooks
 PI = math.pi
 HALF_PI = 0.5 * math.pi
 
+#: IoStatus.OK as a module constant: an Enum member looked up on its class costs 150-250 ns (Python 3.11)
+_IO_OK = IoStatus.OK
+
 # Plain ints for the flag bits: IntFlag arithmetic costs microseconds per operation in the loop.
 _F_SAT = int(SafetyFlag.TORQUE_SATURATED)
 _F_EMG_TIMEOUT = int(SafetyFlag.EMG_TIMEOUT)
@@ -359,9 +362,9 @@ class Tick:
 
         # -- EMG read
         status, samples = rig.emg.read(block)
-        n_new = samples.shape[0] if status is IoStatus.OK else 0
+        n_new = samples.shape[0] if status is _IO_OK else 0
         flags_emg = 0
-        if status is not IoStatus.OK:
+        if status is not _IO_OK:
             flags_emg |= _F_EMG_FAULT
             if self.fault is None:
                 self.fault = f"EMG source: {rig.emg.fault_reason() or status.name}"
@@ -639,7 +642,7 @@ class Tick:
         done = False  # the compiled cycle ran the whole law
         kin = False  # the compiled cycle computed P, the depth and the Jacobian
         p_w: np.ndarray | None = None
-        if status is IoStatus.OK:
+        if status is _IO_OK:
             safety.robot_read_ok()
             self.q[:] = st.q_rad
             self.dq[:] = st.dq_rad_s
