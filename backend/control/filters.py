@@ -1,7 +1,8 @@
 """Streaming Butterworth filters in second-order sections (SOS), per-channel state.
 
-Design: :func:`butter_sos` wraps ``scipy.signal.butter(..., output='sos', fs=...)`` with band-edge
-validation (an edge at or above fs/2 is a :class:`FilterDesignError` naming the limit; an edge
+Design: :func:`butter_sos` is ``scipy.signal.butter(..., output='sos', fs=...)`` (computed by
+:func:`core.butterworth.butter_sos`, bit-identical and without importing ``scipy.signal``, whose
+import costs more than a second of start-up) with band-edge validation (an edge at or above fs/2 is a :class:`FilterDesignError` naming the limit; an edge
 above 0.45·fs gives a :class:`FilterWarning`, because the bilinear transform squeezes the response
 there and the filter no longer does what its nominal cutoff says).
 
@@ -14,7 +15,8 @@ state means the same thing on both paths.
 
 Start-up: unless :meth:`SosFilter.reset` was given ``x0``, the first input sample initialises the
 state at the steady state of a constant input equal to that sample (``sosfilt_zi`` scaled per
-channel), so a signal that starts at a non-zero level produces no start-up transient.
+channel, :func:`core.butterworth.sosfilt_zi`), so a signal that starts at a non-zero level
+produces no start-up transient.
 
 Units are whatever the input is in; frequencies in Hz. Non-finite input propagates into the
 state (and stays there until :meth:`SosFilter.reset`); screen it upstream.
@@ -28,8 +30,8 @@ from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import signal
 
+from core import butterworth
 from core.errors import ConfigurationError
 
 __all__ = [
@@ -45,7 +47,7 @@ NYQUIST_WARN_FRACTION: float = 0.45
 
 #: Blocks up to this many samples run through precomputed state-space matrices (a few small
 #: matrix products, ~20x cheaper than a ``sosfilt`` call on a Trigno frame of 27 samples);
-#: longer blocks go to ``scipy.signal.sosfilt``.
+#: longer blocks go to ``scipy.signal.sosfilt`` (imported then, on the first such block).
 _MATRIX_MAX_N = 64
 #: How many block lengths keep their matrices (the stream normally uses one or two).
 _MATRIX_CACHE_SIZE = 8
@@ -146,10 +148,10 @@ def butter_sos(
     key = (int(order), tuple(edges), kind, fs)
     sos = _DESIGNS.get(key)
     if sos is None:
-        # A design costs ~0.3-1.4 ms (scipy); a trial start in the RT loop designs the objective's
-        # output filter: after the first time (the RT process warms the trial paths) it is a lookup.
+        # A design costs ~0.3-1.1 ms; a trial start in the RT loop designs the objective's output
+        # filter: after the first time (the RT process warms the trial paths) it is a lookup.
         wn: float | list[float] = edges[0] if len(edges) == 1 else edges
-        sos = np.ascontiguousarray(signal.butter(int(order), wn, btype=kind, output="sos", fs=fs),
+        sos = np.ascontiguousarray(butterworth.butter_sos(int(order), wn, kind, fs),
                                    dtype=np.float64)
         if len(_DESIGNS) < 256:
             _DESIGNS[key] = sos
@@ -207,7 +209,7 @@ class SosFilter:
             (float(r[0]), float(r[1]), float(r[2]), float(r[4]), float(r[5])) for r in arr
         )
         # Steady state of every section for a constant unit input; scaled by x0 per channel.
-        self._zi_unit = np.asarray(signal.sosfilt_zi(self._sos), dtype=np.float64)
+        self._zi_unit = np.asarray(butterworth.sosfilt_zi(self._sos), dtype=np.float64)
         m = 2 * self._n_sections
         basis = np.zeros((m, m + 1))
         basis[:, :m] = np.eye(m)
@@ -358,6 +360,8 @@ class SosFilter:
             out = toeplitz @ block + obs @ state
             self._zi = (a_n @ state + ctl @ block).reshape(self._zi.shape)
         else:
+            from scipy import signal  # long blocks only (offline use): not at start-up
+
             out, zf = signal.sosfilt(self._sos, block, axis=0, zi=self._zi)
             self._zi = np.ascontiguousarray(zf)
         return out[:, 0] if arr.ndim == 1 else out
