@@ -7,6 +7,10 @@
   numpy's pairwise summation (blocks of 8 accumulators up to 128 elements, halves above), so the
   result is bit-identical (tests/hardware/test_sim_kernels.py). The subject redesigns the
   shaping filter of every channel whose fatigue-shifted spectrum moved, up to every 128 ms block.
+- :func:`sosfilt_rows`: the shaping filter run over a noise block, what ``emg_synth`` otherwise
+  gets from scipy's compiled cascade (``scipy.signal._sosfilt._sosfilt``): the same recursion in
+  the same order, bit-identical (tests/hardware/test_emg_synth.py); with it, a simulated run never
+  imports ``scipy.signal`` (over a second of start-up).
 
 Import this module only when a kernel is about to run (it imports numba).
 """
@@ -104,6 +108,25 @@ def impulse_energy(sos: np.ndarray, n: int) -> float:
     return _pairwise_sum(sq, n)
 
 
+@njit(cache=True, nogil=True)
+def sosfilt_rows(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
+    """Each row of ``x`` (m, n) filtered in place through the cascade ``sos`` (n_sections, 6,
+    ``a0 = 1``), the transposed-direct-form-II state ``zi`` (m, n_sections, 2) carried in place:
+    scipy's ``_sosfilt(sos, x, zi)``, operation for operation."""
+    n_sec = sos.shape[0]
+    for i in range(x.shape[0]):
+        for k in range(x.shape[1]):
+            v = x[i, k]
+            for s in range(n_sec):
+                y = sos[s, 0] * v + zi[i, s, 0]
+                zi[i, s, 0] = sos[s, 1] * v - sos[s, 4] * y + zi[i, s, 1]
+                zi[i, s, 1] = sos[s, 2] * v - sos[s, 5] * y
+                v = y
+            x[i, k] = v
+
+
 def warm() -> None:
     """Load (or compile, the first time on a machine) every kernel of this module."""
-    impulse_energy(np.array([[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]]), 256)
+    sos = np.array([[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]])
+    impulse_energy(sos, 256)
+    sosfilt_rows(sos, np.zeros((1, 4)), np.zeros((1, 1, 2)))

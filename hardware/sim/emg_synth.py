@@ -33,9 +33,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
-from core import jit
+from core import butterworth, jit
 from core.errors import ConfigurationError
 
 __all__ = ["EmgSynth", "EmgSynthError", "shaping_sos"]
@@ -63,6 +62,8 @@ def shaping_sos(fs_hz: float, f_low_hz: float, f_high_hz: float) -> np.ndarray:
     zl = (k2 - wl) / (k2 + wl)
     zh = (k2 - wh) / (k2 + wh)
     if not (0.0 < zh < zl < 1.0):
+        from scipy import signal  # corners out of any EMG range: not on a normal run's path
+
         z, p, gain = signal.bilinear_zpk([0.0], [-wl, -wh, -wh], wh * wh, fs_hz)
         return signal.zpk2sos(z, p, gain)
     k = wh * wh * (k2 / ((k2 + wl) * (k2 + wh) * (k2 + wh)))
@@ -105,6 +106,8 @@ def _unit_gain(sos: np.ndarray) -> float:
 
             _impulse_energy = impulse_energy
         return float(math.sqrt(_impulse_energy(jit.kernel_array(sos), n)))
+    from scipy import signal  # the reference path (kernels off)
+
     imp = np.zeros(n)
     imp[0] = 1.0
     h = signal.sosfilt(sos, imp)
@@ -114,6 +117,8 @@ def _unit_gain(sos: np.ndarray) -> float:
 def _sosfilt_rows_public(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
     """Filter each row of ``x`` (m, n) in place with ``sos``, carrying the state ``zi``
     (m, n_sections, 2) in place: ``scipy.signal.sosfilt`` along the last axis."""
+    from scipy import signal
+
     y, z = signal.sosfilt(sos, x, axis=-1, zi=np.moveaxis(zi, 0, 1))
     x[...] = y
     zi[...] = np.moveaxis(z, 1, 0)
@@ -128,7 +133,7 @@ def _pick_sosfilt_rows() -> Callable[[np.ndarray, np.ndarray, np.ndarray], None]
     except ImportError:  # pragma: no cover - depends on the scipy version
         return _sosfilt_rows_public
     rng = np.random.default_rng(0)
-    sos = signal.butter(4, 0.2, output="sos")
+    sos = butterworth.butter_sos(4, 200.0, "lowpass", 2000.0)
     x = rng.standard_normal((2, 64))
     zi = rng.standard_normal((2, sos.shape[0], 2))
     want_y, want_z = x.copy(), zi.copy()
@@ -143,7 +148,28 @@ def _pick_sosfilt_rows() -> Callable[[np.ndarray, np.ndarray, np.ndarray], None]
     return _sosfilt
 
 
-_sosfilt_rows = _pick_sosfilt_rows()
+#: The noise blocks' cascade: ``hardware.sim._emg_kernels.sosfilt_rows`` with the kernels on
+#: (bit-identical to scipy's, and no ``scipy.signal`` import, which costs over a second of
+#: start-up), else scipy's (:func:`_pick_sosfilt_rows`); each looked up on first use.
+_sosfilt_kernel: Any = None
+_sosfilt_scipy: Callable[[np.ndarray, np.ndarray, np.ndarray], None] | None = None
+
+
+def _sosfilt_rows(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
+    """Filter each row of ``x`` (m, n, C order) in place with ``sos``, carrying ``zi``
+    (m, n_sections, 2, C order) in place; ``sos`` with ``a0 = 1`` (what :func:`shaping_sos`
+    gives)."""
+    global _sosfilt_kernel, _sosfilt_scipy
+    if jit.ENABLED:
+        if _sosfilt_kernel is None:
+            from hardware.sim._emg_kernels import sosfilt_rows
+
+            _sosfilt_kernel = sosfilt_rows
+        _sosfilt_kernel(jit.kernel_array(sos), x, zi)
+        return
+    if _sosfilt_scipy is None:
+        _sosfilt_scipy = _pick_sosfilt_rows()
+    _sosfilt_scipy(sos, x, zi)
 
 
 def _vector(x: object, n: int, name: str, lo: float, hi: float) -> np.ndarray:
@@ -248,7 +274,7 @@ class EmgSynth:
             raise EmgSynthError(f"block must be an integer in [16, 8192], got {block!r}")
         self.block = block
         self._seed = int(seed)
-        self._art_sos = signal.butter(2, [1.0, 10.0], "bandpass", fs=self.fs_hz, output="sos")
+        self._art_sos = butterworth.butter_sos(2, [1.0, 10.0], "bandpass", self.fs_hz)
         self.reset(seed)
 
     # --- state ----------------------------------------------------------------------------
@@ -449,6 +475,8 @@ class EmgSynth:
             t = (self._n + np.arange(n)) / self.fs_hz
             x += (amp_v * np.sin(2.0 * math.pi * f * t))[:, None]
         if self._art_gain > 0.0 and hand_acc_m_s2 is not None:
+            from scipy import signal  # motion artefacts (off by default) only
+
             acc = np.broadcast_to(np.asarray(hand_acc_m_s2, dtype=float), (n,))
             band, self._art_zi = signal.sosfilt(self._art_sos, acc, zi=self._art_zi)
             x += self._art_gain * band[:, None] * self._art_coupling

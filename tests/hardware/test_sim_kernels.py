@@ -292,6 +292,52 @@ def test_compiled_impulse_energy_is_bit_identical_to_sosfilt_and_sum() -> None:
             assert ek.impulse_energy(sos, n) == float(np.sum(h * h))
 
 
+def test_compiled_noise_block_filter_is_bit_identical_to_scipys_cascade() -> None:
+    """sosfilt_rows (the shaping filter over a noise block, with the state carried from block to
+    block) against scipy's compiled cascade and the public sosfilt, bit for bit."""
+    from scipy import signal
+    from scipy.signal._sosfilt import _sosfilt
+
+    from hardware.sim import _emg_kernels as ek
+    from hardware.sim.emg_synth import shaping_sos
+
+    rng = np.random.default_rng(17)
+    for _ in range(100):
+        s = rng.uniform(0.3, 1.5)
+        sos = shaping_sos(float(rng.choice([1000.0, 2000.0, 4000.0])), 60.0 * s, 120.0 * s)
+        zi = rng.standard_normal((1, 2, 2)) * 1e-3
+        zc, zs = zi.copy(), zi.copy()
+        zp = np.moveaxis(zi.copy(), 0, 1)
+        for n in (1, 4, 256, 300):
+            x = rng.standard_normal((1, n))
+            got, want = x.copy(), x.copy()
+            ek.sosfilt_rows(sos, got, zc)
+            _sosfilt(sos, want, zs)
+            pub, zp = signal.sosfilt(sos, x, axis=-1, zi=zp)
+            assert got.tobytes() == want.tobytes() == pub.tobytes()
+            assert zc.tobytes() == zs.tobytes() == np.ascontiguousarray(np.moveaxis(zp, 1, 0)).tobytes()
+
+
+def test_synthesised_emg_is_the_same_with_the_kernels_off(monkeypatch) -> None:
+    """EmgSynth's stream with the compiled noise-block filter and unit gain equals the stream of
+    the scipy paths (kernels off) bit for bit, through spectrum shifts that redesign filters."""
+    from hardware.sim.emg_synth import EmgSynth
+
+    def stream(enabled: bool) -> np.ndarray:
+        monkeypatch.setattr(jit, "ENABLED", enabled)
+        syn = EmgSynth(n_channels=4, seed=5)
+        rng = np.random.default_rng(2)
+        out = []
+        for k in range(40):
+            a = rng.uniform(0.0, 1.0, (100, 4))
+            out.append(syn.generate(a, np.full(4, 1.0 - 0.01 * k)))
+        return np.concatenate(out)
+
+    fast = stream(True)
+    ref = stream(False)
+    assert fast.tobytes() == ref.tobytes()
+
+
 @pytest.mark.parametrize("exponent", [1.0, 1.4])
 def test_compiled_emg_chunks_are_bit_identical(exponent: float, monkeypatch) -> None:
     """SimSubject.emg with the compiled chunk and unit gain equals the reference stream bit for
