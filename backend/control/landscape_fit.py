@@ -42,7 +42,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import stats
 
 from core.errors import InputError
 
@@ -50,11 +49,29 @@ __all__ = [
     "LandscapeFit",
     "LandscapeFitError",
     "design_matrix",
+    "f_sf",
     "fit_landscape",
     "gain_between",
     "probe_orientations",
     "wrap_half_pi_deg",
 ]
+
+def f_sf(f: float, dfn: int, dfd: int) -> float:
+    """Survival function of the F distribution with ``(dfn, dfd)`` degrees of freedom at ``f``:
+    ``scipy.stats.f.sf(f, dfn, dfd)`` to the bit (the same ``scipy.special.fdtrc`` inside its
+    support, its values outside: 1 at or below 0, 0 at +inf, NaN for NaN or non-positive
+    degrees of freedom), without importing ``scipy.stats`` (0.9-1.5 s at the end of a fresh
+    process's first trial); ``scipy.special`` (~0.1 s) is imported on the first call."""
+    if math.isnan(f) or not (dfn > 0 and dfd > 0):
+        return math.nan
+    if f <= 0.0:
+        return 1.0
+    if math.isinf(f):
+        return 0.0
+    from scipy import special
+
+    return float(special.fdtrc(dfn, dfd, f))
+
 
 _HALF_PI = 0.5 * math.pi
 #: Number of orientation coefficients (a1, b1, a2, b2); the full model has these + c0 + drift.
@@ -321,7 +338,7 @@ def fit_landscape(
         p_value = 0.0 if rss_r > 0 else 1.0
     else:
         f_stat = ((rss_r - rss) / N_ORIENT) / s2
-        p_value = float(stats.f.sf(f_stat, N_ORIENT, dof))
+        p_value = f_sf(f_stat, N_ORIENT, dof)
 
     orient = coef[1:5]
     optimum = float(_argmax_theta(orient)[0])

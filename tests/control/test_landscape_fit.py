@@ -246,3 +246,23 @@ def test_bad_input_names_the_field():
         fit_landscape(np.linspace(0, 3, 5), np.ones(5))
     with pytest.raises(LandscapeFitError, match="t has"):
         fit_landscape(np.linspace(0, 3, 20), np.ones(20), np.ones(3))
+
+
+def test_the_f_tests_p_value_is_scipy_stats_to_the_bit() -> None:
+    """f_sf (the F-test's p-value without importing scipy.stats) equals scipy.stats.f.sf
+    exactly, inside the support and at its edges (0, negative, inf, NaN, bad dof)."""
+    from scipy import stats
+
+    from backend.control.landscape_fit import f_sf
+
+    rng = np.random.default_rng(9)
+    fs = [*rng.exponential(2.0, 400), *(10.0 ** rng.uniform(-8, 3, 200)), 0.0, -0.0, -1.0,
+          math.inf, math.nan, 1e300, 5e-324]
+    for f in fs:
+        for dfd in (1, 2, 3, 7, 40, 1000):
+            for dfn in (4, 1):
+                want = float(stats.f.sf(f, dfn, dfd))
+                got = f_sf(float(f), dfn, dfd)
+                assert (math.isnan(want) and math.isnan(got)) or (
+                    got == want and math.copysign(1.0, got) == math.copysign(1.0, want)), (f, dfn, dfd)
+    assert math.isnan(f_sf(2.0, 4, 0)) and math.isnan(stats.f.sf(2.0, 4, 0))
