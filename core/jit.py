@@ -46,6 +46,15 @@ def kernel_array(x: object) -> Any:
 _F64 = np.dtype(np.float64)
 
 
+def load(kernel: Any, *args: object) -> None:
+    """Load ``kernel``'s compiled code for the argument types of ``args`` without running it:
+    from numba's cache, or compiled now when the cache lacks that signature. The types are the
+    ones a call with ``args`` would dispatch on (``typeof_pyval``), so a later call with values
+    of the same types finds the code loaded. For warm-ups whose real arguments would need a
+    model built first (``hardware.sim._rig_kernels.warm``: a subject's muscle constants)."""
+    kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
+
+
 def guard_cache(module_file: str, *dependencies: str) -> bool:
     """Drop the numba cache of ``module_file`` when a kernel module it compiles in has changed.
 

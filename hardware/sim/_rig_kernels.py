@@ -41,7 +41,7 @@ import math
 
 import numpy as np
 
-from core.jit import guard_cache
+from core.jit import guard_cache, load
 
 guard_cache(__file__, "_kernels.py", "_muscle_kernels.py", "_subject_kernels.py", "_static_opt.py")
 
@@ -241,12 +241,13 @@ def warm() -> None:
     prev[Q : Q + 4] = NOMINAL_Q
     rig_period(np.zeros(sk.SIZE), hist, np.zeros(4), kc, prev, np.zeros(4), np.empty(OUT_SIZE),
                np.zeros((8, 4)), np.zeros(5 * 8), 0, 0, 8, 0.5, 0, 4, 0, 0.0)
-    from hardware.sim.subject import load_subject
-
-    subj = load_subject("default")
-    hx, hy, hz = subj.arm.fk(np.array(subj._q)).tolist()
-    subj._muscle_fused(0.008, 0.008, hx, hy, hz, np.zeros(3))
-    subj._ck_calls = 4  # with the next period's EMG into a ring (muscle_emg_period)
-    subj._emg._next_block(None)  # a noise block to build the chunk from (a throwaway subject)
-    subj._muscle_fused(0.016, 0.008, hx, hy, hz, np.zeros(3), np.zeros(5 * 64), 0, 0.0,
-                       np.arange(1, 6) * 5e-4, 4)
+    # The subject's muscle update (SimSubject._muscle_fused's two calls), loaded by signature and
+    # not run: its arguments are a subject's constants, and building a throwaway subject here
+    # cost the RT process and every sweep worker a model they build again for their trial.
+    v = np.zeros(4)
+    m = np.zeros((4, 4))
+    update = (v, v, m, v, v, v, v, v, v, v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1, True)
+    load(muscle_period, *update)
+    # ... and with the next period's EMG into a ring: the noise block, its row, the chunk, the
+    # calls' start times, the ring, the stamp offsets, then the chunk's and the ring's scalars
+    load(muscle_emg_period, *update, m, m, 0, m, v, v, v, 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0)
