@@ -13,12 +13,20 @@ runs, without depending on where it was installed):
   process and every sweep worker pay before building their trial), with ``warm_up()``'s own
   figure from inside the process;
 * ``first_trial``: ``warm_up()`` then a 0.5-s ``backend.sweep.run_one`` trial (a sweep worker's
-  first task).
+  first task);
+* ``rt_prep``: what the RT process does before its first deadline on the simulated rig: the
+  tick on a simulated rig (``HeadlessSession``), ``warm_up()``, ``warm_trial_paths(tick)``.
 
 The kernels load from the numba cache: run any simulating command once before, or the first
 process compiles them (tens of seconds; ``--no-prime`` skips the priming run this script does).
 Each process also reports which of the slow imports it made (numba, ``scipy.signal``,
 ``scipy.stats``, ``scipy.linalg``, pinocchio), so a regression names its cause.
+
+Bytecode: with ``PYTHONDONTWRITEBYTECODE`` set (the RT server's setting, and this project's
+shells), the project's ~60 modules are compiled from source in every process (~0.3 s here);
+``--bytecode`` runs the processes without it, so the priming run writes the ``.pyc`` files
+(into the checkout's ``__pycache__`` directories) and the measured runs read them, as an
+installed ``myoseek`` does.
 """
 
 from __future__ import annotations
@@ -62,11 +70,22 @@ _CASES: dict[str, str] = {
         "assert row['status'] != 'error', row\n"
         "print('WARM ' + json.dumps(s), file=sys.stderr)\n"
     ),
+    "rt_prep": (
+        "import sys, json; from backend.rt.runner import HeadlessSession; sess = HeadlessSession()\n"
+        "from backend.kernels import warm_up; s = warm_up()\n"
+        "from backend.rt.process import warm_trial_paths; warm_trial_paths(sess.tick); sess.close()\n"
+        "print('WARM ' + json.dumps(s), file=sys.stderr)\n"
+    ),
 }
+
+
+_BYTECODE = [False]
 
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
+    if _BYTECODE[0]:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
     return env
 
@@ -108,8 +127,11 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--cases", default=",".join(_CASES), help="comma-separated: " + ",".join(_CASES))
     ap.add_argument("--no-prime", action="store_true", help="skip the cache-priming run")
+    ap.add_argument("--bytecode", action="store_true",
+                    help="run the processes without PYTHONDONTWRITEBYTECODE (read .pyc files)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    _BYTECODE[0] = args.bytecode
     cases = [c for c in args.cases.split(",") if c]
     unknown = sorted(set(cases) - set(_CASES))
     if unknown:
@@ -118,6 +140,7 @@ def main() -> int:
         run_case("first_trial")  # compiles what the cache lacks; not counted
     res = measure(args.runs, cases)
     out = {"runs": args.runs, "python": sys.version.split()[0], "cases": res, "target": TARGET,
+           "dont_write_bytecode": "PYTHONDONTWRITEBYTECODE" in _env(),
            "load_average": [round(x, 2) for x in os.getloadavg()]}
     if args.json:
         print(json.dumps(out))
@@ -127,7 +150,8 @@ def main() -> int:
         loaded = ", ".join(m for m, v in r["imports"].items() if v) or "none of the watched"
         print(f"{name:12s} median {r['median_s']:.3f} s over {args.runs} ({', '.join(f'{w:.2f}' for w in r['runs_s'])})"
               f"{extra}; imported: {loaded}")
-    print(f"target: {TARGET}; load average {out['load_average']}")
+    print(f"target: {TARGET}; load average {out['load_average']}; "
+          f"PYTHONDONTWRITEBYTECODE {'set' if out['dont_write_bytecode'] else 'unset'}")
     return 0
 
 
