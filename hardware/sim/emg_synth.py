@@ -155,21 +155,30 @@ _sosfilt_kernel: Any = None
 _sosfilt_scipy: Callable[[np.ndarray, np.ndarray, np.ndarray], None] | None = None
 
 
-def _sosfilt_rows(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
-    """Filter each row of ``x`` (m, n, C order) in place with ``sos``, carrying ``zi``
-    (m, n_sections, 2, C order) in place; ``sos`` with ``a0 = 1`` (what :func:`shaping_sos`
-    gives)."""
+def _load_sosfilt_rows() -> None:
+    """Look up the cascade :func:`_sosfilt_rows` runs (the kernel module's import, or scipy's and
+    its check) unless done: :class:`EmgSynth` calls it at construction, so that no noise block
+    inside a loop pays for it."""
     global _sosfilt_kernel, _sosfilt_scipy
     if jit.ENABLED:
         if _sosfilt_kernel is None:
             from hardware.sim._emg_kernels import sosfilt_rows
 
             _sosfilt_kernel = sosfilt_rows
-        _sosfilt_kernel(jit.kernel_array(sos), x, zi)
-        return
-    if _sosfilt_scipy is None:
+    elif _sosfilt_scipy is None:
         _sosfilt_scipy = _pick_sosfilt_rows()
-    _sosfilt_scipy(sos, x, zi)
+
+
+def _sosfilt_rows(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
+    """Filter each row of ``x`` (m, n, C order) in place with ``sos``, carrying ``zi``
+    (m, n_sections, 2, C order) in place; ``sos`` with ``a0 = 1`` (what :func:`shaping_sos`
+    gives)."""
+    _load_sosfilt_rows()
+    if jit.ENABLED:
+        _sosfilt_kernel(jit.kernel_array(sos), x, zi)
+    else:
+        assert _sosfilt_scipy is not None
+        _sosfilt_scipy(sos, x, zi)
 
 
 def _vector(x: object, n: int, name: str, lo: float, hi: float) -> np.ndarray:
@@ -275,6 +284,7 @@ class EmgSynth:
         self.block = block
         self._seed = int(seed)
         self._art_sos = butterworth.butter_sos(2, [1.0, 10.0], "bandpass", self.fs_hz)
+        _load_sosfilt_rows()
         self.reset(seed)
 
     # --- state ----------------------------------------------------------------------------
