@@ -291,7 +291,8 @@ def warm() -> None:
     v = np.zeros(4)
     m = np.zeros((4, 4))
     update = (v, v, m, v, v, v, v, v, v, v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1, True)
-    load(muscle_period, *update)
+    res = np.zeros(16)  # the results buffer (SimSubject._mres)
+    load(muscle_period, *update, res)
     # ... and with the next period's EMG into a ring: the noise block, its row, the chunk, the
     # calls' start times, the ring, the stamp offsets, then the chunk's and the ring's scalars
-    load(muscle_emg_period, *update, m, m, 0, m, v, v, v, 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0)
+    load(muscle_emg_period, *update, m, m, 0, m, v, v, v, 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0, res)
