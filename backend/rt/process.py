@@ -57,6 +57,7 @@ from backend.rt.channel import (
 from backend.rt.estop_word import EstopWord
 from backend.rt.pacing import Pacer, try_realtime
 from backend.rt.ring import RingReader, RingWriter, SharedRecord
+from core import jit
 from core.clock import MonotonicClock
 from core.constants import EMG_RATE_HZ
 from core.errors import DeviceError
@@ -347,6 +348,9 @@ def warm_trial_paths(tick: Any) -> float:
     from backend.control.seekers import SeekerContext, build_seeker, seeker_names
     from backend.rt.trial import RunningTrial, TrialConfig
 
+    if jit.ENABLED:
+        # the compiled trial path's state packing, which Tick imports at a trial's first block
+        importlib.import_module("backend.rt.fastpath")
     for name in objective_names():
         objective_spec(name)
     for ex in list_exercises():
