@@ -7,6 +7,7 @@ that may import both.
 
 from __future__ import annotations
 
+import importlib
 import os
 import time
 from pathlib import Path
@@ -15,10 +16,10 @@ from core import jit
 
 __all__ = ["cache_cold", "warm_up"]
 
-#: the kernel modules (what warm_up loads), relative to the repository's root
-_MODULES = ("backend/control/_kernels.py", "backend/rt/_kernels.py", "hardware/sim/_emg_kernels.py",
-            "hardware/sim/_kernels.py", "hardware/sim/_muscle_kernels.py", "hardware/sim/_rig_kernels.py",
-            "hardware/sim/_static_opt.py", "hardware/sim/_subject_kernels.py")
+#: every kernel module, in the order :func:`warm_up` loads them (each has a ``warm()``)
+_MODULES = ("backend.control._kernels", "backend.rt._kernels", "hardware.sim._kernels",
+            "hardware.sim._static_opt", "hardware.sim._subject_kernels", "hardware.sim._muscle_kernels",
+            "hardware.sim._emg_kernels", "hardware.sim._rig_kernels")
 
 
 def cache_cold() -> bool:
@@ -31,8 +32,8 @@ def cache_cold() -> bool:
         return False
     root = Path(__file__).resolve().parents[1]
     cache_dir = os.environ.get("NUMBA_CACHE_DIR")
-    for rel in _MODULES:
-        path = root / rel
+    for name in _MODULES:
+        path = root / (name.replace(".", "/") + ".py")  # not imported: that would import numba
         pattern = f"{path.stem}.*.nbi"
         where = Path(cache_dir).rglob(pattern) if cache_dir else (path.parent / "__pycache__").glob(pattern)
         if next(iter(where), None) is None:
@@ -48,21 +49,6 @@ def warm_up() -> float:
     if not jit.ENABLED:
         return 0.0
     t0 = time.perf_counter()
-    from backend.control import _kernels as control_kernels
-    from backend.rt import _kernels as rt_kernels
-    from hardware.sim import _emg_kernels as emg_kernels
-    from hardware.sim import _kernels as sim_kernels
-    from hardware.sim import _muscle_kernels as muscle_kernels
-    from hardware.sim import _rig_kernels as rig_kernels
-    from hardware.sim import _static_opt
-    from hardware.sim import _subject_kernels as subject_kernels
-
-    control_kernels.warm()
-    rt_kernels.warm()
-    sim_kernels.warm()
-    _static_opt.warm()
-    subject_kernels.warm()
-    muscle_kernels.warm()
-    emg_kernels.warm()
-    rig_kernels.warm()
+    for name in _MODULES:
+        importlib.import_module(name).warm()
     return time.perf_counter() - t0

@@ -372,13 +372,14 @@ class Tick:
         valid: np.ndarray | None = None  # per-sample validity, computed only when one is invalid
         samples_l: list[list[float]] | None = None  # the samples as lists, when the Python path needs them
         j_fused = -1  # samples the one-call block (chain + trial kernel) ran; -1: it did not run
+        kp = None  # the compiled path's plan (backend.rt.fastpath) when it covers this trial and block
         if n_new and jit.ENABLED:
             # the kernel's array type once (the chain and the trial kernel take the same array)
             samples = kernel_array(samples)
             if (run is not None and n_new == block and self.compiled_path
                     and not (self.layout.extra_slots and self._extra_names)):
-                # a trial the compiled path covers: the chain and the trial kernel in one call
                 kp = self._kernel_ready(run)
+                # the chain and the trial kernel in one call, when the chain's shortcut applies
                 args = self.chain.block_args() if kp is not None else None
                 if args is not None:
                     env = np.empty(samples.shape)
@@ -431,9 +432,9 @@ class Tick:
         j0 = 0
         if j_fused >= 0:
             j0 = j_fused
-        elif (run is not None and env is not None and valid is None and n_new == block and jit.ENABLED
-                and self.compiled_path and not (nx and self._extra_names)):
-            j0 = self._kernel_block(run, samples, env, base_flags)
+        elif kp is not None and env is not None and valid is None:
+            # the chain ran outside the one-call block (its state was not on its shortcut)
+            j0 = self._kernel_block(run, kp, samples, env, base_flags)
         if j0:
             if j0 == block:
                 self.emg_last = samples[n_new - 1]
@@ -601,13 +602,11 @@ class Tick:
                 return None
         return kp
 
-    def _kernel_block(self, run: RunningTrial, samples: np.ndarray, env: np.ndarray, base_flags: int) -> int:
-        """The block's samples on the compiled path, from the first up to the first it does not
-        cover; returns how many it ran (0: none, the trial or this block is not covered). Feeds
-        the convergence criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
-        kp = self._kernel_ready(run)
-        if kp is None:
-            return 0
+    def _kernel_block(self, run: RunningTrial, kp: Any, samples: np.ndarray, env: np.ndarray,
+                      base_flags: int) -> int:
+        """The block's samples on the compiled path (``kp`` from :meth:`_kernel_ready`), from the
+        first up to the first it does not cover; returns how many it ran. Feeds the convergence
+        criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
         n = kp.run_block(self.rows, samples, env if env.ndim == 2 else env[None, :],
                          self._p_uv_l, base_flags, self.q, self.dq, self.tau)
         self._kernel_after(run, kp, n)

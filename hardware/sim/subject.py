@@ -764,6 +764,12 @@ class SimSubject:
         t0s = np.empty(m_calls + 1)
         _ramp_chunk(t0, self._emg_dt, n, m_calls, self._ms_period, self._t_ms_prev,
                     self._ramp_inv_s, self._ramp_a0, self._ramp_da, noise, floor, chunk, t0s)
+        self._keep_chunk(chunk, n, m, t0s)
+        return chunk[:n]
+
+    def _keep_chunk(self, chunk: np.ndarray, n: int, m: int, t0s: np.ndarray) -> None:
+        """A new chunk of ``m`` calls of ``n`` samples (``t0s`` the calls' start times), its first
+        call served now: the next ``emg(n)`` serves the second from it."""
         t0l = t0s.tolist()
         self._ck = chunk
         self._ck_n = n
@@ -771,8 +777,7 @@ class SimSubject:
         self._ck_i = 1
         self._ck_t0 = t0l
         self._emg_t = t0l[1]
-        syn.consume(n)
-        return chunk[:n]
+        self._emg.consume(n)
 
     def _ramp_fractions(self, t0: float, n: int) -> list[float]:
         """Ramp fractions of the ``n`` samples after ``t0``: channel activations are interpolated
@@ -1290,15 +1295,7 @@ class SimSubject:
         self._apply_muscle_step(t, bool(code & 2), a, fatigue_on, m_r, m_a, m_f, ch, fsc, r0, dr)
         if m > 1:
             # emg(n)'s chunk branch (_emg_chunk_compiled): the kernel built it
-            t0l = t0s.tolist()
-            self._ck = chunk
-            self._ck_n = n
-            self._ck_m = m
-            self._ck_i = 1
-            self._ck_t0 = t0l
-            self._emg_t = t0l[1]
-            syn._pos += n
-            syn._n += n
+            self._keep_chunk(chunk, n, m, t0s)
             self._emg_in_ring = True
         else:
             self._ck = None

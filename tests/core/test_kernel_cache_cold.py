@@ -17,7 +17,7 @@ def test_an_empty_cache_directory_is_cold_and_a_complete_one_warm(tmp_path: Path
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     assert kernels.cache_cold()
     # numba's index file of every kernel module but one: still cold
-    stems = [Path(m).stem for m in kernels._MODULES]
+    stems = [m.rsplit(".", 1)[1] for m in kernels._MODULES]
     for stem in stems[:-1]:
         (tmp_path / "some" / "dir").mkdir(parents=True, exist_ok=True)
         (tmp_path / "some" / "dir" / f"{stem}.f-10.py311.nbi").write_bytes(b"")
@@ -28,8 +28,8 @@ def test_an_empty_cache_directory_is_cold_and_a_complete_one_warm(tmp_path: Path
 
 def test_every_listed_module_exists_and_warm_up_fills_the_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     root = Path(kernels.__file__).resolve().parents[1]
-    for rel in kernels._MODULES:
-        assert (root / rel).is_file(), rel
+    for name in kernels._MODULES:
+        assert (root / (name.replace(".", "/") + ".py")).is_file(), name
     monkeypatch.setattr(jit, "ENABLED", False)
     assert not kernels.cache_cold()  # the kernels off: nothing to compile
     if importlib.util.find_spec("numba") is None:
