@@ -17,7 +17,7 @@ from core import jit
 __all__ = ["cache_cold", "warm_up"]
 
 #: every kernel module, in the order :func:`warm_up` loads them (each has a ``warm()``)
-_MODULES = ("backend.control._kernels", "backend.rt._kernels", "hardware.sim._kernels",
+_MODULES = ("backend.control._kernels", "backend.control._block_kernels", "backend.rt._kernels", "hardware.sim._kernels",
             "hardware.sim._static_opt", "hardware.sim._subject_kernels", "hardware.sim._muscle_kernels",
             "hardware.sim._emg_kernels", "hardware.sim._rig_kernels")
 

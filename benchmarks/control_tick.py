@@ -6,8 +6,11 @@ Two modes, both on synthetic 4-channel EMG (Gaussian noise, 0.1 mV):
   ``EllipseTrajectory.step`` for every sample;
 * each registered objective (:mod:`backend.control.objectives`) alone, ``step`` on 4 floats as
   the tick calls it;
-* blocks of 27 samples (one Trigno frame): ``EmgChain.process`` + ``Objective.process`` on the
-  block, then ``ExtremumSeeker.step`` + ``EllipseTrajectory.step`` per sample of the block.
+* blocks of 27 samples (one Trigno frame), the control core's block calls: ``EmgChain.process``
+  + ``Objective.process`` + the seeker's block (``ExtremumSeeker.process`` for the classic ESC on
+  J_f; ``backend.control.seekers.step_block`` for the model seeker on J, each sample's applied
+  orientation its previous output) + ``EllipseTrajectory.process``, for both seekers. Each block
+  call is bit-identical to its per-sample loop (tests/control/test_block_kernels.py).
 
 Prints the median (and p99) microseconds per sample, the components' medians, and the targets
 (<= 10 µs per sample per-sample, <= 2 µs per sample in blocks), with the compiled kernels and, in
@@ -135,11 +138,18 @@ def bench_per_sample(emg: np.ndarray, esc_factory: Callable[[], Any] | None) -> 
     return out
 
 
-def bench_blocks(emg: np.ndarray, esc_factory: Callable[[], Any] | None) -> dict[str, Any]:
-    """Time blocks of 27 samples; report µs per sample."""
+def bench_blocks(emg: np.ndarray, esc_factory: Callable[[], Any] | None,
+                 seeker: str = "classic") -> dict[str, Any]:
+    """Time blocks of 27 samples through the block calls; report µs per sample. ``seeker``:
+    "classic" (the paper's ESC on J_f, from ``esc_factory``) or "model" (on J)."""
+    from backend.control.seekers import SeekerContext, build_seeker, step_block
+    from backend.rt.trial import PAPER_ESC
+
     chain = _make_chain()
     obj = Objective([1.0, 5.0, 3.0, 5.0], fs_hz=FS_HZ)
-    esc = esc_factory() if esc_factory is not None else None
+    esc = esc_factory() if esc_factory is not None and seeker == "classic" else None
+    model = (build_seeker("model", SeekerContext(dt_s=DT_S, theta0_rad=0.0, t_rev_s=2.0, esc=PAPER_ESC))
+             if seeker == "model" else None)
     traj = EllipseTrajectory()
     n_blocks = emg.shape[0] // BLOCK
     blocks = [np.ascontiguousarray(emg[b * BLOCK : (b + 1) * BLOCK]) for b in range(n_blocks)]
@@ -147,15 +157,20 @@ def bench_blocks(emg: np.ndarray, esc_factory: Callable[[], Any] | None) -> dict
     t_front = np.empty(n_blocks)
     clock = time.perf_counter_ns
     theta = 0.0
+    held = np.zeros(BLOCK)
     for b in range(n_blocks):
         t0 = clock()
         env = chain.process(blocks[b])
-        _, j_f = obj.process(env)
+        j, j_f = obj.process(env)
         t1 = clock()
-        for value in j_f.tolist():
-            if esc is not None:
-                theta = esc.step(value)
-            traj.step(DT_S, theta)
+        if esc is not None:
+            thetas = esc.process(j_f)
+        elif model is not None:
+            thetas = step_block(model, j, theta)
+            theta = float(thetas[-1])
+        else:
+            thetas = held
+        traj.process(DT_S, thetas)
         per_block[b] = clock() - t0
         t_front[b] = t1 - t0
     med, p99 = _median_p99(per_block / 1e3 / BLOCK)
@@ -225,7 +240,8 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
     gc.disable()
     try:
         for _ in range(repeats):
-            results.append((bench_per_sample(emg, esc_factory), bench_blocks(emg, esc_factory)))
+            results.append((bench_per_sample(emg, esc_factory), bench_blocks(emg, esc_factory),
+                            bench_blocks(emg, esc_factory, "model")))
     # The repeat with the lowest median stands for the machine when it is least disturbed.
         seekers = min((bench_seekers(n) for _ in range(repeats)), key=lambda r: r["model"]["median_us"])
         objectives = min((bench_objectives(n) for _ in range(repeats)),
@@ -235,12 +251,15 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
             gc.enable()
     per = min((r[0] for r in results), key=lambda r: r["per_sample_us"])
     blk = min((r[1] for r in results), key=lambda r: r["block27_us_per_sample"])
+    blk_m = min((r[2] for r in results), key=lambda r: r["block27_us_per_sample"])
     return {
         "per_sample_us": per["per_sample_us"],
         "per_sample_p99_us": per["per_sample_p99_us"],
         "block27_us_per_sample": blk["block27_us_per_sample"],
         "block27_p99_us_per_sample": blk["block27_p99_us_per_sample"],
         "block27_emg_objective_us_per_block": blk["block27_emg_objective_us_per_block"],
+        "block27_model_us_per_sample": blk_m["block27_us_per_sample"],
+        "block27_model_p99_us_per_sample": blk_m["block27_p99_us_per_sample"],
         "components_us": per["components_us"],
         "seekers_us": seekers,
         "objectives_us": objectives,
@@ -250,6 +269,7 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
         "meets_targets": bool(
             per["per_sample_us"] <= TARGET_PER_SAMPLE_US
             and blk["block27_us_per_sample"] <= TARGET_BLOCK_US
+            and blk_m["block27_us_per_sample"] <= TARGET_BLOCK_US
         ),
         "samples": n,
         "repeats": repeats,
@@ -271,11 +291,13 @@ def run_both(seconds: float, repeats: int) -> dict[str, Any]:
         finally:
             jit.ENABLED = True
         res["reference"] = {k: ref[k] for k in ("per_sample_us", "block27_us_per_sample",
+                                                "block27_model_us_per_sample",
                                                 "block27_emg_objective_us_per_block",
                                                 "components_us")}
         res["reference_vs_kernel"] = {
             "per_sample": round(ref["per_sample_us"] / res["per_sample_us"], 2),
             "block27": round(ref["block27_us_per_sample"] / res["block27_us_per_sample"], 2),
+            "block27_model": round(ref["block27_model_us_per_sample"] / res["block27_model_us_per_sample"], 2),
             "block27_emg_objective": round(ref["block27_emg_objective_us_per_block"]
                                            / res["block27_emg_objective_us_per_block"], 2),
         }
@@ -306,14 +328,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"control tick benchmark ({res['samples']} samples x {res['repeats']} repeats, GC off)")
     if res["esc"] != "ok":
         print(f"  ESC missing: {res['esc_error']} (left out, theta held at 0)")
-    print(f"  {'mode':<36} {'median us':>9} {'p99 us':>9} {'target':>8}")
+    print(f"  {'mode':<40} {'median us':>9} {'p99 us':>9} {'target':>8}")
     print(
-        f"  {'per-sample (chain+obj+ESC+traj)':<36} {_fmt(res['per_sample_us']):>9} "
+        f"  {'per-sample (chain+obj+ESC+traj)':<40} {_fmt(res['per_sample_us']):>9} "
         f"{_fmt(res['per_sample_p99_us']):>9} {TARGET_PER_SAMPLE_US:>8.1f}"
     )
     print(
-        f"  {'blocks of 27, per sample':<36} {_fmt(res['block27_us_per_sample']):>9} "
+        f"  {'blocks of 27, classic ESC, per sample':<40} {_fmt(res['block27_us_per_sample']):>9} "
         f"{_fmt(res['block27_p99_us_per_sample']):>9} {TARGET_BLOCK_US:>8.1f}"
+    )
+    print(
+        f"  {'blocks of 27, model seeker, per sample':<40} {_fmt(res['block27_model_us_per_sample']):>9} "
+        f"{_fmt(res['block27_model_p99_us_per_sample']):>9} {TARGET_BLOCK_US:>8.1f}"
     )
     print("  components, per-sample mode (median us):")
     for name, value in comp.items():
@@ -332,9 +358,11 @@ def main(argv: list[str] | None = None) -> int:
     if "reference" in res:
         ref, rat = res["reference"], res["reference_vs_kernel"]
         print(f"  reference path (kernels off): per-sample {_fmt(ref['per_sample_us'])} us, "
-              f"blocks {_fmt(ref['block27_us_per_sample'])} us/sample, EMG+objective "
+              f"blocks {_fmt(ref['block27_us_per_sample'])} (model {_fmt(ref['block27_model_us_per_sample'])}) "
+              f"us/sample, EMG+objective "
               f"{ref['block27_emg_objective_us_per_block']:.2f} us/block")
-        print(f"  reference / kernels: per-sample x{rat['per_sample']}, blocks x{rat['block27']}, "
+        print(f"  reference / kernels: per-sample x{rat['per_sample']}, blocks x{rat['block27']} "
+              f"(model x{rat['block27_model']}), "
               f"EMG+objective x{rat['block27_emg_objective']}")
     return 0
 

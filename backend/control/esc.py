@@ -36,6 +36,7 @@ from typing import Any, TypeAlias
 import numpy as np
 import numpy.typing as npt
 
+from core import jit
 from core.errors import InputError
 
 __all__ = ["EscParamError", "EscParams", "ExtremumSeeker", "ThetaOut", "wrap_half_pi"]
@@ -349,6 +350,7 @@ class ExtremumSeeker:
         "_xiv",
         "_d_prevv",
         "_thetav",
+        "_kp",
     )
 
     def __init__(self, params: EscParams) -> None:
@@ -469,6 +471,39 @@ class ExtremumSeeker:
         theta = self._th + self._a * math.sin(self._w * (n * self._dt))
         self._theta = theta
         return theta
+
+    def process(self, J: npt.ArrayLike) -> np.ndarray:  # noqa: N803
+        """:meth:`step` for every value of ``J`` (a block, in order); returns the orientations it
+        returned: ``(n,)`` for one parameter, ``(n, N)`` for N. With the compiled kernels (one
+        parameter), one call of ``backend.control._block_kernels.esc_block``: the same
+        operations, bit-identical to the loop of steps."""
+        arr = np.asarray(J, dtype=np.float64)
+        if arr.ndim != 1:
+            raise EscParamError(f"J must be a 1-D block of samples, got shape {arr.shape}")
+        if self._vec:
+            out = np.empty((arr.shape[0], self._n_par))
+            for i, v in enumerate(arr.tolist()):
+                out[i] = self._step_vector(v)
+            return out
+        if not jit.ENABLED:
+            return np.array([self.step(v) for v in arr.tolist()], dtype=np.float64)
+        from backend.control import _block_kernels as kn
+
+        try:
+            kp = self._kp
+        except AttributeError:
+            kp = self._kp = np.array((self._hp_c, self._hp_g, self._lp_c, self._lp_g, self._n_warm,
+                                      1.0 if self._wrap else 0.0, self._a, self._w, self._phi,
+                                      self._kdt, self._max_step, self._lo, self._hi, self._dt))
+        s = np.array((self._n, 1.0 if self._fresh else 0.0, 1.0 if self._holding else 0.0, self._hp,
+                      self._y_prev, self._th, self._xi, self._d_prev, self._theta))
+        out = np.empty(arr.shape[0])
+        kn.esc_block(kp, s, jit.kernel_array(arr), out)
+        n, fresh, holding, self._hp, self._y_prev, self._th, self._xi, self._d_prev, self._theta = s.tolist()
+        self._n = int(n)
+        self._fresh = fresh != 0.0
+        self._holding = holding != 0.0
+        return out
 
     def _step_vector(self, J: float) -> np.ndarray:  # noqa: N803
         n = self._n

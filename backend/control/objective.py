@@ -25,6 +25,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from backend.control.filters import SosFilter, butter_sos
+from core import jit
 from core.constants import MUSCLES, PRIORITY_GAINS
 from core.errors import InputError
 
@@ -300,6 +301,8 @@ class Objective:
             raise ObjectiveError(f"m must have shape (n, {_N_MUSCLES}), got {arr.shape}")
         if arr.shape[0] == 0:
             return np.empty(0), np.empty(0)
+        if jit.ENABLED:
+            return self._process_compiled(jit.kernel_array(arr))
         finite = np.isfinite(arr).all(axis=1)
         if finite.all():
             j = self._window_block(arr)
@@ -312,3 +315,60 @@ class Objective:
             j[finite] = jv
             jf[finite] = jv if self._filter is None else self._filter.process(jv)
         return j, jf
+
+    def _process_compiled(self, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`process` through ``backend.control._block_kernels.objective_block``: the same
+        operations as :meth:`step`, sample by sample, so bit-identical to ``n`` calls of it (the
+        vectorised path above differs from both by rounding). The samples the kernel does not run
+        (the one that closes the window and refreshes the sums; the output filter's first input,
+        which sets its steady state) go through :meth:`step`."""
+        global _KN
+        kn = _KN
+        if kn is None:
+            from backend.control import _block_kernels as kn
+
+            _KN = kn
+        n = arr.shape[0]
+        j = np.empty(n)
+        jf = np.empty(n)
+        flt = self._filter
+        i = 0
+        while i < n and flt is not None and not flt._initialised:
+            j[i], jf[i] = self.step(arr[i])  # the filter starts at the first finite J's steady state
+            i += 1
+        if i == n:
+            return j, jf
+        if flt is not None and not flt._list_live:
+            flt._sync_to_list()
+        kc = self.__dict__.get("_kconst")
+        if kc is None or kc[0] is not flt:
+            coef = (np.array(flt._coefs, dtype=np.float64).reshape(-1, 5) if flt is not None
+                    else np.zeros((0, 5)))
+            kc = self._kconst = (flt, coef)
+        coef = kc[1]
+        st = np.empty(kn.O_SIZE)
+        z = np.array(flt._z) if flt is not None else np.zeros(0)
+        while True:
+            st[kn.O_SUMS:kn.O_SUMS + 4] = self._sums
+            st[kn.O_COUNT] = self._count
+            st[kn.O_POS] = self._pos
+            st[kn.O_N] = self._n
+            st[kn.O_W:kn.O_W + 4] = self._wl
+            st[kn.O_NSEC] = coef.shape[0]
+            i = kn.objective_block(st, self._buf, coef, z, arr, j, jf, i)
+            self._sums = st[kn.O_SUMS:kn.O_SUMS + 4].tolist()
+            self._count = int(st[kn.O_COUNT])
+            self._pos = int(st[kn.O_POS])
+            if flt is not None:
+                flt._z[:] = z.tolist()
+            if i == n:
+                return j, jf
+            j[i], jf[i] = self.step(arr[i])  # the window closes: the exact refresh of its sums
+            i += 1
+            if i == n:
+                return j, jf
+            if flt is not None:
+                z[:] = flt._z
+
+
+_KN = None  # backend.control._block_kernels, imported on the first compiled block

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core import jit
 from core.geometry import TrajectoryError
 
 __all__ = [
@@ -204,6 +205,38 @@ class EllipseTrajectory:
                 self._a = a0 + w * (self._ellipse.semi_major_m - a0)
                 self._b = b0 + w * (self._ellipse.semi_minor_m - b0)
         return self.position(theta_rad)
+
+    def process(self, dt_s: float, theta_rad: np.ndarray) -> np.ndarray:
+        """:meth:`step` once per orientation of ``theta_rad`` (a block, in order, each step
+        advancing by ``dt_s``); returns P_des ``(n, 2)`` (m). With the compiled kernels, one call
+        of ``backend.control._block_kernels.trajectory_block``: the same operations,
+        bit-identical to the loop of steps."""
+        th = np.asarray(theta_rad, dtype=np.float64)
+        if th.ndim != 1:
+            raise TrajectoryError(f"theta_rad must be a 1-D block of orientations (rad), got shape {th.shape}")
+        dt = float(dt_s)
+        if not math.isfinite(dt):
+            raise TrajectoryError(f"dt_s must be finite, got {dt_s!r}")
+        if not jit.ENABLED:
+            out = np.empty((th.shape[0], 2))
+            for i, t in enumerate(th.tolist()):
+                out[i] = self.step(dt, t)
+            return out
+        from backend.control import _block_kernels as kn
+
+        last = self._theta_last
+        morph = self._morph_left > 0.0
+        a0, b0 = self._morph_from if morph else (0.0, 0.0)
+        s = np.array((self.phase_rad, 0.0 if last is None else 1.0, 0.0 if last is None else last,
+                      self._a, self._b, self._morph_left, self._morph_total if morph else 0.0, a0, b0,
+                      self._ellipse.semi_major_m, self._ellipse.semi_minor_m, self._omega))
+        out = np.empty((th.shape[0], 2))
+        kn.trajectory_block(s, dt, jit.kernel_array(th), out)
+        if th.shape[0]:
+            phase, _, last_th, self._a, self._b, self._morph_left = s[:6].tolist()
+            self.phase_rad = phase
+            self._theta_last = last_th
+        return out
 
     def polyline(self, theta_rad: float, n: int = 128, endpoint: bool = False) -> np.ndarray:
         """``(n, 2)`` points (m) around the ellipse at θ, evenly spaced in phase from φ = 0.

@@ -15,7 +15,7 @@ Adding a method: write a module that defines a class satisfying :class:`Seeker` 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
@@ -33,6 +33,7 @@ __all__ = [
     "get_spec",
     "register",
     "seeker_names",
+    "step_block",
     "validate_params",
 ]
 
@@ -77,6 +78,37 @@ class Seeker(Protocol):
     def estimate(self) -> dict[str, Any] | None:
         """The method's own estimate for the console (optimum, band, landscape) or None."""
         ...
+
+
+def step_block(seeker: Seeker, j: Sequence[float] | Any, theta_applied_rad: float | Sequence[float] | Any) -> Any:
+    """``seeker.step`` once per value of ``j`` (a block of samples, in order); returns the
+    orientations it returned, a float64 array ``(n,)``.
+
+    ``theta_applied_rad`` is either one number, the orientation shown while the block's first
+    sample was produced, after which each sample's applied orientation is the seeker's previous
+    output (a display that follows the seeker at once: no rate limiter in between), or one value
+    per sample. A seeker may define its own ``step_block(j, theta_applied_rad)`` with the same
+    meaning (the built-in ones run it compiled, bit-identical to the loop); otherwise this loops
+    over ``step``.
+    """
+    import numpy as np
+
+    own = getattr(seeker, "step_block", None)
+    if own is not None:
+        return own(j, theta_applied_rad)
+    jl = np.asarray(j, dtype=np.float64).tolist()
+    out = np.empty(len(jl))
+    if np.ndim(theta_applied_rad) == 0:
+        th = float(theta_applied_rad)
+        for i, v in enumerate(jl):
+            th = out[i] = seeker.step(v, th)
+    else:
+        applied = np.asarray(theta_applied_rad, dtype=np.float64).tolist()
+        if len(applied) != len(jl):
+            raise SeekerParamError("theta_applied_rad", f"needs one value per sample ({len(jl)}), got {len(applied)}")
+        for i, (v, th) in enumerate(zip(jl, applied, strict=True)):
+            out[i] = seeker.step(v, th)
+    return out
 
 
 @dataclass(frozen=True)

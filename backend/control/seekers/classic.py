@@ -26,6 +26,11 @@ class ClassicSeeker:
     def step(self, j: float, theta_applied_rad: float) -> float:
         return self._step(j)  # type: ignore[no-any-return]
 
+    def step_block(self, j: Any, theta_applied_rad: Any) -> Any:
+        """:func:`backend.control.seekers.step_block` (the applied orientation is not used):
+        :meth:`ExtremumSeeker.process`."""
+        return self.esc.process(j)
+
     @property
     def theta_hat(self) -> float:
         return float(self.esc.theta_hat)

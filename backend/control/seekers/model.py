@@ -60,11 +60,13 @@ import numpy as np
 
 from backend.control.seekers import (
     SeekerContext,
+    SeekerParamError,
     SeekerSpec,
     check_known,
     number_in,
     register,
 )
+from core import jit
 
 __all__ = ["DEFAULTS", "ModelSeeker", "predicted_time_s", "validate"]
 
@@ -299,6 +301,54 @@ class ModelSeeker:
         out = self._theta_hat + self._amp * math.sin(self._phase)
         if out > _HALF_PI or out <= -_HALF_PI:
             out = _wrap(out)
+        return out
+
+    def step_block(self, j: Any, theta_applied_rad: Any) -> np.ndarray:
+        """:func:`backend.control.seekers.step_block`: :meth:`step` per value of ``j``. With the
+        compiled kernels the per-sample part runs in ``backend.control._block_kernels.model_block``
+        (the same operations: bit-identical to the loop), and the samples that end a revolution
+        (the least-squares update) or the opening sweep (the first decision) through :meth:`step`."""
+        jv = np.asarray(j, dtype=np.float64)
+        if jv.ndim != 1:
+            raise SeekerParamError("j", f"must be a 1-D block of samples, got shape {jv.shape}")
+        n = jv.shape[0]
+        closed = np.ndim(theta_applied_rad) == 0
+        if closed:
+            last = float(theta_applied_rad)
+            applied = np.zeros(1)
+        else:
+            applied = np.asarray(theta_applied_rad, dtype=np.float64)
+            if applied.shape != (n,):
+                raise SeekerParamError("theta_applied_rad", f"needs one value per sample ({n}), got shape {applied.shape}")
+            last = 0.0
+        out = np.empty(n)
+        if not jit.ENABLED:
+            for i, v in enumerate(jv.tolist()):
+                last = out[i] = self.step(v, last if closed else float(applied[i]))
+            return out
+        from backend.control import _block_kernels as kn
+
+        kp = self.__dict__.get("_kp")
+        if kp is None:
+            kp = self._kp = np.array((self._dt, self._n_rev, self._max_step, self._sweep_total,
+                                      self._sweep_step, self._a_step, self._dphase))
+        jv = jit.kernel_array(jv)
+        applied = jit.kernel_array(applied)
+        s = np.empty(kn.M_SIZE)
+        i = 0
+        while i < n:
+            s[:] = (self._t, 1.0 if self._holding else 0.0, self._bn, self._bc2, self._bs2, self._bc4,
+                    self._bs4, self._theta_hat, self._sweep, self._amp, self._phase, self._target,
+                    self._amp_target, self._revs, last)
+            i = kn.model_block(kp, s, jv, applied, closed, out, i)
+            (self._t, holding, bn, self._bc2, self._bs2, self._bc4, self._bs4, self._theta_hat,
+             self._sweep, self._amp, self._phase, _, _, _, last) = s.tolist()
+            self._holding = holding != 0.0
+            self._bn = int(bn)
+            if i < n:
+                # a revolution's last sample, or the sweep's: the fit and the decision in Python
+                last = out[i] = self.step(float(jv[i]), last if closed else float(applied[i]))
+                i += 1
         return out
 
     # ------------------------------------------------------------------ per revolution
