@@ -3,7 +3,7 @@
 Two modes, both on synthetic 4-channel EMG (Gaussian noise, 0.1 mV):
 
 * per-sample: ``EmgChain.step`` + ``Objective.step`` + ``ExtremumSeeker.step`` +
-  ``EllipseTrajectory.step`` for every sample;
+  ``EllipseTrajectory.step`` for every sample, and the same with the model seeker's ``step``;
 * each registered objective (:mod:`backend.control.objectives`) alone, ``step`` on 4 floats as
   the tick calls it;
 * blocks of 27 samples (one Trigno frame), the control core's block calls: ``EmgChain.process``
@@ -104,6 +104,24 @@ def bench_per_sample(emg: np.ndarray, esc_factory: Callable[[], Any] | None) -> 
         total[i] = clock() - t0
     out: dict[str, Any] = {}
     out["per_sample_us"], out["per_sample_p99_us"] = _median_p99(total / 1e3)
+
+    # The same chain with the model seeker (on J, fed the orientation it commanded last).
+    from backend.control.seekers import SeekerContext, build_seeker
+    from backend.rt.trial import PAPER_ESC
+
+    chain = _make_chain()
+    obj = Objective([1.0, 5.0, 3.0, 5.0], fs_hz=FS_HZ)
+    model = build_seeker("model", SeekerContext(dt_s=DT_S, theta0_rad=0.0, t_rev_s=2.0, esc=PAPER_ESC))
+    traj = EllipseTrajectory()
+    theta = 0.0
+    for i in range(n):
+        t0 = clock()
+        env = chain.step(rows[i])
+        j, _ = obj.step(env)
+        theta = model.step(j, theta)
+        traj.step(DT_S, theta)
+        total[i] = clock() - t0
+    out["per_sample_model_us"], out["per_sample_model_p99_us"] = _median_p99(total / 1e3)
 
     # Components alone (same inputs), so a regression can be pinned to one block.
     chain = _make_chain()
@@ -255,6 +273,8 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
     return {
         "per_sample_us": per["per_sample_us"],
         "per_sample_p99_us": per["per_sample_p99_us"],
+        "per_sample_model_us": per["per_sample_model_us"],
+        "per_sample_model_p99_us": per["per_sample_model_p99_us"],
         "block27_us_per_sample": blk["block27_us_per_sample"],
         "block27_p99_us_per_sample": blk["block27_p99_us_per_sample"],
         "block27_emg_objective_us_per_block": blk["block27_emg_objective_us_per_block"],
@@ -268,6 +288,7 @@ def run(seconds: float, repeats: int) -> dict[str, Any]:
         "targets_us": {"per_sample": TARGET_PER_SAMPLE_US, "block27_per_sample": TARGET_BLOCK_US},
         "meets_targets": bool(
             per["per_sample_us"] <= TARGET_PER_SAMPLE_US
+            and per["per_sample_model_us"] <= TARGET_PER_SAMPLE_US
             and blk["block27_us_per_sample"] <= TARGET_BLOCK_US
             and blk_m["block27_us_per_sample"] <= TARGET_BLOCK_US
         ),
@@ -290,7 +311,7 @@ def run_both(seconds: float, repeats: int) -> dict[str, Any]:
             ref = run(seconds, repeats)
         finally:
             jit.ENABLED = True
-        res["reference"] = {k: ref[k] for k in ("per_sample_us", "block27_us_per_sample",
+        res["reference"] = {k: ref[k] for k in ("per_sample_us", "per_sample_model_us", "block27_us_per_sample",
                                                 "block27_model_us_per_sample",
                                                 "block27_emg_objective_us_per_block",
                                                 "components_us")}
@@ -332,6 +353,10 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  {'per-sample (chain+obj+ESC+traj)':<40} {_fmt(res['per_sample_us']):>9} "
         f"{_fmt(res['per_sample_p99_us']):>9} {TARGET_PER_SAMPLE_US:>8.1f}"
+    )
+    print(
+        f"  {'per-sample, model seeker':<40} {_fmt(res['per_sample_model_us']):>9} "
+        f"{_fmt(res['per_sample_model_p99_us']):>9} {TARGET_PER_SAMPLE_US:>8.1f}"
     )
     print(
         f"  {'blocks of 27, classic ESC, per sample':<40} {_fmt(res['block27_us_per_sample']):>9} "
