@@ -36,20 +36,19 @@ _TWO_PI = 2.0 * math.pi
 O_SUMS, O_COUNT, O_POS, O_N, O_W, O_NSEC = 0, 4, 5, 6, 7, 11
 O_SIZE = 12
 
-# -- esc_block: p (constants), s (state), as ExtremumSeeker's 1-D slots
-E_HPC, E_HPG, E_LPC, E_LPG, E_NWARM, E_WRAP, E_A, E_W, E_PHI, E_KDT, E_MAXSTEP, E_LO, E_HI, E_DT = range(14)
-E_P_SIZE = 14
-S_N, S_FRESH, S_HOLDING, S_HP, S_YPREV, S_TH, S_XI, S_DPREV, S_THETA = range(9)
-S_SIZE = 9
-
-# -- model_block: p (constants), s (state), as ModelSeeker's slots
-MP_DT, MP_NREV, MP_MAXSTEP, MP_SWEEP_TOTAL, MP_SWEEP_STEP, MP_ASTEP, MP_DPHASE = range(7)
-MP_SIZE = 7
+# -- the seekers' and the trajectory's slots, relative to a base index ``b`` of one state vector
+# (the same relative layout as ``backend.rt._kernels``' trial state, whose blocks start at C_N,
+# M_T and K_PHASE, so the per-sample functions below serve both)
+# classic ESC (ExtremumSeeker, one parameter): state, then constants
+E_N, E_FRESH, E_HOLDING, E_HP, E_YPREV, E_TH, E_XI, E_DPREV, E_THETA = range(9)
+E_HPC, E_HPG, E_LPC, E_LPG, E_NWARM, E_WRAP, E_A, E_W, E_PHI, E_KDT, E_MAXSTEP, E_LO, E_HI, E_DT = range(9, 23)
+E_SIZE = 23
+# model seeker (ModelSeeker): state, then constants; M_LAST (the last output) only here
 M_T, M_HOLDING, M_BN, M_BC2, M_BS2, M_BC4, M_BS4, M_THETA_HAT, M_SWEEP, M_AMP, M_PHASE = range(11)
-M_TARGET, M_AMP_TARGET, M_REVS, M_LAST = range(11, 15)
-M_SIZE = 15
-
-# -- trajectory_block: s
+M_TARGET, M_AMP_TARGET, M_REVS, M_SWEEP_TOTAL, M_SWEEP_STEP, M_ASTEP, M_DPHASE, M_MAXSTEP, M_NREV, M_DT = range(11, 21)
+M_LAST = 21
+M_SIZE = 22
+# trajectory (EllipseTrajectory)
 T_PHASE, T_HAS_LAST, T_LAST, T_A, T_B, T_MORPH_LEFT, T_MORPH_TOTAL, T_A0, T_B0 = range(9)
 T_ELL_A, T_ELL_B, T_OMEGA = range(9, 12)
 T_SIZE = 12
@@ -120,172 +119,193 @@ def objective_block(st: np.ndarray, buf: np.ndarray, coef: np.ndarray, z: np.nda
     return n
 
 
+@njit(cache=True, nogil=True, inline="always")
+def esc_sample(st: np.ndarray, b: int, jv: float) -> float:
+    """One ``ExtremumSeeker.step(jv)`` (one parameter) on the slots ``b + E_*`` of ``st``;
+    returns the orientation it returns."""
+    k = st[b + E_N]
+    if math.isfinite(jv):
+        if st[b + E_FRESH] != 0.0:
+            st[b + E_YPREV] = jv
+            st[b + E_HP] = 0.0
+            st[b + E_FRESH] = 0.0
+            st[b + E_HOLDING] = 0.0
+        hp = st[b + E_HPC] * st[b + E_HP] + st[b + E_HPG] * (jv - st[b + E_YPREV])
+        st[b + E_HP] = hp
+        st[b + E_YPREV] = jv
+        d = hp * math.sin(st[b + E_W] * (k * st[b + E_DT]) - st[b + E_PHI])
+        xi = st[b + E_LPC] * st[b + E_XI] + st[b + E_LPG] * (d + st[b + E_DPREV])
+        st[b + E_DPREV] = d
+        st[b + E_XI] = xi
+        if k >= st[b + E_NWARM]:
+            dth = st[b + E_KDT] * xi
+            ms = st[b + E_MAXSTEP]
+            if dth > ms:
+                dth = ms
+            elif dth < -ms:
+                dth = -ms
+            th = st[b + E_TH] + dth
+            if st[b + E_WRAP] != 0.0:
+                if th > _HALF_PI or th <= -_HALF_PI:
+                    th = _wrap_half_pi(th)
+            elif th > st[b + E_HI]:
+                th = st[b + E_HI]
+            elif th < st[b + E_LO]:
+                th = st[b + E_LO]
+            st[b + E_TH] = th
+    else:
+        st[b + E_HOLDING] = 1.0
+        st[b + E_FRESH] = 1.0
+    k += 1.0
+    st[b + E_N] = k
+    theta = st[b + E_TH] + st[b + E_A] * math.sin(st[b + E_W] * (k * st[b + E_DT]))
+    st[b + E_THETA] = theta
+    return theta
+
+
 @njit(cache=True, nogil=True)
-def esc_block(p: np.ndarray, s: np.ndarray, j: np.ndarray, out: np.ndarray) -> None:
-    """``ExtremumSeeker.step`` (one parameter) for every value of ``j``; ``out`` the returned θ."""
-    n_warm = p[E_NWARM]
-    wrap = p[E_WRAP] != 0.0
-    a = p[E_A]
-    w = p[E_W]
-    dt = p[E_DT]
+def esc_block(s: np.ndarray, j: np.ndarray, out: np.ndarray) -> None:
+    """:func:`esc_sample` for every value of ``j``; ``out`` the returned θ."""
     for i in range(j.shape[0]):
-        jv = j[i]
-        k = s[S_N]
-        if math.isfinite(jv):
-            if s[S_FRESH] != 0.0:
-                s[S_YPREV] = jv
-                s[S_HP] = 0.0
-                s[S_FRESH] = 0.0
-                s[S_HOLDING] = 0.0
-            hp = p[E_HPC] * s[S_HP] + p[E_HPG] * (jv - s[S_YPREV])
-            s[S_HP] = hp
-            s[S_YPREV] = jv
-            d = hp * math.sin(w * (k * dt) - p[E_PHI])
-            xi = p[E_LPC] * s[S_XI] + p[E_LPG] * (d + s[S_DPREV])
-            s[S_DPREV] = d
-            s[S_XI] = xi
-            if k >= n_warm:
-                dth = p[E_KDT] * xi
-                ms = p[E_MAXSTEP]
-                if dth > ms:
-                    dth = ms
-                elif dth < -ms:
-                    dth = -ms
-                th = s[S_TH] + dth
-                if wrap:
-                    if th > _HALF_PI or th <= -_HALF_PI:
-                        th = _wrap_half_pi(th)
-                elif th > p[E_HI]:
-                    th = p[E_HI]
-                elif th < p[E_LO]:
-                    th = p[E_LO]
-                s[S_TH] = th
-        else:
-            s[S_HOLDING] = 1.0
-            s[S_FRESH] = 1.0
-        k += 1.0
-        s[S_N] = k
-        theta = s[S_TH] + a * math.sin(w * (k * dt))
-        s[S_THETA] = theta
-        out[i] = theta
+        out[i] = esc_sample(s, 0, j[i])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def model_stops(st: np.ndarray, b: int, jv: float) -> bool:
+    """True when ``ModelSeeker.step(jv, ·)`` would do more than :func:`model_sample` does: close
+    a revolution (the least-squares update) or end the opening sweep with a decision."""
+    if jv == jv and jv - jv == 0.0:
+        if st[b + M_BN] + 1.0 >= st[b + M_NREV]:
+            return True
+        return (st[b + M_SWEEP] < st[b + M_SWEEP_TOTAL] and st[b + M_REVS] != 0.0
+                and st[b + M_SWEEP] + st[b + M_SWEEP_STEP] >= st[b + M_SWEEP_TOTAL])
+    return False
+
+
+@njit(cache=True, nogil=True, inline="always")
+def model_sample(st: np.ndarray, b: int, jv: float, th_app: float) -> float:
+    """One ``ModelSeeker.step(jv, th_app)`` on the slots ``b + M_*`` of ``st`` where
+    :func:`model_stops` is False; returns the orientation it returns."""
+    st[b + M_T] += st[b + M_DT]
+    th = st[b + M_THETA_HAT]
+    if jv == jv and jv - jv == 0.0:  # finite (NaN and ±inf fail)
+        st[b + M_HOLDING] = 0.0
+        c = math.cos(2.0 * th_app)
+        sn = math.sin(2.0 * th_app)
+        st[b + M_BC2] += c
+        st[b + M_BS2] += sn
+        st[b + M_BC4] += 2.0 * c * c - 1.0
+        st[b + M_BS4] += 2.0 * sn * c
+        st[b + M_BN] += 1.0
+        d = st[b + M_TARGET] - th
+        if d > _HALF_PI or d <= -_HALF_PI:
+            d = _wrap_half_pi(d)
+        m = st[b + M_MAXSTEP]
+        if d > m:
+            d = m
+        elif d < -m:
+            d = -m
+        th = th + d
+        if th > _HALF_PI or th <= -_HALF_PI:
+            th = _wrap_half_pi(th)
+        st[b + M_THETA_HAT] = th
+    else:
+        # the revolution in progress is incomplete: dropped
+        st[b + M_HOLDING] = 1.0
+        st[b + M_BN] = 0.0
+        st[b + M_BC2] = 0.0
+        st[b + M_BS2] = 0.0
+        st[b + M_BC4] = 0.0
+        st[b + M_BS4] = 0.0
+    if st[b + M_SWEEP] < st[b + M_SWEEP_TOTAL]:
+        if st[b + M_HOLDING] == 0.0:
+            sw = st[b + M_SWEEP] + st[b + M_SWEEP_STEP]
+            if sw >= st[b + M_SWEEP_TOTAL]:
+                sw = st[b + M_SWEEP_TOTAL]  # no fit yet, so no decision (model_stops otherwise)
+            st[b + M_SWEEP] = sw
+        o = th + st[b + M_SWEEP]
+    else:
+        da = st[b + M_AMP_TARGET] - st[b + M_AMP]
+        a_step = st[b + M_ASTEP]
+        if da > a_step:
+            da = a_step
+        elif da < -a_step:
+            da = -a_step
+        amp = st[b + M_AMP] + da
+        st[b + M_AMP] = amp
+        ph = st[b + M_PHASE] + st[b + M_DPHASE]
+        if ph > 2.0 * _PI:
+            ph -= 2.0 * _PI
+        st[b + M_PHASE] = ph
+        o = th + amp * math.sin(ph)
+    if o > _HALF_PI or o <= -_HALF_PI:
+        o = _wrap_half_pi(o)
+    return o
 
 
 @njit(cache=True, nogil=True)
-def model_block(p: np.ndarray, s: np.ndarray, j: np.ndarray, applied: np.ndarray, closed: bool,
-                out: np.ndarray, i0: int) -> int:
-    """``ModelSeeker.step`` for values ``i0..`` of ``j``; the applied orientation of value ``i`` is
-    ``applied[i]``, or with ``closed`` the previous output (``s[M_LAST]``; ``applied`` unused).
-    Stops before a value whose step would update the fit (the revolution's last) or end the
-    opening sweep with a decision; returns its index (``len(j)`` when all ran)."""
+def model_block(s: np.ndarray, j: np.ndarray, applied: np.ndarray, closed: bool, out: np.ndarray,
+                i0: int) -> int:
+    """:func:`model_sample` for values ``i0..`` of ``j``; the applied orientation of value ``i``
+    is ``applied[i]``, or with ``closed`` the previous output (``s[M_LAST]``; ``applied`` unused).
+    Stops before a value where :func:`model_stops`; returns its index (``len(j)``: all ran)."""
     n = j.shape[0]
     for i in range(i0, n):
         jv = j[i]
-        finite = jv == jv and jv - jv == 0.0
-        if finite and s[M_BN] + 1.0 >= p[MP_NREV]:
+        if model_stops(s, 0, jv):
             return i
-        sweeping = s[M_SWEEP] < p[MP_SWEEP_TOTAL]
-        if (sweeping and finite and s[M_REVS] != 0.0
-                and s[M_SWEEP] + p[MP_SWEEP_STEP] >= p[MP_SWEEP_TOTAL]):
-            return i
-        th_app = s[M_LAST] if closed else applied[i]
-        s[M_T] += p[MP_DT]
-        th = s[M_THETA_HAT]
-        if finite:
-            s[M_HOLDING] = 0.0
-            c = math.cos(2.0 * th_app)
-            sn = math.sin(2.0 * th_app)
-            s[M_BC2] += c
-            s[M_BS2] += sn
-            s[M_BC4] += 2.0 * c * c - 1.0
-            s[M_BS4] += 2.0 * sn * c
-            s[M_BN] += 1.0
-            d = s[M_TARGET] - th
-            if d > _HALF_PI or d <= -_HALF_PI:
-                d = _wrap_half_pi(d)
-            m = p[MP_MAXSTEP]
-            if d > m:
-                d = m
-            elif d < -m:
-                d = -m
-            th = th + d
-            if th > _HALF_PI or th <= -_HALF_PI:
-                th = _wrap_half_pi(th)
-            s[M_THETA_HAT] = th
-        else:
-            s[M_HOLDING] = 1.0
-            s[M_BN] = 0.0
-            s[M_BC2] = 0.0
-            s[M_BS2] = 0.0
-            s[M_BC4] = 0.0
-            s[M_BS4] = 0.0
-        if sweeping:
-            if s[M_HOLDING] == 0.0:
-                sw = s[M_SWEEP] + p[MP_SWEEP_STEP]
-                if sw >= p[MP_SWEEP_TOTAL]:
-                    sw = p[MP_SWEEP_TOTAL]  # no fit yet: no decision (stopped above otherwise)
-                s[M_SWEEP] = sw
-            o = th + s[M_SWEEP]
-        else:
-            da = s[M_AMP_TARGET] - s[M_AMP]
-            a_step = p[MP_ASTEP]
-            if da > a_step:
-                da = a_step
-            elif da < -a_step:
-                da = -a_step
-            amp = s[M_AMP] + da
-            s[M_AMP] = amp
-            ph = s[M_PHASE] + p[MP_DPHASE]
-            if ph > 2.0 * _PI:
-                ph -= 2.0 * _PI
-            s[M_PHASE] = ph
-            o = th + amp * math.sin(ph)
-        if o > _HALF_PI or o <= -_HALF_PI:
-            o = _wrap_half_pi(o)
+        o = model_sample(s, 0, jv, s[M_LAST] if closed else applied[i])
         s[M_LAST] = o
         out[i] = o
     return n
 
 
+@njit(cache=True, nogil=True, inline="always")
+def trajectory_sample(st: np.ndarray, b: int, dt: float, th: float) -> tuple[float, float]:
+    """One ``EllipseTrajectory.step(dt, th)`` on the slots ``b + T_*`` of ``st``; returns P_des."""
+    phase = st[b + T_PHASE] + st[b + T_OMEGA] * dt
+    if phase >= _TWO_PI or phase < 0.0:
+        phase %= _TWO_PI
+    ml = st[b + T_MORPH_LEFT]
+    if ml > 0.0:
+        left = ml - abs(dt)
+        if left <= 0.0:
+            st[b + T_MORPH_LEFT] = 0.0
+            st[b + T_A] = st[b + T_ELL_A]
+            st[b + T_B] = st[b + T_ELL_B]
+        else:
+            st[b + T_MORPH_LEFT] = left
+            x = 1.0 - left / st[b + T_MORPH_TOTAL]
+            wm = x * x * (3.0 - 2.0 * x)
+            a0 = st[b + T_A0]
+            b0 = st[b + T_B0]
+            st[b + T_A] = a0 + wm * (st[b + T_ELL_A] - a0)
+            st[b + T_B] = b0 + wm * (st[b + T_ELL_B] - b0)
+    # EllipseTrajectory._follow: a turn of θ by more than π/2 shifts the phase by π
+    if st[b + T_HAS_LAST] != 0.0:
+        d = th - st[b + T_LAST]
+        if d > _PI or d < -_PI:
+            d -= _TWO_PI * round(d / _TWO_PI)
+        if d > 0.5 * _PI or d < -0.5 * _PI:
+            ph = phase + _PI
+            phase = ph - _TWO_PI if ph >= _TWO_PI else ph
+    st[b + T_HAS_LAST] = 1.0
+    st[b + T_LAST] = th
+    st[b + T_PHASE] = phase
+    ca = math.cos(phase) * st[b + T_A]
+    sb = math.sin(phase) * st[b + T_B]
+    ct = math.cos(th)
+    sn = math.sin(th)
+    return ct * ca - sn * sb, sn * ca + ct * sb
+
+
 @njit(cache=True, nogil=True)
 def trajectory_block(s: np.ndarray, dt: float, theta: np.ndarray, out: np.ndarray) -> None:
-    """``EllipseTrajectory.step(dt, theta[i])`` for every ``i``; ``out`` (n, 2) the P_des."""
+    """:func:`trajectory_sample` for every orientation of ``theta``; ``out`` (n, 2) the P_des."""
     for i in range(theta.shape[0]):
-        th = theta[i]
-        phase = s[T_PHASE] + s[T_OMEGA] * dt
-        if phase >= _TWO_PI or phase < 0.0:
-            phase %= _TWO_PI
-        ml = s[T_MORPH_LEFT]
-        if ml > 0.0:
-            left = ml - abs(dt)
-            if left <= 0.0:
-                s[T_MORPH_LEFT] = 0.0
-                s[T_A] = s[T_ELL_A]
-                s[T_B] = s[T_ELL_B]
-            else:
-                s[T_MORPH_LEFT] = left
-                x = 1.0 - left / s[T_MORPH_TOTAL]
-                wm = x * x * (3.0 - 2.0 * x)
-                a0 = s[T_A0]
-                b0 = s[T_B0]
-                s[T_A] = a0 + wm * (s[T_ELL_A] - a0)
-                s[T_B] = b0 + wm * (s[T_ELL_B] - b0)
-        # EllipseTrajectory._follow: a turn of θ by more than π/2 shifts the phase by π
-        if s[T_HAS_LAST] != 0.0:
-            d = th - s[T_LAST]
-            if d > _PI or d < -_PI:
-                d -= _TWO_PI * round(d / _TWO_PI)
-            if d > 0.5 * _PI or d < -0.5 * _PI:
-                ph = phase + _PI
-                phase = ph - _TWO_PI if ph >= _TWO_PI else ph
-        s[T_HAS_LAST] = 1.0
-        s[T_LAST] = th
-        s[T_PHASE] = phase
-        ca = math.cos(phase) * s[T_A]
-        sb = math.sin(phase) * s[T_B]
-        ct = math.cos(th)
-        st = math.sin(th)
-        out[i, 0] = ct * ca - st * sb
-        out[i, 1] = st * ca + ct * sb
+        x, y = trajectory_sample(s, 0, dt, theta[i])
+        out[i, 0] = x
+        out[i, 1] = y
 
 
 def warm() -> None:
@@ -294,8 +314,8 @@ def warm() -> None:
     st[O_N] = 4.0
     objective_block(st, np.zeros((4, 4)), np.zeros((1, 5)), np.zeros(2), np.zeros((1, 4)),
                     np.empty(1), np.empty(1), 0)
-    esc_block(np.zeros(E_P_SIZE), np.zeros(S_SIZE), np.zeros(1), np.empty(1))
-    mp = np.zeros(MP_SIZE)
-    mp[MP_NREV] = 4.0
-    model_block(mp, np.zeros(M_SIZE), np.zeros(1), np.zeros(1), True, np.empty(1), 0)
+    esc_block(np.zeros(E_SIZE), np.zeros(1), np.empty(1))
+    ms = np.zeros(M_SIZE)
+    ms[M_NREV] = 4.0
+    model_block(ms, np.zeros(1), np.zeros(1), True, np.empty(1), 0)
     trajectory_block(np.zeros(T_SIZE), 0.0005, np.zeros(1), np.empty((1, 2)))

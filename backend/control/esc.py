@@ -492,14 +492,14 @@ class ExtremumSeeker:
         try:
             kp = self._kp
         except AttributeError:
-            kp = self._kp = np.array((self._hp_c, self._hp_g, self._lp_c, self._lp_g, self._n_warm,
-                                      1.0 if self._wrap else 0.0, self._a, self._w, self._phi,
-                                      self._kdt, self._max_step, self._lo, self._hi, self._dt))
+            kp = self._kp = (self._hp_c, self._hp_g, self._lp_c, self._lp_g, self._n_warm,
+                             1.0 if self._wrap else 0.0, self._a, self._w, self._phi, self._kdt,
+                             self._max_step, self._lo, self._hi, self._dt)
         s = np.array((self._n, 1.0 if self._fresh else 0.0, 1.0 if self._holding else 0.0, self._hp,
-                      self._y_prev, self._th, self._xi, self._d_prev, self._theta))
+                      self._y_prev, self._th, self._xi, self._d_prev, self._theta, *kp))
         out = np.empty(arr.shape[0])
-        kn.esc_block(kp, s, jit.kernel_array(arr), out)
-        n, fresh, holding, self._hp, self._y_prev, self._th, self._xi, self._d_prev, self._theta = s.tolist()
+        kn.esc_block(s, jit.kernel_array(arr), out)
+        n, fresh, holding, self._hp, self._y_prev, self._th, self._xi, self._d_prev, self._theta = s[:9].tolist()
         self._n = int(n)
         self._fresh = fresh != 0.0
         self._holding = holding != 0.0

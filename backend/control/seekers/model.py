@@ -330,8 +330,8 @@ class ModelSeeker:
 
         kp = self.__dict__.get("_kp")
         if kp is None:
-            kp = self._kp = np.array((self._dt, self._n_rev, self._max_step, self._sweep_total,
-                                      self._sweep_step, self._a_step, self._dphase))
+            kp = self._kp = (self._sweep_total, self._sweep_step, self._a_step, self._dphase,
+                             self._max_step, self._n_rev, self._dt)
         jv = jit.kernel_array(jv)
         applied = jit.kernel_array(applied)
         s = np.empty(kn.M_SIZE)
@@ -339,10 +339,11 @@ class ModelSeeker:
         while i < n:
             s[:] = (self._t, 1.0 if self._holding else 0.0, self._bn, self._bc2, self._bs2, self._bc4,
                     self._bs4, self._theta_hat, self._sweep, self._amp, self._phase, self._target,
-                    self._amp_target, self._revs, last)
-            i = kn.model_block(kp, s, jv, applied, closed, out, i)
+                    self._amp_target, self._revs, *kp, last)
+            i = kn.model_block(s, jv, applied, closed, out, i)
             (self._t, holding, bn, self._bc2, self._bs2, self._bc4, self._bs4, self._theta_hat,
-             self._sweep, self._amp, self._phase, _, _, _, last) = s.tolist()
+             self._sweep, self._amp, self._phase) = s[:11].tolist()
+            last = float(s[kn.M_LAST])
             self._holding = holding != 0.0
             self._bn = int(bn)
             if i < n:
