@@ -160,6 +160,26 @@ class ConvergenceDetector:
         self._ring: Any = [[0.0] * cap for _ in range(4)] if self._lists else np.zeros((4, cap))
         self._st[S_CAP] = float(cap)
 
+    def reserve(self, samples: int) -> None:
+        """Make the rings hold a stretch of ``samples`` samples without growing. A caller that
+        knows its sample period reserves ``hold_s / dt + 2``, the longest stretch before a
+        declaration (the tick's trial: 20 002 at 2 kHz, 10 s), so that no sample pays a growth,
+        which copies the rings (at 2 kHz, ~1 MB written at once: a burst of page faults in the RT
+        loop). Declarations and results do not depend on the capacity."""
+        n = int(samples)
+        if n < 1:
+            raise ConvergenceError(f"samples must be a whole number >= 1, got {samples!r}")
+        cap = int(self._st[S_CAP])
+        if cap >= n:
+            return
+        if self._st[S_INDEX] == 0.0:  # nothing stored yet: a new ring at once
+            while cap < n:
+                cap *= 2
+            self._alloc(cap)
+            return
+        while int(self._st[S_CAP]) < n:
+            self._grow()
+
     def _grow(self) -> None:
         """Twice the rings' capacity, the state re-laid (a stretch longer than the rings)."""
         st = self._st

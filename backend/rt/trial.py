@@ -364,6 +364,8 @@ class RunningTrial:
         self.revlog: RevolutionLog | None = RevolutionLog(int(round(cfg.t_rev_s * s.emg_rate_hz)), cfg.theta0_rad) \
             if cfg.mode == "esc" else None
         self.detector = ConvergenceDetector(band_rad=s.convergence_band_rad, hold_s=s.convergence_hold_s)
+        # the longest stretch before a declaration, so no sample in the loop grows the rings
+        self.detector.reserve(int(math.ceil(s.convergence_hold_s / dt)) + 2)
         self.probe: ProbeSchedule | None = ProbeSchedule(cfg, dt) if cfg.mode == "probe" and cfg.probe else None
         # θ shown is not set here: the tick's rate limiter turns the ellipse to θ0, so the cursor
         # never jumps under the subject's hand

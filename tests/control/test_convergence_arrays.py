@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from backend.control import convergence
-from backend.control.convergence import ConvergenceDetector
+from backend.control._convergence_run import S_CAP
+from backend.control.convergence import ConvergenceDetector, ConvergenceError
 from core import jit
 from tests.control._convergence_deque import DequeConvergenceDetector
 
@@ -79,3 +80,39 @@ def test_array_detector_equals_the_deque_detector(cap0: int, mode: str, monkeypa
         if mode == "arrays-in-python":
             monkeypatch.setattr(jit, "ENABLED", True)
     assert 5 <= n_declared <= 35
+
+
+def test_reserve_keeps_declarations_and_avoids_growth(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A reserved detector declares at the same sample with the same result as one that grows
+    its rings, and never grows while a stretch fits (the tick's trial reserves hold_s/dt + 2)."""
+    dt = 1.0 / 2000.0
+    n = 30000
+    t = np.arange(n) * dt
+    rng = np.random.default_rng(7)
+    theta = 0.3 + 0.02 * rng.standard_normal(n)  # settled: declared 10 s after the first sample
+    a = ConvergenceDetector(hold_s=10.0)
+    b = ConvergenceDetector(hold_s=10.0)
+    b.reserve(int(math.ceil(10.0 / dt)) + 2)
+    grown = []
+    real_grow = ConvergenceDetector._grow
+
+    def counting_grow(self: ConvergenceDetector) -> None:
+        grown.append(self is b)
+        real_grow(self)
+
+    monkeypatch.setattr(ConvergenceDetector, "_grow", counting_grow)
+    ia = next(i for i in range(n) if a.update(float(t[i]), float(theta[i])))
+    ib = next(i for i in range(n) if b.update(float(t[i]), float(theta[i])))
+    assert ia == ib == 20000
+    assert (a.solution_rad, a.declared_at_s, a.window_start_s) == (b.solution_rad, b.declared_at_s, b.window_start_s)
+    assert grown and not any(grown)  # a grew its rings, b never did
+    with pytest.raises(ConvergenceError, match="whole number >= 1"):
+        b.reserve(0)
+
+
+def test_trial_reserves_its_detector() -> None:
+    from backend.rt.tick import TickSettings
+    from backend.rt.trial import RunningTrial, TrialConfig
+
+    run = RunningTrial(TrialConfig(trial_id=1), TickSettings(), lambda *a, **k: None)
+    assert int(run.detector._st[S_CAP]) >= run.detector.hold_s / run.dt + 2
