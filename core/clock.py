@@ -12,6 +12,9 @@ from core.errors import ConfigurationError
 __all__ = ["Clock", "ClockError", "MonotonicClock", "VirtualClock"]
 
 
+_INF = math.inf
+
+
 class ClockError(ConfigurationError, ValueError):
     """Bad clock parameter."""
 
@@ -45,7 +48,7 @@ class VirtualClock:
 
     def advance(self, dt: float) -> float:
         """Move forward by ``dt`` >= 0 seconds; returns the new time."""
-        if not (dt >= 0.0 and math.isfinite(dt)):
+        if not 0.0 <= dt < _INF:  # (NaN fails both; one chained test, no math.isfinite call)
             raise ClockError(f"dt must be a finite number of seconds >= 0, got {dt!r}")
         y = dt - self._comp
         t = self._t + y

@@ -226,9 +226,23 @@ class SimEmg(EmgSource):
 
     def read(self, max_samples: int | None = None) -> tuple[IoStatus, np.ndarray]:
         """Samples (n, n_channels), volts, with stamps <= clock.now(), oldest first."""
+        count = self._count
+        if (count and self._ascending and self.state is _ACTIVE
+                and (max_samples is None or (type(max_samples) is int and max_samples >= count))
+                and self._last_push_t <= self.clock.now() + self._tol_s):
+            # The steady case, once per robot period: everything buffered is due (the newest
+            # sample is) and wanted; unless it wraps, one copy of the ring's rows.
+            head = self._head
+            end = head + count
+            cap = self._cap
+            if end <= cap:
+                out = self._x[head:end].copy()
+                self._head = end if end < cap else 0
+                self._count = 0
+                self.last_sample_t_s = self._last_push_t
+                return _OK, out
         if self.state is not _ACTIVE:
             return _ERROR, self._empty
-        count = self._count
         if count == 0:
             return _OK, self._empty
         limit = self.clock.now() + self._tol_s
@@ -347,7 +361,13 @@ class SimDisplay(Display):
     def show(self, t_s: float, p_des_m: np.ndarray, theta_rad: float) -> None:
         self.last = (t_s, p_des_m, theta_rad)
         robot = self.robot
-        self.subject.see(t_s if robot is None else robot.view_time_s, p_des_m, theta_rad)
+        if robot is None:
+            self.subject.see(t_s, p_des_m, theta_rad)
+        elif type(robot) is SimRobot:
+            # view_time_s's value without the property call (once per robot period)
+            self.subject.see(robot._t_view, p_des_m, theta_rad)
+        else:
+            self.subject.see(robot.view_time_s, p_des_m, theta_rad)
 
 
 class SimRobot(Robot):
@@ -402,6 +422,7 @@ class SimRobot(Robot):
         self._no_robot_faults = (self.faults.robot_fault_at_s is None
                                  and self.faults.robot_read_error_s is None)
         self._fast_write = self._fusable and self._no_robot_faults
+        self._tau_ok: np.ndarray | None = None  # the torque array write() last found fit (_kernel_tau)
         self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
         self._kc_sub = 0
         # The fused period's output when it made the current state and that state's objects
@@ -585,8 +606,7 @@ class SimRobot(Robot):
         st = self.state
         tried = False
         if (st is _ACTIVE and self._fast_write and jit.ENABLED
-                and type(tau_nm) is np.ndarray and tau_nm.dtype is _F64
-                and tau_nm.shape == (4,)):
+                and (tau_nm is self._tau_ok or self._kernel_tau(tau_nm))):
             # the common period first (no injected robot faults to check): the fused call
             if self._fused_period(tau_nm):
                 return _OK
@@ -600,7 +620,7 @@ class SimRobot(Robot):
         if self.state is _ACTIVE:
             if (not tried and self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
                     and tau_nm.dtype is _F64 and tau_nm.shape == (4,)
-                    and self._fused_period(tau_nm)):
+                    and self._fused_period(jit.kernel_array(tau_nm))):
                 return status
             try:
                 tau = np.asarray(tau_nm, dtype=float)
@@ -614,9 +634,22 @@ class SimRobot(Robot):
         if tau is None:
             self.refused_writes += 1
             tau = self.model.gravity(self._wam.q)
-        if not (self._fusable and jit.ENABLED and self._fused_period(tau)):
+        if not (self._fusable and jit.ENABLED and self._fused_period(jit.kernel_array(tau))):
             self._run_period(tau)
         return status
+
+    def _kernel_tau(self, tau_nm: object) -> bool:
+        """Whether ``tau_nm`` is a torque array the fused period's kernel takes as it is (a
+        float64 (4,) array, C order, writeable: no copy, no new specialisation); it is then
+        remembered (``_tau_ok``), and write() skips these checks while the caller passes that
+        same array (the tick writes its torques into one array in place; an array's type,
+        dtype and shape are fixed, and its flags are the caller's not to change)."""
+        if type(tau_nm) is np.ndarray and tau_nm.dtype is _F64 and tau_nm.shape == (4,):
+            fl = tau_nm.flags
+            if fl.c_contiguous and fl.writeable:
+                self._tau_ok = tau_nm
+                return True
+        return False
 
     def _fused_period(self, tau_nm: np.ndarray) -> bool:
         """:meth:`_run_period` for the built-in subject with the kernels on: the subject's force
@@ -698,9 +731,7 @@ class SimRobot(Robot):
                 row0 = s._ck_i * n
         if row0 < 0:
             ck = _NO_CHUNK
-        fl = tau_nm.flags  # write() checked its type, dtype and shape (jit.kernel_array)
-        if not (fl.c_contiguous and fl.writeable):
-            tau_nm = np.array(tau_nm)
+        # (tau_nm is a kernel array: write() checked it, _kernel_tau or jit.kernel_array)
         out = np.empty(_OUT_SIZE)
         code = _rig_period(s._trk, s._hist, buf, kc, prev, tau_nm, out, ck, em._ring, i,
                            s._h_start, s._h_n, t, row0, n, tail, base)

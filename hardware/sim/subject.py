@@ -96,7 +96,6 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
-from operator import is_not
 from pathlib import Path
 from typing import Any
 
@@ -434,6 +433,7 @@ class SimSubject:
             self._hv = [0.0] * (2 * cap)
         self._h_start = 0  # physical index of the oldest view in the window
         self._h_n = 0  # views in the window (<= cap)
+        self._h_t_last = 0.0  # time of the newest view (see), when _h_n > 0
         hold = self._to_uv(p)
         self._hold_u, self._hold_v = hold
         # Peaks of the seen target's speed and acceleration (m/s, m/s²) for the intention caps.
@@ -508,31 +508,36 @@ class SimSubject:
         u = float(p_des_uv[0])
         v = float(p_des_uv[1])
         n = self._h_n
-        ht = self._ht
-        if n:
-            last = self._h_start + n - 1
-            t_last = ht[last]
-            if t < t_last - 1e-9:
+        cap = _HISTORY_CAP
+        if n and t <= self._h_t_last:
+            # (the newest view's time kept as a float: comparing with the ring's numpy scalar
+            # costs more than the rest of the call)
+            if t < self._h_t_last - 1e-9:
                 # Time went backwards: a new stream.
                 self._h_start = 0
                 n = self._h_n = 0
-            elif t <= t_last:
+            else:
                 # The same instant again: the newest view replaces it.
-                j = last if last < _HISTORY_CAP else last - _HISTORY_CAP
-                self._hu[j] = self._hu[j + _HISTORY_CAP] = u
-                self._hv[j] = self._hv[j + _HISTORY_CAP] = v
+                last = self._h_start + n - 1
+                j = last if last < cap else last - cap
+                self._hu[j] = self._hu[j + cap] = u
+                self._hv[j] = self._hv[j + cap] = v
                 return
         start = self._h_start
         j = start + n
-        if j >= _HISTORY_CAP:
-            j -= _HISTORY_CAP
-        ht[j] = ht[j + _HISTORY_CAP] = t
-        self._hu[j] = self._hu[j + _HISTORY_CAP] = u
-        self._hv[j] = self._hv[j + _HISTORY_CAP] = v
-        if n < _HISTORY_CAP:
+        if j >= cap:
+            j -= cap
+        ht = self._ht
+        ht[j] = ht[j + cap] = t
+        hu = self._hu
+        hu[j] = hu[j + cap] = u
+        hv = self._hv
+        hv[j] = hv[j + cap] = v
+        self._h_t_last = t
+        if n < cap:
             self._h_n = n + 1
         else:
-            self._h_start = start + 1 if start + 1 < _HISTORY_CAP else 0
+            self._h_start = start + 1 if start + 1 < cap else 0
 
     def step(
         self, t_s: float, dt_s: float, hand_w: np.ndarray, hand_vel_w: np.ndarray
@@ -1220,16 +1225,26 @@ class SimSubject:
         act, fat, opt = self._act, self._fatigue, self._opt
         # The constants' sources, by identity: one reassigned (a test speeding fatigue up, another
         # amplitude exponent) rebuilds them; edit them in place only before a reset.
+        # (Tested one by one, in _muscle_consts_of's order, without building the tuple: this
+        # runs every update and the chain of `is` costs about a third of the tuple and
+        # any(map(is_not, ...)).)
         syn = self._emg
-        key = (self.muscle_geometry._map_t, self._neg_inv_vmax, self._fmax, self._use_fv,
-               opt.eps_rel, opt.tol_nm, opt.max_iter, fat.fatigue_rate, fat.recovery_rate,
-               fat.develop_gain, fat.relax_gain, self._mix, self.profile.emg.fatigue_mdf_drop,
-               syn.gains_v, syn.amplitude_exponent)
         mc = d.get("_muscle_consts")
         old = d.get("_muscle_consts_of")
-        if mc is None or old is None or any(map(is_not, key, old)):
+        if (mc is None or old is None or old[0] is not self.muscle_geometry._map_t
+                or old[1] is not self._neg_inv_vmax or old[2] is not self._fmax
+                or old[3] is not self._use_fv or old[4] is not opt.eps_rel
+                or old[5] is not opt.tol_nm or old[6] is not opt.max_iter
+                or old[7] is not fat.fatigue_rate or old[8] is not fat.recovery_rate
+                or old[9] is not fat.develop_gain or old[10] is not fat.relax_gain
+                or old[11] is not self._mix or old[12] is not self.profile.emg.fatigue_mdf_drop
+                or old[13] is not syn.gains_v or old[14] is not syn.amplitude_exponent):
             from hardware.sim._rig_kernels import muscle_constants
 
+            key = (self.muscle_geometry._map_t, self._neg_inv_vmax, self._fmax, self._use_fv,
+                   opt.eps_rel, opt.tol_nm, opt.max_iter, fat.fatigue_rate, fat.recovery_rate,
+                   fat.develop_gain, fat.relax_gain, self._mix,
+                   self.profile.emg.fatigue_mdf_drop, syn.gains_v, syn.amplitude_exponent)
             mc = self._muscle_consts = muscle_constants(*key[:-1], key[-1] == 1.0)
             self._muscle_consts_of = key
         if dt != self._fd_dt:
@@ -1242,6 +1257,7 @@ class SimSubject:
             # rows q, dq, ddq and (written by the kernel) tau; kept while the rows are the
             # attributes' values (the kernel wrote both), else built from them
             st = self._st = np.array((*self._q, *self._dq, *self._ddq, *self._q)).reshape(4, 4)
+            self._st_flat = st.reshape(16)  # its rows read back as one list below
         k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled
         # The kernel's results go into one of two buffers, in turn, whose views become the
@@ -1250,7 +1266,7 @@ class SimSubject:
         # previous values are still read as inputs and, the channel activations, kept as the
         # ramp's start); see _rig_kernels.muscle_period.
         mres = d.get("_mres")
-        if mres is None or mres[0][0].shape[0] != 4 * act.a.shape[0] + 16:
+        if mres is None or len(mres[0][0]) != 4 * len(act.a) + 16:
             mres = self._mres = (self._results_buffer(act.a.shape[0]),
                                  self._results_buffer(act.a.shape[0]))
             self._mres_i = 0
@@ -1283,10 +1299,10 @@ class SimSubject:
                 max(1, math.ceil(dt / fat._h_max)), fatigue_on, res)
         if not code & 1:  # _rig_kernels.MR_IK_OK
             self.ik_failures += 1
-        q, dq, ddq = st[:3].tolist()
-        self._q = q = tuple(q)
-        self._dq = dq = tuple(dq)
-        self._ddq = ddq = tuple(ddq)
+        v = self._st_flat.tolist()
+        self._q = q = tuple(v[0:4])
+        self._dq = dq = tuple(v[4:8])
+        self._ddq = ddq = tuple(v[8:12])
         self._st_of = (q, dq, ddq)
         self._tau = st[3]
         if not code & 4:  # MR_RAN: the kernel handed the update back
