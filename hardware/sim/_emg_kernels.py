@@ -11,6 +11,8 @@
   gets from scipy's compiled cascade (``scipy.signal._sosfilt._sosfilt``): the same recursion in
   the same order, bit-identical (tests/hardware/test_emg_synth.py); with it, a simulated run never
   imports ``scipy.signal`` (over a second of start-up).
+- :func:`shape_block`: the whole noise block's shaping (every channel's cascade and gain) in one
+  call, the same recursion as :func:`sosfilt_rows`.
 
 Import this module only when a kernel is about to run (it imports numba).
 """
@@ -125,8 +127,32 @@ def sosfilt_rows(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
             x[i, k] = v
 
 
+@njit(cache=True, nogil=True)
+def shape_block(sos: np.ndarray, w: np.ndarray, zi: np.ndarray, norm: np.ndarray,
+                out: np.ndarray) -> None:
+    """A noise block's shaping, every channel in one call: column ``c`` of ``w`` (n, ch) through
+    the cascade ``sos[c]`` (ch, n_sections, 6, ``a0 = 1``) with the state ``zi[c]`` (ch,
+    n_sections, 2, carried in place), times ``norm[c]``, into column ``c`` of ``out`` (n, ch).
+    What ``EmgSynth._next_block`` otherwise does in four :func:`sosfilt_rows` calls on the
+    transposed block and a ``np.multiply``: the same operations on the same values, so
+    bit-identical (tests/hardware/test_sim_kernels.py), without the transposed copy, the
+    per-channel slices and three of the four calls (~15 of the block's ~45 µs)."""
+    n_sec = sos.shape[1]
+    for c in range(w.shape[1]):
+        g = norm[c]
+        for k in range(w.shape[0]):
+            v = w[k, c]
+            for s in range(n_sec):
+                y = sos[c, s, 0] * v + zi[c, s, 0]
+                zi[c, s, 0] = sos[c, s, 1] * v - sos[c, s, 4] * y + zi[c, s, 1]
+                zi[c, s, 1] = sos[c, s, 2] * v - sos[c, s, 5] * y
+                v = y
+            out[k, c] = v * g
+
+
 def warm() -> None:
     """Load (or compile, the first time on a machine) every kernel of this module."""
     sos = np.array([[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]])
     impulse_energy(sos, 256)
     sosfilt_rows(sos, np.zeros((1, 4)), np.zeros((1, 1, 2)))
+    shape_block(sos[None], np.zeros((4, 1)), np.zeros((1, 1, 2)), np.ones(1), np.zeros((4, 1)))

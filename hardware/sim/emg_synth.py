@@ -148,6 +148,9 @@ def _pick_sosfilt_rows() -> Callable[[np.ndarray, np.ndarray, np.ndarray], None]
     return _sosfilt
 
 
+#: ``hardware.sim._emg_kernels.shape_block`` once loaded (EmgSynth._next_block, kernels on).
+_shape_block: Any = None
+
 #: The noise blocks' cascade: ``hardware.sim._emg_kernels.sosfilt_rows`` with the kernels on
 #: (bit-identical to scipy's, and no ``scipy.signal`` import, which costs over a second of
 #: start-up), else scipy's (:func:`_pick_sosfilt_rows`); each looked up on first use.
@@ -296,6 +299,8 @@ class EmgSynth:
         ch = self.n_channels
         self._zi = np.zeros((ch, 2, 2))
         self._sos = [shaping_sos(self.fs_hz, self.f_low_hz, self.f_high_hz) for _ in range(ch)]
+        self._sos_stack_of: tuple[np.ndarray, ...] | None = None  # see _sos_stack
+        self._sos_stack_a: np.ndarray | None = None
         g = _unit_gain(self._sos[0])
         self._norm = np.full(ch, 1.0 / g)
         self._scale = np.ones(ch)
@@ -323,12 +328,38 @@ class EmgSynth:
         if scale is not None:
             self._set_scale(scale)
         w = self._rng.standard_normal((self.block, self.n_channels))
-        rows = np.ascontiguousarray(w.T)  # one row per channel, filtered in place
-        for k in range(self.n_channels):
-            _sosfilt_rows(self._sos[k], rows[k : k + 1], self._zi[k : k + 1])
-        np.multiply(rows.T, self._norm, out=self._buf)
+        stack = self._sos_stack() if jit.ENABLED else None
+        if stack is not None:
+            # every channel's cascade and gain in one compiled call (the loop below, bit for bit)
+            global _shape_block
+            if _shape_block is None:
+                from hardware.sim._emg_kernels import shape_block
+
+                _shape_block = shape_block
+            _shape_block(stack, w, self._zi, self._norm, self._buf)
+        else:
+            rows = np.ascontiguousarray(w.T)  # one row per channel, filtered in place
+            for k in range(self.n_channels):
+                _sosfilt_rows(self._sos[k], rows[k : k + 1], self._zi[k : k + 1])
+            np.multiply(rows.T, self._norm, out=self._buf)
         self._floor = self._rng.standard_normal((self.block, self.n_channels)) * self.noise_floor_v
         self._pos = 0
+
+    def _sos_stack(self) -> np.ndarray | None:
+        """The channels' cascades as one (ch, n_sections, 6) array for the compiled block
+        (``_emg_kernels.shape_block``), rebuilt when a channel's cascade was replaced (by
+        identity: :meth:`_set_scale` replaces them, nothing edits one in place); None when
+        their shapes differ (a corner left to scipy's design), for the per-channel loop."""
+        sos = self._sos
+        of = self._sos_stack_of
+        if of is None or len(of) != len(sos) or any(a is not b for a, b in zip(of, sos)):
+            first = sos[0].shape
+            if all(x.shape == first for x in sos):
+                self._sos_stack_a = np.array(sos, dtype=np.float64)
+            else:
+                self._sos_stack_a = None
+            self._sos_stack_of = tuple(sos)
+        return self._sos_stack_a
 
     def shaped_noise(
         self, n: int, freq_scale: np.ndarray | None = None

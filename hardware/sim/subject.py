@@ -427,10 +427,14 @@ class SimSubject:
         if self._trk_on:
             self._hist = np.zeros((3, 2 * cap))
             self._ht, self._hu, self._hv = self._hist[0], self._hist[1], self._hist[2]
+            # see() stores through memoryviews of the rows: the same float64 slots, about half
+            # the cost of a numpy item assignment
+            self._h_put = (memoryview(self._ht), memoryview(self._hu), memoryview(self._hv))
         else:
             self._ht = [0.0] * (2 * cap)
             self._hu = [0.0] * (2 * cap)
             self._hv = [0.0] * (2 * cap)
+            self._h_put = (self._ht, self._hu, self._hv)
         self._h_start = 0  # physical index of the oldest view in the window
         self._h_n = 0  # views in the window (<= cap)
         self._h_t_last = 0.0  # time of the newest view (see), when _h_n > 0
@@ -520,18 +524,17 @@ class SimSubject:
                 # The same instant again: the newest view replaces it.
                 last = self._h_start + n - 1
                 j = last if last < cap else last - cap
-                self._hu[j] = self._hu[j + cap] = u
-                self._hv[j] = self._hv[j + cap] = v
+                _, hu, hv = self._h_put
+                hu[j] = hu[j + cap] = u
+                hv[j] = hv[j + cap] = v
                 return
         start = self._h_start
         j = start + n
         if j >= cap:
             j -= cap
-        ht = self._ht
+        ht, hu, hv = self._h_put
         ht[j] = ht[j + cap] = t
-        hu = self._hu
         hu[j] = hu[j + cap] = u
-        hv = self._hv
         hv[j] = hv[j + cap] = v
         self._h_t_last = t
         if n < cap:

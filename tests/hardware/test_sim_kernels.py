@@ -318,6 +318,31 @@ def test_compiled_noise_block_filter_is_bit_identical_to_scipys_cascade() -> Non
             assert zc.tobytes() == zs.tobytes() == np.ascontiguousarray(np.moveaxis(zp, 1, 0)).tobytes()
 
 
+def test_compiled_block_shaping_is_the_per_channel_loop_bit_for_bit() -> None:
+    """shape_block (EmgSynth._next_block's one call) against the loop it replaces: each channel
+    through sosfilt_rows with its own cascade and state, then times its gain."""
+    from hardware.sim import _emg_kernels as ek
+    from hardware.sim.emg_synth import shaping_sos
+
+    rng = np.random.default_rng(23)
+    for _ in range(50):
+        sos = [shaping_sos(2000.0, 60.0 * s, 120.0 * s) for s in rng.uniform(0.3, 1.5, 4)]
+        norm = rng.uniform(0.5, 2.0, 4)
+        zi = rng.standard_normal((4, 2, 2)) * 1e-3
+        z_loop, z_block = zi.copy(), zi.copy()
+        for n in (1, 4, 256):
+            w = rng.standard_normal((n, 4))
+            rows = w.T.copy()  # (ascontiguousarray would give a view of w for n = 1)
+            for k in range(4):
+                ek.sosfilt_rows(sos[k], rows[k : k + 1], z_loop[k : k + 1])
+            want = np.empty((n, 4))
+            np.multiply(rows.T, norm, out=want)
+            got = np.empty((n, 4))
+            ek.shape_block(np.array(sos), w, z_block, norm, got)
+            assert got.tobytes() == want.tobytes()
+            assert z_block.tobytes() == z_loop.tobytes()
+
+
 def test_synthesised_emg_is_the_same_with_the_kernels_off(monkeypatch) -> None:
     """EmgSynth's stream with the compiled noise-block filter and unit gain equals the stream of
     the scipy paths (kernels off) bit for bit, through spectrum shifts that redesign filters."""
