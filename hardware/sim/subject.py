@@ -1250,9 +1250,26 @@ class SimSubject:
                    self.profile.emg.fatigue_mdf_drop, syn.gains_v, syn.amplitude_exponent)
             mc = self._muscle_consts = muscle_constants(*key[:-1], key[-1] == 1.0)
             self._muscle_consts_of = key
-        if dt != self._fd_dt:
-            self._fd_dt = dt
-            self._fd_alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * dt)
+        # What depends on dt: the filtered differences' factor (as _muscle_update computes it),
+        # the activation gains (act.gains) and the fatigue sub-steps. dt = t - t_ms takes a
+        # handful of values a few ulps apart, in turn (half the updates change it), so they are
+        # kept per dt while their other inputs are the same objects: the same numbers without
+        # three exp() and a method call per update. (_fd_dt/_fd_alpha and act's own cache are
+        # left to the reference paths, which refresh them when dt differs.)
+        src = d.get("_dt_src")
+        if (src is None or src[0] is not act or src[1] is not act.tau_act_s
+                or src[2] is not act.tau_deact_s or src[3] is not fat._h_max):
+            self._dt_src = (act, act.tau_act_s, act.tau_deact_s, fat._h_max)
+            self._dt_factors = {}
+        dtf = self._dt_factors
+        got = dtf.get(dt)
+        if got is None:
+            if len(dtf) >= 64:
+                dtf.clear()
+            k_act, k_deact = act.gains(dt)
+            got = dtf[dt] = (1.0 - math.exp(-2.0 * math.pi * 10.0 * dt), k_act, k_deact,
+                             max(1, math.ceil(dt / fat._h_max)))
+        alpha, k_act, k_deact, n_sub = got
         st = d.get("_st")
         st_of = d.get("_st_of")
         if (st is None or st_of is None or st_of[0] is not self._q or st_of[1] is not self._dq
@@ -1261,7 +1278,6 @@ class SimSubject:
             # attributes' values (the kernel wrote both), else built from them
             st = self._st = np.array((*self._q, *self._dq, *self._ddq, *self._q)).reshape(4, 4)
             self._st_flat = st.reshape(16)  # its rows read back as one list below
-        k_act, k_deact = act.gains(dt)
         fatigue_on = fat.enabled
         # The kernel's results go into one of two buffers, in turn, whose views become the
         # state (activations, fatigue, channel activations, frequency scale, EMG ramp): the
@@ -1291,15 +1307,15 @@ class SimSubject:
             t_prev = self._t_ms
             code = _muscle_emg_period(
                 par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
-                fat.m_f, self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
-                max(1, math.ceil(dt / fat._h_max)), fatigue_on, syn._buf, syn._floor, syn._pos,
+                fat.m_f, self._ch_cur, hx, hy, hz, dt, alpha, k_act, k_deact, n_sub,
+                fatigue_on, syn._buf, syn._floor, syn._pos,
                 chunk, t0s, ring, offsets, self._emg_t, self._emg_dt, n, calls,
                 self._ms_period, t_prev, t, tail, base, res)
         else:
             code = _muscle_period(
                 par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
-                fat.m_f, self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
-                max(1, math.ceil(dt / fat._h_max)), fatigue_on, res)
+                fat.m_f, self._ch_cur, hx, hy, hz, dt, alpha, k_act, k_deact, n_sub,
+                fatigue_on, res)
         if not code & 1:  # _rig_kernels.MR_IK_OK
             self.ik_failures += 1
         v = self._st_flat.tolist()

@@ -279,3 +279,23 @@ def test_muscle_update_period_emg_goes_into_the_ring_in_the_muscle_kernel(
     monkeypatch.setattr(subjmod, "_muscle_emg_period", counted)
     _both(800)
     assert calls[0] > 100  # ~200 muscle updates in 800 periods, most of them this way
+
+
+def test_muscle_update_takes_a_changed_activation_time_constant() -> None:
+    """The muscle update keeps its dt-dependent factors per dt (SimSubject._dt_factors): a
+    reassigned activation time constant is taken at the next update, as without that cache
+    (the cache dropped at the change), and it changes the activations."""
+
+    def change(drop: bool) -> Step:
+        def event(rig: Any, i: int) -> None:
+            if i == 200:
+                rig.subject._act.tau_act_s = 0.03
+                if drop:
+                    rig.subject.__dict__.pop("_dt_src", None)
+        return event
+
+    kept = _run(True, 400, change(False))
+    dropped = _run(True, 400, change(True))
+    _same(kept, dropped)
+    unchanged = _run(True, 400)
+    assert not np.array_equal(np.array(kept["act"]), np.array(unchanged["act"]))
