@@ -1278,6 +1278,7 @@ class SimSubject:
             # attributes' values (the kernel wrote both), else built from them
             st = self._st = np.array((*self._q, *self._dq, *self._ddq, *self._q)).reshape(4, 4)
             self._st_flat = st.reshape(16)  # its rows read back as one list below
+            self._st_tau = st[3]  # the torques' row: _tau (a view, rewritten with st)
         fatigue_on = fat.enabled
         # The kernel's results go into one of two buffers, in turn, whose views become the
         # state (activations, fatigue, channel activations, frequency scale, EMG ramp): the
@@ -1303,7 +1304,10 @@ class SimSubject:
         if m > 1:
             calls = self._ck_calls
             chunk = np.empty((m * n, syn.n_channels))
-            t0s = np.empty(calls + 1)
+            # the calls' start times: read into a list (_keep_chunk) before the next update
+            t0s = d.get("_t0s_buf")
+            if t0s is None or len(t0s) != calls + 1:
+                t0s = self._t0s_buf = np.empty(calls + 1)
             t_prev = self._t_ms
             code = _muscle_emg_period(
                 par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
@@ -1323,7 +1327,7 @@ class SimSubject:
         self._dq = dq = tuple(v[4:8])
         self._ddq = ddq = tuple(v[8:12])
         self._st_of = (q, dq, ddq)
-        self._tau = st[3]
+        self._tau = self._st_tau
         if not code & 4:  # MR_RAN: the kernel handed the update back
             return False
         a, m_r, m_a, m_f, ch, fsc, r0, dr = views
