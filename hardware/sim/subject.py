@@ -96,7 +96,6 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
-from operator import is_not
 from pathlib import Path
 from typing import Any
 
@@ -428,12 +427,17 @@ class SimSubject:
         if self._trk_on:
             self._hist = np.zeros((3, 2 * cap))
             self._ht, self._hu, self._hv = self._hist[0], self._hist[1], self._hist[2]
+            # see() stores through memoryviews of the rows: the same float64 slots, about half
+            # the cost of a numpy item assignment
+            self._h_put = (memoryview(self._ht), memoryview(self._hu), memoryview(self._hv))
         else:
             self._ht = [0.0] * (2 * cap)
             self._hu = [0.0] * (2 * cap)
             self._hv = [0.0] * (2 * cap)
+            self._h_put = (self._ht, self._hu, self._hv)
         self._h_start = 0  # physical index of the oldest view in the window
         self._h_n = 0  # views in the window (<= cap)
+        self._h_t_last = 0.0  # time of the newest view (see), when _h_n > 0
         hold = self._to_uv(p)
         self._hold_u, self._hold_v = hold
         # Peaks of the seen target's speed and acceleration (m/s, m/s²) for the intention caps.
@@ -508,31 +512,35 @@ class SimSubject:
         u = float(p_des_uv[0])
         v = float(p_des_uv[1])
         n = self._h_n
-        ht = self._ht
-        if n:
-            last = self._h_start + n - 1
-            t_last = ht[last]
-            if t < t_last - 1e-9:
+        cap = _HISTORY_CAP
+        if n and t <= self._h_t_last:
+            # (the newest view's time kept as a float: comparing with the ring's numpy scalar
+            # costs more than the rest of the call)
+            if t < self._h_t_last - 1e-9:
                 # Time went backwards: a new stream.
                 self._h_start = 0
                 n = self._h_n = 0
-            elif t <= t_last:
+            else:
                 # The same instant again: the newest view replaces it.
-                j = last if last < _HISTORY_CAP else last - _HISTORY_CAP
-                self._hu[j] = self._hu[j + _HISTORY_CAP] = u
-                self._hv[j] = self._hv[j + _HISTORY_CAP] = v
+                last = self._h_start + n - 1
+                j = last if last < cap else last - cap
+                _, hu, hv = self._h_put
+                hu[j] = hu[j + cap] = u
+                hv[j] = hv[j + cap] = v
                 return
         start = self._h_start
         j = start + n
-        if j >= _HISTORY_CAP:
-            j -= _HISTORY_CAP
-        ht[j] = ht[j + _HISTORY_CAP] = t
-        self._hu[j] = self._hu[j + _HISTORY_CAP] = u
-        self._hv[j] = self._hv[j + _HISTORY_CAP] = v
-        if n < _HISTORY_CAP:
+        if j >= cap:
+            j -= cap
+        ht, hu, hv = self._h_put
+        ht[j] = ht[j + cap] = t
+        hu[j] = hu[j + cap] = u
+        hv[j] = hv[j + cap] = v
+        self._h_t_last = t
+        if n < cap:
             self._h_n = n + 1
         else:
-            self._h_start = start + 1 if start + 1 < _HISTORY_CAP else 0
+            self._h_start = start + 1 if start + 1 < cap else 0
 
     def step(
         self, t_s: float, dt_s: float, hand_w: np.ndarray, hand_vel_w: np.ndarray
@@ -1220,21 +1228,48 @@ class SimSubject:
         act, fat, opt = self._act, self._fatigue, self._opt
         # The constants' sources, by identity: one reassigned (a test speeding fatigue up, another
         # amplitude exponent) rebuilds them; edit them in place only before a reset.
+        # (Tested one by one, in _muscle_consts_of's order, without building the tuple: this
+        # runs every update and the chain of `is` costs about a third of the tuple and
+        # any(map(is_not, ...)).)
         syn = self._emg
-        key = (self.muscle_geometry._map_t, self._neg_inv_vmax, self._fmax, self._use_fv,
-               opt.eps_rel, opt.tol_nm, opt.max_iter, fat.fatigue_rate, fat.recovery_rate,
-               fat.develop_gain, fat.relax_gain, self._mix, self.profile.emg.fatigue_mdf_drop,
-               syn.gains_v, syn.amplitude_exponent)
         mc = d.get("_muscle_consts")
         old = d.get("_muscle_consts_of")
-        if mc is None or old is None or any(map(is_not, key, old)):
+        if (mc is None or old is None or old[0] is not self.muscle_geometry._map_t
+                or old[1] is not self._neg_inv_vmax or old[2] is not self._fmax
+                or old[3] is not self._use_fv or old[4] is not opt.eps_rel
+                or old[5] is not opt.tol_nm or old[6] is not opt.max_iter
+                or old[7] is not fat.fatigue_rate or old[8] is not fat.recovery_rate
+                or old[9] is not fat.develop_gain or old[10] is not fat.relax_gain
+                or old[11] is not self._mix or old[12] is not self.profile.emg.fatigue_mdf_drop
+                or old[13] is not syn.gains_v or old[14] is not syn.amplitude_exponent):
             from hardware.sim._rig_kernels import muscle_constants
 
+            key = (self.muscle_geometry._map_t, self._neg_inv_vmax, self._fmax, self._use_fv,
+                   opt.eps_rel, opt.tol_nm, opt.max_iter, fat.fatigue_rate, fat.recovery_rate,
+                   fat.develop_gain, fat.relax_gain, self._mix,
+                   self.profile.emg.fatigue_mdf_drop, syn.gains_v, syn.amplitude_exponent)
             mc = self._muscle_consts = muscle_constants(*key[:-1], key[-1] == 1.0)
             self._muscle_consts_of = key
-        if dt != self._fd_dt:
-            self._fd_dt = dt
-            self._fd_alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 * dt)
+        # What depends on dt: the filtered differences' factor (as _muscle_update computes it),
+        # the activation gains (act.gains) and the fatigue sub-steps. dt = t - t_ms takes a
+        # handful of values a few ulps apart, in turn (half the updates change it), so they are
+        # kept per dt while their other inputs are the same objects: the same numbers without
+        # three exp() and a method call per update. (_fd_dt/_fd_alpha and act's own cache are
+        # left to the reference paths, which refresh them when dt differs.)
+        src = d.get("_dt_src")
+        if (src is None or src[0] is not act or src[1] is not act.tau_act_s
+                or src[2] is not act.tau_deact_s or src[3] is not fat._h_max):
+            self._dt_src = (act, act.tau_act_s, act.tau_deact_s, fat._h_max)
+            self._dt_factors = {}
+        dtf = self._dt_factors
+        got = dtf.get(dt)
+        if got is None:
+            if len(dtf) >= 64:
+                dtf.clear()
+            k_act, k_deact = act.gains(dt)
+            got = dtf[dt] = (1.0 - math.exp(-2.0 * math.pi * 10.0 * dt), k_act, k_deact,
+                             max(1, math.ceil(dt / fat._h_max)))
+        alpha, k_act, k_deact, n_sub = got
         st = d.get("_st")
         st_of = d.get("_st_of")
         if (st is None or st_of is None or st_of[0] is not self._q or st_of[1] is not self._dq
@@ -1242,7 +1277,8 @@ class SimSubject:
             # rows q, dq, ddq and (written by the kernel) tau; kept while the rows are the
             # attributes' values (the kernel wrote both), else built from them
             st = self._st = np.array((*self._q, *self._dq, *self._ddq, *self._q)).reshape(4, 4)
-        k_act, k_deact = act.gains(dt)
+            self._st_flat = st.reshape(16)  # its rows read back as one list below
+            self._st_tau = st[3]  # the torques' row: _tau (a view, rewritten with st)
         fatigue_on = fat.enabled
         # The kernel's results go into one of two buffers, in turn, whose views become the
         # state (activations, fatigue, channel activations, frequency scale, EMG ramp): the
@@ -1250,7 +1286,7 @@ class SimSubject:
         # previous values are still read as inputs and, the channel activations, kept as the
         # ramp's start); see _rig_kernels.muscle_period.
         mres = d.get("_mres")
-        if mres is None or mres[0][0].shape[0] != 4 * act.a.shape[0] + 16:
+        if mres is None or len(mres[0][0]) != 4 * len(act.a) + 16:
             mres = self._mres = (self._results_buffer(act.a.shape[0]),
                                  self._results_buffer(act.a.shape[0]))
             self._mres_i = 0
@@ -1268,27 +1304,30 @@ class SimSubject:
         if m > 1:
             calls = self._ck_calls
             chunk = np.empty((m * n, syn.n_channels))
-            t0s = np.empty(calls + 1)
+            # the calls' start times: read into a list (_keep_chunk) before the next update
+            t0s = d.get("_t0s_buf")
+            if t0s is None or len(t0s) != calls + 1:
+                t0s = self._t0s_buf = np.empty(calls + 1)
             t_prev = self._t_ms
             code = _muscle_emg_period(
                 par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
-                fat.m_f, self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
-                max(1, math.ceil(dt / fat._h_max)), fatigue_on, syn._buf, syn._floor, syn._pos,
+                fat.m_f, self._ch_cur, hx, hy, hz, dt, alpha, k_act, k_deact, n_sub,
+                fatigue_on, syn._buf, syn._floor, syn._pos,
                 chunk, t0s, ring, offsets, self._emg_t, self._emg_dt, n, calls,
                 self._ms_period, t_prev, t, tail, base, res)
         else:
             code = _muscle_period(
                 par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
-                fat.m_f, self._ch_cur, hx, hy, hz, dt, self._fd_alpha, k_act, k_deact,
-                max(1, math.ceil(dt / fat._h_max)), fatigue_on, res)
+                fat.m_f, self._ch_cur, hx, hy, hz, dt, alpha, k_act, k_deact, n_sub,
+                fatigue_on, res)
         if not code & 1:  # _rig_kernels.MR_IK_OK
             self.ik_failures += 1
-        q, dq, ddq = st[:3].tolist()
-        self._q = q = tuple(q)
-        self._dq = dq = tuple(dq)
-        self._ddq = ddq = tuple(ddq)
+        v = self._st_flat.tolist()
+        self._q = q = tuple(v[0:4])
+        self._dq = dq = tuple(v[4:8])
+        self._ddq = ddq = tuple(v[8:12])
         self._st_of = (q, dq, ddq)
-        self._tau = st[3]
+        self._tau = self._st_tau
         if not code & 4:  # MR_RAN: the kernel handed the update back
             return False
         a, m_r, m_a, m_f, ch, fsc, r0, dr = views
