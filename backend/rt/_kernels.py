@@ -16,7 +16,8 @@ not cover, so that the tick's Python path runs that sample with the objects' sta
 trial, the objective's once-per-window refresh of its sums, a revolution the log or the model
 seeker closes (a row appended, a least-squares update), the seeker's start, the end of the model
 seeker's opening sweep (its decision), non-finite activations. The convergence criterion is not in
-the kernel: the tick feeds it the θ̂ of each row afterwards (it does not feed back into the loop).
+:func:`trial_block`: it reads the rows' θ̂ afterwards (it does not feed back into the loop), in
+:func:`tick_block`'s call after the block, or from the tick in Python.
 
 :func:`robot_law` is the robot cycle's control law; :func:`robot_cycle` the whole cycle after a
 good read (end-effector kinematics, P in the display plane, the safety motion check, the law),
@@ -35,11 +36,12 @@ import numpy as np
 from core.jit import guard_cache
 
 # tick_block compiles in the EMG chain's kernel (numba's cache checks this file only)
-guard_cache(__file__, "../control/_kernels.py")
+guard_cache(__file__, "../control/_kernels.py", "../control/_convergence_run.py")
 
 from numba import njit  # noqa: E402
 
-from backend.control._kernels import emg_envelope_checked  # noqa: E402
+from backend.control._convergence_run import S_CONV, S_SIZE  # noqa: E402
+from backend.control._kernels import convergence_run, emg_envelope_checked  # noqa: E402
 
 # ---- indices into the state vector (st) -------------------------------------------------------
 # tick
@@ -120,7 +122,14 @@ C_HPC, C_HPG, C_LPC, C_LPG, C_NWARM, C_WRAP, C_A, C_W, C_PHI, C_KDT, C_MAXSTEP, 
 # model (ModelSeeker)
 M_T, M_HOLDING, M_BN, M_BC2, M_BS2, M_BC4, M_BS4, M_THETA_HAT, M_SWEEP, M_AMP, M_PHASE = range(100, 111)
 M_TARGET, M_AMP_TARGET, M_REVS, M_SWEEP_TOTAL, M_SWEEP_STEP, M_ASTEP, M_DPHASE, M_MAXSTEP, M_NREV, M_DT = range(111, 121)
+# the convergence criterion in tick_block (after the block's rows)
+K_CONV_ON = 123    # 1: tick_block runs the criterion (the trial has a seeker, the detector's state is arrays)
+K_CONV_ARM = 124   # the criterion's arming time (RunningTrial._conv_arm_s)
+K_CONV_R = 125     # convergence_run's result, when tick_block returns it flagged (CONV_NOTE)
 STATE_SIZE = 128
+#: added to tick_block's count when the criterion declared convergence or its rings must grow
+#: (st[K_CONV_R]: the row of the declaration, or -2 - the row that did not fit)
+CONV_NOTE = 1024
 
 _PI = math.pi
 _HALF_PI = 0.5 * math.pi
@@ -138,9 +147,10 @@ def _wrap_half_pi(x: float) -> float:
 
 @njit(cache=True, nogil=True)
 def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarray, act: np.ndarray,
-                q: np.ndarray, dq: np.ndarray, tau: np.ndarray, j0: int) -> int:
+                qdt: np.ndarray, j0: int) -> int:
     """Samples ``j0..`` of the block (``rows.shape[0]`` of them; ``emg``/``act`` the block's raw
-    EMG and activations, all valid; ``q``, ``dq``, ``tau`` the robot's part of the row). Returns
+    EMG and activations, all valid; ``qdt`` the robot's part of the row, q, dq and τ in one
+    vector: the tick's three arrays are views of it). Returns
     the index of the first sample not run (``rows.shape[0]`` when all were)."""
     n_blk = rows.shape[0]
     dt = st[K_DT]
@@ -443,10 +453,8 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
         r[14] = p_uv1
         r[15] = p_des0
         r[16] = p_des1
-        for i in range(n_rp):
-            r[col_rp + i] = q[i]
-            r[col_rp + n_rp + i] = dq[i]
-            r[col_rp + 2 * n_rp + i] = tau[i]
+        for i in range(3 * n_rp):
+            r[col_rp + i] = qdt[i]
         c = col_flags
         r[c] = float(flags)
         r[c + 1] = st[K_TRIAL_ID]
@@ -463,15 +471,31 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
 @njit(cache=True, nogil=True)
 def tick_block(emg: np.ndarray, act: np.ndarray, lim: float, bp_k: np.ndarray, bp_zi: np.ndarray,
                lp_k: np.ndarray, lp_zi: np.ndarray, norm_k: np.ndarray, flags: int, st: np.ndarray,
-               buf: np.ndarray, rows: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> int:
+               buf: np.ndarray, rows: np.ndarray, qdt: np.ndarray, det_st: np.ndarray,
+               det_ring: np.ndarray) -> int:
     """The tick's block in one call: the EMG chain with its saturation check
     (``backend.control._kernels.emg_envelope_checked``: the block's activations into ``act``),
-    then :func:`trial_block` from the first sample. Returns -1, nothing changed, when a sample
-    is out of ``±lim`` (or NaN): the tick's Python check then handles the block; else what
-    :func:`trial_block` returns (the activations of the whole block are in ``act`` either way)."""
+    then :func:`trial_block` from the first sample, then (with ``st[K_CONV_ON]``) the
+    convergence criterion on the rows it wrote (``convergence_run`` on the detector's state
+    ``det_st``, ``det_ring``: what ``Tick._kernel_after`` does in Python, the same calls on the
+    same rows). Returns -1, nothing changed, when a sample is out of ``±lim`` (or NaN): the
+    tick's Python check then handles the block; else what :func:`trial_block` returns (the
+    activations of the whole block are in ``act`` either way), plus CONV_NOTE when the
+    criterion has something for the tick to do (see K_CONV_R)."""
     if not emg_envelope_checked(emg, act, lim, bp_k, bp_zi, lp_k, lp_zi, norm_k, flags):
         return -1
-    return trial_block(st, buf, rows, emg, act, q, dq, tau, 0)
+    n = trial_block(st, buf, rows, emg, act, qdt, 0)
+    if n > 0 and st[K_CONV_ON] != 0.0 and st[K_T] >= st[K_CONV_ARM] and det_st[S_CONV] == 0.0:
+        # the first sample at t >= the arming time (the rows' trial time)
+        arm = st[K_CONV_ARM]
+        i0 = 0
+        while i0 < n and rows[i0, 0] < arm:
+            i0 += 1
+        r = convergence_run(det_st, det_ring, rows, i0, n, 0, 12)  # 12: theta_hat_rad's column
+        if r != -1:
+            st[K_CONV_R] = r
+            return n + CONV_NOTE
+    return n
 
 
 def warm() -> None:
@@ -481,14 +505,13 @@ def warm() -> None:
     st = np.zeros(STATE_SIZE)
     st[K_DT] = 5e-4
     st[K_T_END] = -1.0  # stops at once: loads the code without running a sample
-    trial_block(st, np.zeros((4, 4)), np.zeros((1, 40)), np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(4),
-                np.zeros(4), np.zeros(4), 0)
+    trial_block(st, np.zeros((4, 4)), np.zeros((1, 40)), np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(12), 0)
     # the EMG chain's argument types as EmgChain builds them: band-pass and low-pass coefficients
     # (sections, 7) and states (sections, 2, channels), normalisation (3, channels), int flags
     k = np.zeros((1, 7))
     zi = np.zeros((1, 2, 4))
     tick_block(np.zeros((1, 4)), np.empty((1, 4)), 1.0, k, zi, k, zi.copy(), np.zeros((3, 4)), 0, st,
-               np.zeros((4, 4)), np.zeros((1, 40)), np.zeros(4), np.zeros(4), np.zeros(4))
+               np.zeros((4, 4)), np.zeros((1, 40)), np.zeros(12), np.zeros(S_SIZE), np.zeros((4, 4)))
 
 
 # ---- the robot cycle's interaction and control law --------------------------------------------
@@ -692,9 +715,10 @@ Y_R2 = 13
 Y_DEPTH = 14
 Y_EE = 15
 Y_DQLIM = 18
-# outputs (co): p_uv (2), depth, the end-effector position (3)
-O_PU, O_PV, O_DEPTH, O_PX, O_PY, O_PZ = range(6)
-O_SIZE = 6
+# outputs (co): p_uv (2), depth, the end-effector position (3), and after CYCLE_DONE the law's
+# saturation flag (rs[R_SAT], here so that one read of co gives the tick all it needs without a fade)
+O_PU, O_PV, O_DEPTH, O_PX, O_PY, O_PZ, O_SAT = range(7)
+O_SIZE = 7
 # robot_cycle's return codes
 CYCLE_DONE = 0      # torques in tau, law state in rs
 CYCLE_TRIP = 1      # the motion check trips (SafetySupervisor.check_motion decides the same)
@@ -813,8 +837,8 @@ def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, d
     same values: it returns CYCLE_TRIP, the law not run, exactly when that method trips on
     ``dq`` and ``co``'s p_uv and depth), then :func:`robot_law` (``rs[R_PU:R_PV+1]`` set here
     from this cycle's P when the fade runs) with the gravity torques ``g``, or, when ``g`` is
-    empty, with the chain's own (:func:`_gravity`, into ``wk[12 n:13 n]``). Returns CYCLE_DONE,
-    CYCLE_TRIP or CYCLE_LAW."""
+    empty, with the chain's own (:func:`_gravity`, into ``wk[12 n:13 n]``). Returns CYCLE_DONE
+    (``co[O_SAT]`` then the law's saturation flag), CYCLE_TRIP or CYCLE_LAW."""
     n = int(cp[Y_N])
     _kinematics(cp, q, jac, wk, co)
     dx = co[O_PX] - cp[Y_C]
@@ -846,6 +870,7 @@ def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, d
             return CYCLE_LAW
     elif not robot_law(rs, rp, q, dq, g, jac, tau):
         return CYCLE_LAW
+    co[O_SAT] = rs[R_SAT]
     return CYCLE_DONE
 
 

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from backend.control._convergence_run import S_SIZE
+from backend.control.convergence import ConvergenceDetector
 from backend.control.esc import ExtremumSeeker
 from backend.control.objective import Objective
 from backend.control.seekers.classic import ClassicSeeker
@@ -34,6 +36,11 @@ from backend.rt import _kernels as kn
 from core.telemetry import FIELDS, SafetyFlag
 
 __all__ = ["TrialKernel", "supports"]
+
+# tick_block's detector arguments when the criterion is not in its call (their types, not used)
+_NO_DET_ST = np.zeros(S_SIZE)
+_NO_DET_RING = np.zeros((4, 1))
+_CONV_NOTE = kn.CONV_NOTE
 
 assert (kn.K_K, kn.K_TLOOP, kn.K_THETA, kn.K_FLAGS, kn.K_LAST_EMG, kn.K_RAMP_X, kn.K_RAMP_STOPPED,
         kn.K_PDES) == (0, 1, 2, 3, 4, 5, 6, 8)
@@ -156,6 +163,19 @@ class TrialKernel:
         st[kn.K_WIDTH] = lay.width
         st[kn.K_RATE_BIT] = int(SafetyFlag.THETA_RATE_LIMITED)
         st[kn.K_HOLD_BIT] = int(SafetyFlag.ESC_HOLD)
+        # the convergence criterion in the one-call block (Tick._kernel_after's, the same calls on
+        # the same rows) when the seeker runs and the detector is the array-state one; the tick
+        # runs it otherwise (conv_in_kernel False)
+        det = run.detector
+        self.det = det
+        self.conv_in_kernel = (esc is not None and type(det) is ConvergenceDetector
+                               and type(det._st) is np.ndarray and type(det._ring) is np.ndarray)
+        if self.conv_in_kernel:
+            st[kn.K_CONV_ON] = 1.0
+            st[kn.K_CONV_ARM] = run._conv_arm_s
+            self._det_st = det._st
+        else:
+            self._det_st = _NO_DET_ST
         # seeker
         if esc is None:
             st[kn.K_SEEKER] = 0.0
@@ -183,39 +203,48 @@ class TrialKernel:
         self._st_tick = self.st[:10]
         self._st_trial = self.st[kn.K_T:kn.K_THETA_HAT + 1]
         self._st_traj = self.st[kn.K_PHASE:kn.K_MORPH_LEFT + 1]
+        self._st_pdes = self.st[kn.K_PDES:kn.K_PDES + 2]  # the cursor, copied into tick.p_des
+        self._ramp = ramp
         self._kernel = kn.trial_block
         self._fused = kn.tick_block
         self._morphing = tr._morph_left > 0.0
         self.dirty = False  # the objects lack state only the kernel holds (flush writes it back)
 
     def run_block(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, p_uv: list[float],
-                  base_flags: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> int:
+                  base_flags: int, qdt: np.ndarray) -> int:
         """Run the block's samples from the first; returns how many ran (the Python path runs
-        the rest). The objects hold the kernel's state on return."""
+        the rest). The objects hold the kernel's state on return. ``qdt``: the tick's q, dq and τ
+        (one vector, of which its three arrays are views). The convergence criterion is left to
+        the tick (Tick._kernel_after)."""
         st = self.st
         st[kn.K_PUV] = p_uv[0]
         st[kn.K_PUV + 1] = p_uv[1]
         st[kn.K_BASE_FLAGS] = base_flags
-        n = self._kernel(st, self.buf, rows, samples, env, q, dq, tau, 0)
+        n = self._kernel(st, self.buf, rows, samples, env, qdt, 0)
         if n:
             self._unpack()
             self.dirty = True
         return n
 
     def run_fused(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, lim: float,
-                  chain_args: tuple[Any, ...], p_uv: list[float], base_flags: int, q: np.ndarray,
-                  dq: np.ndarray, tau: np.ndarray) -> int:
+                  chain_args: tuple[Any, ...], p_uv: list[float], base_flags: int, qdt: np.ndarray) -> int:
         """:meth:`run_block` with the EMG chain in the same compiled call
         (``backend.rt._kernels.tick_block``: the envelopes into ``env``, ``chain_args`` from
-        ``EmgChain.block_args``); -1, nothing changed, when a sample is out of ``±lim``."""
+        ``EmgChain.block_args``) and, with :attr:`conv_in_kernel`, the convergence criterion on
+        the rows (a declaration, or rings to grow, handed to ``Tick._kernel_note``); -1, nothing
+        changed, when a sample is out of ``±lim``."""
         st = self.st
         st[kn.K_PUV] = p_uv[0]
         st[kn.K_PUV + 1] = p_uv[1]
         st[kn.K_BASE_FLAGS] = base_flags
-        n = self._fused(samples, env, lim, *chain_args, st, self.buf, rows, q, dq, tau)
+        n = self._fused(samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st,
+                        self.det._ring if self.conv_in_kernel else _NO_DET_RING)
         if n > 0:
             self._unpack()
             self.dirty = True
+            if n >= _CONV_NOTE:
+                n -= _CONV_NOTE
+                self.tick._kernel_note(self.run, self, n, int(st[kn.K_CONV_R]))
         return n
 
     def converged(self) -> None:
@@ -231,12 +260,11 @@ class TrialKernel:
             self._st_tick.tolist()
         tick.k = int(k)
         tick.flags = int(flags)
-        ramp = tick._ramp
+        ramp = self._ramp
         ramp.x = ramp_x
         ramp.stopped = ramp_stopped != 0.0
-        p = [p0, p1]
-        tick._p_des_l = p
-        tick.p_des = np.array(p)
+        tick._p_des_l = [p0, p1]
+        tick.p_des = self._st_pdes.copy()  # a new array each block (the display may keep the last)
         run = self.run
         run.t, _, run.J, run.J_f, run.theta_hat = self._st_trial.tolist()
         tr = self.traj

@@ -74,6 +74,10 @@ assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH
 assert all(FIELDS[a].stop == FIELDS[b].start for a, b in zip(_ROW_ORDER, _ROW_ORDER[1:], strict=False))
 assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop - FIELDS["p_m"].start == 2
 
+#: backend.rt._kernels.O_SIZE (asserted when the kernels load: the tick allocates it before)
+_CYCLE_OUT_SIZE = 7
+
+
 def _load_rt_kernels() -> Any:
     """backend.rt._kernels (imported on first use: it imports numba)."""
     from backend.rt import _kernels as kn
@@ -82,6 +86,10 @@ def _load_rt_kernels() -> Any:
     assert tuple(range(15)) == (
         kn.R_FADE_VALUE, kn.R_FADE_RATE, kn.R_FADE_ACTIVE, kn.R_IWORK, kn.R_IFORCE_MAX, kn.R_IP0,
         kn.R_IP1, kn.R_FU, kn.R_FV, kn.R_PU, kn.R_PV, kn.R_PDES0, kn.R_PDES1, kn.R_SAT, kn.R_USE_FADE)
+    # the robot cycle's outputs, which Tick._cycle_kernel unpacks in one assignment (P first: the
+    # tick's p_uv is a view of them)
+    assert (kn.O_PU, kn.O_PV, kn.O_DEPTH, kn.O_SAT, kn.O_SIZE) == (0, 1, 2, 6, _CYCLE_OUT_SIZE)
+    assert kn.CYCLE_DONE == 0
     return kn
 
 
@@ -264,11 +272,15 @@ class Tick:
         # loop state
         self.k = 0  # EMG samples processed since start
         self.t_loop = 0.0
-        self.q = self.q_des.copy()
-        self.dq = np.zeros(n_joints)
+        # q, dq and τ as of the last robot cycle: views of one vector, which the compiled block
+        # takes as one argument for the row's robot part
+        self._qdt = np.zeros(3 * n_joints)
+        self.q = self._qdt[:n_joints]
+        self.q[:] = self.q_des
+        self.dq = self._qdt[n_joints:2 * n_joints]
         self._engage_pending = s.engage_s > 0.0  # soft engagement at the next good robot read
         self._engage = EngageProfile(max(1, int(round(s.engage_s * s.robot_rate_hz))))
-        self.tau = np.zeros(n_joints)
+        self.tau = self._qdt[2 * n_joints:]
         self._kplan: Any = None  # the compiled path's state for the running trial (backend.rt.fastpath)
         # the compiled robot law's constants, their key (law, held posture) and its state vector
         self._law_params: np.ndarray | None = None
@@ -282,7 +294,9 @@ class Tick:
         self._cycle_key: tuple[Any, Any] = (None, None)
         self._cycle_jac = np.zeros((3, n_joints))
         self._cycle_wk = np.zeros(13 * n_joints)
-        self._cycle_out = np.zeros(6)
+        # the compiled cycle's outputs; p_uv (below) is a view of their first two, which the
+        # kernel writes (allocated once: p_uv must stay the same array)
+        self._cycle_out = np.zeros(_CYCLE_OUT_SIZE)
         self._cycle_grav = False  # the cycle kernel computes the gravity torques (set by _cycle_setup)
         self._g_kernel = np.zeros(0)  # robot_cycle's "compute g" argument
         # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
@@ -291,7 +305,7 @@ class Tick:
         self._jac_now: np.ndarray | None = None
         self._jac_none = np.zeros((3, n_joints))
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
-        self.p_uv = np.zeros(2)
+        self.p_uv = self._cycle_out[:2]
         self._p_uv_l: list[float] = [0.0, 0.0]
         self.p_des = self.trajectory.position(0.0)
         self._p_des_l: list[float] = self.p_des.tolist()
@@ -385,11 +399,17 @@ class Tick:
                     env = np.empty(samples.shape)
                     j_fused = kp.run_fused(rows, samples, env, self._emg_sat_v, args, self._p_uv_l,
                                            self.safety.latched_flags | (_F_SAT if self._sat_this_cycle else 0),
-                                           self.q, self.dq, self.tau)
+                                           self._qdt)
                     if j_fused < 0:
                         env = None  # a sample out of range: nothing ran; the checks below handle it
                     else:
-                        self._kernel_after(run, kp, j_fused)
+                        if not kp.conv_in_kernel:
+                            self._kernel_after(run, kp, j_fused)
+                        if j_fused == block:  # the whole block ran (the steady case): done
+                            self.emg_last = samples[block - 1]
+                            self.act = env[block - 1]
+                            self._emg_last_l = self._act_l = None  # their lists, when the Python path needs them
+                            return
             if env is None:
                 # every sample valid: the envelopes in one compiled call that also checks them
                 env = self.chain.process_block_checked(samples, self._emg_sat_v)
@@ -608,7 +628,7 @@ class Tick:
         first up to the first it does not cover; returns how many it ran. Feeds the convergence
         criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
         n = kp.run_block(self.rows, samples, env if env.ndim == 2 else env[None, :],
-                         self._p_uv_l, base_flags, self.q, self.dq, self.tau)
+                         self._p_uv_l, base_flags, self._qdt)
         self._kernel_after(run, kp, n)
         return n
 
@@ -623,15 +643,32 @@ class Tick:
             while rows[i0, 0] < arm:  # the first sample at t >= arm
                 i0 += 1
             j = det.update_rows(rows, i0, n, 0, self._col_theta_hat, True)  # the tick's own rows
-            if j >= 0 and not run.converged_sent:
-                run.converged_sent = True
-                t_loop = self.t_loop
-                self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
-                self._event("converged", trial_id=run.cfg.trial_id, t_s=float(rows[j, 0]), solution_rad=det.solution_rad,
-                            declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
-                self.t_loop = t_loop
-                rows[j:n, self.layout.fields["converged"].start] = 1.0
-                kp.converged()
+            if j >= 0:
+                self._kernel_declared(run, kp, n, j)
+
+    def _kernel_note(self, run: RunningTrial, kp: Any, n: int, r: int) -> None:
+        """The one-call block's criterion (backend.rt._kernels.tick_block) after ``n`` samples
+        returned ``r``: the row of the declaration, or ``-2 - i`` when row ``i`` did not fit in the
+        detector's rings (:meth:`ConvergenceDetector.update_rows` grows them and goes on from it)."""
+        if r < -1:
+            r = run.detector.update_rows(self.rows, -2 - r, n, 0, self._col_theta_hat, True)
+        if r >= 0:
+            self._kernel_declared(run, kp, n, r)
+
+    def _kernel_declared(self, run: RunningTrial, kp: Any, n: int, j: int) -> None:
+        """Convergence declared at row ``j`` of the ``n`` the compiled path ran: the event, and
+        the block's rows from ``j`` on say so."""
+        if not run.converged_sent:
+            det = run.detector
+            rows = self.rows
+            run.converged_sent = True
+            t_loop = self.t_loop
+            self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
+            self._event("converged", trial_id=run.cfg.trial_id, t_s=float(rows[j, 0]), solution_rad=det.solution_rad,
+                        declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
+            self.t_loop = t_loop
+            rows[j:n, self.layout.fields["converged"].start] = 1.0
+            kp.converged()
 
     # ------------------------------------------------------------------ pieces of the step
     def _robot_cycle(self) -> None:
@@ -796,24 +833,35 @@ class Tick:
             cp = self._cycle_setup(kn)
             if cp is None:
                 return -1
-        use_fade = self._fade.active
+        fade = self._fade
+        use_fade = fade.active
         rp = self._law_pack(kn, use_fade, True)
+        rs = self._law_state
         q = self.q
         co = self._cycle_out
         # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
         g = self._g_kernel if self._cycle_grav and self.compiled_gravity else kernel_array(self.controller._gravity(q))
-        code = kn.robot_cycle(self._law_state, rp, cp, q, self.dq, g, self._cycle_jac, self._cycle_wk, co, self.tau)
-        pu, pv, depth, _, _, _ = co.tolist()
-        self.p_uv[0] = pu
-        self.p_uv[1] = pv
+        code = kn.robot_cycle(rs, rp, cp, q, self.dq, g, self._cycle_jac, self._cycle_wk, co, self.tau)
+        # p_uv is a view of co: the kernel has written it
+        pu, pv, depth, _, _, _, sat = co.tolist()
         self._p_uv_l = [pu, pv]
         self.depth_m = depth
         self._jac_now = self._cycle_jac
-        if code == kn.CYCLE_DONE:
-            self._law_unpack(use_fade)
-            if use_fade:  # the objects _law_unpack just wrote, for the next cycle's _law_pack
-                self._law_stamp = (self._law_state, self._fade.value, self._fade.rate, self._iwork,
-                                   self._iforce_max, self._ip_prev, self.interaction_force_uv)
+        if code == 0:  # CYCLE_DONE: _law_unpack's writes, from co's copy of the flag without a fade
+            self._sat_this_cycle = sat != 0.0
+            self.controller.nonfinite = False
+            if use_fade:
+                value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, _, _ = rs.tolist()
+                fade.value = value
+                fade.rate = rate
+                fade.active = active != 0.0
+                self._iwork = work
+                self._iforce_max = fmax
+                self._ip_prev = ip = (ip0, ip1)
+                self.interaction_force_uv = fuv = [fu, fv]
+                # the objects just written, for the next cycle's _law_pack
+                self._law_stamp = (rs, value, rate, work, fmax, ip, fuv)
+            return 0
         return int(code)
 
     def _cycle_setup(self, kn: Any) -> np.ndarray | None:
@@ -841,7 +889,6 @@ class Tick:
         self._cycle_key = (sl, model)  # the limits and the model the constants were taken from
         self._cycle_jac = np.zeros((3, n))
         self._cycle_wk = np.zeros(13 * n)
-        self._cycle_out = np.zeros(kn.O_SIZE)
         # the kernel's gravity applies when the controller's gravity is this model's WamModel.gravity
         grav = self.controller._gravity
         self._cycle_grav = (getattr(grav, "__func__", None) is WamModel.gravity
