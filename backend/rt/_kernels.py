@@ -472,7 +472,7 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
 def tick_block(emg: np.ndarray, act: np.ndarray, lim: float, bp_k: np.ndarray, bp_zi: np.ndarray,
                lp_k: np.ndarray, lp_zi: np.ndarray, norm_k: np.ndarray, flags: int, st: np.ndarray,
                buf: np.ndarray, rows: np.ndarray, qdt: np.ndarray, det_st: np.ndarray,
-               det_ring: np.ndarray) -> int:
+               det_ring: np.ndarray, p_uv0: float, p_uv1: float, base_flags: int) -> int:
     """The tick's block in one call: the EMG chain with its saturation check
     (``backend.control._kernels.emg_envelope_checked``: the block's activations into ``act``),
     then :func:`trial_block` from the first sample, then (with ``st[K_CONV_ON]``) the
@@ -481,9 +481,14 @@ def tick_block(emg: np.ndarray, act: np.ndarray, lim: float, bp_k: np.ndarray, b
     same rows). Returns -1, nothing changed, when a sample is out of ``±lim`` (or NaN): the
     tick's Python check then handles the block; else what :func:`trial_block` returns (the
     activations of the whole block are in ``act`` either way), plus CONV_NOTE when the
-    criterion has something for the tick to do (see K_CONV_R)."""
+    criterion has something for the tick to do (see K_CONV_R). ``p_uv0, p_uv1, base_flags``: the
+    block's inputs st[K_PUV:K_PUV+2], st[K_BASE_FLAGS] (scalars cost the call less than writes
+    into ``st`` from Python)."""
     if not emg_envelope_checked(emg, act, lim, bp_k, bp_zi, lp_k, lp_zi, norm_k, flags):
         return -1
+    st[K_PUV] = p_uv0
+    st[K_PUV + 1] = p_uv1
+    st[K_BASE_FLAGS] = base_flags
     n = trial_block(st, buf, rows, emg, act, qdt, 0)
     if n > 0 and st[K_CONV_ON] != 0.0 and st[K_T] >= st[K_CONV_ARM] and det_st[S_CONV] == 0.0:
         # the first sample at t >= the arming time (the rows' trial time)
@@ -511,7 +516,7 @@ def warm() -> None:
     k = np.zeros((1, 7))
     zi = np.zeros((1, 2, 4))
     tick_block(np.zeros((1, 4)), np.empty((1, 4)), 1.0, k, zi, k, zi.copy(), np.zeros((3, 4)), 0, st,
-               np.zeros((4, 4)), np.zeros((1, 40)), np.zeros(12), np.zeros(S_SIZE), np.zeros((4, 4)))
+               np.zeros((4, 4)), np.zeros((1, 40)), np.zeros(12), np.zeros(S_SIZE), np.zeros((4, 4)), 0.0, 0.0, 0)
 
 
 # ---- the robot cycle's interaction and control law --------------------------------------------
@@ -874,6 +879,36 @@ def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, d
     return CYCLE_DONE
 
 
+# robot_cycle_packed's modes: what it sets in the law state before the cycle
+PACK_NONE = 0      # nothing: the tick packed the whole state (Tick._law_pack)
+PACK_TARGET = 1    # the fade runs on the state the last cycle left: only P_des (and the flags) set here
+PACK_NO_FADE = 2   # the posture law alone
+
+
+@njit(cache=True, nogil=True)
+def robot_cycle_packed(cyc: np.ndarray, rp: np.ndarray, cp: np.ndarray, qdt: np.ndarray, g: np.ndarray,
+                       jac: np.ndarray, mode: int, pdes0: float, pdes1: float) -> int:
+    """:func:`robot_cycle` on the tick's packed vectors, in fewer arguments (each array argument
+    costs the call ~60 ns): ``cyc`` holds the law state (R_SIZE), the outputs (O_SIZE) and the
+    kinematics scratch (13 n) in that order, ``jac`` is a (3, n) view of ``cyc`` too (after the
+    outputs), ``qdt`` holds q, dq and τ. ``mode`` (PACK_*) sets what the tick's ``_law_pack``
+    would have set in the state vector: with PACK_TARGET the fade's flags and the target
+    ``pdes0, pdes1``, with PACK_NO_FADE the posture law alone."""
+    n = int(cp[Y_N])
+    rs = cyc[0:R_SIZE]
+    co = cyc[R_SIZE:R_SIZE + O_SIZE]
+    k_wk = R_SIZE + O_SIZE + 3 * n
+    wk = cyc[k_wk:k_wk + 13 * n]
+    if mode == PACK_TARGET:
+        rs[R_FADE_ACTIVE] = 1.0
+        rs[R_PDES0] = pdes0
+        rs[R_PDES1] = pdes1
+        rs[R_USE_FADE] = 1.0
+    elif mode == PACK_NO_FADE:
+        rs[R_USE_FADE] = 0.0
+    return robot_cycle(rs, rp, cp, qdt[0:n], qdt[n:2 * n], g, jac, wk, co, qdt[2 * n:3 * n])
+
+
 def cycle_params(pin_model: object, frame_id: int, center: np.ndarray, u: np.ndarray, v: np.ndarray,
                  normal: np.ndarray, radius2: float, depth_max: float, dq_lim: list[float]) -> np.ndarray:
     """:func:`robot_cycle`'s constants from a Pinocchio model of revolute-z joints in a serial
@@ -912,3 +947,7 @@ def warm_cycle() -> None:
     for g in (np.zeros(4), np.zeros(0)):
         robot_cycle(rs, rp, cp, np.zeros(4), np.zeros(4), g, np.zeros((3, 4)), np.zeros(52),
                     np.zeros(O_SIZE), np.zeros(4))
+        cyc = np.zeros(R_SIZE + O_SIZE + 16 * 4)
+        jac = cyc[R_SIZE + O_SIZE:R_SIZE + O_SIZE + 12].reshape(3, 4)
+        for mode in (PACK_NONE, PACK_TARGET):
+            robot_cycle_packed(cyc, rp, cp, np.zeros(12), g, jac, mode, 0.0, 0.0)

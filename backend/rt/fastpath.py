@@ -234,11 +234,9 @@ class TrialKernel:
         the rows (a declaration, or rings to grow, handed to ``Tick._kernel_note``); -1, nothing
         changed, when a sample is out of ``±lim``."""
         st = self.st
-        st[kn.K_PUV] = p_uv[0]
-        st[kn.K_PUV + 1] = p_uv[1]
-        st[kn.K_BASE_FLAGS] = base_flags
+        p0, p1 = p_uv
         n = self._fused(samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st,
-                        self.det._ring if self.conv_in_kernel else _NO_DET_RING)
+                        self.det._ring if self.conv_in_kernel else _NO_DET_RING, p0, p1, base_flags)
         if n > 0:
             self._unpack()
             self.dirty = True

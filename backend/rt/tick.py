@@ -74,7 +74,9 @@ assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH
 assert all(FIELDS[a].stop == FIELDS[b].start for a, b in zip(_ROW_ORDER, _ROW_ORDER[1:], strict=False))
 assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop - FIELDS["p_m"].start == 2
 
-#: backend.rt._kernels.O_SIZE (asserted when the kernels load: the tick allocates it before)
+#: backend.rt._kernels.R_SIZE and O_SIZE (asserted when the kernels load: the tick allocates
+#: the compiled cycle's vectors before)
+_LAW_STATE_SIZE = 15
 _CYCLE_OUT_SIZE = 7
 
 
@@ -89,7 +91,8 @@ def _load_rt_kernels() -> Any:
     # the robot cycle's outputs, which Tick._cycle_kernel unpacks in one assignment (P first: the
     # tick's p_uv is a view of them)
     assert (kn.O_PU, kn.O_PV, kn.O_DEPTH, kn.O_SAT, kn.O_SIZE) == (0, 1, 2, 6, _CYCLE_OUT_SIZE)
-    assert kn.CYCLE_DONE == 0
+    assert kn.R_SIZE == _LAW_STATE_SIZE and kn.CYCLE_DONE == 0
+    assert (kn.PACK_NONE, kn.PACK_TARGET, kn.PACK_NO_FADE) == (0, 1, 2)
     return kn
 
 
@@ -285,18 +288,22 @@ class Tick:
         # the compiled robot law's constants, their key (law, held posture) and its state vector
         self._law_params: np.ndarray | None = None
         self._law_key: tuple[Any, Any] = (None, None)
-        self._law_state = np.zeros(0)
         self._law_engaging = False
         self._law_stamp: tuple[Any, ...] | None = None  # see _law_pack
         self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
         # the compiled robot cycle's constants (None: not built yet, False: the model is not covered)
         self._cycle_params: np.ndarray | None | bool = None
         self._cycle_key: tuple[Any, Any] = (None, None)
-        self._cycle_jac = np.zeros((3, n_joints))
-        self._cycle_wk = np.zeros(13 * n_joints)
-        # the compiled cycle's outputs; p_uv (below) is a view of their first two, which the
-        # kernel writes (allocated once: p_uv must stay the same array)
-        self._cycle_out = np.zeros(_CYCLE_OUT_SIZE)
+        # The compiled cycle's vectors as views of one (robot_cycle_packed takes it as one
+        # argument), allocated once: the law's state vector (also robot_law's), the cycle's
+        # outputs (p_uv below is a view of their first two, which the kernel writes), the
+        # Jacobian and the kinematics scratch.
+        k_jac = _LAW_STATE_SIZE + _CYCLE_OUT_SIZE
+        self._cyc = np.zeros(k_jac + 16 * n_joints)
+        self._law_state = self._cyc[:_LAW_STATE_SIZE]
+        self._cycle_out = self._cyc[_LAW_STATE_SIZE:k_jac]
+        self._cycle_jac = self._cyc[k_jac:k_jac + 3 * n_joints].reshape(3, n_joints)
+        self._cycle_wk = self._cyc[k_jac + 3 * n_joints:]
         self._cycle_grav = False  # the cycle kernel computes the gravity torques (set by _cycle_setup)
         self._g_kernel = np.zeros(0)  # robot_cycle's "compute g" argument
         # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
@@ -741,12 +748,11 @@ class Tick:
             self._engage_step()
         rig.robot.write(self.tau)
 
-    def _law_pack(self, kn: Any, use_fade: bool, cycle: bool = False) -> np.ndarray:
+    def _law_pack(self, kn: Any, use_fade: bool) -> np.ndarray:
         """The compiled robot law's constants (rebuilt when the law or the held posture changes)
-        and its state vector packed from the objects; returns the constants. ``cycle`` (the
-        compiled cycle, which sets P itself): when the state vector holds the fade's and the
-        interaction's values the last compiled cycle wrote back and those objects are still the
-        ones it wrote (``_law_stamp``, identities), only the target is packed."""
+        and its state vector packed from the objects; returns the constants. (The compiled
+        cycle packs only the target when the state vector still holds what its last call wrote
+        back, see _cycle_kernel.)"""
         ctl = self.controller
         law = self._ilaw
         rp = self._law_params
@@ -757,7 +763,7 @@ class Tick:
                            *self._u_l, *self._v_l, *ctl._kp_l, *ctl._kd_l, *ctl._q_des_l, *ctl._limit_l])
             self._law_params = rp
             self._law_key = (law, ctl._q_des_l)
-            self._law_state = np.zeros(kn.R_SIZE)
+            self._law_state[:] = 0.0  # in place: a view of the cycle's vector
             self._law_engaging = False
         if ctl._alpha < 1.0 or self._law_engaging:
             # the held posture in force moves during a soft engagement
@@ -767,18 +773,8 @@ class Tick:
         rs = self._law_state
         if use_fade:
             fade = self._fade
-            sp = self._law_stamp
-            if (cycle and sp is not None and sp[0] is rs and fade.value is sp[1] and fade.rate is sp[2]
-                    and self._iwork is sp[3] and self._iforce_max is sp[4] and self._ip_prev is sp[5]
-                    and self.interaction_force_uv is sp[6]):
-                p0, p1 = self._p_des_l
-                rs[kn.R_FADE_ACTIVE] = 1.0
-                rs[kn.R_PDES0] = p0
-                rs[kn.R_PDES1] = p1
-                rs[kn.R_USE_FADE] = 1.0
-            else:
-                rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
-                           *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
+            rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
+                       *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
         else:
             rs[kn.R_USE_FADE] = 0.0
         self._law_stamp = None  # a kernel call follows: it changes the state vector
@@ -835,21 +831,37 @@ class Tick:
                 return -1
         fade = self._fade
         use_fade = fade.active
-        rp = self._law_pack(kn, use_fade, True)
+        ctl = self.controller
+        rp = self._law_params
+        mode = 0  # PACK_NONE: _law_pack packed the whole state
+        if (rp is None or self._law_key[0] is not self._ilaw or self._law_key[1] is not ctl._q_des_l
+                or ctl._alpha < 1.0 or self._law_engaging):
+            rp = self._law_pack(kn, use_fade)  # new constants, or the held posture moves
+        elif not use_fade:
+            mode = 2  # PACK_NO_FADE
+        else:
+            sp = self._law_stamp
+            # the state vector holds the fade's and the interaction's values the last cycle wrote
+            # back, and those objects are still the ones it wrote (identities): only the target
+            if (sp is not None and fade.value is sp[0] and fade.rate is sp[1] and self._iwork is sp[2]
+                    and self._iforce_max is sp[3] and self._ip_prev is sp[4] and self.interaction_force_uv is sp[5]):
+                mode = 1  # PACK_TARGET
+            else:
+                rp = self._law_pack(kn, True)
+        self._law_stamp = None  # the kernel changes the state vector
         rs = self._law_state
-        q = self.q
-        co = self._cycle_out
         # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
-        g = self._g_kernel if self._cycle_grav and self.compiled_gravity else kernel_array(self.controller._gravity(q))
-        code = kn.robot_cycle(rs, rp, cp, q, self.dq, g, self._cycle_jac, self._cycle_wk, co, self.tau)
-        # p_uv is a view of co: the kernel has written it
-        pu, pv, depth, _, _, _, sat = co.tolist()
+        g = self._g_kernel if self._cycle_grav and self.compiled_gravity else kernel_array(ctl._gravity(self.q))
+        p0, p1 = self._p_des_l
+        code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, g, self._cycle_jac, mode, p0, p1)
+        # p_uv is a view of the outputs: the kernel has written it
+        pu, pv, depth, _, _, _, sat = self._cycle_out.tolist()
         self._p_uv_l = [pu, pv]
         self.depth_m = depth
         self._jac_now = self._cycle_jac
         if code == 0:  # CYCLE_DONE: _law_unpack's writes, from co's copy of the flag without a fade
             self._sat_this_cycle = sat != 0.0
-            self.controller.nonfinite = False
+            ctl.nonfinite = False
             if use_fade:
                 value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, _, _ = rs.tolist()
                 fade.value = value
@@ -860,7 +872,7 @@ class Tick:
                 self._ip_prev = ip = (ip0, ip1)
                 self.interaction_force_uv = fuv = [fu, fv]
                 # the objects just written, for the next cycle's _law_pack
-                self._law_stamp = (rs, value, rate, work, fmax, ip, fuv)
+                self._law_stamp = (value, rate, work, fmax, ip, fuv)
             return 0
         return int(code)
 
@@ -884,11 +896,8 @@ class Tick:
         except (ValueError, AttributeError, TypeError):
             self._cycle_params = False
             return None
-        n = self.n_joints
         self._cycle_params = cp
         self._cycle_key = (sl, model)  # the limits and the model the constants were taken from
-        self._cycle_jac = np.zeros((3, n))
-        self._cycle_wk = np.zeros(13 * n)
         # the kernel's gravity applies when the controller's gravity is this model's WamModel.gravity
         grav = self.controller._gravity
         self._cycle_grav = (getattr(grav, "__func__", None) is WamModel.gravity
