@@ -721,9 +721,10 @@ Y_DEPTH = 14
 Y_EE = 15
 Y_DQLIM = 18
 # outputs (co): p_uv (2), depth, the end-effector position (3), and after CYCLE_DONE the law's
-# saturation flag (rs[R_SAT], here so that one read of co gives the tick all it needs without a fade)
-O_PU, O_PV, O_DEPTH, O_PX, O_PY, O_PZ, O_SAT = range(7)
-O_SIZE = 7
+# saturation flag and whether the fade is active (rs[R_SAT], rs[R_FADE_ACTIVE]: one read of co
+# gives the tick all it reads after a cycle)
+O_PU, O_PV, O_DEPTH, O_PX, O_PY, O_PZ, O_SAT, O_FADE = range(8)
+O_SIZE = 8
 # robot_cycle's return codes
 CYCLE_DONE = 0      # torques in tau, law state in rs
 CYCLE_TRIP = 1      # the motion check trips (SafetySupervisor.check_motion decides the same)
@@ -843,7 +844,8 @@ def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, d
     ``dq`` and ``co``'s p_uv and depth), then :func:`robot_law` (``rs[R_PU:R_PV+1]`` set here
     from this cycle's P when the fade runs) with the gravity torques ``g``, or, when ``g`` is
     empty, with the chain's own (:func:`_gravity`, into ``wk[12 n:13 n]``). Returns CYCLE_DONE
-    (``co[O_SAT]`` then the law's saturation flag), CYCLE_TRIP or CYCLE_LAW."""
+    (``co[O_SAT]``, ``co[O_FADE]`` then the law's saturation flag and the fade's activity),
+    CYCLE_TRIP or CYCLE_LAW."""
     n = int(cp[Y_N])
     _kinematics(cp, q, jac, wk, co)
     dx = co[O_PX] - cp[Y_C]
@@ -876,6 +878,7 @@ def robot_cycle(rs: np.ndarray, rp: np.ndarray, cp: np.ndarray, q: np.ndarray, d
     elif not robot_law(rs, rp, q, dq, g, jac, tau):
         return CYCLE_LAW
     co[O_SAT] = rs[R_SAT]
+    co[O_FADE] = rs[R_FADE_ACTIVE]
     return CYCLE_DONE
 
 

@@ -77,7 +77,7 @@ assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop 
 #: backend.rt._kernels.R_SIZE and O_SIZE (asserted when the kernels load: the tick allocates
 #: the compiled cycle's vectors before)
 _LAW_STATE_SIZE = 15
-_CYCLE_OUT_SIZE = 7
+_CYCLE_OUT_SIZE = 8
 
 
 def _load_rt_kernels() -> Any:
@@ -90,7 +90,7 @@ def _load_rt_kernels() -> Any:
         kn.R_IP1, kn.R_FU, kn.R_FV, kn.R_PU, kn.R_PV, kn.R_PDES0, kn.R_PDES1, kn.R_SAT, kn.R_USE_FADE)
     # the robot cycle's outputs, which Tick._cycle_kernel unpacks in one assignment (P first: the
     # tick's p_uv is a view of them)
-    assert (kn.O_PU, kn.O_PV, kn.O_DEPTH, kn.O_SAT, kn.O_SIZE) == (0, 1, 2, 6, _CYCLE_OUT_SIZE)
+    assert (kn.O_PU, kn.O_PV, kn.O_DEPTH, kn.O_SAT, kn.O_FADE, kn.O_SIZE) == (0, 1, 2, 6, 7, _CYCLE_OUT_SIZE)
     assert kn.R_SIZE == _LAW_STATE_SIZE and kn.CYCLE_DONE == 0
     assert (kn.PACK_NONE, kn.PACK_TARGET, kn.PACK_NO_FADE) == (0, 1, 2)
     return kn
@@ -188,10 +188,80 @@ class Tick:
     #: A different formula from Pinocchio's RNEA: equal within 1e-12 N·m (docs/kernels.md).
     compiled_gravity: ClassVar[bool] = True
 
-    # the running trial's interaction work and peak force (set by _reset_interaction_stats)
-    _iwork: float
-    _iforce_max: float
-    _ip_prev: tuple[float, float]
+    # The exercise interaction's state: the fade (backend.control.motion.InteractionFade), the
+    # running trial's interaction work and peak force (set by _reset_interaction_stats), the
+    # position and the force of the last cycle. After a compiled robot cycle with the fade it is
+    # held in the law's state vector (_law_live) and written into these objects only when
+    # something reads or writes one of them: every access goes through these properties, which
+    # write it back first (_law_sync). The compiled cycle itself reads none of them.
+    @property
+    def _fade(self) -> InteractionFade:
+        if self._law_live:
+            self._law_sync()
+        return self._fade_obj
+
+    @property
+    def _iwork(self) -> float:
+        if self._law_live:
+            self._law_sync()
+        return self._iwork_v
+
+    @_iwork.setter
+    def _iwork(self, v: float) -> None:
+        if self._law_live:
+            self._law_sync()
+        self._iwork_v = v
+
+    @property
+    def _iforce_max(self) -> float:
+        if self._law_live:
+            self._law_sync()
+        return self._iforce_max_v
+
+    @_iforce_max.setter
+    def _iforce_max(self, v: float) -> None:
+        if self._law_live:
+            self._law_sync()
+        self._iforce_max_v = v
+
+    @property
+    def _ip_prev(self) -> tuple[float, float]:
+        if self._law_live:
+            self._law_sync()
+        return self._ip_prev_v
+
+    @_ip_prev.setter
+    def _ip_prev(self, v: tuple[float, float]) -> None:
+        if self._law_live:
+            self._law_sync()
+        self._ip_prev_v = v
+
+    @property
+    def interaction_force_uv(self) -> list[float]:
+        """The interaction force (N, display plane u, v) delivered in the last robot cycle."""
+        if self._law_live:
+            self._law_sync()
+        return self._force_uv
+
+    @interaction_force_uv.setter
+    def interaction_force_uv(self, v: list[float]) -> None:
+        if self._law_live:
+            self._law_sync()
+        self._force_uv = v
+
+    def _law_sync(self) -> None:
+        """The interaction's state from the law's state vector into the objects (what the
+        compiled cycle's write-back did after every call before it was made lazy: the same values)."""
+        self._law_live = False
+        value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, _, _ = self._law_state.tolist()
+        fade = self._fade_obj
+        fade.value = value
+        fade.rate = rate
+        fade.active = active != 0.0
+        self._iwork_v = work
+        self._iforce_max_v = fmax
+        self._ip_prev_v = (ip0, ip1)
+        self._force_uv = [fu, fv]
 
     def __init__(self, rig: Rig, settings: TickSettings | None = None, block: int = 1) -> None:
         self.rig = rig
@@ -289,7 +359,9 @@ class Tick:
         self._law_params: np.ndarray | None = None
         self._law_key: tuple[Any, Any] = (None, None)
         self._law_engaging = False
-        self._law_stamp: tuple[Any, ...] | None = None  # see _law_pack
+        # the interaction's state is the law state vector's, not yet in the objects (see _fade)
+        self._law_live = False
+        self._fade_on = False  # while _law_live: the fade is active (the vector's flag)
         self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
         # the compiled robot cycle's constants (None: not built yet, False: the model is not covered)
         self._cycle_params: np.ndarray | None | bool = None
@@ -338,7 +410,7 @@ class Tick:
         self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
         self._u_l: list[float] = self._u.tolist()
         self._v_l: list[float] = self._v.tolist()
-        self._fade = InteractionFade()
+        self._fade_obj = InteractionFade()
         self.interaction_force_uv = [0.0, 0.0]
         self._reset_interaction_stats()
         self.last_result: dict[str, Any] | None = None
@@ -753,6 +825,8 @@ class Tick:
         and its state vector packed from the objects; returns the constants. (The compiled
         cycle packs only the target when the state vector still holds what its last call wrote
         back, see _cycle_kernel.)"""
+        if self._law_live:
+            self._law_sync()  # the objects current before the vector is rebuilt or packed from them
         ctl = self.controller
         law = self._ilaw
         rp = self._law_params
@@ -777,7 +851,6 @@ class Tick:
                        *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
         else:
             rs[kn.R_USE_FADE] = 0.0
-        self._law_stamp = None  # a kernel call follows: it changes the state vector
         return rp
 
     def _law_unpack(self, use_fade: bool) -> None:
@@ -829,8 +902,8 @@ class Tick:
             cp = self._cycle_setup(kn)
             if cp is None:
                 return -1
-        fade = self._fade
-        use_fade = fade.active
+        live = self._law_live  # the interaction's state is the vector's (see _fade)
+        use_fade = self._fade_on if live else self._fade_obj.active
         ctl = self.controller
         rp = self._law_params
         mode = 0  # PACK_NONE: _law_pack packed the whole state
@@ -839,40 +912,25 @@ class Tick:
             rp = self._law_pack(kn, use_fade)  # new constants, or the held posture moves
         elif not use_fade:
             mode = 2  # PACK_NO_FADE
+        elif live:
+            mode = 1  # PACK_TARGET: the fade goes on from the vector's state, only the target is new
         else:
-            sp = self._law_stamp
-            # the state vector holds the fade's and the interaction's values the last cycle wrote
-            # back, and those objects are still the ones it wrote (identities): only the target
-            if (sp is not None and fade.value is sp[0] and fade.rate is sp[1] and self._iwork is sp[2]
-                    and self._iforce_max is sp[3] and self._ip_prev is sp[4] and self.interaction_force_uv is sp[5]):
-                mode = 1  # PACK_TARGET
-            else:
-                rp = self._law_pack(kn, True)
-        self._law_stamp = None  # the kernel changes the state vector
-        rs = self._law_state
+            rp = self._law_pack(kn, True)
         # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
         g = self._g_kernel if self._cycle_grav and self.compiled_gravity else kernel_array(ctl._gravity(self.q))
         p0, p1 = self._p_des_l
         code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, g, self._cycle_jac, mode, p0, p1)
         # p_uv is a view of the outputs: the kernel has written it
-        pu, pv, depth, _, _, _, sat = self._cycle_out.tolist()
+        pu, pv, depth, _, _, _, sat, fade_on = self._cycle_out.tolist()
         self._p_uv_l = [pu, pv]
         self.depth_m = depth
         self._jac_now = self._cycle_jac
-        if code == 0:  # CYCLE_DONE: _law_unpack's writes, from co's copy of the flag without a fade
+        if code == 0:  # CYCLE_DONE: _law_unpack's writes, the interaction's left in the vector
             self._sat_this_cycle = sat != 0.0
             ctl.nonfinite = False
             if use_fade:
-                value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, _, _ = rs.tolist()
-                fade.value = value
-                fade.rate = rate
-                fade.active = active != 0.0
-                self._iwork = work
-                self._iforce_max = fmax
-                self._ip_prev = ip = (ip0, ip1)
-                self.interaction_force_uv = fuv = [fu, fv]
-                # the objects just written, for the next cycle's _law_pack
-                self._law_stamp = (value, rate, work, fmax, ip, fuv)
+                self._law_live = True
+                self._fade_on = fade_on != 0.0
             return 0
         return int(code)
 
