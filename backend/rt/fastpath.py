@@ -3,11 +3,12 @@
 :class:`TrialKernel` holds the float vector the kernel :func:`backend.rt._kernels.trial_block`
 works on, packed once from the Python objects (the tick, the running trial, its objective and
 output filter, revolution log, trajectory and seeker) when the plan is built. After every block
-it runs, what the loop and the outside read between steps is written back (the tick's θ, cursor,
-clock and flags, the trial's time, J, J_f and θ̂, the trajectory); the rest (the objective's window
-sums and filter, the revolution log, the seeker's internals, the trial's statistics) is written
-back by :meth:`TrialKernel.flush`, which the tick calls before anything else reads or changes them:
-the Python path, a command, the end of a trial, the tick's ``objective``/``esc`` properties. While a
+it runs, what the loop reads between steps is written back (the tick's θ, cursor and clock, the
+trajectory); the rest (the tick's flags, EMG time stamp and cursor ramp, the trial's time, J, J_f
+and θ̂, the objective's window sums and filter, the revolution log, the seeker's internals, the
+trial's statistics) is written back by :meth:`TrialKernel.flush`, which the tick calls before
+anything else reads or changes them: the Python path, a command, the end of a trial, the tick's
+``run``/``objective``/``esc``/``t_trial``/``J``/``J_f``/``theta_hat``/``status`` properties. While a
 plan lives only the kernel changes that state; the tick flushes and drops the plan whenever
 anything else may (a sample run by the Python path, a command, a new trial or seeker).
 
@@ -199,9 +200,8 @@ class TrialKernel:
             self._unpack_seeker = self._unpack_model
         assert len(st) == kn.STATE_SIZE
         self.st = np.array(st, dtype=np.float64)
-        # the write-back's three runs of the state vector, as views made once (the vector is never replaced)
+        # the write-back's runs of the state vector, as views made once (the vector is never replaced)
         self._st_tick = self.st[:10]
-        self._st_trial = self.st[kn.K_T:kn.K_THETA_HAT + 1]
         self._st_traj = self.st[kn.K_PHASE:kn.K_MORPH_LEFT + 1]
         self._st_pdes = self.st[kn.K_PDES:kn.K_PDES + 2]  # the cursor, copied into tick.p_des
         self._ramp = ramp
@@ -245,26 +245,26 @@ class TrialKernel:
                 self.tick._kernel_note(self.run, self, n, int(st[kn.K_CONV_R]))
         return n
 
+    def trial_time(self) -> float:
+        """The trial's time after the last block the kernel ran (``run.t`` once flushed)."""
+        return self.st.item(kn.K_T)
+
     def converged(self) -> None:
         """The criterion was met (the tick runs it after the kernel): later rows say so."""
         self.st[kn.K_CONV_SENT] = 1.0
 
     # ------------------------------------------------------------------ write back
     def _unpack(self) -> None:
-        # contiguous index runs unpacked in one assignment each (order asserted at import)
+        # What the loop reads between blocks (the tick's clock, θ and cursor, the trajectory);
+        # the tick's flags, the EMG time stamp, the cursor ramp and the trial's t, J, J_f and θ̂
+        # are written back by flush (the tick flushes before anything reads them: its
+        # t_trial/J/J_f/theta_hat/status properties, the Python path, commands, the trial's end).
+        # Contiguous index runs unpacked in one assignment each (order asserted at import).
         tick = self.tick
-        # three short tolist calls: one of the whole vector costs more than all three
-        k, tick.t_loop, tick.theta, flags, tick.safety.last_emg_t, ramp_x, ramp_stopped, _, p0, p1 = \
-            self._st_tick.tolist()
+        k, tick.t_loop, tick.theta, _, _, _, _, _, p0, p1 = self._st_tick.tolist()
         tick.k = int(k)
-        tick.flags = int(flags)
-        ramp = self._ramp
-        ramp.x = ramp_x
-        ramp.stopped = ramp_stopped != 0.0
         tick._p_des_l = [p0, p1]
         tick.p_des = self._st_pdes.copy()  # a new array each block (the display may keep the last)
-        run = self.run
-        run.t, _, run.J, run.J_f, run.theta_hat = self._st_trial.tolist()
         tr = self.traj
         phase, has_tlast, tlast, ta, tb, morph_left = self._st_traj.tolist()
         tr.phase_rad = phase
@@ -280,7 +280,17 @@ class TrialKernel:
         """Write the rest of the kernel's state back (see the module docstring)."""
         self.dirty = False
         v = self.st.tolist()
+        tick = self.tick
+        tick.flags = int(v[kn.K_FLAGS])
+        tick.safety.last_emg_t = v[kn.K_LAST_EMG]
+        ramp = self._ramp
+        ramp.x = v[kn.K_RAMP_X]
+        ramp.stopped = v[kn.K_RAMP_STOPPED] != 0.0
         run = self.run
+        run.t = v[kn.K_T]
+        run.J = v[kn.K_J]
+        run.J_f = v[kn.K_JF]
+        run.theta_hat = v[kn.K_THETA_HAT]
         run.samples = int(v[kn.K_SAMPLES])
         run.j_sum = v[kn.K_JSUM]
         run.j_n = int(v[kn.K_JN])

@@ -694,10 +694,11 @@ class Tick:
             # the criterion could end the trial within this block: its samples after the
             # declaration would be idle rows; the Python path runs the block
             det = run.detector
+            t = kp.trial_time()  # run.t as the kernel has it (written back by a flush)
             since = det.settled_since_s
             if since is None:
-                since = run.t  # no stretch yet: the next sample starts one (earlier: on the safe side)
-            if det.converged or run.t + self.block * self.dt - since >= det.hold_s - 1e-6:
+                since = t  # no stretch yet: the next sample starts one (earlier: on the safe side)
+            if det.converged or t + self.block * self.dt - since >= det.hold_s - 1e-6:
                 return None
         return kp
 
@@ -714,7 +715,7 @@ class Tick:
     def _kernel_after(self, run: RunningTrial, kp: Any, n: int) -> None:
         """After ``n`` samples on the compiled path: the convergence criterion on their rows."""
         det = run.detector
-        if n and run.esc is not None and run.t >= run._conv_arm_s and not det.converged:
+        if n and run.esc is not None and kp.trial_time() >= run._conv_arm_s and not det.converged:
             rows = self.rows
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂
             arm = run._conv_arm_s
@@ -754,68 +755,71 @@ class Tick:
         rig = self.rig
         safety = self.safety
         status, st = rig.robot.read()
-        done = False  # the compiled cycle ran the whole law
         kin = False  # the compiled cycle computed P, the depth and the Jacobian
         p_w: np.ndarray | None = None
         if status is _IO_OK:
             safety.robot_read_ok()
-            self.q[:] = st.q_rad
-            self.dq[:] = st.dq_rad_s
+            # [...] rather than [:]: the same copy, a cheaper index
+            self.q[...] = st.q_rad
+            self.dq[...] = st.dq_rad_s
             if self._engage_pending and not safety.latched:
                 self._begin_engage()
             if (not safety.latched and jit.ENABLED and self.compiled_path and self.compiled_cycle
-                    and not self.controller.assist_enabled and self._cycle_params is not False):
+                    and not self.controller._assist_on and self._cycle_params is not False):
                 code = self._cycle_kernel()
+                if code == 0:  # the whole law ran (the steady case): the write
+                    if self._engage.active:
+                        self._engage_step()
+                    rig.robot.write(self.tau)
+                    return
                 kin = code >= 0  # P, the depth and the Jacobian are this cycle's
-                done = code == 0
         elif not safety.latched:
             safety.robot_read_failed(status is IoStatus.FAULT, rig.robot.fault_reason())
             if safety.latched:
                 self._on_safety_trip()
-        if not done:
-            if not kin:
-                # P in the display plane and the depth off it
-                fk_jac = self._fk_jacobian
-                if fk_jac is not None:  # P and the Jacobian from one kinematics pass (the same numbers)
-                    p_w, self._jac_now = fk_jac(self.q)
-                else:
-                    p_w = self.model.fk(self.q)
-                    self._jac_now = None
-                d = p_w - self._c
-                # ndarray.dot is matmul's vector-vector product (the same dot routine), with less overhead
-                self.p_uv[0] = d.dot(self._u)
-                self.p_uv[1] = d.dot(self._v)
-                self._p_uv_l = self.p_uv.tolist()
-                self.depth_m = float(d.dot(self._n))
-            if not safety.latched:
-                # after the compiled cycle's CYCLE_TRIP: the same tests on the same values trip here
-                safety.check_motion(self.dq, self.p_uv, self.depth_m)
-                if safety.latched:
-                    self._on_safety_trip()
-            if safety.latched:
-                # Safe state: gravity support only, no active torques (no interaction force either,
-                # from this very cycle on; a reset does not bring it back).
-                tau = self.model.gravity(self.q)
-                self._sat_this_cycle = safety.saturate(tau)
-                self.tau[:] = tau
-                if self._fade.active:
-                    self._fade.reset()
-                    self.interaction_force_uv = [0.0, 0.0]
-            elif (not kin and jit.ENABLED and self.compiled_path and not self.controller.assist_enabled
-                  and self._law_kernel(self._fade.active)):
-                pass  # the same torques and interaction state as the two branches below, compiled
-            elif self._fade.active:
-                self._interaction_cycle(p_des_uv=self._p_des_l)
-            elif self.controller.assist_enabled:
-                if p_w is None:
-                    p_w = self.model.fk(self.q)
-                p_des_w = self._c + self.p_des[0] * self._u + self.p_des[1] * self._v
-                tau, sat = self.controller.compute(self.q, self.dq, jac=self.model.jacobian(self.q),
-                                                   p_w=p_w, p_des_w=p_des_w)
-                self._sat_this_cycle = bool(sat.any())
-                self.tau[:] = tau
+        if not kin:
+            # P in the display plane and the depth off it
+            fk_jac = self._fk_jacobian
+            if fk_jac is not None:  # P and the Jacobian from one kinematics pass (the same numbers)
+                p_w, self._jac_now = fk_jac(self.q)
             else:
-                self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
+                p_w = self.model.fk(self.q)
+                self._jac_now = None
+            d = p_w - self._c
+            # ndarray.dot is matmul's vector-vector product (the same dot routine), with less overhead
+            self.p_uv[0] = d.dot(self._u)
+            self.p_uv[1] = d.dot(self._v)
+            self._p_uv_l = self.p_uv.tolist()
+            self.depth_m = float(d.dot(self._n))
+        if not safety.latched:
+            # after the compiled cycle's CYCLE_TRIP: the same tests on the same values trip here
+            safety.check_motion(self.dq, self.p_uv, self.depth_m)
+            if safety.latched:
+                self._on_safety_trip()
+        if safety.latched:
+            # Safe state: gravity support only, no active torques (no interaction force either,
+            # from this very cycle on; a reset does not bring it back).
+            tau = self.model.gravity(self.q)
+            self._sat_this_cycle = safety.saturate(tau)
+            self.tau[:] = tau
+            if self._fade.active:
+                self._fade.reset()
+                self.interaction_force_uv = [0.0, 0.0]
+        elif (not kin and jit.ENABLED and self.compiled_path and not self.controller.assist_enabled
+              and self._law_kernel(self._fade.active)):
+            pass  # the same torques and interaction state as the two branches below, compiled
+        elif self._fade.active:
+            self._interaction_cycle(p_des_uv=self._p_des_l)
+        elif self.controller.assist_enabled:
+            if p_w is None:
+                p_w = self.model.fk(self.q)
+            p_des_w = self._c + self.p_des[0] * self._u + self.p_des[1] * self._v
+            tau, sat = self.controller.compute(self.q, self.dq, jac=self.model.jacobian(self.q),
+                                               p_w=p_w, p_des_w=p_des_w)
+            self._sat_this_cycle = bool(sat.any())
+            self.tau[:] = tau
+        else:
+            self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
         if self._engage.active:
             self._engage_step()
         rig.robot.write(self.tau)
@@ -1128,24 +1132,29 @@ class Tick:
         """The running trial's convergence detector (None between trials)."""
         return None if self._run is None else self._run.detector
 
+    # (the compiled path's t, J, J_f and θ̂ are the trial's after a flush: see backend.rt.fastpath)
     @property
     def t_trial(self) -> float:
         """Time into the running trial (s); 0 between trials."""
+        self._flush_kplan()
         return 0.0 if self._run is None else self._run.t
 
     @property
     def J(self) -> float:
         """The objective's J: the running trial's, else the last trial's (0 before any)."""
+        self._flush_kplan()
         return self._J_last if self._run is None else self._run.J
 
     @property
     def J_f(self) -> float:
         """The objective's filtered J: the running trial's, else the last trial's."""
+        self._flush_kplan()
         return self._J_f_last if self._run is None else self._run.J_f
 
     @property
     def theta_hat(self) -> float:
         """The seeker's estimate θ̂ (rad): the running trial's, else the last trial's."""
+        self._flush_kplan()
         return self._theta_hat_last if self._run is None else self._run.theta_hat
 
     def _on_safety_trip(self) -> None:
@@ -1311,6 +1320,7 @@ class Tick:
 
     @property
     def status(self) -> dict[str, Any]:
+        self._flush_kplan()  # the flags and the trial's time (backend.rt.fastpath)
         tr = self.trial
         return {
             "rig": self.rig.name,
