@@ -388,6 +388,9 @@ class Tick:
         self._p_uv_l: list[float] = [0.0, 0.0]
         self.p_des = self.trajectory.position(0.0)
         self._p_des_l: list[float] = self.p_des.tolist()
+        # the last EMG block and its envelopes when a fully compiled block ran (act and emg_last
+        # are then made from them when read, see the properties)
+        self._blk_samples = self._blk_env = np.zeros((1, rig.emg.n_channels))
         self.act = np.zeros(rig.emg.n_channels)
         self._act_l: list[float] | None = self.act.tolist()  # None: not made since act changed
         self.emg_last = np.zeros(rig.emg.n_channels)
@@ -485,8 +488,10 @@ class Tick:
                         if not kp.conv_in_kernel:
                             self._kernel_after(run, kp, j_fused)
                         if j_fused == block:  # the whole block ran (the steady case): done
-                            self.emg_last = samples[block - 1]
-                            self.act = env[block - 1]
+                            # emg_last and act are the block's last rows, made when read
+                            self._blk_samples = samples
+                            self._blk_env = env
+                            self._emg_last = self._act = None
                             self._emg_last_l = self._act_l = None  # their lists, when the Python path needs them
                             return
             if env is None:
@@ -1106,6 +1111,30 @@ class Tick:
         self._run = None
         self.last_result = {"trial_id": cfg.trial_id, "status": status, **result}
         self.flags = 0
+
+    @property
+    def act(self) -> np.ndarray:
+        """The activation envelopes of the last EMG sample (its channels)."""
+        a = self._act
+        if a is None:
+            a = self._act = self._blk_env[-1]
+        return a
+
+    @act.setter
+    def act(self, v: np.ndarray) -> None:
+        self._act = v
+
+    @property
+    def emg_last(self) -> np.ndarray:
+        """The last EMG sample (V, its channels)."""
+        e = self._emg_last
+        if e is None:
+            e = self._emg_last = self._blk_samples[-1]
+        return e
+
+    @emg_last.setter
+    def emg_last(self, v: np.ndarray) -> None:
+        self._emg_last = v
 
     # the running trial's state, for readers outside the loop (the loop reads self._run)
     @property
