@@ -142,7 +142,7 @@ class TrialKernel:
             st[kn.K_RL_S] = rl._s
             st[kn.K_RL_NREV] = rl._n_rev
         # trajectory
-        tr = tick.trajectory
+        tr = tick._trajectory  # (the tick's property would flush: the plan it had is dropped already)
         self.traj = tr
         st[kn.K_PHASE] = tr.phase_rad
         st[kn.K_HAS_TLAST] = 0.0 if tr._theta_last is None else 1.0
@@ -202,7 +202,6 @@ class TrialKernel:
         self.st = np.array(st, dtype=np.float64)
         # the write-back's runs of the state vector, as views made once (the vector is never replaced)
         self._st_tick = self.st[:10]
-        self._st_traj = self.st[kn.K_PHASE:kn.K_MORPH_LEFT + 1]
         self._st_pdes = self.st[kn.K_PDES:kn.K_PDES + 2]  # the cursor, copied into tick.p_des
         self._ramp = ramp
         self._kernel = kn.trial_block
@@ -255,26 +254,16 @@ class TrialKernel:
 
     # ------------------------------------------------------------------ write back
     def _unpack(self) -> None:
-        # What the loop reads between blocks (the tick's clock, θ and cursor, the trajectory);
-        # the tick's flags, the EMG time stamp, the cursor ramp and the trial's t, J, J_f and θ̂
-        # are written back by flush (the tick flushes before anything reads them: its
+        # What the loop reads between blocks: the tick's clock, θ and cursor. The tick's flags,
+        # the EMG time stamp, the cursor ramp, the trajectory and the trial's t, J, J_f and θ̂ are
+        # written back by flush (the tick flushes before anything reads them: its trajectory,
         # t_trial/J/J_f/theta_hat/status properties, the Python path, commands, the trial's end).
-        # Contiguous index runs unpacked in one assignment each (order asserted at import).
+        # A contiguous index run unpacked in one assignment (order asserted at import).
         tick = self.tick
         k, tick.t_loop, tick.theta, _, _, _, _, _, p0, p1 = self._st_tick.tolist()
         tick.k = int(k)
         tick._p_des_l = [p0, p1]
         tick.p_des = self._st_pdes.copy()  # a new array each block (the display may keep the last)
-        tr = self.traj
-        phase, has_tlast, tlast, ta, tb, morph_left = self._st_traj.tolist()
-        tr.phase_rad = phase
-        if has_tlast != 0.0:
-            tr._theta_last = tlast
-        if self._morphing:
-            tr._a = ta
-            tr._b = tb
-            tr._morph_left = morph_left
-            self._morphing = morph_left > 0.0
 
     def flush(self) -> None:
         """Write the rest of the kernel's state back (see the module docstring)."""
@@ -286,6 +275,16 @@ class TrialKernel:
         ramp = self._ramp
         ramp.x = v[kn.K_RAMP_X]
         ramp.stopped = v[kn.K_RAMP_STOPPED] != 0.0
+        tr = self.traj
+        tr.phase_rad = v[kn.K_PHASE]
+        if v[kn.K_HAS_TLAST] != 0.0:
+            tr._theta_last = v[kn.K_TLAST]
+        if self._morphing:
+            morph_left = v[kn.K_MORPH_LEFT]
+            tr._a = v[kn.K_TA]
+            tr._b = v[kn.K_TB]
+            tr._morph_left = morph_left
+            self._morphing = morph_left > 0.0
         run = self.run
         run.t = v[kn.K_T]
         run.J = v[kn.K_J]

@@ -575,6 +575,7 @@ class Tick:
             probe = run.probe
             run_sample = run.sample
         ramp = self._ramp
+        trajectory = self._trajectory  # (not replaced within a step)
         theta_lim = self._theta_step_max
         out: list[tuple[float, ...]] = []
         if nx:
@@ -603,12 +604,12 @@ class Tick:
             # ends (backend.control.motion.CursorRamp); at full speed in a trial, and at rest
             # between trials, the ramp's step is known without calling it.
             if run is not None and ramp.x >= 1.0:
-                self.p_des = self.trajectory.step(dt, self.theta)
+                self.p_des = trajectory.step(dt, self.theta)
                 self._p_des_l = self.p_des.tolist()
             elif run is not None or not ramp.stopped:
                 adv = ramp.step(run is not None)
                 if not ramp.stopped:
-                    self.p_des = self.trajectory.step(adv, self.theta)
+                    self.p_des = trajectory.step(adv, self.theta)
                     self._p_des_l = self.p_des.tolist()
             p_des0, p_des1 = self._p_des_l
             if run is not None:
@@ -1111,6 +1112,17 @@ class Tick:
         self._run = None
         self.last_result = {"trial_id": cfg.trial_id, "status": status, **result}
         self.flags = 0
+
+    @property
+    def trajectory(self) -> EllipseTrajectory:
+        """The cursor's trajectory (its phase and shape current: the compiled path's written back
+        first, see backend.rt.fastpath)."""
+        self._flush_kplan()
+        return self._trajectory
+
+    @trajectory.setter
+    def trajectory(self, tr: EllipseTrajectory) -> None:
+        self._trajectory = tr
 
     @property
     def act(self) -> np.ndarray:
