@@ -208,6 +208,9 @@ class TrialKernel:
         self._fused = kn.tick_block
         self._morphing = tr._morph_left > 0.0
         self.dirty = False  # the objects lack state only the kernel holds (flush writes it back)
+        #: EmgChain.block_args() as the tick last got it for this plan (None: ask again); the tick
+        #: forgets it before it calls the chain any other way
+        self.chain_args: tuple[Any, ...] | None = None
 
     def run_block(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, p_uv: list[float],
                   base_flags: int, qdt: np.ndarray) -> int:

@@ -475,8 +475,14 @@ class Tick:
             if (run is not None and n_new == block and self.compiled_path
                     and not (self.layout.extra_slots and self._extra_names)):
                 kp = self._kernel_ready(run)
-                # the chain and the trial kernel in one call, when the chain's shortcut applies
-                args = self.chain.block_args() if kp is not None else None
+                # the chain and the trial kernel in one call, when the chain's shortcut applies;
+                # the plan keeps the chain's arguments: only the one-call block touches the chain
+                # while it holds them (every other chain call below forgets them first)
+                args = None
+                if kp is not None:
+                    args = kp.chain_args
+                    if args is None:
+                        args = kp.chain_args = self.chain.block_args()
                 if args is not None:
                     env = np.empty(samples.shape)
                     j_fused = kp.run_fused(rows, samples, env, self._emg_sat_v, args, self._p_uv_l,
@@ -495,9 +501,15 @@ class Tick:
                             self._emg_last_l = self._act_l = None  # their lists, when the Python path needs them
                             return
             if env is None:
+                kpl = self._kplan
+                if kpl is not None:
+                    kpl.chain_args = None  # the chain's calls below may leave its shortcut
                 # every sample valid: the envelopes in one compiled call that also checks them
                 env = self.chain.process_block_checked(samples, self._emg_sat_v)
         if n_new and env is None:
+            kpl = self._kplan
+            if kpl is not None:
+                kpl.chain_args = None
             samples_l = samples.tolist()
             # NaN fails the comparisons, so this also rejects non-finite samples
             lim = self._emg_sat_v
