@@ -30,6 +30,7 @@ Python objects and writes it back. Import this module only when the kernel is ab
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -501,6 +502,22 @@ def tick_block(emg: np.ndarray, act: np.ndarray, lim: float, bp_k: np.ndarray, b
             st[K_CONV_R] = r
             return n + CONV_NOTE
     return n
+
+
+def direct_entry(dispatcher: Any, args: tuple[Any, ...]) -> Any:
+    """The compiled function of ``dispatcher`` for exactly the numba types of ``args``
+    (``Dispatcher.get_overload``), which a call reaches without the dispatcher's type resolution
+    of every argument: with a dozen array arguments that resolution is about half of a call's
+    cost. ``dispatcher`` itself when no such signature is compiled (or loaded) yet or numba does
+    not give it. The compiled function converts its arguments as those types without checking
+    them: call it only with arguments of the very types of ``args`` (the same arrays, or arrays
+    made the same way; floats where ``args`` had floats, ints where it had ints)."""
+    try:
+        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+        fn = dispatcher.get_overload(sig)
+    except Exception:  # noqa: BLE001 (not compiled for these types, or another numba: the dispatcher)
+        return dispatcher
+    return fn if callable(fn) else dispatcher
 
 
 def warm() -> None:

@@ -237,8 +237,25 @@ class TrialKernel:
         changed, when a sample is out of ``±lim``."""
         st = self.st
         p0, p1 = p_uv
-        n = self._fused(samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st,
-                        self.det._ring if self.conv_in_kernel else _NO_DET_RING, p0, p1, base_flags)
+        ring = self.det._ring if self.conv_in_kernel else _NO_DET_RING
+        # tick_block's compiled function for these argument types (kn.direct_entry), kept by the
+        # tick with the chain's arguments it was found for: every other argument is of one type
+        # for the tick's life (its own arrays, the detector's, a 2-D float64 C block from
+        # kernel_array and np.empty, Python floats and ints); the dispatcher until it is found
+        tick = self.tick
+        fn_args = tick._fused_direct
+        if fn_args[1] is chain_args and samples.ndim == 2:
+            n = fn_args[0](samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st, ring,
+                           p0, p1, base_flags)
+        else:
+            args = (samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st, ring, p0, p1,
+                    base_flags)
+            n = self._fused(*args)
+            if samples.ndim == 2:
+                # found only from floats and an int where later calls may bring either (the
+                # compiled function takes an int for a float, not the other way round)
+                ok = type(p0) is float and type(p1) is float and type(base_flags) is int and type(lim) is float
+                tick._fused_direct = (kn.direct_entry(self._fused, args) if ok else self._fused, chain_args)
         if n > 0:
             self._unpack()
             self.dirty = True

@@ -355,6 +355,10 @@ class Tick:
         self._engage = EngageProfile(max(1, int(round(s.engage_s * s.robot_rate_hz))))
         self.tau = self._qdt[2 * n_joints:]
         self._kplan: Any = None  # the compiled path's state for the running trial (backend.rt.fastpath)
+        # the one-call block's and the robot cycle's compiled functions found for their argument
+        # types (backend.rt._kernels.direct_entry), with what they were found for (see their calls)
+        self._fused_direct: tuple[Any, Any] = (None, None)
+        self._cycle_direct: Any = None
         # the compiled robot law's constants, their key (law, held posture) and its state vector
         self._law_params: np.ndarray | None = None
         self._law_key: tuple[Any, Any] = (None, None)
@@ -938,10 +942,23 @@ class Tick:
             mode = 1  # PACK_TARGET: the fade goes on from the vector's state, only the target is new
         else:
             rp = self._law_pack(kn, True)
-        # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
-        g = self._g_kernel if self._cycle_grav and self.compiled_gravity else kernel_array(ctl._gravity(self.q))
         p0, p1 = self._p_des_l
-        code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, g, self._cycle_jac, mode, p0, p1)
+        # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
+        if self._cycle_grav and self.compiled_gravity:
+            # the compiled function for these argument types (kn.direct_entry): the tick's own
+            # arrays (the constants remade as the same types), an int and Python floats
+            fn = self._cycle_direct
+            if fn is not None:
+                code = fn(self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac, mode, p0, p1)
+            else:
+                args = (self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac, mode, p0, p1)
+                code = kn.robot_cycle_packed(*args)
+                # found only from floats for the target (a later int converts, not the other way round)
+                ok = type(p0) is float and type(p1) is float
+                self._cycle_direct = kn.direct_entry(kn.robot_cycle_packed, args) if ok else kn.robot_cycle_packed
+        else:
+            g = kernel_array(ctl._gravity(self.q))  # any array a gravity gives: the dispatcher
+            code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, g, self._cycle_jac, mode, p0, p1)
         # p_uv is a view of the outputs: the kernel has written it
         pu, pv, depth, _, _, _, sat, fade_on = self._cycle_out.tolist()
         self._p_uv_l = [pu, pv]
