@@ -477,7 +477,7 @@ class Tick:
             # the kernel's array type once (the chain and the trial kernel take the same array)
             samples = kernel_array(samples)
             if (run is not None and n_new == block and self.compiled_path
-                    and not (self.layout.extra_slots and self._extra_names)):
+                    and not (self._extra_names and self.layout.extra_slots)):
                 kp = self._kernel_ready(run)
                 # the chain and the trial kernel in one call, when the chain's shortcut applies;
                 # the plan keeps the chain's arguments: only the one-call block touches the chain
