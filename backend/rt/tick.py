@@ -478,7 +478,10 @@ class Tick:
             samples = kernel_array(samples)
             if (run is not None and n_new == block and self.compiled_path
                     and not (self._extra_names and self.layout.extra_slots)):
-                kp = self._kernel_ready(run)
+                kp = self._kplan
+                if (kp is None or kp.run is not run or kp.esc is not run.esc
+                        or (run.esc is not None and run.cfg.stop_on_convergence)):
+                    kp = self._kernel_ready(run)  # (the plan in force needs no other test)
                 # the chain and the trial kernel in one call, when the chain's shortcut applies;
                 # the plan keeps the chain's arguments: only the one-call block touches the chain
                 # while it holds them (every other chain call below forgets them first)
