@@ -3,11 +3,12 @@
 :class:`TrialKernel` holds the float vector the kernel :func:`backend.rt._kernels.trial_block`
 works on, packed once from the Python objects (the tick, the running trial, its objective and
 output filter, revolution log, trajectory and seeker) when the plan is built. After every block
-it runs, what the loop and the outside read between steps is written back (the tick's θ, cursor,
-clock and flags, the trial's time, J, J_f and θ̂, the trajectory); the rest (the objective's window
-sums and filter, the revolution log, the seeker's internals, the trial's statistics) is written
-back by :meth:`TrialKernel.flush`, which the tick calls before anything else reads or changes them:
-the Python path, a command, the end of a trial, the tick's ``objective``/``esc`` properties. While a
+it runs, what the loop reads between steps is written back (the tick's θ, cursor and clock, the
+trajectory); the rest (the tick's flags, EMG time stamp and cursor ramp, the trial's time, J, J_f
+and θ̂, the objective's window sums and filter, the revolution log, the seeker's internals, the
+trial's statistics) is written back by :meth:`TrialKernel.flush`, which the tick calls before
+anything else reads or changes them: the Python path, a command, the end of a trial, the tick's
+``run``/``objective``/``esc``/``t_trial``/``J``/``J_f``/``theta_hat``/``status`` properties. While a
 plan lives only the kernel changes that state; the tick flushes and drops the plan whenever
 anything else may (a sample run by the Python path, a command, a new trial or seeker).
 
@@ -26,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from backend.control._convergence_run import S_SIZE
+from backend.control.convergence import ConvergenceDetector
 from backend.control.esc import ExtremumSeeker
 from backend.control.objective import Objective
 from backend.control.seekers.classic import ClassicSeeker
@@ -34,6 +37,11 @@ from backend.rt import _kernels as kn
 from core.telemetry import FIELDS, SafetyFlag
 
 __all__ = ["TrialKernel", "supports"]
+
+# tick_block's detector arguments when the criterion is not in its call (their types, not used)
+_NO_DET_ST = np.zeros(S_SIZE)
+_NO_DET_RING = np.zeros((4, 1))
+_CONV_NOTE = kn.CONV_NOTE
 
 assert (kn.K_K, kn.K_TLOOP, kn.K_THETA, kn.K_FLAGS, kn.K_LAST_EMG, kn.K_RAMP_X, kn.K_RAMP_STOPPED,
         kn.K_PDES) == (0, 1, 2, 3, 4, 5, 6, 8)
@@ -134,7 +142,7 @@ class TrialKernel:
             st[kn.K_RL_S] = rl._s
             st[kn.K_RL_NREV] = rl._n_rev
         # trajectory
-        tr = tick.trajectory
+        tr = tick._trajectory  # (the tick's property would flush: the plan it had is dropped already)
         self.traj = tr
         st[kn.K_PHASE] = tr.phase_rad
         st[kn.K_HAS_TLAST] = 0.0 if tr._theta_last is None else 1.0
@@ -156,6 +164,19 @@ class TrialKernel:
         st[kn.K_WIDTH] = lay.width
         st[kn.K_RATE_BIT] = int(SafetyFlag.THETA_RATE_LIMITED)
         st[kn.K_HOLD_BIT] = int(SafetyFlag.ESC_HOLD)
+        # the convergence criterion in the one-call block (Tick._kernel_after's, the same calls on
+        # the same rows) when the seeker runs and the detector is the array-state one; the tick
+        # runs it otherwise (conv_in_kernel False)
+        det = run.detector
+        self.det = det
+        self.conv_in_kernel = (esc is not None and type(det) is ConvergenceDetector
+                               and type(det._st) is np.ndarray and type(det._ring) is np.ndarray)
+        if self.conv_in_kernel:
+            st[kn.K_CONV_ON] = 1.0
+            st[kn.K_CONV_ARM] = run._conv_arm_s
+            self._det_st = det._st
+        else:
+            self._det_st = _NO_DET_ST
         # seeker
         if esc is None:
             st[kn.K_SEEKER] = 0.0
@@ -179,44 +200,77 @@ class TrialKernel:
             self._unpack_seeker = self._unpack_model
         assert len(st) == kn.STATE_SIZE
         self.st = np.array(st, dtype=np.float64)
-        # the write-back's three runs of the state vector, as views made once (the vector is never replaced)
+        # the write-back's runs of the state vector, as views made once (the vector is never replaced)
         self._st_tick = self.st[:10]
-        self._st_trial = self.st[kn.K_T:kn.K_THETA_HAT + 1]
-        self._st_traj = self.st[kn.K_PHASE:kn.K_MORPH_LEFT + 1]
+        self._st_pdes = self.st[kn.K_PDES:kn.K_PDES + 2]  # the cursor, copied into tick.p_des
+        self._ramp = ramp
         self._kernel = kn.trial_block
         self._fused = kn.tick_block
         self._morphing = tr._morph_left > 0.0
         self.dirty = False  # the objects lack state only the kernel holds (flush writes it back)
+        #: EmgChain.block_args() as the tick last got it for this plan (None: ask again); the tick
+        #: forgets it before it calls the chain any other way
+        self.chain_args: tuple[Any, ...] | None = None
 
     def run_block(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, p_uv: list[float],
-                  base_flags: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> int:
+                  base_flags: int, qdt: np.ndarray) -> int:
         """Run the block's samples from the first; returns how many ran (the Python path runs
-        the rest). The objects hold the kernel's state on return."""
+        the rest). The objects hold the kernel's state on return. ``qdt``: the tick's q, dq and τ
+        (one vector, of which its three arrays are views). The convergence criterion is left to
+        the tick (Tick._kernel_after)."""
         st = self.st
         st[kn.K_PUV] = p_uv[0]
         st[kn.K_PUV + 1] = p_uv[1]
         st[kn.K_BASE_FLAGS] = base_flags
-        n = self._kernel(st, self.buf, rows, samples, env, q, dq, tau, 0)
+        n = self._kernel(st, self.buf, rows, samples, env, qdt, 0)
         if n:
             self._unpack()
             self.dirty = True
         return n
 
     def run_fused(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, lim: float,
-                  chain_args: tuple[Any, ...], p_uv: list[float], base_flags: int, q: np.ndarray,
-                  dq: np.ndarray, tau: np.ndarray) -> int:
+                  chain_args: tuple[Any, ...], p_uv: list[float], base_flags: int, qdt: np.ndarray) -> int:
         """:meth:`run_block` with the EMG chain in the same compiled call
         (``backend.rt._kernels.tick_block``: the envelopes into ``env``, ``chain_args`` from
-        ``EmgChain.block_args``); -1, nothing changed, when a sample is out of ``±lim``."""
+        ``EmgChain.block_args``) and, with :attr:`conv_in_kernel`, the convergence criterion on
+        the rows (a declaration, or rings to grow, handed to ``Tick._kernel_note``); -1, nothing
+        changed, when a sample is out of ``±lim``."""
         st = self.st
-        st[kn.K_PUV] = p_uv[0]
-        st[kn.K_PUV + 1] = p_uv[1]
-        st[kn.K_BASE_FLAGS] = base_flags
-        n = self._fused(samples, env, lim, *chain_args, st, self.buf, rows, q, dq, tau)
+        p0, p1 = p_uv
+        ring = self.det._ring if self.conv_in_kernel else _NO_DET_RING
+        # tick_block's compiled function for these argument types (kn.direct_entry), kept by the
+        # tick with the chain's arguments it was found for: every other argument is of one type
+        # for the tick's life (its own arrays, the detector's, a 2-D float64 C block from
+        # kernel_array and np.empty, Python floats and ints); the dispatcher until it is found
+        tick = self.tick
+        fn_args = tick._fused_direct
+        if fn_args[1] is chain_args and samples.ndim == 2:
+            n = fn_args[0](samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st, ring,
+                           p0, p1, base_flags)
+        else:
+            args = (samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st, ring, p0, p1,
+                    base_flags)
+            n = self._fused(*args)
+            if samples.ndim == 2:
+                # found only from floats and an int where later calls may bring either (the
+                # compiled function takes an int for a float, not the other way round)
+                ok = type(p0) is float and type(p1) is float and type(base_flags) is int and type(lim) is float
+                tick._fused_direct = (kn.direct_entry(self._fused, args) if ok else self._fused, chain_args)
         if n > 0:
-            self._unpack()
+            # _unpack, inlined (the steady case's one write-back per block)
+            k, tick.t_loop, tick.theta, _, _, _, _, _, q0, q1 = self._st_tick.tolist()
+            tick.k = int(k)
+            tick._p_des_l = [q0, q1]
+            tick.p_des = self._st_pdes.copy()
             self.dirty = True
+            if n >= _CONV_NOTE:
+                n -= _CONV_NOTE
+                self.tick._kernel_note(self.run, self, n, int(st[kn.K_CONV_R]))
         return n
+
+    def trial_time(self) -> float:
+        """The trial's time after the last block the kernel ran (``run.t`` once flushed)."""
+        return self.st.item(kn.K_T)
 
     def converged(self) -> None:
         """The criterion was met (the tick runs it after the kernel): later rows say so."""
@@ -224,37 +278,42 @@ class TrialKernel:
 
     # ------------------------------------------------------------------ write back
     def _unpack(self) -> None:
-        # contiguous index runs unpacked in one assignment each (order asserted at import)
+        # What the loop reads between blocks: the tick's clock, θ and cursor. The tick's flags,
+        # the EMG time stamp, the cursor ramp, the trajectory and the trial's t, J, J_f and θ̂ are
+        # written back by flush (the tick flushes before anything reads them: its trajectory,
+        # t_trial/J/J_f/theta_hat/status properties, the Python path, commands, the trial's end).
+        # A contiguous index run unpacked in one assignment (order asserted at import).
         tick = self.tick
-        # three short tolist calls: one of the whole vector costs more than all three
-        k, tick.t_loop, tick.theta, flags, tick.safety.last_emg_t, ramp_x, ramp_stopped, _, p0, p1 = \
-            self._st_tick.tolist()
+        k, tick.t_loop, tick.theta, _, _, _, _, _, p0, p1 = self._st_tick.tolist()
         tick.k = int(k)
-        tick.flags = int(flags)
-        ramp = tick._ramp
-        ramp.x = ramp_x
-        ramp.stopped = ramp_stopped != 0.0
-        p = [p0, p1]
-        tick._p_des_l = p
-        tick.p_des = np.array(p)
-        run = self.run
-        run.t, _, run.J, run.J_f, run.theta_hat = self._st_trial.tolist()
-        tr = self.traj
-        phase, has_tlast, tlast, ta, tb, morph_left = self._st_traj.tolist()
-        tr.phase_rad = phase
-        if has_tlast != 0.0:
-            tr._theta_last = tlast
-        if self._morphing:
-            tr._a = ta
-            tr._b = tb
-            tr._morph_left = morph_left
-            self._morphing = morph_left > 0.0
+        tick._p_des_l = [p0, p1]
+        tick.p_des = self._st_pdes.copy()  # a new array each block (the display may keep the last)
 
     def flush(self) -> None:
         """Write the rest of the kernel's state back (see the module docstring)."""
         self.dirty = False
         v = self.st.tolist()
+        tick = self.tick
+        tick.flags = int(v[kn.K_FLAGS])
+        tick.safety.last_emg_t = v[kn.K_LAST_EMG]
+        ramp = self._ramp
+        ramp.x = v[kn.K_RAMP_X]
+        ramp.stopped = v[kn.K_RAMP_STOPPED] != 0.0
+        tr = self.traj
+        tr.phase_rad = v[kn.K_PHASE]
+        if v[kn.K_HAS_TLAST] != 0.0:
+            tr._theta_last = v[kn.K_TLAST]
+        if self._morphing:
+            morph_left = v[kn.K_MORPH_LEFT]
+            tr._a = v[kn.K_TA]
+            tr._b = v[kn.K_TB]
+            tr._morph_left = morph_left
+            self._morphing = morph_left > 0.0
         run = self.run
+        run.t = v[kn.K_T]
+        run.J = v[kn.K_J]
+        run.J_f = v[kn.K_JF]
+        run.theta_hat = v[kn.K_THETA_HAT]
         run.samples = int(v[kn.K_SAMPLES])
         run.j_sum = v[kn.K_JSUM]
         run.j_n = int(v[kn.K_JN])

@@ -74,6 +74,12 @@ assert list(FIELDS) == list(_ROW_ORDER) and FIELDS["weights"].stop == ROW_WIDTH
 assert all(FIELDS[a].stop == FIELDS[b].start for a, b in zip(_ROW_ORDER, _ROW_ORDER[1:], strict=False))
 assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop - FIELDS["p_m"].start == 2
 
+#: backend.rt._kernels.R_SIZE and O_SIZE (asserted when the kernels load: the tick allocates
+#: the compiled cycle's vectors before)
+_LAW_STATE_SIZE = 15
+_CYCLE_OUT_SIZE = 8
+
+
 def _load_rt_kernels() -> Any:
     """backend.rt._kernels (imported on first use: it imports numba)."""
     from backend.rt import _kernels as kn
@@ -82,6 +88,11 @@ def _load_rt_kernels() -> Any:
     assert tuple(range(15)) == (
         kn.R_FADE_VALUE, kn.R_FADE_RATE, kn.R_FADE_ACTIVE, kn.R_IWORK, kn.R_IFORCE_MAX, kn.R_IP0,
         kn.R_IP1, kn.R_FU, kn.R_FV, kn.R_PU, kn.R_PV, kn.R_PDES0, kn.R_PDES1, kn.R_SAT, kn.R_USE_FADE)
+    # the robot cycle's outputs, which Tick._cycle_kernel unpacks in one assignment (P first: the
+    # tick's p_uv is a view of them)
+    assert (kn.O_PU, kn.O_PV, kn.O_DEPTH, kn.O_SAT, kn.O_FADE, kn.O_SIZE) == (0, 1, 2, 6, 7, _CYCLE_OUT_SIZE)
+    assert kn.R_SIZE == _LAW_STATE_SIZE and kn.CYCLE_DONE == 0
+    assert (kn.PACK_NONE, kn.PACK_TARGET, kn.PACK_NO_FADE) == (0, 1, 2)
     return kn
 
 
@@ -177,10 +188,80 @@ class Tick:
     #: A different formula from Pinocchio's RNEA: equal within 1e-12 N·m (docs/kernels.md).
     compiled_gravity: ClassVar[bool] = True
 
-    # the running trial's interaction work and peak force (set by _reset_interaction_stats)
-    _iwork: float
-    _iforce_max: float
-    _ip_prev: tuple[float, float]
+    # The exercise interaction's state: the fade (backend.control.motion.InteractionFade), the
+    # running trial's interaction work and peak force (set by _reset_interaction_stats), the
+    # position and the force of the last cycle. After a compiled robot cycle with the fade it is
+    # held in the law's state vector (_law_live) and written into these objects only when
+    # something reads or writes one of them: every access goes through these properties, which
+    # write it back first (_law_sync). The compiled cycle itself reads none of them.
+    @property
+    def _fade(self) -> InteractionFade:
+        if self._law_live:
+            self._law_sync()
+        return self._fade_obj
+
+    @property
+    def _iwork(self) -> float:
+        if self._law_live:
+            self._law_sync()
+        return self._iwork_v
+
+    @_iwork.setter
+    def _iwork(self, v: float) -> None:
+        if self._law_live:
+            self._law_sync()
+        self._iwork_v = v
+
+    @property
+    def _iforce_max(self) -> float:
+        if self._law_live:
+            self._law_sync()
+        return self._iforce_max_v
+
+    @_iforce_max.setter
+    def _iforce_max(self, v: float) -> None:
+        if self._law_live:
+            self._law_sync()
+        self._iforce_max_v = v
+
+    @property
+    def _ip_prev(self) -> tuple[float, float]:
+        if self._law_live:
+            self._law_sync()
+        return self._ip_prev_v
+
+    @_ip_prev.setter
+    def _ip_prev(self, v: tuple[float, float]) -> None:
+        if self._law_live:
+            self._law_sync()
+        self._ip_prev_v = v
+
+    @property
+    def interaction_force_uv(self) -> list[float]:
+        """The interaction force (N, display plane u, v) delivered in the last robot cycle."""
+        if self._law_live:
+            self._law_sync()
+        return self._force_uv
+
+    @interaction_force_uv.setter
+    def interaction_force_uv(self, v: list[float]) -> None:
+        if self._law_live:
+            self._law_sync()
+        self._force_uv = v
+
+    def _law_sync(self) -> None:
+        """The interaction's state from the law's state vector into the objects (what the
+        compiled cycle's write-back did after every call before it was made lazy: the same values)."""
+        self._law_live = False
+        value, rate, active, work, fmax, ip0, ip1, fu, fv, _, _, _, _, _, _ = self._law_state.tolist()
+        fade = self._fade_obj
+        fade.value = value
+        fade.rate = rate
+        fade.active = active != 0.0
+        self._iwork_v = work
+        self._iforce_max_v = fmax
+        self._ip_prev_v = (ip0, ip1)
+        self._force_uv = [fu, fv]
 
     def __init__(self, rig: Rig, settings: TickSettings | None = None, block: int = 1) -> None:
         self.rig = rig
@@ -264,25 +345,41 @@ class Tick:
         # loop state
         self.k = 0  # EMG samples processed since start
         self.t_loop = 0.0
-        self.q = self.q_des.copy()
-        self.dq = np.zeros(n_joints)
+        # q, dq and τ as of the last robot cycle: views of one vector, which the compiled block
+        # takes as one argument for the row's robot part
+        self._qdt = np.zeros(3 * n_joints)
+        self.q = self._qdt[:n_joints]
+        self.q[:] = self.q_des
+        self.dq = self._qdt[n_joints:2 * n_joints]
         self._engage_pending = s.engage_s > 0.0  # soft engagement at the next good robot read
         self._engage = EngageProfile(max(1, int(round(s.engage_s * s.robot_rate_hz))))
-        self.tau = np.zeros(n_joints)
+        self.tau = self._qdt[2 * n_joints:]
         self._kplan: Any = None  # the compiled path's state for the running trial (backend.rt.fastpath)
+        # the one-call block's and the robot cycle's compiled functions found for their argument
+        # types (backend.rt._kernels.direct_entry), with what they were found for (see their calls)
+        self._fused_direct: tuple[Any, Any] = (None, None)
+        self._cycle_direct: Any = None
         # the compiled robot law's constants, their key (law, held posture) and its state vector
         self._law_params: np.ndarray | None = None
         self._law_key: tuple[Any, Any] = (None, None)
-        self._law_state = np.zeros(0)
         self._law_engaging = False
-        self._law_stamp: tuple[Any, ...] | None = None  # see _law_pack
+        # the interaction's state is the law state vector's, not yet in the objects (see _fade)
+        self._law_live = False
+        self._fade_on = False  # while _law_live: the fade is active (the vector's flag)
         self._kn: Any = None  # backend.rt._kernels, imported on first use (it imports numba)
         # the compiled robot cycle's constants (None: not built yet, False: the model is not covered)
         self._cycle_params: np.ndarray | None | bool = None
         self._cycle_key: tuple[Any, Any] = (None, None)
-        self._cycle_jac = np.zeros((3, n_joints))
-        self._cycle_wk = np.zeros(13 * n_joints)
-        self._cycle_out = np.zeros(6)
+        # The compiled cycle's vectors as views of one (robot_cycle_packed takes it as one
+        # argument), allocated once: the law's state vector (also robot_law's), the cycle's
+        # outputs (p_uv below is a view of their first two, which the kernel writes), the
+        # Jacobian and the kinematics scratch.
+        k_jac = _LAW_STATE_SIZE + _CYCLE_OUT_SIZE
+        self._cyc = np.zeros(k_jac + 16 * n_joints)
+        self._law_state = self._cyc[:_LAW_STATE_SIZE]
+        self._cycle_out = self._cyc[_LAW_STATE_SIZE:k_jac]
+        self._cycle_jac = self._cyc[k_jac:k_jac + 3 * n_joints].reshape(3, n_joints)
+        self._cycle_wk = self._cyc[k_jac + 3 * n_joints:]
         self._cycle_grav = False  # the cycle kernel computes the gravity torques (set by _cycle_setup)
         self._g_kernel = np.zeros(0)  # robot_cycle's "compute g" argument
         # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
@@ -291,10 +388,13 @@ class Tick:
         self._jac_now: np.ndarray | None = None
         self._jac_none = np.zeros((3, n_joints))
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
-        self.p_uv = np.zeros(2)
+        self.p_uv = self._cycle_out[:2]
         self._p_uv_l: list[float] = [0.0, 0.0]
         self.p_des = self.trajectory.position(0.0)
         self._p_des_l: list[float] = self.p_des.tolist()
+        # the last EMG block and its envelopes when a fully compiled block ran (act and emg_last
+        # are then made from them when read, see the properties)
+        self._blk_samples = self._blk_env = np.zeros((1, rig.emg.n_channels))
         self.act = np.zeros(rig.emg.n_channels)
         self._act_l: list[float] | None = self.act.tolist()  # None: not made since act changed
         self.emg_last = np.zeros(rig.emg.n_channels)
@@ -317,7 +417,7 @@ class Tick:
         self._ilaw = InteractionLaw(hard_cap_n=s.safety.interaction_force_max_n)
         self._u_l: list[float] = self._u.tolist()
         self._v_l: list[float] = self._v.tolist()
-        self._fade = InteractionFade()
+        self._fade_obj = InteractionFade()
         self.interaction_force_uv = [0.0, 0.0]
         self._reset_interaction_stats()
         self.last_result: dict[str, Any] | None = None
@@ -377,23 +477,46 @@ class Tick:
             # the kernel's array type once (the chain and the trial kernel take the same array)
             samples = kernel_array(samples)
             if (run is not None and n_new == block and self.compiled_path
-                    and not (self.layout.extra_slots and self._extra_names)):
-                kp = self._kernel_ready(run)
-                # the chain and the trial kernel in one call, when the chain's shortcut applies
-                args = self.chain.block_args() if kp is not None else None
+                    and not (self._extra_names and self.layout.extra_slots)):
+                kp = self._kplan
+                if (kp is None or kp.run is not run or kp.esc is not run.esc
+                        or (run.esc is not None and run.cfg.stop_on_convergence)):
+                    kp = self._kernel_ready(run)  # (the plan in force needs no other test)
+                # the chain and the trial kernel in one call, when the chain's shortcut applies;
+                # the plan keeps the chain's arguments: only the one-call block touches the chain
+                # while it holds them (every other chain call below forgets them first)
+                args = None
+                if kp is not None:
+                    args = kp.chain_args
+                    if args is None:
+                        args = kp.chain_args = self.chain.block_args()
                 if args is not None:
                     env = np.empty(samples.shape)
                     j_fused = kp.run_fused(rows, samples, env, self._emg_sat_v, args, self._p_uv_l,
                                            self.safety.latched_flags | (_F_SAT if self._sat_this_cycle else 0),
-                                           self.q, self.dq, self.tau)
+                                           self._qdt)
                     if j_fused < 0:
                         env = None  # a sample out of range: nothing ran; the checks below handle it
                     else:
-                        self._kernel_after(run, kp, j_fused)
+                        if not kp.conv_in_kernel:
+                            self._kernel_after(run, kp, j_fused)
+                        if j_fused == block:  # the whole block ran (the steady case): done
+                            # emg_last and act are the block's last rows, made when read
+                            self._blk_samples = samples
+                            self._blk_env = env
+                            self._emg_last = self._act = None
+                            self._emg_last_l = self._act_l = None  # their lists, when the Python path needs them
+                            return
             if env is None:
+                kpl = self._kplan
+                if kpl is not None:
+                    kpl.chain_args = None  # the chain's calls below may leave its shortcut
                 # every sample valid: the envelopes in one compiled call that also checks them
                 env = self.chain.process_block_checked(samples, self._emg_sat_v)
         if n_new and env is None:
+            kpl = self._kplan
+            if kpl is not None:
+                kpl.chain_args = None
             samples_l = samples.tolist()
             # NaN fails the comparisons, so this also rejects non-finite samples
             lim = self._emg_sat_v
@@ -471,6 +594,7 @@ class Tick:
             probe = run.probe
             run_sample = run.sample
         ramp = self._ramp
+        trajectory = self._trajectory  # (not replaced within a step)
         theta_lim = self._theta_step_max
         out: list[tuple[float, ...]] = []
         if nx:
@@ -499,12 +623,12 @@ class Tick:
             # ends (backend.control.motion.CursorRamp); at full speed in a trial, and at rest
             # between trials, the ramp's step is known without calling it.
             if run is not None and ramp.x >= 1.0:
-                self.p_des = self.trajectory.step(dt, self.theta)
+                self.p_des = trajectory.step(dt, self.theta)
                 self._p_des_l = self.p_des.tolist()
             elif run is not None or not ramp.stopped:
                 adv = ramp.step(run is not None)
                 if not ramp.stopped:
-                    self.p_des = self.trajectory.step(adv, self.theta)
+                    self.p_des = trajectory.step(adv, self.theta)
                     self._p_des_l = self.p_des.tolist()
             p_des0, p_des1 = self._p_des_l
             if run is not None:
@@ -595,10 +719,11 @@ class Tick:
             # the criterion could end the trial within this block: its samples after the
             # declaration would be idle rows; the Python path runs the block
             det = run.detector
+            t = kp.trial_time()  # run.t as the kernel has it (written back by a flush)
             since = det.settled_since_s
             if since is None:
-                since = run.t  # no stretch yet: the next sample starts one (earlier: on the safe side)
-            if det.converged or run.t + self.block * self.dt - since >= det.hold_s - 1e-6:
+                since = t  # no stretch yet: the next sample starts one (earlier: on the safe side)
+            if det.converged or t + self.block * self.dt - since >= det.hold_s - 1e-6:
                 return None
         return kp
 
@@ -608,14 +733,14 @@ class Tick:
         first up to the first it does not cover; returns how many it ran. Feeds the convergence
         criterion the rows' θ̂ afterwards (it does not feed back into the loop)."""
         n = kp.run_block(self.rows, samples, env if env.ndim == 2 else env[None, :],
-                         self._p_uv_l, base_flags, self.q, self.dq, self.tau)
+                         self._p_uv_l, base_flags, self._qdt)
         self._kernel_after(run, kp, n)
         return n
 
     def _kernel_after(self, run: RunningTrial, kp: Any, n: int) -> None:
         """After ``n`` samples on the compiled path: the convergence criterion on their rows."""
         det = run.detector
-        if n and run.esc is not None and run.t >= run._conv_arm_s and not det.converged:
+        if n and run.esc is not None and kp.trial_time() >= run._conv_arm_s and not det.converged:
             rows = self.rows
             # RunningTrial.sample's criterion, on the rows' trial time and θ̂
             arm = run._conv_arm_s
@@ -623,93 +748,114 @@ class Tick:
             while rows[i0, 0] < arm:  # the first sample at t >= arm
                 i0 += 1
             j = det.update_rows(rows, i0, n, 0, self._col_theta_hat, True)  # the tick's own rows
-            if j >= 0 and not run.converged_sent:
-                run.converged_sent = True
-                t_loop = self.t_loop
-                self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
-                self._event("converged", trial_id=run.cfg.trial_id, t_s=float(rows[j, 0]), solution_rad=det.solution_rad,
-                            declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
-                self.t_loop = t_loop
-                rows[j:n, self.layout.fields["converged"].start] = 1.0
-                kp.converged()
+            if j >= 0:
+                self._kernel_declared(run, kp, n, j)
+
+    def _kernel_note(self, run: RunningTrial, kp: Any, n: int, r: int) -> None:
+        """The one-call block's criterion (backend.rt._kernels.tick_block) after ``n`` samples
+        returned ``r``: the row of the declaration, or ``-2 - i`` when row ``i`` did not fit in the
+        detector's rings (:meth:`ConvergenceDetector.update_rows` grows them and goes on from it)."""
+        if r < -1:
+            r = run.detector.update_rows(self.rows, -2 - r, n, 0, self._col_theta_hat, True)
+        if r >= 0:
+            self._kernel_declared(run, kp, n, r)
+
+    def _kernel_declared(self, run: RunningTrial, kp: Any, n: int, j: int) -> None:
+        """Convergence declared at row ``j`` of the ``n`` the compiled path ran: the event, and
+        the block's rows from ``j`` on say so."""
+        if not run.converged_sent:
+            det = run.detector
+            rows = self.rows
+            run.converged_sent = True
+            t_loop = self.t_loop
+            self.t_loop = (self.k - n + j + 1) * self.dt  # the event's loop time
+            self._event("converged", trial_id=run.cfg.trial_id, t_s=float(rows[j, 0]), solution_rad=det.solution_rad,
+                        declared_at_s=det.declared_at_s, window_start_s=det.window_start_s)
+            self.t_loop = t_loop
+            rows[j:n, self.layout.fields["converged"].start] = 1.0
+            kp.converged()
 
     # ------------------------------------------------------------------ pieces of the step
     def _robot_cycle(self) -> None:
         rig = self.rig
         safety = self.safety
         status, st = rig.robot.read()
-        done = False  # the compiled cycle ran the whole law
         kin = False  # the compiled cycle computed P, the depth and the Jacobian
         p_w: np.ndarray | None = None
         if status is _IO_OK:
             safety.robot_read_ok()
-            self.q[:] = st.q_rad
-            self.dq[:] = st.dq_rad_s
+            # [...] rather than [:]: the same copy, a cheaper index
+            self.q[...] = st.q_rad
+            self.dq[...] = st.dq_rad_s
             if self._engage_pending and not safety.latched:
                 self._begin_engage()
             if (not safety.latched and jit.ENABLED and self.compiled_path and self.compiled_cycle
-                    and not self.controller.assist_enabled and self._cycle_params is not False):
+                    and not self.controller._assist_on and self._cycle_params is not False):
                 code = self._cycle_kernel()
+                if code == 0:  # the whole law ran (the steady case): the write
+                    if self._engage.active:
+                        self._engage_step()
+                    rig.robot.write(self.tau)
+                    return
                 kin = code >= 0  # P, the depth and the Jacobian are this cycle's
-                done = code == 0
         elif not safety.latched:
             safety.robot_read_failed(status is IoStatus.FAULT, rig.robot.fault_reason())
             if safety.latched:
                 self._on_safety_trip()
-        if not done:
-            if not kin:
-                # P in the display plane and the depth off it
-                fk_jac = self._fk_jacobian
-                if fk_jac is not None:  # P and the Jacobian from one kinematics pass (the same numbers)
-                    p_w, self._jac_now = fk_jac(self.q)
-                else:
-                    p_w = self.model.fk(self.q)
-                    self._jac_now = None
-                d = p_w - self._c
-                # ndarray.dot is matmul's vector-vector product (the same dot routine), with less overhead
-                self.p_uv[0] = d.dot(self._u)
-                self.p_uv[1] = d.dot(self._v)
-                self._p_uv_l = self.p_uv.tolist()
-                self.depth_m = float(d.dot(self._n))
-            if not safety.latched:
-                # after the compiled cycle's CYCLE_TRIP: the same tests on the same values trip here
-                safety.check_motion(self.dq, self.p_uv, self.depth_m)
-                if safety.latched:
-                    self._on_safety_trip()
-            if safety.latched:
-                # Safe state: gravity support only, no active torques (no interaction force either,
-                # from this very cycle on; a reset does not bring it back).
-                tau = self.model.gravity(self.q)
-                self._sat_this_cycle = safety.saturate(tau)
-                self.tau[:] = tau
-                if self._fade.active:
-                    self._fade.reset()
-                    self.interaction_force_uv = [0.0, 0.0]
-            elif (not kin and jit.ENABLED and self.compiled_path and not self.controller.assist_enabled
-                  and self._law_kernel(self._fade.active)):
-                pass  # the same torques and interaction state as the two branches below, compiled
-            elif self._fade.active:
-                self._interaction_cycle(p_des_uv=self._p_des_l)
-            elif self.controller.assist_enabled:
-                if p_w is None:
-                    p_w = self.model.fk(self.q)
-                p_des_w = self._c + self.p_des[0] * self._u + self.p_des[1] * self._v
-                tau, sat = self.controller.compute(self.q, self.dq, jac=self.model.jacobian(self.q),
-                                                   p_w=p_w, p_des_w=p_des_w)
-                self._sat_this_cycle = bool(sat.any())
-                self.tau[:] = tau
+        if not kin:
+            # P in the display plane and the depth off it
+            fk_jac = self._fk_jacobian
+            if fk_jac is not None:  # P and the Jacobian from one kinematics pass (the same numbers)
+                p_w, self._jac_now = fk_jac(self.q)
             else:
-                self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
+                p_w = self.model.fk(self.q)
+                self._jac_now = None
+            d = p_w - self._c
+            # ndarray.dot is matmul's vector-vector product (the same dot routine), with less overhead
+            self.p_uv[0] = d.dot(self._u)
+            self.p_uv[1] = d.dot(self._v)
+            self._p_uv_l = self.p_uv.tolist()
+            self.depth_m = float(d.dot(self._n))
+        if not safety.latched:
+            # after the compiled cycle's CYCLE_TRIP: the same tests on the same values trip here
+            safety.check_motion(self.dq, self.p_uv, self.depth_m)
+            if safety.latched:
+                self._on_safety_trip()
+        if safety.latched:
+            # Safe state: gravity support only, no active torques (no interaction force either,
+            # from this very cycle on; a reset does not bring it back).
+            tau = self.model.gravity(self.q)
+            self._sat_this_cycle = safety.saturate(tau)
+            self.tau[:] = tau
+            if self._fade.active:
+                self._fade.reset()
+                self.interaction_force_uv = [0.0, 0.0]
+        elif (not kin and jit.ENABLED and self.compiled_path and not self.controller.assist_enabled
+              and self._law_kernel(self._fade.active)):
+            pass  # the same torques and interaction state as the two branches below, compiled
+        elif self._fade.active:
+            self._interaction_cycle(p_des_uv=self._p_des_l)
+        elif self.controller.assist_enabled:
+            if p_w is None:
+                p_w = self.model.fk(self.q)
+            p_des_w = self._c + self.p_des[0] * self._u + self.p_des[1] * self._v
+            tau, sat = self.controller.compute(self.q, self.dq, jac=self.model.jacobian(self.q),
+                                               p_w=p_w, p_des_w=p_des_w)
+            self._sat_this_cycle = bool(sat.any())
+            self.tau[:] = tau
+        else:
+            self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
         if self._engage.active:
             self._engage_step()
         rig.robot.write(self.tau)
 
-    def _law_pack(self, kn: Any, use_fade: bool, cycle: bool = False) -> np.ndarray:
+    def _law_pack(self, kn: Any, use_fade: bool) -> np.ndarray:
         """The compiled robot law's constants (rebuilt when the law or the held posture changes)
-        and its state vector packed from the objects; returns the constants. ``cycle`` (the
-        compiled cycle, which sets P itself): when the state vector holds the fade's and the
-        interaction's values the last compiled cycle wrote back and those objects are still the
-        ones it wrote (``_law_stamp``, identities), only the target is packed."""
+        and its state vector packed from the objects; returns the constants. (The compiled
+        cycle packs only the target when the state vector still holds what its last call wrote
+        back, see _cycle_kernel.)"""
+        if self._law_live:
+            self._law_sync()  # the objects current before the vector is rebuilt or packed from them
         ctl = self.controller
         law = self._ilaw
         rp = self._law_params
@@ -720,7 +866,7 @@ class Tick:
                            *self._u_l, *self._v_l, *ctl._kp_l, *ctl._kd_l, *ctl._q_des_l, *ctl._limit_l])
             self._law_params = rp
             self._law_key = (law, ctl._q_des_l)
-            self._law_state = np.zeros(kn.R_SIZE)
+            self._law_state[:] = 0.0  # in place: a view of the cycle's vector
             self._law_engaging = False
         if ctl._alpha < 1.0 or self._law_engaging:
             # the held posture in force moves during a soft engagement
@@ -730,21 +876,10 @@ class Tick:
         rs = self._law_state
         if use_fade:
             fade = self._fade
-            sp = self._law_stamp
-            if (cycle and sp is not None and sp[0] is rs and fade.value is sp[1] and fade.rate is sp[2]
-                    and self._iwork is sp[3] and self._iforce_max is sp[4] and self._ip_prev is sp[5]
-                    and self.interaction_force_uv is sp[6]):
-                p0, p1 = self._p_des_l
-                rs[kn.R_FADE_ACTIVE] = 1.0
-                rs[kn.R_PDES0] = p0
-                rs[kn.R_PDES1] = p1
-                rs[kn.R_USE_FADE] = 1.0
-            else:
-                rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
-                           *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
+            rs[:15] = (fade.value, fade.rate, 1.0 if fade.active else 0.0, self._iwork, self._iforce_max,
+                       *self._ip_prev, *self.interaction_force_uv, *self._p_uv_l, *self._p_des_l, 0.0, 1.0)
         else:
             rs[kn.R_USE_FADE] = 0.0
-        self._law_stamp = None  # a kernel call follows: it changes the state vector
         return rp
 
     def _law_unpack(self, use_fade: bool) -> None:
@@ -796,24 +931,49 @@ class Tick:
             cp = self._cycle_setup(kn)
             if cp is None:
                 return -1
-        use_fade = self._fade.active
-        rp = self._law_pack(kn, use_fade, True)
-        q = self.q
-        co = self._cycle_out
+        live = self._law_live  # the interaction's state is the vector's (see _fade)
+        use_fade = self._fade_on if live else self._fade_obj.active
+        ctl = self.controller
+        rp = self._law_params
+        mode = 0  # PACK_NONE: _law_pack packed the whole state
+        if (rp is None or self._law_key[0] is not self._ilaw or self._law_key[1] is not ctl._q_des_l
+                or ctl._alpha < 1.0 or self._law_engaging):
+            rp = self._law_pack(kn, use_fade)  # new constants, or the held posture moves
+        elif not use_fade:
+            mode = 2  # PACK_NO_FADE
+        elif live:
+            mode = 1  # PACK_TARGET: the fade goes on from the vector's state, only the target is new
+        else:
+            rp = self._law_pack(kn, True)
+        p0, p1 = self._p_des_l
         # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
-        g = self._g_kernel if self._cycle_grav and self.compiled_gravity else kernel_array(self.controller._gravity(q))
-        code = kn.robot_cycle(self._law_state, rp, cp, q, self.dq, g, self._cycle_jac, self._cycle_wk, co, self.tau)
-        pu, pv, depth, _, _, _ = co.tolist()
-        self.p_uv[0] = pu
-        self.p_uv[1] = pv
+        if self._cycle_grav and self.compiled_gravity:
+            # the compiled function for these argument types (kn.direct_entry): the tick's own
+            # arrays (the constants remade as the same types), an int and Python floats
+            fn = self._cycle_direct
+            if fn is not None:
+                code = fn(self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac, mode, p0, p1)
+            else:
+                args = (self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac, mode, p0, p1)
+                code = kn.robot_cycle_packed(*args)
+                # found only from floats for the target (a later int converts, not the other way round)
+                ok = type(p0) is float and type(p1) is float
+                self._cycle_direct = kn.direct_entry(kn.robot_cycle_packed, args) if ok else kn.robot_cycle_packed
+        else:
+            g = kernel_array(ctl._gravity(self.q))  # any array a gravity gives: the dispatcher
+            code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, g, self._cycle_jac, mode, p0, p1)
+        # p_uv is a view of the outputs: the kernel has written it
+        pu, pv, depth, _, _, _, sat, fade_on = self._cycle_out.tolist()
         self._p_uv_l = [pu, pv]
         self.depth_m = depth
         self._jac_now = self._cycle_jac
-        if code == kn.CYCLE_DONE:
-            self._law_unpack(use_fade)
-            if use_fade:  # the objects _law_unpack just wrote, for the next cycle's _law_pack
-                self._law_stamp = (self._law_state, self._fade.value, self._fade.rate, self._iwork,
-                                   self._iforce_max, self._ip_prev, self.interaction_force_uv)
+        if code == 0:  # CYCLE_DONE: _law_unpack's writes, the interaction's left in the vector
+            self._sat_this_cycle = sat != 0.0
+            ctl.nonfinite = False
+            if use_fade:
+                self._law_live = True
+                self._fade_on = fade_on != 0.0
+            return 0
         return int(code)
 
     def _cycle_setup(self, kn: Any) -> np.ndarray | None:
@@ -836,12 +996,8 @@ class Tick:
         except (ValueError, AttributeError, TypeError):
             self._cycle_params = False
             return None
-        n = self.n_joints
         self._cycle_params = cp
         self._cycle_key = (sl, model)  # the limits and the model the constants were taken from
-        self._cycle_jac = np.zeros((3, n))
-        self._cycle_wk = np.zeros(13 * n)
-        self._cycle_out = np.zeros(kn.O_SIZE)
         # the kernel's gravity applies when the controller's gravity is this model's WamModel.gravity
         grav = self.controller._gravity
         self._cycle_grav = (getattr(grav, "__func__", None) is WamModel.gravity
@@ -989,6 +1145,41 @@ class Tick:
         self.last_result = {"trial_id": cfg.trial_id, "status": status, **result}
         self.flags = 0
 
+    @property
+    def trajectory(self) -> EllipseTrajectory:
+        """The cursor's trajectory (its phase and shape current: the compiled path's written back
+        first, see backend.rt.fastpath)."""
+        self._flush_kplan()
+        return self._trajectory
+
+    @trajectory.setter
+    def trajectory(self, tr: EllipseTrajectory) -> None:
+        self._trajectory = tr
+
+    @property
+    def act(self) -> np.ndarray:
+        """The activation envelopes of the last EMG sample (its channels)."""
+        a = self._act
+        if a is None:
+            a = self._act = self._blk_env[-1]
+        return a
+
+    @act.setter
+    def act(self, v: np.ndarray) -> None:
+        self._act = v
+
+    @property
+    def emg_last(self) -> np.ndarray:
+        """The last EMG sample (V, its channels)."""
+        e = self._emg_last
+        if e is None:
+            e = self._emg_last = self._blk_samples[-1]
+        return e
+
+    @emg_last.setter
+    def emg_last(self, v: np.ndarray) -> None:
+        self._emg_last = v
+
     # the running trial's state, for readers outside the loop (the loop reads self._run)
     @property
     def run(self) -> RunningTrial | None:
@@ -1014,24 +1205,29 @@ class Tick:
         """The running trial's convergence detector (None between trials)."""
         return None if self._run is None else self._run.detector
 
+    # (the compiled path's t, J, J_f and θ̂ are the trial's after a flush: see backend.rt.fastpath)
     @property
     def t_trial(self) -> float:
         """Time into the running trial (s); 0 between trials."""
+        self._flush_kplan()
         return 0.0 if self._run is None else self._run.t
 
     @property
     def J(self) -> float:
         """The objective's J: the running trial's, else the last trial's (0 before any)."""
+        self._flush_kplan()
         return self._J_last if self._run is None else self._run.J
 
     @property
     def J_f(self) -> float:
         """The objective's filtered J: the running trial's, else the last trial's."""
+        self._flush_kplan()
         return self._J_f_last if self._run is None else self._run.J_f
 
     @property
     def theta_hat(self) -> float:
         """The seeker's estimate θ̂ (rad): the running trial's, else the last trial's."""
+        self._flush_kplan()
         return self._theta_hat_last if self._run is None else self._run.theta_hat
 
     def _on_safety_trip(self) -> None:
@@ -1197,6 +1393,7 @@ class Tick:
 
     @property
     def status(self) -> dict[str, Any]:
+        self._flush_kplan()  # the flags and the trial's time (backend.rt.fastpath)
         tr = self.trial
         return {
             "rig": self.rig.name,
