@@ -9,7 +9,9 @@ with the paper's objective (:class:`backend.control.objective.Objective` and its
 :class:`backend.control.esc.ExtremumSeeker`, 1-D, or :class:`backend.control.seekers.model.ModelSeeker`),
 the θ rate limiter and the telemetry row. Each is the reference's arithmetic, operation by
 operation and in the same order (no fastmath, so no FMA contraction): the rows are bit-identical
-(tests/rt/test_tick_kernel.py).
+(tests/rt/test_tick_kernel.py). The seekers' and the trajectory's per-sample steps are the
+functions of :mod:`backend.control._block_kernels` (which also run the control core's block
+calls), on this state vector's slots.
 
 It stops, returning the index of the sample it did not run, *before* any sample whose work it does
 not cover, so that the tick's Python path runs that sample with the objects' state: the end of the
@@ -37,10 +39,15 @@ import numpy as np
 from core.jit import guard_cache
 
 # tick_block compiles in the EMG chain's kernel (numba's cache checks this file only)
-guard_cache(__file__, "../control/_kernels.py", "../control/_convergence_run.py")
+guard_cache(__file__, "../control/_kernels.py", "../control/_convergence_run.py", "../control/_block_kernels.py")
 
 from numba import njit  # noqa: E402
 
+from backend.control import _block_kernels as _kb  # noqa: E402
+from backend.control._block_kernels import esc_sample as _esc_sample  # noqa: E402
+from backend.control._block_kernels import model_sample as _model_sample  # noqa: E402
+from backend.control._block_kernels import model_stops as _model_stops  # noqa: E402
+from backend.control._block_kernels import trajectory_sample as _trajectory_sample  # noqa: E402
 from backend.control._convergence_run import S_CONV, S_SIZE  # noqa: E402
 from backend.control._kernels import convergence_run, emg_envelope_checked  # noqa: E402
 
@@ -128,22 +135,17 @@ K_CONV_ON = 123    # 1: tick_block runs the criterion (the trial has a seeker, t
 K_CONV_ARM = 124   # the criterion's arming time (RunningTrial._conv_arm_s)
 K_CONV_R = 125     # convergence_run's result, when tick_block returns it flagged (CONV_NOTE)
 STATE_SIZE = 128
+# the seekers' and the trajectory's slots follow backend.control._block_kernels' relative layout
+# (its per-sample functions run on them with C_N, M_T and K_PHASE as the base)
+assert (C_HPC - C_N, C_DT - C_N, C_THETA - C_N) == (_kb.E_HPC, _kb.E_DT, _kb.E_THETA)
+assert (M_TARGET - M_T, M_REVS - M_T, M_DT - M_T, M_PHASE - M_T) == (_kb.M_TARGET, _kb.M_REVS, _kb.M_DT, _kb.M_PHASE)
+assert (K_OMEGA - K_PHASE, K_MORPH_B0 - K_PHASE) == (_kb.T_OMEGA, _kb.T_B0)
 #: added to tick_block's count when the criterion declared convergence or its rings must grow
 #: (st[K_CONV_R]: the row of the declaration, or -2 - the row that did not fit)
 CONV_NOTE = 1024
 
 _PI = math.pi
 _HALF_PI = 0.5 * math.pi
-_TWO_PI = 2.0 * math.pi
-
-
-@njit(cache=True, nogil=True)
-def _wrap_half_pi(x: float) -> float:
-    # backend.control.esc.wrap_half_pi (= seekers.model._wrap)
-    if -_HALF_PI < x <= _HALF_PI:
-        return x
-    w = _HALF_PI - (_HALF_PI - x) % _PI
-    return _HALF_PI if w <= -_HALF_PI else w
 
 
 @njit(cache=True, nogil=True)
@@ -187,12 +189,8 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
             return j
         if seeker == 0 and st[K_ESC_PENDING] != 0.0 and t >= st[K_ESC_START] and full_after:
             return j  # the seeker starts at this sample
-        if seeker == 2:
-            if st[M_BN] + 1.0 >= st[M_NREV]:
-                return j  # the model's update at the end of a revolution
-            if (st[M_SWEEP] < st[M_SWEEP_TOTAL] and st[M_SWEEP] + st[M_SWEEP_STEP] >= st[M_SWEEP_TOTAL]
-                    and st[M_REVS] != 0.0):
-                return j  # the sweep ends with a decision
+        if seeker == 2 and _model_stops(st, M_T, 0.0):
+            return j  # the model's update at a revolution's end, or the sweep's end with a decision (J is finite here)
 
         # ---- the tick's sample
         k = st[K_K] + 1.0
@@ -218,40 +216,10 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
                 st[K_RAMP_STOPPED] = 1.0
                 adv = 0.0
         if rx >= 1.0 or rx > 0.0:
-            phase = st[K_PHASE] + st[K_OMEGA] * adv
-            if phase >= _TWO_PI or phase < 0.0:
-                phase %= _TWO_PI
-            ml = st[K_MORPH_LEFT]
-            if ml > 0.0:
-                left = ml - abs(adv)
-                if left <= 0.0:
-                    st[K_MORPH_LEFT] = 0.0
-                    st[K_TA] = st[K_ELL_A]
-                    st[K_TB] = st[K_ELL_B]
-                else:
-                    st[K_MORPH_LEFT] = left
-                    xm = 1.0 - left / st[K_MORPH_TOTAL]
-                    wm = xm * xm * (3.0 - 2.0 * xm)
-                    a0 = st[K_MORPH_A0]
-                    b0 = st[K_MORPH_B0]
-                    st[K_TA] = a0 + wm * (st[K_ELL_A] - a0)
-                    st[K_TB] = b0 + wm * (st[K_ELL_B] - b0)
-            if st[K_HAS_TLAST] != 0.0:
-                d = theta - st[K_TLAST]
-                if d > _PI or d < -_PI:
-                    d -= _TWO_PI * round(d / _TWO_PI)
-                if d > 0.5 * _PI or d < -0.5 * _PI:
-                    ph = phase + _PI
-                    phase = ph - _TWO_PI if ph >= _TWO_PI else ph
-            st[K_HAS_TLAST] = 1.0
-            st[K_TLAST] = theta
-            st[K_PHASE] = phase
-            ca = math.cos(phase) * st[K_TA]
-            sb = math.sin(phase) * st[K_TB]
-            ct = math.cos(theta)
-            sn = math.sin(theta)
-            st[K_PDES] = ct * ca - sn * sb
-            st[K_PDES + 1] = sn * ca + ct * sb
+            # EllipseTrajectory.step (backend.control._block_kernels.trajectory_sample, on the K_PHASE.. slots)
+            pd0, pd1 = _trajectory_sample(st, K_PHASE, adv, theta)
+            st[K_PDES] = pd0
+            st[K_PDES + 1] = pd1
 
         # ---- RunningTrial.sample
         st[K_T] = t
@@ -302,104 +270,15 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
         if seeker == 0:
             theta_cmd = theta_hat
         elif seeker == 1:
-            jin = jv if st[K_SEEK_RAW] != 0.0 else jf
-            n = st[C_N]
-            if math.isfinite(jin):
-                if st[C_FRESH] != 0.0:
-                    st[C_YPREV] = jin
-                    st[C_HP] = 0.0
-                    st[C_FRESH] = 0.0
-                    st[C_HOLDING] = 0.0
-                hp = st[C_HPC] * st[C_HP] + st[C_HPG] * (jin - st[C_YPREV])
-                st[C_HP] = hp
-                st[C_YPREV] = jin
-                dd = hp * math.sin(st[C_W] * (n * st[C_DT]) - st[C_PHI])
-                xi = st[C_LPC] * st[C_XI] + st[C_LPG] * (dd + st[C_DPREV])
-                st[C_DPREV] = dd
-                st[C_XI] = xi
-                if n >= st[C_NWARM]:
-                    dth = st[C_KDT] * xi
-                    ms = st[C_MAXSTEP]
-                    if dth > ms:
-                        dth = ms
-                    elif dth < -ms:
-                        dth = -ms
-                    th = st[C_TH] + dth
-                    if st[C_WRAP] != 0.0:
-                        if th > _HALF_PI or th <= -_HALF_PI:
-                            th = _wrap_half_pi(th)
-                    elif th > st[C_HI]:
-                        th = st[C_HI]
-                    elif th < st[C_LO]:
-                        th = st[C_LO]
-                    st[C_TH] = th
-            else:
-                st[C_HOLDING] = 1.0
-                st[C_FRESH] = 1.0
-            n += 1.0
-            st[C_N] = n
-            theta_cmd = st[C_TH] + st[C_A] * math.sin(st[C_W] * (n * st[C_DT]))
-            st[C_THETA] = theta_cmd
+            # ExtremumSeeker.step (backend.control._block_kernels.esc_sample, on the C_* slots)
+            theta_cmd = _esc_sample(st, C_N, jv if st[K_SEEK_RAW] != 0.0 else jf)
             theta_hat = st[C_TH]
             holding = st[C_HOLDING] != 0.0
         else:
-            jin = jv if st[K_SEEK_RAW] != 0.0 else jf
-            st[M_T] += st[M_DT]
-            th = st[M_THETA_HAT]
-            if jin == jin and jin - jin == 0.0:
-                st[M_HOLDING] = 0.0
-                c2 = math.cos(2.0 * theta)
-                s2 = math.sin(2.0 * theta)
-                st[M_BC2] += c2
-                st[M_BS2] += s2
-                st[M_BC4] += 2.0 * c2 * c2 - 1.0
-                st[M_BS4] += 2.0 * s2 * c2
-                st[M_BN] += 1.0
-                d = st[M_TARGET] - th
-                if d > _HALF_PI or d <= -_HALF_PI:
-                    d = _wrap_half_pi(d)
-                m = st[M_MAXSTEP]
-                if d > m:
-                    d = m
-                elif d < -m:
-                    d = -m
-                th = th + d
-                if th > _HALF_PI or th <= -_HALF_PI:
-                    th = _wrap_half_pi(th)
-                st[M_THETA_HAT] = th
-            else:
-                st[M_HOLDING] = 1.0
-                st[M_BN] = 0.0
-                st[M_BC2] = 0.0
-                st[M_BS2] = 0.0
-                st[M_BC4] = 0.0
-                st[M_BS4] = 0.0
+            # ModelSeeker.step under the θ shown (_block_kernels.model_sample, on the M_* slots)
+            theta_cmd = _model_sample(st, M_T, jv if st[K_SEEK_RAW] != 0.0 else jf, theta)
+            theta_hat = st[M_THETA_HAT]
             holding = st[M_HOLDING] != 0.0
-            if st[M_SWEEP] < st[M_SWEEP_TOTAL]:
-                if not holding:
-                    sw = st[M_SWEEP] + st[M_SWEEP_STEP]
-                    if sw >= st[M_SWEEP_TOTAL]:
-                        sw = st[M_SWEEP_TOTAL]  # no decision: no revolution fitted yet (above)
-                    st[M_SWEEP] = sw
-                out = th + st[M_SWEEP]
-            else:
-                da = st[M_AMP_TARGET] - st[M_AMP]
-                a_step = st[M_ASTEP]
-                if da > a_step:
-                    da = a_step
-                elif da < -a_step:
-                    da = -a_step
-                amp = st[M_AMP] + da
-                st[M_AMP] = amp
-                ph = st[M_PHASE] + st[M_DPHASE]
-                if ph > 2.0 * _PI:
-                    ph -= 2.0 * _PI
-                st[M_PHASE] = ph
-                out = th + amp * math.sin(ph)
-            if out > _HALF_PI or out <= -_HALF_PI:
-                out = _wrap_half_pi(out)
-            theta_cmd = out
-            theta_hat = th
         st[K_THETA_HAT] = theta_hat
 
         # ---- θ rate limiter (backend.control.motion.limit_theta)
