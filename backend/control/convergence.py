@@ -155,9 +155,15 @@ class ConvergenceDetector:
         self._one = np.zeros((1, 2))  # update's sample for the compiled step
         self.reset()
 
-    def _alloc(self, cap: int) -> None:
-        # the stretch's times, values; the max and min queues
-        self._ring: Any = [[0.0] * cap for _ in range(4)] if self._lists else np.zeros((4, cap))
+    def _alloc(self, cap: int, zeroed: bool = True) -> None:
+        # the stretch's times, values; the max and min queues. The criterion reads only slots
+        # it has written (the stretch's samples and the queues' live entries), so a ring need
+        # not be zeroed: reserve's is not, because zeroing ~1 MB at a trial's start (when the
+        # allocator serves it from the heap) touches every page in that one RT pass
+        if self._lists:
+            self._ring: Any = [[0.0] * cap for _ in range(4)]
+        else:
+            self._ring = np.zeros((4, cap)) if zeroed else np.empty((4, cap))
         self._st[S_CAP] = float(cap)
 
     def reserve(self, samples: int) -> None:
@@ -175,7 +181,7 @@ class ConvergenceDetector:
         if self._st[S_INDEX] == 0.0:  # nothing stored yet: a new ring at once
             while cap < n:
                 cap *= 2
-            self._alloc(cap)
+            self._alloc(cap, zeroed=False)
             return
         while int(self._st[S_CAP]) < n:
             self._grow()

@@ -116,3 +116,25 @@ def test_trial_reserves_its_detector() -> None:
 
     run = RunningTrial(TrialConfig(trial_id=1), TickSettings(), lambda *a, **k: None)
     assert int(run.detector._st[S_CAP]) >= run.detector.hold_s / run.dt + 2
+
+
+def test_criterion_reads_only_slots_it_wrote() -> None:
+    """reserve() leaves its ring unzeroed: poison it with NaN and the declarations must equal a
+    zeroed detector's through stretch restarts, a NaN reset, π-wraps and a declaration."""
+    if not jit.ENABLED:
+        pytest.skip("the array state exists with the kernels on (lists otherwise)")
+    dt = 1.0 / 2000.0
+    rng = np.random.default_rng(11)
+    n = 60000
+    t = np.arange(n) * dt
+    theta = np.where(t < 6.0, 1.4 * np.sin(2.0 * t), 1.55 + 0.03 * rng.standard_normal(n))  # wraps by π
+    theta = (theta + math.pi / 2) % math.pi - math.pi / 2
+    theta[15000] = np.nan
+    a = ConvergenceDetector(hold_s=10.0)
+    b = ConvergenceDetector(hold_s=10.0)
+    b.reserve(20002)
+    b._ring[:] = np.nan
+    da = [a.update(float(t[i]), float(theta[i])) for i in range(n)]
+    db = [b.update(float(t[i]), float(theta[i])) for i in range(n)]
+    assert da == db and any(da)
+    assert (a.solution_rad, a.declared_at_s, a.window_start_s) == (b.solution_rad, b.declared_at_s, b.window_start_s)
