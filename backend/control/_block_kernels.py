@@ -5,7 +5,8 @@ operations of its per-sample ``step`` in the same order, so each is bit-identica
 ``step`` once per sample:
 
 - :func:`objective_block` is :meth:`backend.control.objective.Objective.step` (the revolution
-  window's running sums, the weighted mean J and the output filter's biquads);
+  window's running sums, the weighted mean J and the output filter's biquads, at most
+  ``O_MAX_SECTIONS`` sections);
 - :func:`esc_block` is :meth:`backend.control.esc.ExtremumSeeker.step` for one parameter;
 - :func:`model_block` is :meth:`backend.control.seekers.model.ModelSeeker.step`'s per-sample part;
 - :func:`trajectory_block` is :meth:`backend.control.trajectory.EllipseTrajectory.step`.
@@ -32,9 +33,13 @@ _PI = math.pi
 _HALF_PI = 0.5 * math.pi
 _TWO_PI = 2.0 * math.pi
 
-# -- objective_block: st = sums (4), count, pos, window N, weights (4), sections
-O_SUMS, O_COUNT, O_POS, O_N, O_W, O_NSEC = 0, 4, 5, 6, 7, 11
-O_SIZE = 12
+# -- the objective's slots, relative to a base index ``b`` (the trial state's from K_SUMS):
+# sums (4), count, position, window N, weights (4), has a filter, sections, the filter's state
+# (2 per section) and coefficients (b0 b1 b2 a1 a2 per section), up to O_MAX_SECTIONS sections
+O_SUMS, O_COUNT, O_POS, O_NWIN, O_W, O_HAS_FILTER, O_NSEC, O_Z = 0, 4, 5, 6, 7, 11, 12, 13
+O_MAX_SECTIONS = 4
+O_COEF = O_Z + 2 * O_MAX_SECTIONS
+O_SIZE = O_COEF + 5 * O_MAX_SECTIONS
 
 # -- the seekers' and the trajectory's slots, relative to a base index ``b`` of one state vector
 # (the same relative layout as ``backend.rt._kernels``' trial state, whose blocks start at C_N,
@@ -63,20 +68,50 @@ def _wrap_half_pi(x: float) -> float:
     return _HALF_PI if w <= -_HALF_PI else w
 
 
+@njit(cache=True, nogil=True, inline="always")
+def objective_sample(st: np.ndarray, b: int, buf: np.ndarray, pos: int, x0: float, x1: float, x2: float,
+                     x3: float, count_after: float) -> tuple[float, float]:
+    """One ``Objective.step`` of finite activations ``x0..x3`` on the slots ``b + O_*`` of ``st``
+    and the window ``buf``, at a position ``pos`` that does not close the window (the caller stops
+    before that sample, whose refresh is not per-sample arithmetic); ``count_after`` the window's
+    count after this sample. Returns (J, J_f)."""
+    s0 = st[b + O_SUMS] + (x0 - buf[pos, 0])
+    s1 = st[b + O_SUMS + 1] + (x1 - buf[pos, 1])
+    s2 = st[b + O_SUMS + 2] + (x2 - buf[pos, 2])
+    s3 = st[b + O_SUMS + 3] + (x3 - buf[pos, 3])
+    buf[pos, 0] = x0
+    buf[pos, 1] = x1
+    buf[pos, 2] = x2
+    buf[pos, 3] = x3
+    st[b + O_SUMS] = s0
+    st[b + O_SUMS + 1] = s1
+    st[b + O_SUMS + 2] = s2
+    st[b + O_SUMS + 3] = s3
+    st[b + O_COUNT] = count_after
+    st[b + O_POS] = pos + 1
+    w = b + O_W
+    jv = (st[w] * s0 + st[w + 1] * s1 + st[w + 2] * s2 + st[w + 3] * s3) / count_after
+    if st[b + O_HAS_FILTER] == 0.0:
+        return jv, jv
+    xf = jv
+    for sec in range(int(st[b + O_NSEC])):
+        ci = b + O_COEF + 5 * sec
+        zi = b + O_Z + 2 * sec
+        y = st[ci] * xf + st[zi]
+        st[zi] = st[ci + 1] * xf - st[ci + 3] * y + st[zi + 1]
+        st[zi + 1] = st[ci + 2] * xf - st[ci + 4] * y
+        xf = y
+    return jv, xf
+
+
 @njit(cache=True, nogil=True)
-def objective_block(st: np.ndarray, buf: np.ndarray, coef: np.ndarray, z: np.ndarray, m: np.ndarray,
-                    j_out: np.ndarray, jf_out: np.ndarray, i0: int) -> int:
-    """Rows ``i0..`` of ``m`` (n, 4) through the window ``buf`` (N, 4) and the output filter
-    (``coef`` (nsec, 5) rows b0 b1 b2 a1 a2, ``z`` (2·nsec,) its state; nsec = 0: no filter, J_f =
-    J). A non-finite row gives NaN, NaN and changes nothing (as ``step``). Returns the index of
-    the first row not run: ``n``, or a row that would close the window (its exact refresh)."""
+def objective_block(st: np.ndarray, buf: np.ndarray, m: np.ndarray, j_out: np.ndarray, jf_out: np.ndarray,
+                    i0: int) -> int:
+    """:func:`objective_sample` for rows ``i0..`` of ``m`` (n, 4), the slots from 0 of ``st``. A
+    non-finite row gives NaN, NaN and changes nothing (as ``step``). Returns the index of the first
+    row not run: ``n``, or a row that would close the window (its exact refresh)."""
     n = m.shape[0]
-    nwin = int(st[O_N])
-    nsec = int(st[O_NSEC])
-    w0 = st[O_W]
-    w1 = st[O_W + 1]
-    w2 = st[O_W + 2]
-    w3 = st[O_W + 3]
+    nwin = st[O_NWIN]
     for i in range(i0, n):
         x0 = m[i, 0]
         x1 = m[i, 1]
@@ -89,33 +124,10 @@ def objective_block(st: np.ndarray, buf: np.ndarray, coef: np.ndarray, z: np.nda
         pos = int(st[O_POS])
         if pos + 1 == nwin:
             return i
-        s0 = st[O_SUMS] + (x0 - buf[pos, 0])
-        s1 = st[O_SUMS + 1] + (x1 - buf[pos, 1])
-        s2 = st[O_SUMS + 2] + (x2 - buf[pos, 2])
-        s3 = st[O_SUMS + 3] + (x3 - buf[pos, 3])
-        buf[pos, 0] = x0
-        buf[pos, 1] = x1
-        buf[pos, 2] = x2
-        buf[pos, 3] = x3
-        st[O_SUMS] = s0
-        st[O_SUMS + 1] = s1
-        st[O_SUMS + 2] = s2
-        st[O_SUMS + 3] = s3
         count = st[O_COUNT]
-        if count < nwin:
-            count += 1.0
-            st[O_COUNT] = count
-        st[O_POS] = pos + 1
-        jv = (w0 * s0 + w1 * s1 + w2 * s2 + w3 * s3) / count
-        xf = jv
-        for sec in range(nsec):
-            zi = 2 * sec
-            y = coef[sec, 0] * xf + z[zi]
-            z[zi] = coef[sec, 1] * xf - coef[sec, 3] * y + z[zi + 1]
-            z[zi + 1] = coef[sec, 2] * xf - coef[sec, 4] * y
-            xf = y
+        jv, jf = objective_sample(st, 0, buf, pos, x0, x1, x2, x3, count + 1.0 if count < nwin else count)
         j_out[i] = jv
-        jf_out[i] = xf
+        jf_out[i] = jf
     return n
 
 
@@ -311,9 +323,8 @@ def trajectory_block(s: np.ndarray, dt: float, theta: np.ndarray, out: np.ndarra
 def warm() -> None:
     """Load (or compile, the first time on a machine) every kernel of this module."""
     st = np.zeros(O_SIZE)
-    st[O_N] = 4.0
-    objective_block(st, np.zeros((4, 4)), np.zeros((1, 5)), np.zeros(2), np.zeros((1, 4)),
-                    np.empty(1), np.empty(1), 0)
+    st[O_NWIN] = 4.0
+    objective_block(st, np.zeros((4, 4)), np.zeros((1, 4)), np.empty(1), np.empty(1), 0)
     esc_block(np.zeros(E_SIZE), np.zeros(1), np.empty(1))
     ms = np.zeros(M_SIZE)
     ms[M_NREV] = 4.0

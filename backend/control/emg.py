@@ -424,13 +424,7 @@ class EmgChain:
     def step(self, emg_v: np.ndarray) -> np.ndarray:
         """One sample ``(n_channels,)`` volts -> ``(n_channels,)`` envelopes (the real-time path)."""
         if jit.ENABLED and type(emg_v) is np.ndarray and emg_v.shape == (self._n,):
-            x = jit.kernel_array(emg_v.reshape(1, self._n))
-            args = self.block_args()
-            if args is not None:  # process_block's shortcut: one kernel call on the kept state
-                out = np.empty(x.shape)
-                self._kfast[5](x, out, *args)
-                return out[0]
-            return self._process_compiled(x)[0]
+            return self.process_block(jit.kernel_array(emg_v.reshape(1, self._n)))[0]
         xs = emg_v.tolist() if isinstance(emg_v, np.ndarray) else [float(v) for v in emg_v]
         if len(xs) != self._n or (isinstance(emg_v, np.ndarray) and emg_v.ndim != 1):
             raise EmgConfigError(f"emg_v must have shape ({self._n},), got {np.shape(emg_v)}")

@@ -338,37 +338,39 @@ class Objective:
             i += 1
         if i == n:
             return j, jf
+        nsec = flt._n_sections if flt is not None else 0
+        if nsec > kn.O_MAX_SECTIONS:  # a longer output filter than the kernel's slots: the loop
+            for k in range(i, n):
+                j[k], jf[k] = self.step(arr[k])
+            return j, jf
         if flt is not None and not flt._list_live:
             flt._sync_to_list()
-        kc = self.__dict__.get("_kconst")
-        if kc is None or kc[0] is not flt:
-            coef = (np.array(flt._coefs, dtype=np.float64).reshape(-1, 5) if flt is not None
-                    else np.zeros((0, 5)))
-            kc = self._kconst = (flt, coef)
-        coef = kc[1]
-        st = np.empty(kn.O_SIZE)
-        z = np.array(flt._z) if flt is not None else np.zeros(0)
+        st = np.zeros(kn.O_SIZE)
+        st[kn.O_NWIN] = self._n
+        if flt is not None:
+            st[kn.O_HAS_FILTER] = 1.0
+            st[kn.O_NSEC] = nsec
+            st[kn.O_COEF:kn.O_COEF + 5 * nsec] = [c for sec in flt._coefs for c in sec]
+        z = slice(kn.O_Z, kn.O_Z + 2 * nsec)
         while True:
             st[kn.O_SUMS:kn.O_SUMS + 4] = self._sums
             st[kn.O_COUNT] = self._count
             st[kn.O_POS] = self._pos
-            st[kn.O_N] = self._n
             st[kn.O_W:kn.O_W + 4] = self._wl
-            st[kn.O_NSEC] = coef.shape[0]
-            i = kn.objective_block(st, self._buf, coef, z, arr, j, jf, i)
+            if flt is not None:
+                st[z] = flt._z
+            i = kn.objective_block(st, self._buf, arr, j, jf, i)
             self._sums = st[kn.O_SUMS:kn.O_SUMS + 4].tolist()
             self._count = int(st[kn.O_COUNT])
             self._pos = int(st[kn.O_POS])
             if flt is not None:
-                flt._z[:] = z.tolist()
+                flt._z[:] = st[z].tolist()
             if i == n:
                 return j, jf
             j[i], jf[i] = self.step(arr[i])  # the window closes: the exact refresh of its sums
             i += 1
             if i == n:
                 return j, jf
-            if flt is not None:
-                z[:] = flt._z
 
 
 _KN = None  # backend.control._block_kernels, imported on the first compiled block

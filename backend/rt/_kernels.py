@@ -47,6 +47,7 @@ from backend.control import _block_kernels as _kb  # noqa: E402
 from backend.control._block_kernels import esc_sample as _esc_sample  # noqa: E402
 from backend.control._block_kernels import model_sample as _model_sample  # noqa: E402
 from backend.control._block_kernels import model_stops as _model_stops  # noqa: E402
+from backend.control._block_kernels import objective_sample as _objective_sample  # noqa: E402
 from backend.control._block_kernels import trajectory_sample as _trajectory_sample  # noqa: E402
 from backend.control._convergence_run import S_CONV, S_SIZE  # noqa: E402
 from backend.control._kernels import convergence_run, emg_envelope_checked  # noqa: E402
@@ -140,6 +141,9 @@ STATE_SIZE = 128
 assert (C_HPC - C_N, C_DT - C_N, C_THETA - C_N) == (_kb.E_HPC, _kb.E_DT, _kb.E_THETA)
 assert (M_TARGET - M_T, M_REVS - M_T, M_DT - M_T, M_PHASE - M_T) == (_kb.M_TARGET, _kb.M_REVS, _kb.M_DT, _kb.M_PHASE)
 assert (K_OMEGA - K_PHASE, K_MORPH_B0 - K_PHASE) == (_kb.T_OMEGA, _kb.T_B0)
+assert (K_COUNT - K_SUMS, K_NWIN - K_SUMS, K_OW - K_SUMS, K_HAS_FILTER - K_SUMS, K_NSEC - K_SUMS, K_Z - K_SUMS,
+        K_COEF - K_SUMS, MAX_SECTIONS) == (_kb.O_COUNT, _kb.O_NWIN, _kb.O_W, _kb.O_HAS_FILTER, _kb.O_NSEC, _kb.O_Z,
+                                           _kb.O_COEF, _kb.O_MAX_SECTIONS)
 #: added to tick_block's count when the criterion declared convergence or its rings must grow
 #: (st[K_CONV_R]: the row of the declaration, or -2 - the row that did not fit)
 CONV_NOTE = 1024
@@ -159,8 +163,6 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
     dt = st[K_DT]
     nwin = int(st[K_NWIN])
     seeker = int(st[K_SEEKER])
-    has_filter = st[K_HAS_FILTER] != 0.0
-    nsec = int(st[K_NSEC])
     has_revlog = st[K_HAS_REVLOG] != 0.0
     rl_nrev = st[K_RL_NREV]
     col_rp = int(st[K_COL_RP])
@@ -224,38 +226,8 @@ def trial_block(st: np.ndarray, buf: np.ndarray, rows: np.ndarray, emg: np.ndarr
         # ---- RunningTrial.sample
         st[K_T] = t
         st[K_SAMPLES] += 1.0
-        # Objective.step
-        o0 = buf[pos, 0]
-        o1 = buf[pos, 1]
-        o2 = buf[pos, 2]
-        o3 = buf[pos, 3]
-        buf[pos, 0] = x0
-        buf[pos, 1] = x1
-        buf[pos, 2] = x2
-        buf[pos, 3] = x3
-        s0 = st[K_SUMS] + (x0 - o0)
-        s1 = st[K_SUMS + 1] + (x1 - o1)
-        s2 = st[K_SUMS + 2] + (x2 - o2)
-        s3 = st[K_SUMS + 3] + (x3 - o3)
-        st[K_SUMS] = s0
-        st[K_SUMS + 1] = s1
-        st[K_SUMS + 2] = s2
-        st[K_SUMS + 3] = s3
-        st[K_COUNT] = count_after
-        st[K_POS] = pos + 1
-        jv = (st[K_OW] * s0 + st[K_OW + 1] * s1 + st[K_OW + 2] * s2 + st[K_OW + 3] * s3) / count_after
-        if has_filter:
-            xf = jv
-            for sec in range(nsec):
-                ci = K_COEF + 5 * sec
-                zi = K_Z + 2 * sec
-                y = st[ci] * xf + st[zi]
-                st[zi] = st[ci + 1] * xf - st[ci + 3] * y + st[zi + 1]
-                st[zi + 1] = st[ci + 2] * xf - st[ci + 4] * y
-                xf = y
-            jf = xf
-        else:
-            jf = jv
+        # Objective.step (backend.control._block_kernels.objective_sample, on the K_SUMS.. slots)
+        jv, jf = _objective_sample(st, K_SUMS, buf, pos, x0, x1, x2, x3, count_after)
         st[K_J] = jv
         st[K_JF] = jf
         theta_hat = st[K_THETA_HAT]

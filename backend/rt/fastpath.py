@@ -257,11 +257,7 @@ class TrialKernel:
                 ok = type(p0) is float and type(p1) is float and type(base_flags) is int and type(lim) is float
                 tick._fused_direct = (kn.direct_entry(self._fused, args) if ok else self._fused, chain_args)
         if n > 0:
-            # _unpack, inlined (the steady case's one write-back per block)
-            k, tick.t_loop, tick.theta, _, _, _, _, _, q0, q1 = self._st_tick.tolist()
-            tick.k = int(k)
-            tick._p_des_l = [q0, q1]
-            tick.p_des = self._st_pdes.copy()
+            self._unpack()
             self.dirty = True
             if n >= _CONV_NOTE:
                 n -= _CONV_NOTE

@@ -558,12 +558,11 @@ class Tick:
         elif kp is not None and env is not None and valid is None:
             # the chain ran outside the one-call block (its state was not on its shortcut)
             j0 = self._kernel_block(run, kp, samples, env, base_flags)
-        if j0:
-            if j0 == block:
-                self.emg_last = samples[n_new - 1]
-                self.act = env[n_new - 1] if env.ndim == 2 else env
-                self._emg_last_l = self._act_l = None  # their lists, when the Python path needs them
-                return
+        if j0 and j0 == block:
+            self.emg_last = samples[n_new - 1]
+            self.act = env[n_new - 1] if env.ndim == 2 else env
+            self._emg_last_l = self._act_l = None  # their lists, when the Python path needs them
+            return
         self._drop_kplan()  # the Python path changes the state the kernel would hold
         if samples_l is None:
             samples_l = samples.tolist() if n_new else []

@@ -352,7 +352,7 @@ class EmgSynth:
         their shapes differ (a corner left to scipy's design), for the per-channel loop."""
         sos = self._sos
         of = self._sos_stack_of
-        if of is None or len(of) != len(sos) or any(a is not b for a, b in zip(of, sos)):
+        if of is None or len(of) != len(sos) or any(a is not b for a, b in zip(of, sos, strict=True)):
             first = sos[0].shape
             if all(x.shape == first for x in sos):
                 self._sos_stack_a = np.array(sos, dtype=np.float64)

@@ -106,6 +106,14 @@ def test_reserve_keeps_declarations_and_avoids_growth(monkeypatch: pytest.Monkey
     assert ia == ib == 20000
     assert (a.solution_rad, a.declared_at_s, a.window_start_s) == (b.solution_rad, b.declared_at_s, b.window_start_s)
     assert grown and not any(grown)  # a grew its rings, b never did
+    # reserved in the middle of a stretch: the rings grow with their contents kept
+    c = ConvergenceDetector(hold_s=10.0)
+    for i in range(5000):
+        assert not c.update(float(t[i]), float(theta[i]))
+    c.reserve(40000)
+    assert int(c._st[S_CAP]) >= 40000
+    ic = next(i for i in range(5000, n) if c.update(float(t[i]), float(theta[i])))
+    assert ic == ia and c.solution_rad == a.solution_rad and c.window_start_s == a.window_start_s
     with pytest.raises(ConvergenceError, match="whole number >= 1"):
         b.reserve(0)
 

@@ -249,9 +249,9 @@ def write() -> None:
 
 
 def test_rows_events_and_replies_are_bit_identical_to_the_reference() -> None:
-    import pytest
-
     import warnings
+
+    import pytest
 
     refs = _references()
     if not refs:

@@ -70,8 +70,6 @@ def _script(compiled: bool, block: int, seeker: str, monkeypatch: pytest.MonkeyP
             objective: str = "weighted") -> tuple[np.ndarray, list[Any], int]:
     """Run the script; (all rows, events and replies, samples the trial kernel ran)."""
     monkeypatch.setattr(Tick, "compiled_path", compiled)
-    from backend.rt import fastpath
-
     ran = _count_kernel_samples(monkeypatch)
     tick, emg = _tick(block)
     rows: list[np.ndarray] = []
@@ -241,7 +239,6 @@ def test_full_chain_headless_trial_is_bit_identical(monkeypatch: pytest.MonkeyPa
     with the same events and result to rounding."""
     if not jit.ENABLED:
         pytest.skip("kernels are off (MYOSEEK_KERNELS=0)")
-    from backend.rt import fastpath
     from backend.rt.runner import HeadlessSession
 
     ran = _count_kernel_samples(monkeypatch)

@@ -34,6 +34,7 @@ __all__ = [
     "register",
     "seeker_names",
     "step_block",
+    "step_loop",
     "validate_params",
 ]
 
@@ -88,26 +89,35 @@ def step_block(seeker: Seeker, j: Sequence[float] | Any, theta_applied_rad: floa
     sample was produced, after which each sample's applied orientation is the seeker's previous
     output (a display that follows the seeker at once: no rate limiter in between), or one value
     per sample. A seeker may define its own ``step_block(j, theta_applied_rad)`` with the same
-    meaning (the built-in ones run it compiled, bit-identical to the loop); otherwise this loops
-    over ``step``.
+    meaning (the built-in ones run it compiled, bit-identical to the loop); otherwise
+    :func:`step_loop` runs it.
     """
-    import numpy as np
-
     own = getattr(seeker, "step_block", None)
     if own is not None:
         return own(j, theta_applied_rad)
-    jl = np.asarray(j, dtype=np.float64).tolist()
-    out = np.empty(len(jl))
+    return step_loop(seeker, j, theta_applied_rad)
+
+
+def step_loop(seeker: Seeker, j: Sequence[float] | Any, theta_applied_rad: float | Sequence[float] | Any) -> Any:
+    """:func:`step_block` as a loop over ``seeker.step`` (any seeker; the reference of the
+    compiled block calls)."""
+    import numpy as np
+
+    jv = np.asarray(j, dtype=np.float64)
+    if jv.ndim != 1:
+        raise SeekerParamError("j", f"must be a 1-D block of samples, got shape {jv.shape}")
+    out = np.empty(jv.shape[0])
     if np.ndim(theta_applied_rad) == 0:
         th = float(theta_applied_rad)
-        for i, v in enumerate(jl):
+        for i, v in enumerate(jv.tolist()):
             th = out[i] = seeker.step(v, th)
-    else:
-        applied = np.asarray(theta_applied_rad, dtype=np.float64).tolist()
-        if len(applied) != len(jl):
-            raise SeekerParamError("theta_applied_rad", f"needs one value per sample ({len(jl)}), got {len(applied)}")
-        for i, (v, th) in enumerate(zip(jl, applied, strict=True)):
-            out[i] = seeker.step(v, th)
+        return out
+    applied = np.asarray(theta_applied_rad, dtype=np.float64)
+    if applied.shape != jv.shape:
+        raise SeekerParamError("theta_applied_rad",
+                               f"needs one value per sample ({jv.shape[0]}), got shape {applied.shape}")
+    for i, (v, th) in enumerate(zip(jv.tolist(), applied.tolist(), strict=True)):
+        out[i] = seeker.step(v, th)
     return out
 
 

@@ -65,6 +65,7 @@ from backend.control.seekers import (
     check_known,
     number_in,
     register,
+    step_loop,
 )
 from core import jit
 
@@ -308,6 +309,8 @@ class ModelSeeker:
         compiled kernels the per-sample part runs in ``backend.control._block_kernels.model_block``
         (the same operations: bit-identical to the loop), and the samples that end a revolution
         (the least-squares update) or the opening sweep (the first decision) through :meth:`step`."""
+        if not jit.ENABLED:
+            return step_loop(self, j, theta_applied_rad)
         jv = np.asarray(j, dtype=np.float64)
         if jv.ndim != 1:
             raise SeekerParamError("j", f"must be a 1-D block of samples, got shape {jv.shape}")
@@ -322,10 +325,6 @@ class ModelSeeker:
                 raise SeekerParamError("theta_applied_rad", f"needs one value per sample ({n}), got shape {applied.shape}")
             last = 0.0
         out = np.empty(n)
-        if not jit.ENABLED:
-            for i, v in enumerate(jv.tolist()):
-                last = out[i] = self.step(v, last if closed else float(applied[i]))
-            return out
         from backend.control import _block_kernels as kn
 
         kp = self.__dict__.get("_kp")
