@@ -69,6 +69,16 @@ def _wrap_half_pi(x: float) -> float:
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _clamp(x: float, m: float) -> float:
+    # x limited to [-m, m] (the comparisons of the references' if/elif)
+    if x > m:
+        return m
+    if x < -m:
+        return -m
+    return x
+
+
+@njit(cache=True, nogil=True, inline="always")
 def objective_sample(st: np.ndarray, b: int, buf: np.ndarray, pos: int, x0: float, x1: float, x2: float,
                      x3: float, count_after: float) -> tuple[float, float]:
     """One ``Objective.step`` of finite activations ``x0..x3`` on the slots ``b + O_*`` of ``st``
@@ -150,13 +160,7 @@ def esc_sample(st: np.ndarray, b: int, jv: float) -> float:
         st[b + E_DPREV] = d
         st[b + E_XI] = xi
         if k >= st[b + E_NWARM]:
-            dth = st[b + E_KDT] * xi
-            ms = st[b + E_MAXSTEP]
-            if dth > ms:
-                dth = ms
-            elif dth < -ms:
-                dth = -ms
-            th = st[b + E_TH] + dth
+            th = st[b + E_TH] + _clamp(st[b + E_KDT] * xi, st[b + E_MAXSTEP])
             if st[b + E_WRAP] != 0.0:
                 if th > _HALF_PI or th <= -_HALF_PI:
                     th = _wrap_half_pi(th)
@@ -212,12 +216,7 @@ def model_sample(st: np.ndarray, b: int, jv: float, th_app: float) -> float:
         d = st[b + M_TARGET] - th
         if d > _HALF_PI or d <= -_HALF_PI:
             d = _wrap_half_pi(d)
-        m = st[b + M_MAXSTEP]
-        if d > m:
-            d = m
-        elif d < -m:
-            d = -m
-        th = th + d
+        th = th + _clamp(d, st[b + M_MAXSTEP])
         if th > _HALF_PI or th <= -_HALF_PI:
             th = _wrap_half_pi(th)
         st[b + M_THETA_HAT] = th
@@ -237,13 +236,7 @@ def model_sample(st: np.ndarray, b: int, jv: float, th_app: float) -> float:
             st[b + M_SWEEP] = sw
         o = th + st[b + M_SWEEP]
     else:
-        da = st[b + M_AMP_TARGET] - st[b + M_AMP]
-        a_step = st[b + M_ASTEP]
-        if da > a_step:
-            da = a_step
-        elif da < -a_step:
-            da = -a_step
-        amp = st[b + M_AMP] + da
+        amp = st[b + M_AMP] + _clamp(st[b + M_AMP_TARGET] - st[b + M_AMP], st[b + M_ASTEP])
         st[b + M_AMP] = amp
         ph = st[b + M_PHASE] + st[b + M_DPHASE]
         if ph > 2.0 * _PI:
