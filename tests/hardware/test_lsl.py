@@ -72,8 +72,10 @@ SCRIPT = textwrap.dedent(
     out["emg_shape"] = list(data.shape)
     out["gaps_contiguous"] = inlet.stats["gaps"]
 
-    # 2. A hole in the sender's time stamps is counted as a gap.
-    t0 = pylsl.local_clock()
+    # 2. A hole in the sender's time stamps is counted as a gap. The stamps go on from the last
+    # one read (the round trip's were taken at push time: the drain's wall time since then,
+    # over 20 ms on a loaded machine, would be a second gap).
+    t0 = float(inlet.last_timestamps[-1]) + 1.0 / 2000.0
     emg_out.push_chunk(chunk[:10], [t0 + i / 2000.0 for i in range(10)])
     emg_out.push_chunk(chunk[:10], [t0 + 1.0 + i / 2000.0 for i in range(10)])
     drain(inlet, 20)
