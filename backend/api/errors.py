@@ -21,6 +21,7 @@ Retry-After), the database unreachable (503 with Retry-After).
 from __future__ import annotations
 
 import logging
+import re
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -109,6 +110,26 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
         # loc/msg/type only: the echoed input may hold a password or a non-JSON NaN.
-        detail = [{"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")),
-                   "type": str(e.get("type", "value_error"))} for e in exc.errors()]
+        body = exc.body if isinstance(exc.body, dict) else {}
+        detail = []
+        for e in exc.errors():
+            loc, msg = list(e.get("loc", ())), str(e.get("msg", ""))
+            detail.append({"loc": _field_loc(loc, msg, body), "msg": msg,
+                           "type": str(e.get("type", "value_error"))})
         return JSONResponse({"detail": detail}, status_code=422)
+
+
+_NAMED = re.compile(r"^(?:Value error, )?([A-Za-z_]\w*(?:\.\w+)*): ")
+
+
+def _field_loc(loc: list[Any], msg: str, body: dict[str, Any]) -> list[Any]:
+    """A whole-body check's error (``loc == ["body"]``: a model validator, e.g. an objective's,
+    exercise's or seeker's setting) whose message starts with the path of a field the request
+    gave (``objective_params.lambda: ...``) is located at that field, so a form shows it there;
+    any other location is left as pydantic gave it."""
+    if loc != ["body"]:
+        return loc
+    m = _NAMED.match(msg)
+    if m is None or m.group(1).split(".")[0] not in body:
+        return loc
+    return ["body", *m.group(1).split(".")]

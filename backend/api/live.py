@@ -751,6 +751,9 @@ class LiveService:
         if status == "aborted":
             values["fault"] = self._last_fault_reason or "aborted by the real-time process"
         extra = {k: r[k] for k in ("seeker", "evidence") if r.get(k) is not None}
+        outs = r.get("objective_outputs")
+        if isinstance(outs, dict) and outs:  # the objective's extra outputs, last values, by name
+            extra["objective_outputs"] = {str(k): finite_or_none(v) for k, v in outs.items()}
         if r.get("probe") is not None:  # probe trials: the fitted landscape, in the config JSON
             extra["probe_result"] = probe_report(r, status, values.get("fault"))
         with self._lock:  # the live view ends now, even while the database write waits
@@ -1057,6 +1060,9 @@ class LiveService:
             lost_samples=trial.lost_samples,
             flags_seen=flag_names(trial.flags_seen),
             objective_units=cfg.get("objective_units", "volts"),
+            objective=str(cfg.get("objective") or "weighted"),
+            objective_params={str(k): float(v) for k, v in (cfg.get("objective_params") or {}).items()},
+            objective_outputs=cfg.get("objective_outputs"),
         )
 
     def get_trial(self, trial_id: int) -> TrialPublic:

@@ -399,7 +399,9 @@ class TrialCreate(_WeightsChoice):
         from backend.control.objectives import ObjectiveParamError, validate_params
 
         try:
-            validate_params(self.objective, self.objective_params)
+            # kept with the defaults filled in: the trial record says what ran
+            self.objective_params = {k: float(v) for k, v in
+                                     validate_params(self.objective, self.objective_params).items()}
         except ObjectiveParamError as exc:
             raise ValueError(str(exc)) from None
         return self
@@ -464,6 +466,11 @@ class TrialPublic(BaseModel):
     flags_seen: list[str]
     objective_units: Literal["volts", "mvc"] = Field(
         default="volts", description="units of J and mean_J: volts, or fractions of MVC (mvc)")
+    objective: str = Field(default="weighted", description="the objective the seeker maximised (GET /api/objectives)")
+    objective_params: dict[str, float] = Field(default_factory=dict, description="its settings as accepted")
+    objective_outputs: dict[str, float | None] | None = Field(
+        default=None, description="once ended: the objective's outputs beyond J and J_f, their last "
+        "values by declared name (e.g. cocontraction, in the units of J)")
 
 
 class EstopState(BaseModel):

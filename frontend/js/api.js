@@ -76,7 +76,8 @@ export function parseErrorBody(body, status) {
       );
       const path = loc.join(".");
       const msg = String(e.msg || "invalid value").replace(VALUE_ERROR_PREFIX, "");
-      if (!(path in fields)) fields[path] = msg;
+      // a whole-body check located at a field (backend/api/errors.py) repeats its path first
+      if (!(path in fields)) fields[path] = path && msg.startsWith(`${path}: `) ? msg.slice(path.length + 2) : msg;
       parts.push(path ? `${path}: ${msg}` : msg);
     }
     if (parts.length) message = parts.join("; ");

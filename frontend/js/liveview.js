@@ -26,6 +26,7 @@ import { Chart, siTick } from "./plot.js";
 import { ExercisePicker } from "./exercise.js";
 import { ProbePanel } from "./probe.js";
 import { convergenceCell, estimateOverlays, seekerField } from "./seeker.js";
+import { extraOutputs, extraOutputsText, objectiveLabel, objectiveSpec, ObjectivePicker } from "./objective.js";
 import { applyBounds, byName, defaultsLine, settingsSchema } from "./settings.js";
 import { SubjectView } from "./subjectview.js";
 
@@ -61,6 +62,8 @@ const FIELD_LABELS = {
   weights: "Priorities",
   priorities: "Priorities",
   esc: "ESC parameters",
+  objective: "Objective",
+  objective_params: "Objective settings",
   ...Object.fromEntries(ESC_FIELDS.map((f) => [`esc.${f.key}`, f.label])),
   ...Object.fromEntries(MUSCLES.map((m) => [`priorities.${m.key}`, `Priority of ${m.label.toLowerCase()}`])),
 };
@@ -194,9 +197,16 @@ export class LiveView {
     this.escHint = h("p", { class: "muted", style: "font-size:.85rem", "data-testid": "trial-esc-defaults" }, "Loading the paper defaults…");
     // the exercise (ellipse, period, robot interaction): its period is the revolution period
     this.exercisePicker = new ExercisePicker(f.exercise, (st) => { this.form.exercise = st; this.persist(); });
+    // what the seeker maximises: the paper's weighted J by default (GET /api/objectives)
+    this.objectivePicker = new ObjectivePicker({ objective: f.objective, objective_params: f.objective_params }, (v) => {
+      this.form.objective = v.objective;
+      this.form.objective_params = v.objective_params;
+      this.persist();
+    });
     const adv = h("details", { class: "adv", "data-testid": "trial-advanced" },
-      h("summary", {}, "Advanced: extremum seeking parameters"),
+      h("summary", {}, "Advanced: objective and extremum seeking parameters"),
       h("div", { class: "adv-body" },
+        this.objectivePicker.el,
         seekerField(f.seeker, (v) => { this.form.seeker = v; this.persist(); }),
         this.escHint,
         this.escInputs,
@@ -255,6 +265,8 @@ export class LiveView {
     const thetaCanvas = h("canvas", { class: "plot tall", "data-testid": "theta-plot", role: "img", "aria-label": "Orientation θ over time" });
     const jCanvas = h("canvas", { class: "plot short", "data-testid": "j-plot", role: "img", "aria-label": "Muscle performance J over time" });
     const actCanvas = h("canvas", { class: "plot short", "data-testid": "activation-plot", role: "img", "aria-label": "Muscle activations over time" });
+    // the trial's objective, and its outputs beyond J and J_f by declared name (frames' obj_extra)
+    this.elObjective = h("div", { class: "muted", style: "font-size:.8rem; margin-top:6px", "data-testid": "trial-objective-live" });
     const trkCanvas = h("canvas", { class: "plot short", "data-testid": "tracking-plot", role: "img", "aria-label": "Tracking error over time" });
     const svCanvas = h("canvas", { class: "subject-view", "data-testid": "subject-view", role: "img", "aria-label": "Subject's view: ellipse, target and hand" });
     this.thetaChart = new Chart(thetaCanvas, {
@@ -320,10 +332,12 @@ export class LiveView {
     const plots = h("div", { class: "grid live-plots" },
       plotCard("Orientation θ (deg)", thetaCanvas, legend([["#16365f", "θ̂ estimate"], ["#8fb3e3", "θ applied"], ["rgba(11,92,173,.25)", "±10° band (last 10 s)", true], ["#1b7f3b", "solution"]]), null, "fill"),
       subjectCard);
+    const jCard = plotCard("Muscle performance J", jCanvas, legend([["#0b5cad", "J filtered"], ["#9aa6b4", "J"]]));
+    jCard.querySelector(".card-b").append(this.elObjective);
     const actCard = plotCard("Activations", actCanvas, legend(MUSCLES.map((m) => [m.color, m.label])));
     actCard.querySelector(".card-b").append(actFoot);
     const plots2 = h("div", { class: "grid cols-3" },
-      plotCard("Muscle performance J", jCanvas, legend([["#0b5cad", "J filtered"], ["#9aa6b4", "J"]])),
+      jCard,
       actCard,
       plotCard("Tracking error (cm)", trkCanvas, legend([["#b4232a", "|P − P_des|"]])));
 
@@ -642,6 +656,12 @@ export class LiveView {
       esc: Object.fromEntries(ESC_FIELDS.map((e) => [e.key, num(`esc.${e.key}`, this.form.esc[e.key])])),
       seeker: this.form.seeker || "model",
     };
+    const obj = this.objectivePicker.value();
+    if (obj.objective) {
+      body.objective = obj.objective;
+      body.objective_params = Object.fromEntries(Object.entries(obj.objective_params)
+        .map(([k, v]) => [k, num(`objective_params.${k}`, v)]));
+    }
     if (this.form.subject_id) body.subject_id = Number(this.form.subject_id);
     return body;
   }
@@ -737,6 +757,18 @@ export class LiveView {
       this.jChart.dirty = true;
     }
     if (d.evidence) t.evidence = d.evidence;
+    if (d.objective && d.objective !== t.objective) {
+      t.objective = d.objective;
+      t.objective_params = d.objective_params || {};
+      t.extra_names = [];
+      objectiveSpec(d.objective).then((spec) => {
+        if (this.trial === t) {
+          t.extra_names = extraOutputs(spec).map((o) => o.name);
+          this.stripDirty = true;
+        }
+      }).catch(() => { /* named once the listing loads */ });
+    }
+    if (d.objective_outputs) t.objective_outputs = d.objective_outputs;
     if (d.probe && this.probePanel) this.probePanel.show(d.probe);
     if (Number.isInteger(d.session_id) && d.session_id !== t.session_id) {
       t.session_id = d.session_id;
@@ -807,6 +839,7 @@ export class LiveView {
       // between trials t_s is the loop clock: a row far past the trial's own time is not ours
       const idleRow = Number.isFinite(tr.t_s) && f.t_s > tr.t_s + 5;
       if (t.status === "running" && Number.isFinite(f.t_s) && !idleRow) this.pushSample(f);
+      if (Array.isArray(f.obj_extra)) t.obj_extra = f.obj_extra;
     } else if (t.status === "running" && !tr) {
       // the trial ended between two frames: its final status comes from the REST detail
       t.status = "ending";
@@ -878,6 +911,12 @@ export class LiveView {
     if (status !== "running" && Number.isFinite(t.rms_cm)) rms = t.rms_cm;
     this.elTrack.replaceChildren(fmt(rms, 2), h("small", {}, " cm"));
     this.renderActivationValues();
+    if (t.objective) {
+      const names = t.extra_names || [];
+      const values = status === "running" ? t.obj_extra : (t.objective_outputs || t.obj_extra);
+      const extra = names.length ? ` · ${extraOutputsText(names, values, t.objective_units)}` : "";
+      this.elObjective.textContent = `${objectiveLabel(t.objective, t.objective_params)}${extra}`;
+    }
     if (t.weights) {
       this.wmInForce.textContent = weightsText(t.weights);
       this.root.querySelector("#wm-force-wrap").hidden = status !== "running";

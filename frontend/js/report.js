@@ -5,6 +5,7 @@
 import { api, download } from "./api.js";
 import { ESC_FIELDS, fmt, fmtDate, fmtJ, h, levelOf, MUSCLES, statusPill, toast, weightsText } from "./dom.js";
 import { byName, settingsSchema } from "./settings.js";
+import { extraOutputsText, objectiveLabel } from "./objective.js";
 import { Chart, siTick } from "./plot.js";
 
 const BAND_DEG = 10;
@@ -184,6 +185,12 @@ export function mountReport(app, root, trialId) {
             h("tr", {}, h("th", {}, "Initial orientation θ0 ", h("span", { class: "unit" }, "(deg)")), h("td", {}, fmt(t.theta0_deg, 1))),
             h("tr", {}, h("th", {}, "Maximum duration ", h("span", { class: "unit" }, "(s)")), h("td", {}, fmt(t.max_duration_s, 0))),
             h("tr", {}, h("th", {}, "Stop on convergence"), h("td", {}, t.stop_on_convergence ? "yes" : "no")),
+            h("tr", {}, h("th", {}, "Objective"), h("td", { "data-testid": "report-objective" },
+              objectiveLabel(t.objective || "weighted", t.objective_params))),
+            t.objective_outputs && Object.keys(t.objective_outputs).length
+              ? h("tr", {}, h("th", {}, "Objective outputs (last)"), h("td", { "data-testid": "report-objective-outputs" },
+                extraOutputsText(Object.keys(t.objective_outputs), t.objective_outputs, t.objective_units)))
+              : null,
             escRows))))));
 
     const thetaChart = new Chart(thetaCanvas, {

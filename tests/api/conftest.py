@@ -73,6 +73,7 @@ class FakeRtClient:
         self.reset_blocked: str | None = None  # a cause that keeps reset refused
         self.display_message: str | None = None
         self.fail_start: str | None = None  # start_trial refused with this error
+        self.extra_result: dict[str, Any] = {}  # merged into the next trials' results (trial_ended)
         self._sample = 0  # index of the next sample to generate
 
     # ------------------------------------------------------------------ lifecycle
@@ -225,6 +226,7 @@ class FakeRtClient:
             "convergence_time_s": self.converge_after_s if tr["converged"] else None,
             "converged": tr["converged"], "final_theta_rad": th, "rms_tracking_error_m": 0.01,
             "mean_J": 1e-3, "duration_s": t, "samples": k,
+            **self.extra_result,
         }
         self._event("trial_ended", trial_id=tr["id"], status=status, result=result)
         self.trial = None

@@ -9,8 +9,10 @@ from tests.api.conftest import Server
 
 @pytest.mark.parametrize(("body", "loc", "text"), [
     ({"weights": [1, 5, 3, 5], "seeker": "newton-magic"}, ["body", "seeker"], "unknown seeker"),
-    ({"weights": [1, 5, 3, 5], "seeker_params": {"probe_max_deg": 90}}, ["body"], "seeker_params.probe_max_deg"),
-    ({"weights": [1, 5, 3, 5], "seeker_params": {"bogus": 1}}, ["body"], "seeker_params.bogus"),
+    # a whole-body check's error is located at the setting it names (backend/api/errors.py)
+    ({"weights": [1, 5, 3, 5], "seeker_params": {"probe_max_deg": 90}}, ["body", "seeker_params", "probe_max_deg"],
+     "seeker_params.probe_max_deg"),
+    ({"weights": [1, 5, 3, 5], "seeker_params": {"bogus": 1}}, ["body", "seeker_params", "bogus"], "seeker_params.bogus"),
 ])
 def test_bad_seeker_is_422_naming_the_field(server: Server, body: dict, loc: list, text: str) -> None:
     r = server.client.post("/api/trials", json=body, headers=server.headers())
