@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -109,6 +109,23 @@ def register(kind: RigKind) -> None:
 def unregister(name: str) -> None:
     """Remove a registered rig kind (tests)."""
     _KINDS.pop(name, None)
+
+
+def runtime_kinds() -> tuple[RigKind, ...]:
+    """The kinds registered at run time (:func:`register` beyond :data:`BUILTIN_KINDS`): what a
+    process this one spawns must register again (the RT process, ``backend.rt.process``), since a
+    spawned interpreter starts with the built-ins only."""
+    builtin = {k.name for k in BUILTIN_KINDS}
+    return tuple(k for name, k in _KINDS.items() if name not in builtin)
+
+
+def adopt(kinds: Iterable[RigKind]) -> None:
+    """Register ``kinds`` that another process registered (:func:`runtime_kinds`); a name this
+    process already knows keeps its own kind."""
+    for k in kinds:
+        if not isinstance(k, RigKind):
+            raise TypeError(f"adopt() takes RigKind values, got {k!r}")
+        _KINDS.setdefault(k.name, k)
 
 
 for _kind in BUILTIN_KINDS:

@@ -327,6 +327,9 @@ class RtOptions:
     estop_name: str | None = None
     #: shared-memory slow-pass record (:class:`SlowPasses`, :data:`SLOW_RECORD_FIELDS`)
     slow_name: str | None = None
+    #: rig kinds the server registered at run time (hardware.registry.runtime_kinds): the spawned
+    #: process starts with the built-in kinds only and registers these before building the rig
+    rig_kinds: tuple[Any, ...] = ()
 
 
 def warm_trial_paths(tick: Any) -> float:
@@ -399,6 +402,10 @@ def rt_main(options: RtOptions, channel: RtChannel) -> None:
         estop_word = EstopWord(options.estop_name) if options.estop_name else None
         slow_record = (SharedRecord(SLOW_RECORD_FIELDS, name=options.slow_name)
                        if options.slow_name else None)
+        if options.rig_kinds:
+            from hardware.registry import adopt
+
+            adopt(options.rig_kinds)
         factory = load_factory(options.tick_factory)
         clock = MonotonicClock(options.time_scale)
         tick = factory(options.rig, clock=clock, time_scale=options.time_scale,
@@ -812,6 +819,32 @@ def _check_number(value: Any, name: str, *, positive: bool = True) -> float:
     return float(value)
 
 
+def _sendable_kinds(rig: str) -> tuple[Any, ...]:
+    """The run-time-registered rig kinds (hardware.registry.runtime_kinds) that can go to the
+    spawned RT process: a kind pickles when its factory is a ``"module:function"`` string or a
+    module-level function (sent by name, imported by the child). ValueError when the kind ``rig``
+    names is one that cannot go (a lambda, a closure, a bound method): the child could not build
+    that rig; any other such kind is left out (the child does not need it)."""
+    import pickle
+
+    from hardware.registry import runtime_kinds
+
+    head = rig.partition(":")[0]
+    out = []
+    for kind in runtime_kinds():
+        try:
+            pickle.dumps(kind)
+        except Exception as exc:
+            if kind.name == head:
+                raise ValueError(
+                    f"rig kind {kind.name!r} was registered with a factory the RT process cannot "
+                    f"import ({type(exc).__name__}: {exc}); register it with a 'module:function' "
+                    f"string or a module-level function") from None
+            continue
+        out.append(kind)
+    return tuple(out)
+
+
 def _rig_layout(rig: str, extra_slots: Any) -> TelemetryLayout:
     from hardware.registry import RigSpecError, rig_joint_count
 
@@ -904,7 +937,7 @@ class RtClient:
             tick_settings=dict(tick_settings), period_s=period_s, busy_wait_s=float(busy_wait_s),
             realtime=bool(realtime), cpu=cpu, rt_priority=int(rt_priority),
             poll_every_ticks=poll_every_ticks, overrun_limit_ticks=overrun_limit_ticks,
-            safe_ticks=int(safe_ticks),
+            safe_ticks=int(safe_ticks), rig_kinds=_sendable_kinds(rig),
         )
         self._proc: Any = None
         self._channel: ServerChannel | None = None
