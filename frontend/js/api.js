@@ -154,6 +154,20 @@ export async function login(username, password) {
   return out;
 }
 
+const onceCache = new Map();
+
+/** GET ``path`` once per page (a read-only declaration of the server: a schema, a registry);
+ *  a failed fetch is forgotten, so the next call retries. */
+export function getOnce(path) {
+  if (!onceCache.has(path)) {
+    onceCache.set(path, api("GET", path).catch((e) => {
+      onceCache.delete(path);
+      throw e;
+    }));
+  }
+  return onceCache.get(path);
+}
+
 /** A list answer may be a bare array or a page {items, total, ...}. */
 export function items(answer) {
   if (Array.isArray(answer)) return answer;

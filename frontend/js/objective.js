@@ -4,21 +4,13 @@
 // Everything comes from GET /api/objectives (backend.control.objectives): names, descriptions,
 // formulas, settings with their bounds and the declared outputs; the console keeps no copy.
 
-import { api } from "./api.js";
+import { getOnce } from "./api.js";
 import { fmtJ, h } from "./dom.js";
 import { applyBounds, rangeText } from "./settings.js";
 
-let cached = null;
-
 /** The objectives as the server declares them (fetched once per page; a failed fetch is retried). */
 export function objectivesList() {
-  if (!cached) {
-    cached = api("GET", "/api/objectives").catch((e) => {
-      cached = null;
-      throw e;
-    });
-  }
-  return cached;
+  return getOnce("/api/objectives");
 }
 
 /** The declared spec of objective ``name`` (or null). */

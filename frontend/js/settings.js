@@ -2,19 +2,11 @@
 // backend.control.settings): defaults, bounds, units and descriptions. The console's forms take
 // them from here instead of keeping a copy; only the labels and input steps are the console's.
 
-import { api } from "./api.js";
-
-let cached = null;
+import { getOnce } from "./api.js";
 
 /** The settings schema (fetched once per page; a failed fetch is retried on the next call). */
 export function settingsSchema() {
-  if (!cached) {
-    cached = api("GET", "/api/settings/schema").catch((e) => {
-      cached = null;
-      throw e;
-    });
-  }
-  return cached;
+  return getOnce("/api/settings/schema");
 }
 
 /** The settings of one group ("esc", "trial", "probe") by name. */
