@@ -59,6 +59,8 @@ HALF_PI = 0.5 * math.pi
 
 #: IoStatus.OK as a module constant: an Enum member looked up on its class costs 150-250 ns (Python 3.11)
 _IO_OK = IoStatus.OK
+_NDARRAY = np.ndarray
+_F64 = np.dtype(np.float64)
 
 # Plain ints for the flag bits: IntFlag arithmetic costs microseconds per operation in the loop.
 _F_SAT = int(SafetyFlag.TORQUE_SATURATED)
@@ -395,6 +397,10 @@ class Tick:
         # the last EMG block and its envelopes when a fully compiled block ran (act and emg_last
         # are then made from them when read, see the properties)
         self._blk_samples = self._blk_env = np.zeros((1, rig.emg.n_channels))
+        # the one-call block's envelopes: one array for the tick's life, written by every full
+        # block (np.empty per block cost ~0.27 us); act hands out copies of its rows, never views
+        self._env_blk = np.empty((block, rig.emg.n_channels))
+        self._env_shape = self._env_blk.shape
         self.act = np.zeros(rig.emg.n_channels)
         self._act_l: list[float] | None = self.act.tolist()  # None: not made since act changed
         self.emg_last = np.zeros(rig.emg.n_channels)
@@ -474,8 +480,12 @@ class Tick:
         j_fused = -1  # samples the one-call block (chain + trial kernel) ran; -1: it did not run
         kp = None  # the compiled path's plan (backend.rt.fastpath) when it covers this trial and block
         if n_new and jit.ENABLED:
-            # the kernel's array type once (the chain and the trial kernel take the same array)
-            samples = kernel_array(samples)
+            # the kernel's array type once (the chain and the trial kernel take the same array):
+            # kernel_array's tests inline for the steady case (the interned float64 dtype, as
+            # every fresh float64 array has), kernel_array itself for anything else
+            f = samples.flags if type(samples) is _NDARRAY and samples.dtype is _F64 else None
+            if f is None or not (f.c_contiguous and f.writeable):
+                samples = kernel_array(samples)
             if (run is not None and n_new == block and self.compiled_path
                     and not (self._extra_names and self.layout.extra_slots)):
                 kp = self._kplan
@@ -491,7 +501,9 @@ class Tick:
                     if args is None:
                         args = kp.chain_args = self.chain.block_args()
                 if args is not None:
-                    env = np.empty(samples.shape)
+                    # the tick's envelope array when the block has its shape (the kernels do not
+                    # check bounds: an array of the samples' shape otherwise)
+                    env = self._env_blk if samples.shape == self._env_shape else np.empty(samples.shape)
                     j_fused = kp.run_fused(rows, samples, env, self._emg_sat_v, args, self._p_uv_l,
                                            self.safety.latched_flags | (_F_SAT if self._sat_this_cycle else 0),
                                            self._qdt)
@@ -689,7 +701,10 @@ class Tick:
             self._emg_last_l = emg_l
         if j_act >= 0:
             assert env is not None
-            self.act = env[j_act] if env.ndim == 2 else env
+            if env is self._env_blk:  # a block the kernel began: its rows are written again
+                self.act = env[j_act].copy()
+            else:
+                self.act = env[j_act] if env.ndim == 2 else env
             self._act_l = act_l
         rows[j0:] = out
 
@@ -1160,7 +1175,7 @@ class Tick:
         """The activation envelopes of the last EMG sample (its channels)."""
         a = self._act
         if a is None:
-            a = self._act = self._blk_env[-1]
+            a = self._act = self._blk_env[-1].copy()  # (a copy: the tick writes _env_blk again)
         return a
 
     @act.setter
