@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from core.jit import guard_cache
+from core.jit import guard_cache, load
 
 # tick_block compiles in the EMG chain's kernel (numba's cache checks this file only)
 guard_cache(__file__, "../control/_kernels.py", "../control/_convergence_run.py", "../control/_block_kernels.py")
@@ -780,6 +780,45 @@ def robot_cycle_packed(cyc: np.ndarray, rp: np.ndarray, cp: np.ndarray, qdt: np.
     return robot_cycle(rs, rp, cp, qdt[0:n], qdt[n:2 * n], g, jac, wk, co, qdt[2 * n:3 * n])
 
 
+def cycle_rp_size(n: int) -> int:
+    """The robot law's constants' length for ``n`` joints (robot_law's ``rp``)."""
+    return P_KP + 4 * n
+
+
+def cycle_cp_size(n: int) -> int:
+    """:func:`cycle_params`' length for ``n`` joints."""
+    return Y_DQLIM + 17 * n + 3
+
+
+@njit(cache=True, nogil=True)
+def robot_cycle_own(cyc: np.ndarray, qdt: np.ndarray, mode: int, pdes0: float, pdes1: float) -> int:
+    """:func:`robot_cycle_packed` with the chain's own gravity and the constants in ``cyc`` too,
+    in two array arguments instead of six (each costs the call ~60 ns): ``cyc`` holds the law
+    state (R_SIZE), the outputs (O_SIZE), the Jacobian (3 n), the kinematics scratch (13 n), the
+    law's constants ``rp`` (:func:`cycle_rp_size`) and the cycle's (:func:`cycle_cp_size`) in
+    that order; ``n`` is ``qdt``'s length / 3 (q, dq and τ)."""
+    n = qdt.shape[0] // 3
+    k_jac = R_SIZE + O_SIZE
+    k_wk = k_jac + 3 * n
+    k_rp = k_wk + 13 * n
+    k_cp = k_rp + P_KP + 4 * n
+    rs = cyc[0:R_SIZE]
+    co = cyc[R_SIZE:k_jac]
+    jac = cyc[k_jac:k_wk].reshape((3, n))
+    wk = cyc[k_wk:k_rp]
+    rp = cyc[k_rp:k_cp]
+    cp = cyc[k_cp:k_cp + Y_DQLIM + 17 * n + 3]
+    if mode == PACK_TARGET:
+        rs[R_FADE_ACTIVE] = 1.0
+        rs[R_PDES0] = pdes0
+        rs[R_PDES1] = pdes1
+        rs[R_USE_FADE] = 1.0
+    elif mode == PACK_NO_FADE:
+        rs[R_USE_FADE] = 0.0
+    # an empty g (a view, nothing allocated): robot_cycle computes the chain's gravity
+    return robot_cycle(rs, rp, cp, qdt[0:n], qdt[n:2 * n], wk[0:0], jac, wk, co, qdt[2 * n:3 * n])
+
+
 def cycle_params(pin_model: object, frame_id: int, center: np.ndarray, u: np.ndarray, v: np.ndarray,
                  normal: np.ndarray, radius2: float, depth_max: float, dq_lim: list[float]) -> np.ndarray:
     """:func:`robot_cycle`'s constants from a Pinocchio model of revolute-z joints in a serial
@@ -822,3 +861,6 @@ def warm_cycle() -> None:
         jac = cyc[R_SIZE + O_SIZE:R_SIZE + O_SIZE + 12].reshape(3, 4)
         for mode in (PACK_NONE, PACK_TARGET):
             robot_cycle_packed(cyc, rp, cp, np.zeros(12), g, jac, mode, 0.0, 0.0)
+    # loaded, not run (its argument types: the tick's vectors, an int and two floats)
+    load(robot_cycle_own, np.zeros(R_SIZE + O_SIZE + 16 * 4 + cycle_rp_size(4) + cycle_cp_size(4)), np.zeros(12),
+         PACK_NONE, 0.0, 0.0)

@@ -80,6 +80,10 @@ assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop 
 #: the compiled cycle's vectors before)
 _LAW_STATE_SIZE = 15
 _CYCLE_OUT_SIZE = 8
+#: and the lengths of the law's and the cycle's constants for n joints: 13 + 4 n (cycle_rp_size),
+#: 21 + 17 n (cycle_cp_size)
+_LAW_PARAMS_BASE = 13
+_CYCLE_PARAMS_BASE = 21
 
 
 def _load_rt_kernels() -> Any:
@@ -94,6 +98,8 @@ def _load_rt_kernels() -> Any:
     # tick's p_uv is a view of them)
     assert (kn.O_PU, kn.O_PV, kn.O_DEPTH, kn.O_SAT, kn.O_FADE, kn.O_SIZE) == (0, 1, 2, 6, 7, _CYCLE_OUT_SIZE)
     assert kn.R_SIZE == _LAW_STATE_SIZE and kn.CYCLE_DONE == 0
+    assert kn.cycle_rp_size(0) == _LAW_PARAMS_BASE and kn.cycle_rp_size(1) == _LAW_PARAMS_BASE + 4
+    assert kn.cycle_cp_size(0) == _CYCLE_PARAMS_BASE and kn.cycle_cp_size(1) == _CYCLE_PARAMS_BASE + 17
     assert (kn.PACK_NONE, kn.PACK_TARGET, kn.PACK_NO_FADE) == (0, 1, 2)
     return kn
 
@@ -375,13 +381,18 @@ class Tick:
         # The compiled cycle's vectors as views of one (robot_cycle_packed takes it as one
         # argument), allocated once: the law's state vector (also robot_law's), the cycle's
         # outputs (p_uv below is a view of their first two, which the kernel writes), the
-        # Jacobian and the kinematics scratch.
+        # Jacobian, the kinematics scratch, then the law's constants and the cycle's (written
+        # there by _law_pack and _cycle_setup, so that robot_cycle_own takes all in one argument).
         k_jac = _LAW_STATE_SIZE + _CYCLE_OUT_SIZE
-        self._cyc = np.zeros(k_jac + 16 * n_joints)
+        k_rp = k_jac + 16 * n_joints
+        k_cp = k_rp + _LAW_PARAMS_BASE + 4 * n_joints
+        self._cyc = np.zeros(k_cp + _CYCLE_PARAMS_BASE + 17 * n_joints)
         self._law_state = self._cyc[:_LAW_STATE_SIZE]
         self._cycle_out = self._cyc[_LAW_STATE_SIZE:k_jac]
         self._cycle_jac = self._cyc[k_jac:k_jac + 3 * n_joints].reshape(3, n_joints)
-        self._cycle_wk = self._cyc[k_jac + 3 * n_joints:]
+        self._cycle_wk = self._cyc[k_jac + 3 * n_joints:k_rp]
+        self._cyc_rp = self._cyc[k_rp:k_cp]
+        self._cyc_cp = self._cyc[k_cp:]
         self._cycle_grav = False  # the cycle kernel computes the gravity torques (set by _cycle_setup)
         self._g_kernel = np.zeros(0)  # robot_cycle's "compute g" argument
         # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
@@ -878,6 +889,9 @@ class Tick:
             kind = 1.0 if law._resist else 2.0 if law._assist else 0.0
             rp = np.array([n, kind, law.damping, law.stiffness, law.cap_n, law.far_m, law.hard_cap_n,
                            *self._u_l, *self._v_l, *ctl._kp_l, *ctl._kd_l, *ctl._q_des_l, *ctl._limit_l])
+            if rp.shape == self._cyc_rp.shape:  # into the cycle's vector (robot_cycle_own reads it there)
+                self._cyc_rp[:] = rp
+                rp = self._cyc_rp
             self._law_params = rp
             self._law_key = (law, ctl._q_des_l)
             self._law_state[:] = 0.0  # in place: a view of the cycle's vector
@@ -962,17 +976,22 @@ class Tick:
         p0, p1 = self._p_des_l
         # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
         if self._cycle_grav and self.compiled_gravity:
-            # the compiled function for these argument types (kn.direct_entry): the tick's own
-            # arrays (the constants remade as the same types), an int and Python floats
-            fn = self._cycle_direct
-            if fn is not None:
-                code = fn(self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac, mode, p0, p1)
-            else:
-                args = (self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac, mode, p0, p1)
-                code = kn.robot_cycle_packed(*args)
-                # found only from floats for the target (a later int converts, not the other way round)
-                ok = type(p0) is float and type(p1) is float
-                self._cycle_direct = kn.direct_entry(kn.robot_cycle_packed, args) if ok else kn.robot_cycle_packed
+            if rp is self._cyc_rp and cp is self._cyc_cp:
+                # both constants in the cycle's vector: robot_cycle_own, its compiled function
+                # for these argument types (kn.direct_entry): the tick's own two vectors, an int
+                # and Python floats
+                fn = self._cycle_direct
+                if fn is not None:
+                    code = fn(self._cyc, self._qdt, mode, p0, p1)
+                else:
+                    args = (self._cyc, self._qdt, mode, p0, p1)
+                    code = kn.robot_cycle_own(*args)
+                    # found only from floats for the target (a later int converts, not the other way round)
+                    ok = type(p0) is float and type(p1) is float
+                    self._cycle_direct = kn.direct_entry(kn.robot_cycle_own, args) if ok else kn.robot_cycle_own
+            else:  # (constants of another length than the vector's room: the dispatcher)
+                code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac,
+                                             mode, p0, p1)
         else:
             g = kernel_array(ctl._gravity(self.q))  # any array a gravity gives: the dispatcher
             code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, g, self._cycle_jac, mode, p0, p1)
@@ -1010,6 +1029,9 @@ class Tick:
         except (ValueError, AttributeError, TypeError):
             self._cycle_params = False
             return None
+        if cp.shape == self._cyc_cp.shape:  # into the cycle's vector (robot_cycle_own reads it there)
+            self._cyc_cp[:] = cp
+            cp = self._cyc_cp
         self._cycle_params = cp
         self._cycle_key = (sl, model)  # the limits and the model the constants were taken from
         # the kernel's gravity applies when the controller's gravity is this model's WamModel.gravity
