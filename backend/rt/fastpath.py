@@ -202,7 +202,10 @@ class TrialKernel:
         self.st = np.array(st, dtype=np.float64)
         # the write-back's runs of the state vector, as views made once (the vector is never replaced)
         self._st_tick = self.st[:10]
-        self._st_pdes = self.st[kn.K_PDES:kn.K_PDES + 2]  # the cursor, copied into tick.p_des
+        self._st_pdes = self.st[kn.K_PDES:kn.K_PDES + 2]  # the cursor, of which tick.p_des is a copy
+        # run_fused's arguments after the chain's that are the same arrays for the plan's life:
+        # its state, the objective's window, the tick's rows and q/dq/τ, the detector's state
+        self._tail = (self.st, self.buf, tick.rows, tick._qdt, self._det_st)
         self._ramp = ramp
         self._kernel = kn.trial_block
         self._fused = kn.tick_block
@@ -228,13 +231,13 @@ class TrialKernel:
             self.dirty = True
         return n
 
-    def run_fused(self, rows: np.ndarray, samples: np.ndarray, env: np.ndarray, lim: float,
-                  chain_args: tuple[Any, ...], p_uv: list[float], base_flags: int, qdt: np.ndarray) -> int:
+    def run_fused(self, samples: np.ndarray, env: np.ndarray, lim: float, chain_args: tuple[Any, ...],
+                  p_uv: list[float], base_flags: int) -> int:
         """:meth:`run_block` with the EMG chain in the same compiled call
         (``backend.rt._kernels.tick_block``: the envelopes into ``env``, ``chain_args`` from
         ``EmgChain.block_args``) and, with :attr:`conv_in_kernel`, the convergence criterion on
         the rows (a declaration, or rings to grow, handed to ``Tick._kernel_note``); -1, nothing
-        changed, when a sample is out of ``±lim``."""
+        changed, when a sample is out of ``±lim``. The rows and q/dq/τ are the tick's."""
         st = self.st
         p0, p1 = p_uv
         ring = self.det._ring if self.conv_in_kernel else _NO_DET_RING
@@ -245,11 +248,9 @@ class TrialKernel:
         tick = self.tick
         fn_args = tick._fused_direct
         if fn_args[1] is chain_args and samples.ndim == 2:
-            n = fn_args[0](samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st, ring,
-                           p0, p1, base_flags)
+            n = fn_args[0](samples, env, lim, *chain_args, *self._tail, ring, p0, p1, base_flags)
         else:
-            args = (samples, env, lim, *chain_args, st, self.buf, rows, qdt, self._det_st, ring, p0, p1,
-                    base_flags)
+            args = (samples, env, lim, *chain_args, *self._tail, ring, p0, p1, base_flags)
             n = self._fused(*args)
             if samples.ndim == 2:
                 # found only from floats and an int where later calls may bring either (the
@@ -257,7 +258,12 @@ class TrialKernel:
                 ok = type(p0) is float and type(p1) is float and type(base_flags) is int and type(lim) is float
                 tick._fused_direct = (kn.direct_entry(self._fused, args) if ok else self._fused, chain_args)
         if n > 0:
-            self._unpack()
+            # _unpack, inline (see there)
+            k, tick.t_loop, tick.theta, _, _, _, _, _, p0, p1 = self._st_tick.tolist()
+            tick.k = int(k)
+            tick._p_des_l = [p0, p1]
+            tick._p_des = None
+            tick._p_des_src = self._st_pdes
             self.dirty = True
             if n >= _CONV_NOTE:
                 n -= _CONV_NOTE
@@ -283,7 +289,10 @@ class TrialKernel:
         k, tick.t_loop, tick.theta, _, _, _, _, _, p0, p1 = self._st_tick.tolist()
         tick.k = int(k)
         tick._p_des_l = [p0, p1]
-        tick.p_des = self._st_pdes.copy()  # a new array each block (the display may keep the last)
+        # tick.p_des, a new array, is made from the cursor slots when read (Tick.p_des: the
+        # display may keep the one it is given); only the next block changes them, and unpacks
+        tick._p_des = None
+        tick._p_des_src = self._st_pdes
 
     def flush(self) -> None:
         """Write the rest of the kernel's state back (see the module docstring)."""

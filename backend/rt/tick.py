@@ -403,8 +403,11 @@ class Tick:
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
         self.p_uv = self._cycle_out[:2]
         self._p_uv_l: list[float] = [0.0, 0.0]
-        self.p_des = self.trajectory.position(0.0)
-        self._p_des_l: list[float] = self.p_des.tolist()
+        # the cursor: p_des (an array, made when read after a compiled block, see the property)
+        # and its list; _p_des_src is the compiled plan's cursor slots, of which p_des is a copy
+        self._p_des: np.ndarray | None = self.trajectory.position(0.0)
+        self._p_des_src: np.ndarray = self._p_des
+        self._p_des_l: list[float] = self._p_des.tolist()
         # the last EMG block and its envelopes when a fully compiled block ran (act and emg_last
         # are then made from them when read, see the properties)
         self._blk_samples = self._blk_env = np.zeros((1, rig.emg.n_channels))
@@ -474,7 +477,11 @@ class Tick:
         if self.k % self.decimation == 0:
             self._robot_cycle()
             if rig.display is not None:
-                rig.display.show(self.t_loop, self.p_des, self.theta)
+                # the p_des property inline (a new array after a compiled block: show may keep it)
+                p_des = self._p_des
+                if p_des is None:
+                    p_des = self._p_des = self._p_des_src.copy()
+                rig.display.show(self.t_loop, p_des, self.theta)
         run = self._run  # after the robot cycle: a safety trip there may have ended the trial
 
         # -- EMG read
@@ -515,9 +522,8 @@ class Tick:
                     # the tick's envelope array when the block has its shape (the kernels do not
                     # check bounds: an array of the samples' shape otherwise)
                     env = self._env_blk if samples.shape == self._env_shape else np.empty(samples.shape)
-                    j_fused = kp.run_fused(rows, samples, env, self._emg_sat_v, args, self._p_uv_l,
-                                           self.safety.latched_flags | (_F_SAT if self._sat_this_cycle else 0),
-                                           self._qdt)
+                    j_fused = kp.run_fused(samples, env, self._emg_sat_v, args, self._p_uv_l,
+                                           self.safety.latched_flags | (_F_SAT if self._sat_this_cycle else 0))
                     if j_fused < 0:
                         env = None  # a sample out of range: nothing ran; the checks below handle it
                     else:
@@ -645,13 +651,13 @@ class Tick:
             # ends (backend.control.motion.CursorRamp); at full speed in a trial, and at rest
             # between trials, the ramp's step is known without calling it.
             if run is not None and ramp.x >= 1.0:
-                self.p_des = trajectory.step(dt, self.theta)
-                self._p_des_l = self.p_des.tolist()
+                self._p_des = p_des = trajectory.step(dt, self.theta)  # (the property's storage)
+                self._p_des_l = p_des.tolist()
             elif run is not None or not ramp.stopped:
                 adv = ramp.step(run is not None)
                 if not ramp.stopped:
-                    self.p_des = trajectory.step(adv, self.theta)
-                    self._p_des_l = self.p_des.tolist()
+                    self._p_des = p_des = trajectory.step(adv, self.theta)
+                    self._p_des_l = p_des.tolist()
             p_des0, p_des1 = self._p_des_l
             if run is not None:
                 theta = self.theta
@@ -808,7 +814,8 @@ class Tick:
         kin = False  # the compiled cycle computed P, the depth and the Jacobian
         p_w: np.ndarray | None = None
         if status is _IO_OK:
-            safety.robot_read_ok()
+            if safety.robot_errors:  # (robot_read_ok zeroes the count: no call when it is zero)
+                safety.robot_read_ok()
             # [...] rather than [:]: the same copy, a cheaper index
             self.q[...] = st.q_rad
             self.dq[...] = st.dq_rad_s
@@ -1180,6 +1187,21 @@ class Tick:
         self._run = None
         self.last_result = {"trial_id": cfg.trial_id, "status": status, **result}
         self.flags = 0
+
+    @property
+    def p_des(self) -> np.ndarray:
+        """The cursor's target in the display plane (m): a new array whenever it changed (the
+        display may keep the one it was given)."""
+        p = self._p_des
+        if p is None:
+            # after a compiled block (TrialKernel._unpack): a copy of the plan's cursor slots,
+            # which only the plan's next block changes (and that block makes _p_des None again)
+            p = self._p_des = self._p_des_src.copy()
+        return p
+
+    @p_des.setter
+    def p_des(self, v: np.ndarray) -> None:
+        self._p_des = v
 
     @property
     def trajectory(self) -> EllipseTrajectory:
