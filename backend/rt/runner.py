@@ -153,9 +153,15 @@ class HeadlessSession:
         rows = np.empty((n_max, lay.width)) if record else None
         events: list[dict[str, Any]] = []
         n = 0
+        # advance, inline: the clock moves by one block and the tick steps (the same calls, two
+        # Python calls fewer per robot period)
+        clock_advance = self.clock.advance
+        step = tick.step
+        block_dt = block * tick.dt
         t0 = time.perf_counter()
         while True:
-            self._advance()
+            clock_advance(block_dt)
+            step()
             if rows is not None:
                 m = min(block, n_max - n)
                 rows[n : n + m] = tick.rows[:m]
