@@ -59,6 +59,8 @@ HALF_PI = 0.5 * math.pi
 
 #: IoStatus.OK as a module constant: an Enum member looked up on its class costs 150-250 ns (Python 3.11)
 _IO_OK = IoStatus.OK
+_NDARRAY = np.ndarray
+_F64 = np.dtype(np.float64)
 
 # Plain ints for the flag bits: IntFlag arithmetic costs microseconds per operation in the loop.
 _F_SAT = int(SafetyFlag.TORQUE_SATURATED)
@@ -78,6 +80,10 @@ assert FIELDS["emg_v"].stop - FIELDS["emg_v"].start == 4 and FIELDS["p_m"].stop 
 #: the compiled cycle's vectors before)
 _LAW_STATE_SIZE = 15
 _CYCLE_OUT_SIZE = 8
+#: and the lengths of the law's and the cycle's constants for n joints: 13 + 4 n (cycle_rp_size),
+#: 21 + 17 n (cycle_cp_size)
+_LAW_PARAMS_BASE = 13
+_CYCLE_PARAMS_BASE = 21
 
 
 def _load_rt_kernels() -> Any:
@@ -92,6 +98,8 @@ def _load_rt_kernels() -> Any:
     # tick's p_uv is a view of them)
     assert (kn.O_PU, kn.O_PV, kn.O_DEPTH, kn.O_SAT, kn.O_FADE, kn.O_SIZE) == (0, 1, 2, 6, 7, _CYCLE_OUT_SIZE)
     assert kn.R_SIZE == _LAW_STATE_SIZE and kn.CYCLE_DONE == 0
+    assert kn.cycle_rp_size(0) == _LAW_PARAMS_BASE and kn.cycle_rp_size(1) == _LAW_PARAMS_BASE + 4
+    assert kn.cycle_cp_size(0) == _CYCLE_PARAMS_BASE and kn.cycle_cp_size(1) == _CYCLE_PARAMS_BASE + 17
     assert (kn.PACK_NONE, kn.PACK_TARGET, kn.PACK_NO_FADE) == (0, 1, 2)
     return kn
 
@@ -373,13 +381,18 @@ class Tick:
         # The compiled cycle's vectors as views of one (robot_cycle_packed takes it as one
         # argument), allocated once: the law's state vector (also robot_law's), the cycle's
         # outputs (p_uv below is a view of their first two, which the kernel writes), the
-        # Jacobian and the kinematics scratch.
+        # Jacobian, the kinematics scratch, then the law's constants and the cycle's (written
+        # there by _law_pack and _cycle_setup, so that robot_cycle_own takes all in one argument).
         k_jac = _LAW_STATE_SIZE + _CYCLE_OUT_SIZE
-        self._cyc = np.zeros(k_jac + 16 * n_joints)
+        k_rp = k_jac + 16 * n_joints
+        k_cp = k_rp + _LAW_PARAMS_BASE + 4 * n_joints
+        self._cyc = np.zeros(k_cp + _CYCLE_PARAMS_BASE + 17 * n_joints)
         self._law_state = self._cyc[:_LAW_STATE_SIZE]
         self._cycle_out = self._cyc[_LAW_STATE_SIZE:k_jac]
         self._cycle_jac = self._cyc[k_jac:k_jac + 3 * n_joints].reshape(3, n_joints)
-        self._cycle_wk = self._cyc[k_jac + 3 * n_joints:]
+        self._cycle_wk = self._cyc[k_jac + 3 * n_joints:k_rp]
+        self._cyc_rp = self._cyc[k_rp:k_cp]
+        self._cyc_cp = self._cyc[k_cp:]
         self._cycle_grav = False  # the cycle kernel computes the gravity torques (set by _cycle_setup)
         self._g_kernel = np.zeros(0)  # robot_cycle's "compute g" argument
         # the model's fk_jacobian (fk and jacobian from one pass) when it has one; the cycle's Jacobian
@@ -390,11 +403,18 @@ class Tick:
         self.depth_m = 0.0  # end-effector distance from the display plane (m)
         self.p_uv = self._cycle_out[:2]
         self._p_uv_l: list[float] = [0.0, 0.0]
-        self.p_des = self.trajectory.position(0.0)
-        self._p_des_l: list[float] = self.p_des.tolist()
+        # the cursor: p_des (an array, made when read after a compiled block, see the property)
+        # and its list; _p_des_src is the compiled plan's cursor slots, of which p_des is a copy
+        self._p_des: np.ndarray | None = self.trajectory.position(0.0)
+        self._p_des_src: np.ndarray = self._p_des
+        self._p_des_l: list[float] = self._p_des.tolist()
         # the last EMG block and its envelopes when a fully compiled block ran (act and emg_last
         # are then made from them when read, see the properties)
         self._blk_samples = self._blk_env = np.zeros((1, rig.emg.n_channels))
+        # the one-call block's envelopes: one array for the tick's life, written by every full
+        # block (np.empty per block cost ~0.27 us); act hands out copies of its rows, never views
+        self._env_blk = np.empty((block, rig.emg.n_channels))
+        self._env_shape = self._env_blk.shape
         self.act = np.zeros(rig.emg.n_channels)
         self._act_l: list[float] | None = self.act.tolist()  # None: not made since act changed
         self.emg_last = np.zeros(rig.emg.n_channels)
@@ -457,7 +477,11 @@ class Tick:
         if self.k % self.decimation == 0:
             self._robot_cycle()
             if rig.display is not None:
-                rig.display.show(self.t_loop, self.p_des, self.theta)
+                # the p_des property inline (a new array after a compiled block: show may keep it)
+                p_des = self._p_des
+                if p_des is None:
+                    p_des = self._p_des = self._p_des_src.copy()
+                rig.display.show(self.t_loop, p_des, self.theta)
         run = self._run  # after the robot cycle: a safety trip there may have ended the trial
 
         # -- EMG read
@@ -474,8 +498,12 @@ class Tick:
         j_fused = -1  # samples the one-call block (chain + trial kernel) ran; -1: it did not run
         kp = None  # the compiled path's plan (backend.rt.fastpath) when it covers this trial and block
         if n_new and jit.ENABLED:
-            # the kernel's array type once (the chain and the trial kernel take the same array)
-            samples = kernel_array(samples)
+            # the kernel's array type once (the chain and the trial kernel take the same array):
+            # kernel_array's tests inline for the steady case (the interned float64 dtype, as
+            # every fresh float64 array has), kernel_array itself for anything else
+            f = samples.flags if type(samples) is _NDARRAY and samples.dtype is _F64 else None
+            if f is None or not (f.c_contiguous and f.writeable):
+                samples = kernel_array(samples)
             if (run is not None and n_new == block and self.compiled_path
                     and not (self._extra_names and self.layout.extra_slots)):
                 kp = self._kplan
@@ -491,10 +519,11 @@ class Tick:
                     if args is None:
                         args = kp.chain_args = self.chain.block_args()
                 if args is not None:
-                    env = np.empty(samples.shape)
-                    j_fused = kp.run_fused(rows, samples, env, self._emg_sat_v, args, self._p_uv_l,
-                                           self.safety.latched_flags | (_F_SAT if self._sat_this_cycle else 0),
-                                           self._qdt)
+                    # the tick's envelope array when the block has its shape (the kernels do not
+                    # check bounds: an array of the samples' shape otherwise)
+                    env = self._env_blk if samples.shape == self._env_shape else np.empty(samples.shape)
+                    j_fused = kp.run_fused(samples, env, self._emg_sat_v, args, self._p_uv_l,
+                                           self.safety.latched_flags | (_F_SAT if self._sat_this_cycle else 0))
                     if j_fused < 0:
                         env = None  # a sample out of range: nothing ran; the checks below handle it
                     else:
@@ -622,13 +651,13 @@ class Tick:
             # ends (backend.control.motion.CursorRamp); at full speed in a trial, and at rest
             # between trials, the ramp's step is known without calling it.
             if run is not None and ramp.x >= 1.0:
-                self.p_des = trajectory.step(dt, self.theta)
-                self._p_des_l = self.p_des.tolist()
+                self._p_des = p_des = trajectory.step(dt, self.theta)  # (the property's storage)
+                self._p_des_l = p_des.tolist()
             elif run is not None or not ramp.stopped:
                 adv = ramp.step(run is not None)
                 if not ramp.stopped:
-                    self.p_des = trajectory.step(adv, self.theta)
-                    self._p_des_l = self.p_des.tolist()
+                    self._p_des = p_des = trajectory.step(adv, self.theta)
+                    self._p_des_l = p_des.tolist()
             p_des0, p_des1 = self._p_des_l
             if run is not None:
                 theta = self.theta
@@ -689,7 +718,10 @@ class Tick:
             self._emg_last_l = emg_l
         if j_act >= 0:
             assert env is not None
-            self.act = env[j_act] if env.ndim == 2 else env
+            if env is self._env_blk:  # a block the kernel began: its rows are written again
+                self.act = env[j_act].copy()
+            else:
+                self.act = env[j_act] if env.ndim == 2 else env
             self._act_l = act_l
         rows[j0:] = out
 
@@ -782,7 +814,8 @@ class Tick:
         kin = False  # the compiled cycle computed P, the depth and the Jacobian
         p_w: np.ndarray | None = None
         if status is _IO_OK:
-            safety.robot_read_ok()
+            if safety.robot_errors:  # (robot_read_ok zeroes the count: no call when it is zero)
+                safety.robot_read_ok()
             # [...] rather than [:]: the same copy, a cheaper index
             self.q[...] = st.q_rad
             self.dq[...] = st.dq_rad_s
@@ -863,6 +896,9 @@ class Tick:
             kind = 1.0 if law._resist else 2.0 if law._assist else 0.0
             rp = np.array([n, kind, law.damping, law.stiffness, law.cap_n, law.far_m, law.hard_cap_n,
                            *self._u_l, *self._v_l, *ctl._kp_l, *ctl._kd_l, *ctl._q_des_l, *ctl._limit_l])
+            if rp.shape == self._cyc_rp.shape:  # into the cycle's vector (robot_cycle_own reads it there)
+                self._cyc_rp[:] = rp
+                rp = self._cyc_rp
             self._law_params = rp
             self._law_key = (law, ctl._q_des_l)
             self._law_state[:] = 0.0  # in place: a view of the cycle's vector
@@ -947,17 +983,22 @@ class Tick:
         p0, p1 = self._p_des_l
         # the gravity torques: the kernel's own (an empty g) for the model's gravity, else the controller's
         if self._cycle_grav and self.compiled_gravity:
-            # the compiled function for these argument types (kn.direct_entry): the tick's own
-            # arrays (the constants remade as the same types), an int and Python floats
-            fn = self._cycle_direct
-            if fn is not None:
-                code = fn(self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac, mode, p0, p1)
-            else:
-                args = (self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac, mode, p0, p1)
-                code = kn.robot_cycle_packed(*args)
-                # found only from floats for the target (a later int converts, not the other way round)
-                ok = type(p0) is float and type(p1) is float
-                self._cycle_direct = kn.direct_entry(kn.robot_cycle_packed, args) if ok else kn.robot_cycle_packed
+            if rp is self._cyc_rp and cp is self._cyc_cp:
+                # both constants in the cycle's vector: robot_cycle_own, its compiled function
+                # for these argument types (kn.direct_entry): the tick's own two vectors, an int
+                # and Python floats
+                fn = self._cycle_direct
+                if fn is not None:
+                    code = fn(self._cyc, self._qdt, mode, p0, p1)
+                else:
+                    args = (self._cyc, self._qdt, mode, p0, p1)
+                    code = kn.robot_cycle_own(*args)
+                    # found only from floats for the target (a later int converts, not the other way round)
+                    ok = type(p0) is float and type(p1) is float
+                    self._cycle_direct = kn.direct_entry(kn.robot_cycle_own, args) if ok else kn.robot_cycle_own
+            else:  # (constants of another length than the vector's room: the dispatcher)
+                code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, self._g_kernel, self._cycle_jac,
+                                             mode, p0, p1)
         else:
             g = kernel_array(ctl._gravity(self.q))  # any array a gravity gives: the dispatcher
             code = kn.robot_cycle_packed(self._cyc, rp, cp, self._qdt, g, self._cycle_jac, mode, p0, p1)
@@ -995,6 +1036,9 @@ class Tick:
         except (ValueError, AttributeError, TypeError):
             self._cycle_params = False
             return None
+        if cp.shape == self._cyc_cp.shape:  # into the cycle's vector (robot_cycle_own reads it there)
+            self._cyc_cp[:] = cp
+            cp = self._cyc_cp
         self._cycle_params = cp
         self._cycle_key = (sl, model)  # the limits and the model the constants were taken from
         # the kernel's gravity applies when the controller's gravity is this model's WamModel.gravity
@@ -1145,6 +1189,21 @@ class Tick:
         self.flags = 0
 
     @property
+    def p_des(self) -> np.ndarray:
+        """The cursor's target in the display plane (m): a new array whenever it changed (the
+        display may keep the one it was given)."""
+        p = self._p_des
+        if p is None:
+            # after a compiled block (TrialKernel._unpack): a copy of the plan's cursor slots,
+            # which only the plan's next block changes (and that block makes _p_des None again)
+            p = self._p_des = self._p_des_src.copy()
+        return p
+
+    @p_des.setter
+    def p_des(self, v: np.ndarray) -> None:
+        self._p_des = v
+
+    @property
     def trajectory(self) -> EllipseTrajectory:
         """The cursor's trajectory (its phase and shape current: the compiled path's written back
         first, see backend.rt.fastpath)."""
@@ -1160,7 +1219,7 @@ class Tick:
         """The activation envelopes of the last EMG sample (its channels)."""
         a = self._act
         if a is None:
-            a = self._act = self._blk_env[-1]
+            a = self._act = self._blk_env[-1].copy()  # (a copy: the tick writes _env_blk again)
         return a
 
     @act.setter
