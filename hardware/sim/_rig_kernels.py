@@ -40,6 +40,7 @@ Import this module only when a kernel is about to run (it imports numba).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -266,6 +267,24 @@ def muscle_emg_period(arm_par: np.ndarray, mc: np.ndarray, st: np.ndarray, force
             for c in range(ch):
                 ring_x[tail + r, c] = chunk[r, c]
     return code
+
+
+def rig_period_entry() -> Any:
+    """:func:`rig_period`'s compiled entry point for the argument types
+    ``SimRobot._fused_period`` passes (float64 C-order arrays, 1-D but for the view history and
+    the EMG chunk, 2-D; Python ints and floats: those :func:`warm` loads), loaded (or compiled)
+    now. Called directly it skips the dispatcher's typing of the 17 arguments and its
+    overload look-up, ~0.3 µs of the ~1.1 µs call (measured on the 2-core machine), and it
+    never compiles: the caller must pass exactly these types (an array of another dtype,
+    layout, dimension or alignment would be read as this one). ``SimRobot`` does: its
+    arrays are its own, the subject's and the EMG ring's (made as float64 C-order arrays), and
+    the torque array is checked (``SimRobot._kernel_tau``, ``jit.kernel_array``)."""
+    v = np.zeros(1)
+    m = np.zeros((1, 1))
+    args = (v, m, v, v, v, v, v, m, v, 0, 0, 0, 0.0, 0, 0, 0, 0.0)
+    sig = tuple(rig_period.typeof_pyval(a) for a in args)
+    rig_period.compile(sig)
+    return rig_period.overloads[sig].entry_point
 
 
 def warm() -> None:

@@ -107,7 +107,9 @@ _IO_FAULT = IoStatus.FAULT
 FUSED = True
 _OUT_SIZE = 41  # hardware.sim._rig_kernels.OUT_SIZE (that module imports numba)
 _NO_CHUNK = np.zeros((0, 4))  # rig_period's EMG chunk when it serves none
-#: ``hardware.sim._rig_kernels.rig_period`` once loaded (the first fused period loads it).
+#: ``hardware.sim._rig_kernels.rig_period``'s compiled entry point once loaded (the first fused
+#: period loads it, ``_rig_kernels.rig_period_entry``): it takes only the argument types
+#: _fused_period passes, the torque array as :func:`_tau_array` makes it.
 _rig_period: Any = None
 
 
@@ -196,6 +198,12 @@ class SimEmg(EmgSource):
         # Whether the buffered stamps ascend (they do unless the robot's time was restarted).
         self._ascending = True
         self._last_push_t = -math.inf
+        # The buffered samples' own array, when the ring holds exactly the rows
+        # _fresh[_fresh_r : _fresh_r + count] and nothing else (SimRobot._fused_period sets it
+        # after copying a period's EMG from the subject's chunk into an empty ring; every other
+        # push and read clears it): read() hands those rows out as a view instead of a copy.
+        self._fresh: np.ndarray | None = None
+        self._fresh_r = 0
         # Stamps and a virtual clock both accumulate rounding; 1 % of a period absorbs it.
         self._tol_s = 0.01 / self.sample_rate_hz
         self._empty = np.zeros((0, self.n_channels))
@@ -218,6 +226,7 @@ class SimEmg(EmgSource):
         self._head = 0
         self._count = 0
         self._ascending = True
+        self._fresh = None
 
     @property
     def pending(self) -> int:
@@ -231,12 +240,21 @@ class SimEmg(EmgSource):
                 and (max_samples is None or (type(max_samples) is int and max_samples >= count))
                 and self._last_push_t <= self.clock.now() + self._tol_s):
             # The steady case, once per robot period: everything buffered is due (the newest
-            # sample is) and wanted; unless it wraps, one copy of the ring's rows.
+            # sample is) and wanted; unless it wraps, one copy of the ring's rows, or, when the
+            # ring holds just the rows of an array the rig made for them and never writes again
+            # (_fresh: the subject's EMG chunk, whose rows are served once), a view of those
+            # rows (the same values: the ring's rows were copied from them; ~0.5 µs less)
             head = self._head
             end = head + count
             cap = self._cap
             if end <= cap:
-                out = self._x[head:end].copy()
+                fr = self._fresh
+                if fr is not None:
+                    self._fresh = None
+                    r = self._fresh_r
+                    out = fr[r : r + count]
+                else:
+                    out = self._x[head:end].copy()
                 self._head = end if end < cap else 0
                 self._count = 0
                 self.last_sample_t_s = self._last_push_t
@@ -261,6 +279,7 @@ class SimEmg(EmgSource):
                 n = m if m > 0 else 0
         if n == 0:
             return _OK, self._empty
+        self._fresh = None
         end = head + n
         if end <= cap:
             out = self._x[head:end].copy()
@@ -278,6 +297,7 @@ class SimEmg(EmgSource):
     def push(self, stamps_s: np.ndarray, emg_v: np.ndarray) -> None:
         """Append samples (stamps (n,), volts (n, n_channels)); the rig's robot calls this.
         Injected EMG faults are applied here."""
+        self._fresh = None
         if self.state is not _ACTIVE:
             return
         if self._any_fault:
@@ -312,6 +332,7 @@ class SimEmg(EmgSource):
         """:meth:`push` of ``emg_v`` (n, n_channels) stamped ``base_s + offsets_s[:n]``: the
         robot's per-period call. Without injected faults, and when the samples fit in the ring
         without wrapping, the stamps are computed straight into it (the same sums)."""
+        self._fresh = None
         n = emg_v.shape[0]
         count, cap = self._count, self._cap
         tail = self._head + count
@@ -620,7 +641,7 @@ class SimRobot(Robot):
         if self.state is _ACTIVE:
             if (not tried and self._fusable and jit.ENABLED and type(tau_nm) is np.ndarray
                     and tau_nm.dtype is _F64 and tau_nm.shape == (4,)
-                    and self._fused_period(jit.kernel_array(tau_nm))):
+                    and self._fused_period(_tau_array(tau_nm))):
                 return status
             try:
                 tau = np.asarray(tau_nm, dtype=float)
@@ -634,19 +655,20 @@ class SimRobot(Robot):
         if tau is None:
             self.refused_writes += 1
             tau = self.model.gravity(self._wam.q)
-        if not (self._fusable and jit.ENABLED and self._fused_period(jit.kernel_array(tau))):
+        if not (self._fusable and jit.ENABLED and self._fused_period(_tau_array(tau))):
             self._run_period(tau)
         return status
 
     def _kernel_tau(self, tau_nm: object) -> bool:
         """Whether ``tau_nm`` is a torque array the fused period's kernel takes as it is (a
-        float64 (4,) array, C order, writeable: no copy, no new specialisation); it is then
+        float64 (4,) array, C order, writeable, aligned: no copy, the one type the kernel's
+        entry point takes, _rig_period); it is then
         remembered (``_tau_ok``), and write() skips these checks while the caller passes that
         same array (the tick writes its torques into one array in place; an array's type,
         dtype and shape are fixed, and its flags are the caller's not to change)."""
         if type(tau_nm) is np.ndarray and tau_nm.dtype is _F64 and tau_nm.shape == (4,):
             fl = tau_nm.flags
-            if fl.c_contiguous and fl.writeable:
+            if fl.c_contiguous and fl.writeable and fl.aligned:
                 self._tau_ok = tau_nm
                 return True
         return False
@@ -731,7 +753,7 @@ class SimRobot(Robot):
                 row0 = s._ck_i * n
         if row0 < 0:
             ck = _NO_CHUNK
-        # (tau_nm is a kernel array: write() checked it, _kernel_tau or jit.kernel_array)
+        # (tau_nm is a kernel array: write() checked it, _kernel_tau or _tau_array)
         out = np.empty(_OUT_SIZE)
         code = _rig_period(s._trk, s._hist, buf, kc, prev, tau_nm, out, ck, em._ring, i,
                            s._h_start, s._h_n, t, row0, n, tail, base)
@@ -812,6 +834,10 @@ class SimRobot(Robot):
                     em._ascending = False
                 em._last_push_t = base + offs[n - 1]
                 em._count = count + n
+                # the ring holds just these rows when it was empty: SimEmg.read may hand out
+                # the chunk's rows (never written again) instead of copying the ring's
+                em._fresh = ck if count == 0 else None
+                em._fresh_r = row0
             elif emg_done:
                 # SimSubject.emg and push_from's bookkeeping: the muscle kernel wrote the ring
                 offs = self._offsets_l
@@ -819,6 +845,9 @@ class SimRobot(Robot):
                     em._ascending = False
                 em._last_push_t = base + offs[n - 1]
                 em._count = count + n
+                # (the same for the new chunk's first rows, which the kernel copied)
+                em._fresh = s._ck if count == 0 else None
+                em._fresh_r = 0
             else:
                 em.push_from(base, self._stamp_offsets, s.emg(n))
         if self.self_paced:
@@ -893,12 +922,22 @@ def _own_muscle_update(subject: Any) -> bool:
                          "_emg_chunk_compiled"))
 
 
+def _tau_array(x: object) -> np.ndarray:
+    """``x`` as the torque array type the fused period's kernel entry point takes
+    (:func:`core.jit.kernel_array`'s float64 C-order writeable array, and aligned: the entry
+    point does not check types, an unaligned array would be read as an aligned one)."""
+    a = jit.kernel_array(x)
+    return a if a.flags.aligned else a.copy()
+
+
 def _load_rig_kernel() -> None:
     global _rig_period
     if _rig_period is None:
-        from hardware.sim._rig_kernels import rig_period
+        # the kernel's entry point for the one set of argument types _fused_period passes
+        # (the dispatcher's typing of 17 arguments skipped; see rig_period_entry)
+        from hardware.sim._rig_kernels import rig_period_entry
 
-        _rig_period = rig_period
+        _rig_period = rig_period_entry()
 
 
 def _check_subject(subject: Any) -> None:

@@ -228,6 +228,36 @@ def test_read_hands_out_arrays_of_its_own() -> None:
     assert r.state is DeviceState.ACTIVE
 
 
+def test_emg_read_hands_out_blocks_of_its_own() -> None:
+    """The steady EMG read hands out the rows of the subject's chunk the period's samples were
+    copied from (SimEmg._fresh), not the ring: a caller scribbling over its block changes no
+    later block, and a held block is never written again; the stream equals the unfused one."""
+    rigs = [_make(True), _make(False)]
+    blocks: list[list[np.ndarray]] = [[], []]
+    held: list[tuple[np.ndarray, np.ndarray]] = []
+    views = 0
+    for i in range(700):
+        for k, rig in enumerate(rigs):
+            r = rig.robot
+            c = 0.6 * i * 0.002
+            rig.display.show(0.0, np.array([0.12 * math.cos(c), 0.06 * math.sin(c)]), 0.0)
+            _, st = r.read()
+            r.write(r.model.gravity(st.q_rad) + 20.0 * (r.sim_state.q - st.q_rad))
+            _, x = rig.emg.read()
+            blocks[k].append(x.copy())
+            if k == 0:
+                assert not np.shares_memory(x, rig.emg._ring)
+                views += x.base is not None and not x.flags.owndata
+                if i % 3 == 0:
+                    x[:] = np.nan  # the caller's to scribble on
+                elif i % 3 == 1:
+                    held.append((x, x.copy()))
+    assert views >= 600  # the view path is the steady case
+    np.testing.assert_array_equal(np.concatenate(blocks[0]), np.concatenate(blocks[1]))
+    for x, x0 in held:
+        np.testing.assert_array_equal(x, x0)
+
+
 def test_muscle_update_in_one_call_equals_the_two_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
     """SimSubject._muscle_fused (_rig_kernels.muscle_period) against _arm_compiled then
     _muscle_compiled, with the constants' sources reassigned mid-run (they are rebuilt)."""
