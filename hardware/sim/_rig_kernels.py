@@ -102,12 +102,25 @@ def rig_constants(kpar: np.ndarray, kee: np.ndarray, offsets: np.ndarray, dt: fl
 def rig_period(trk: np.ndarray, hist: np.ndarray, nbuf: np.ndarray, kc: np.ndarray,
                prev: np.ndarray, tau: np.ndarray, out: np.ndarray, chunk: np.ndarray,
                ring: np.ndarray, noise_i: int, h_start: int, h_n: int, t: float, row0: int,
-               n_emg: int, tail: int, base: float) -> int:
+               n_emg: int, tail: int, base: float, view_j: int, view_t: float, view_u: float,
+               view_v: float) -> int:
     """One robot period (module docstring) from the state ``prev`` (``out``'s layout: q, dq and
     their kinematics) with the constants ``kc`` (:func:`rig_constants`). With ``row0 >= 0`` the
     period's EMG, rows ``row0 : row0 + n_emg`` of the subject's ``chunk``, is copied into the EMG
     source's ring (``ring``: stamps (cap,) then samples (cap, ch), flat) at ``tail`` (no wrap),
-    stamped ``base + offsets[r]`` (``SimEmg.push_from``'s sums)."""
+    stamped ``base + offsets[r]`` (``SimEmg.push_from``'s sums). With ``view_j >= 0`` the
+    view the subject was last shown, ``(view_t, view_u, view_v)``, is first stored in the view
+    history's slot ``view_j`` (and its twin ``view_j + cap``): ``SimSubject.see``'s stores, which
+    ``SimRobot`` defers to this call (``h_start``, ``h_n`` already count it); with a non-finite
+    torque it is stored all the same (nothing else runs)."""
+    if view_j >= 0:
+        cap_h = hist.shape[1] // 2
+        hist[0, view_j] = view_t
+        hist[0, view_j + cap_h] = view_t
+        hist[1, view_j] = view_u
+        hist[1, view_j + cap_h] = view_u
+        hist[2, view_j] = view_v
+        hist[2, view_j + cap_h] = view_v
     for j in range(4):
         if not math.isfinite(tau[j]):
             return BAD_TAU
@@ -273,15 +286,15 @@ def rig_period_entry() -> Any:
     """:func:`rig_period`'s compiled entry point for the argument types
     ``SimRobot._fused_period`` passes (float64 C-order arrays, 1-D but for the view history and
     the EMG chunk, 2-D; Python ints and floats: those :func:`warm` loads), loaded (or compiled)
-    now. Called directly it skips the dispatcher's typing of the 17 arguments and its
-    overload look-up, ~0.3 µs of the ~1.1 µs call (measured on the 2-core machine), and it
-    never compiles: the caller must pass exactly these types (an array of another dtype,
-    layout, dimension or alignment would be read as this one). ``SimRobot`` does: its
-    arrays are its own, the subject's and the EMG ring's (made as float64 C-order arrays), and
-    the torque array is checked (``SimRobot._kernel_tau``, ``jit.kernel_array``)."""
+    now. Called directly it skips the dispatcher's typing of the 21 arguments and its
+    overload look-up (~0.3 µs of the ~1.1 µs call with 17, timeit on the 2-core machine), and
+    it never compiles: the caller must pass exactly these types (an array of another dtype,
+    layout, dimension or alignment would be read as this one). ``SimRobot`` does: its arrays
+    are its own, the subject's and the EMG ring's (made as float64 C-order arrays), and the
+    torque array is checked (``SimRobot._kernel_tau``, ``hardware.sim.rig._tau_array``)."""
     v = np.zeros(1)
     m = np.zeros((1, 1))
-    args = (v, m, v, v, v, v, v, m, v, 0, 0, 0, 0.0, 0, 0, 0, 0.0)
+    args = (v, m, v, v, v, v, v, m, v, 0, 0, 0, 0.0, 0, 0, 0, 0.0, -1, 0.0, 0.0, 0.0)
     sig = tuple(rig_period.typeof_pyval(a) for a in args)
     rig_period.compile(sig)
     return rig_period.overloads[sig].entry_point
@@ -303,7 +316,7 @@ def warm() -> None:
     prev = np.zeros(OUT_SIZE)
     prev[Q : Q + 4] = NOMINAL_Q
     rig_period(np.zeros(sk.SIZE), hist, np.zeros(4), kc, prev, np.zeros(4), np.empty(OUT_SIZE),
-               np.zeros((8, 4)), np.zeros(5 * 8), 0, 0, 8, 0.5, 0, 4, 0, 0.0)
+               np.zeros((8, 4)), np.zeros(5 * 8), 0, 0, 8, 0.5, 0, 4, 0, 0.0, -1, 0.0, 0.0, 0.0)
     # The subject's muscle update (SimSubject._muscle_fused's two calls), loaded by signature and
     # not run: its arguments are a subject's constants, and building a throwaway subject here
     # cost the RT process and every sweep worker a model they build again for their trial.

@@ -43,7 +43,12 @@ caller (changing them changes nothing in the simulation, and the next read retur
 The fused period's output array is then the new state itself (``SimRobot._cur``); its
 :class:`~hardware.sim.wam.WamSimState` and views are made only when something asks for them
 (:attr:`SimRobot.sim_state`, the unfused path: ``SimRobot._materialize``), with the same views of
-the same never-rewritten array as before.
+the same never-rewritten array as before. The view ``display.show`` gives a
+:class:`~hardware.sim.subject.SimSubject` is stored into its view history by the next fused
+call (the subject's ``see`` deferred, ``SimSubject._pv``; any other reader of the views stores
+it first), and ``emg.read()`` in the steady case hands out the rows of the subject's EMG chunk
+that the fused call copied into the ring (as before, an array of the caller's: the chunk's rows
+are served once and never written again).
 
 Clocks: with ``clock=None`` the rig makes its own :class:`~core.clock.VirtualClock` and is
 *self-paced*: every ``write()`` sets that clock to the new simulated time, so everything just
@@ -378,6 +383,10 @@ class SimDisplay(Display):
         self.robot = robot
         #: The last ``(t_s, p_des_m (2,), theta_rad)`` shown (the caller's t_s), or None.
         self.last: tuple[float, np.ndarray, float] | None = None
+        # Whether show() may leave the subject's see() of a float64 (2,) target to the robot's
+        # fused period (SimRobot._defer_view: the robot's own subject, SimSubject's see)
+        self._defer = (type(robot) is SimRobot and robot._defer_view
+                       and subject is robot.subject)
 
     def show(self, t_s: float, p_des_m: np.ndarray, theta_rad: float) -> None:
         self.last = (t_s, p_des_m, theta_rad)
@@ -386,7 +395,18 @@ class SimDisplay(Display):
             self.subject.see(t_s, p_des_m, theta_rad)
         elif type(robot) is SimRobot:
             # view_time_s's value without the property call (once per robot period)
-            self.subject.see(robot._t_view, p_des_m, theta_rad)
+            if (self._defer and type(p_des_m) is np.ndarray and p_des_m.dtype is _F64
+                    and p_des_m.shape == (2,)):
+                # SimSubject.see's view, its floats taken now, stored by the next fused
+                # period's compiled call (before the force reads the views) or by whichever
+                # reader of the views comes first (SimSubject._flush_view): ~1 µs less
+                s = self.subject
+                if s._pv is not None:
+                    s._flush_view()
+                u, v = p_des_m.tolist()
+                s._pv = (robot._t_view, u, v)
+            else:
+                self.subject.see(robot._t_view, p_des_m, theta_rad)
         else:
             self.subject.see(robot.view_time_s, p_des_m, theta_rad)
 
@@ -443,6 +463,11 @@ class SimRobot(Robot):
         self._no_robot_faults = (self.faults.robot_fault_at_s is None
                                  and self.faults.robot_read_error_s is None)
         self._fast_write = self._fusable and self._no_robot_faults
+        # ... and may store the view SimDisplay deferred (SimSubject._pv) in that call, when
+        # the subject's see is SimSubject's own (the view history's capacity: _hcap).
+        self._defer_view = (self._fusable
+                            and type(subject).see is sys.modules["hardware.sim.subject"].SimSubject.see)
+        self._hcap = sys.modules["hardware.sim.subject"]._HISTORY_CAP if self._defer_view else 0
         self._tau_ok: np.ndarray | None = None  # the torque array write() last found fit (_kernel_tau)
         self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
         self._kc_sub = 0
@@ -753,10 +778,35 @@ class SimRobot(Robot):
                 row0 = s._ck_i * n
         if row0 < 0:
             ck = _NO_CHUNK
+        pv = s._pv
+        if pv is None:
+            vj = -1
+            vt = vu = vv = 0.0
+        else:
+            # the view SimDisplay.show deferred: SimSubject._store_view's bookkeeping here, its
+            # stores in the kernel (slot vj), unless that view is not a later one (the same
+            # instant again, time going back: _store_view itself)
+            s._pv = None
+            vt, vu, vv = pv
+            hn = s._h_n
+            if hn and vt <= s._h_t_last:
+                s._store_view(vt, vu, vv)
+                vj = -1
+            else:
+                hcap = self._hcap
+                hs = s._h_start
+                vj = hs + hn
+                if vj >= hcap:
+                    vj -= hcap
+                s._h_t_last = vt
+                if hn < hcap:
+                    s._h_n = hn + 1
+                else:
+                    s._h_start = hs + 1 if hs + 1 < hcap else 0
         # (tau_nm is a kernel array: write() checked it, _kernel_tau or _tau_array)
         out = np.empty(_OUT_SIZE)
         code = _rig_period(s._trk, s._hist, buf, kc, prev, tau_nm, out, ck, em._ring, i,
-                           s._h_start, s._h_n, t, row0, n, tail, base)
+                           s._h_start, s._h_n, t, row0, n, tail, base, vj, vt, vu, vv)
         if code == 1:
             return False  # a non-finite torque: nothing ran
         # SimSubject.step's bookkeeping (_hand_acc only feeds motion artefacts: off, _fusable);
@@ -934,7 +984,7 @@ def _load_rig_kernel() -> None:
     global _rig_period
     if _rig_period is None:
         # the kernel's entry point for the one set of argument types _fused_period passes
-        # (the dispatcher's typing of 17 arguments skipped; see rig_period_entry)
+        # (the dispatcher's typing of its arguments skipped; see rig_period_entry)
         from hardware.sim._rig_kernels import rig_period_entry
 
         _rig_period = rig_period_entry()

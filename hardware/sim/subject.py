@@ -438,6 +438,11 @@ class SimSubject:
         self._h_start = 0  # physical index of the oldest view in the window
         self._h_n = 0  # views in the window (<= cap)
         self._h_t_last = 0.0  # time of the newest view (see), when _h_n > 0
+        # A view shown and not stored yet, (t, u, v) (SimDisplay.show defers see() for the
+        # robot's fused period, whose compiled call stores it before the force reads the
+        # ring; every other reader of the ring stores it first: _flush_view). Shown before
+        # this reset: gone with the views the reset clears.
+        self._pv: tuple[float, float, float] | None = None
         hold = self._to_uv(p)
         self._hold_u, self._hold_v = hold
         # Peaks of the seen target's speed and acceleration (m/s, m/s²) for the intention caps.
@@ -508,9 +513,21 @@ class SimSubject:
     def see(self, t_s: float, p_des_uv: np.ndarray, theta_rad: float) -> None:
         """What the display shows at ``t_s``: the target (u, v) in metres. ``theta_rad`` is
         accepted for the protocol and not used (the subject tracks the dot, see module doc)."""
-        t = float(t_s)
-        u = float(p_des_uv[0])
-        v = float(p_des_uv[1])
+        if self._pv is not None:
+            self._flush_view()
+        self._store_view(float(t_s), float(p_des_uv[0]), float(p_des_uv[1]))
+
+    def _flush_view(self) -> None:
+        """Store the view :class:`~hardware.sim.rig.SimDisplay` deferred (``_pv``), as
+        :meth:`see` would have when it was shown."""
+        pv = self._pv
+        assert pv is not None
+        self._pv = None
+        self._store_view(*pv)
+
+    def _store_view(self, t: float, u: float, v: float) -> None:
+        """:meth:`see`'s view (floats) into the ring (``SimRobot._fused_period`` does the same
+        bookkeeping and leaves the stores of the common case, a later view, to its kernel)."""
         n = self._h_n
         cap = _HISTORY_CAP
         if n and t <= self._h_t_last:
@@ -626,6 +643,8 @@ class SimSubject:
         ``hardware.sim._subject_kernels.track_force`` (equal to rounding)."""
         if not self._trk_live:
             self._track_pack()
+        if self._pv is not None:
+            self._flush_view()
         i = self._noise_i
         buf = self._noise_buf
         if i + 2 > len(buf):
@@ -907,6 +926,8 @@ class SimSubject:
         of the delayed target, linearly interpolated between views, extrapolated and guarded."""
         if self._trk_live:
             self._track_unpack()
+        if self._pv is not None:
+            self._flush_view()
         n = self._h_n
         if not n:
             return self._hold_u, self._hold_v, 0.0, 0.0, 0.0, 0.0

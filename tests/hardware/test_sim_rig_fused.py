@@ -228,6 +228,32 @@ def test_read_hands_out_arrays_of_its_own() -> None:
     assert r.state is DeviceState.ACTIVE
 
 
+def test_deferred_view_stored_as_see_would() -> None:
+    """SimDisplay.show leaves the view to the next fused period's kernel (SimSubject._pv);
+    every other order of calls stores it first: two shows in one period, the same instant
+    again, time going back (a new stream), a non-array target, a reset and the unfused
+    period after a displace. Bit-identical with the unfused rig, which stores it at once."""
+    def event(rig: Any, i: int) -> None:
+        r, d = rig.robot, rig.display
+        if i % 7 == 3:
+            d.show(0.0, np.array([0.01 * i % 0.1, -0.02]), 0.0)  # then _run's show: two
+        elif i == 150:
+            r._t_view -= 0.5  # the view's time goes back: a new stream
+            d.show(0.0, np.array([0.05, 0.01]), 0.0)
+        elif i == 220:
+            d.show(0.0, [0.03, 0.02], 0.0)  # a list: see() at once
+        elif i == 300:
+            r.displace(r.sim_state.q + 0.002)  # the next period unfused: step() reads the views
+        elif i == 400:
+            d.show(0.0, np.array([0.04, 0.0]), 0.0)
+            r.reset_state(seed=5)  # the deferred view goes with the views the reset clears
+        if i % 11 == 5:
+            r.write(r.model.gravity(r.sim_state.q))  # an extra period: the same instant again
+
+    fused, _ = _both(600, event)
+    assert fused["state"] == "ACTIVE"
+
+
 def test_emg_read_hands_out_blocks_of_its_own() -> None:
     """The steady EMG read hands out the rows of the subject's chunk the period's samples were
     copied from (SimEmg._fresh), not the ring: a caller scribbling over its block changes no
