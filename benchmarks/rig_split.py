@@ -10,7 +10,9 @@ inside write's compiled call and not counted under ``subject_step``, nor the EMG
 serves there under ``subject_emg``; the muscle update is, under ``muscle_fused``, the subject's
 compiled update, which there also writes the EMG of a muscle-update period into the ring, and
 ``muscle_update``, its caller, which the fused path skips). ``rig_total`` = write + both reads: what the issue-12 budget counts (target
-<= 25 µs). The unwrapped trial's speed factor is printed too. With the kernels (the default),
+<= 25 µs). ``display_show`` (``SimDisplay.show``, the subject's ``see`` inside; on the fused path
+the view's stores are deferred to the next write's compiled call) is printed beside it, and
+``rig_total_show`` = ``rig_total`` + ``display_show``: all the rig's calls of a period. The unwrapped trial's speed factor is printed too. With the kernels (the default),
 then, in the same run, the kernels without the rig's fused period (``hardware.sim.rig.FUSED``
 off: ``compiled_unfused``, ``fused_ratio``) and the pure-Python reference paths
 (``core.jit.ENABLED`` off), so the ratios are measured under one machine load.
@@ -80,6 +82,7 @@ def split(duration_s: float) -> dict[str, float]:
     _wrap(subject.SimSubject, "_muscle_update", "muscle_update")
     _wrap(subject.SimSubject, "_muscle_fused", "muscle_fused")
     _wrap(subject.SimSubject, "emg", "subject_emg")
+    _wrap(rig.SimDisplay, "show", "display_show")
     try:
         _trial(duration_s)
     finally:
@@ -87,6 +90,7 @@ def split(duration_s: float) -> dict[str, float]:
     periods = duration_s * 500.0
     out = {k: round(v / periods * 1e6, 2) for k, v in sorted(_ACC.items())}
     out["rig_total"] = round(out["robot_write"] + out["robot_read"] + out["emg_read"], 2)
+    out["rig_total_show"] = round(out["rig_total"] + out.get("display_show", 0.0), 2)
     out["speed_factor_unwrapped"] = round(speed, 2)
     return out
 
