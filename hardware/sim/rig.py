@@ -383,7 +383,7 @@ class SimDisplay(Display):
         self.robot = robot
         #: The last ``(t_s, p_des_m (2,), theta_rad)`` shown (the caller's t_s), or None.
         self.last: tuple[float, np.ndarray, float] | None = None
-        # Whether show() may leave the subject's see() of a float64 (2,) target to the robot's
+        # Whether show() may leave the subject's see() of an array target to the robot's
         # fused period (SimRobot._defer_view: the robot's own subject, SimSubject's see)
         self._defer = (type(robot) is SimRobot and robot._defer_view
                        and subject is robot.subject)
@@ -394,19 +394,23 @@ class SimDisplay(Display):
         if robot is None:
             self.subject.see(t_s, p_des_m, theta_rad)
         elif type(robot) is SimRobot:
-            # view_time_s's value without the property call (once per robot period)
-            if (self._defer and type(p_des_m) is np.ndarray and p_des_m.dtype is _F64
-                    and p_des_m.shape == (2,)):
-                # SimSubject.see's view, its floats taken now, stored by the next fused
-                # period's compiled call (before the force reads the views) or by whichever
-                # reader of the views comes first (SimSubject._flush_view): ~1 µs less
-                s = self.subject
-                if s._pv is not None:
-                    s._flush_view()
-                u, v = p_des_m.tolist()
-                s._pv = (robot._t_view, u, v)
-            else:
-                self.subject.see(robot._t_view, p_des_m, theta_rad)
+            # (view_time_s's value without the property call: robot._t_view)
+            if self._defer and type(p_des_m) is np.ndarray:
+                # SimSubject.see's view, its floats taken now (an array of two numbers: tolist's
+                # floats are see's float(p[0]), float(p[1])), stored by the next fused period's
+                # compiled call (before the force reads the views) or by whichever reader of the
+                # views comes first (SimSubject._flush_view)
+                try:
+                    u, v = p_des_m.tolist()
+                except (TypeError, ValueError):  # not two numbers: see() as it is
+                    u = v = None
+                if type(u) is float and type(v) is float:
+                    s = self.subject
+                    if s._pv is not None:
+                        s._flush_view()
+                    s._pv = (robot._t_view, u, v)
+                    return
+            self.subject.see(robot._t_view, p_des_m, theta_rad)
         else:
             self.subject.see(robot.view_time_s, p_des_m, theta_rad)
 

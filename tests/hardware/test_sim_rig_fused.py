@@ -231,8 +231,8 @@ def test_read_hands_out_arrays_of_its_own() -> None:
 def test_deferred_view_stored_as_see_would() -> None:
     """SimDisplay.show leaves the view to the next fused period's kernel (SimSubject._pv);
     every other order of calls stores it first: two shows in one period, the same instant
-    again, time going back (a new stream), a non-array target, a reset and the unfused
-    period after a displace. Bit-identical with the unfused rig, which stores it at once."""
+    again, time going back (a new stream), a non-array target, a float32 one, three numbers, a
+    reset and the unfused period after a displace. Bit-identical with the unfused rig, which stores it at once."""
     def event(rig: Any, i: int) -> None:
         r, d = rig.robot, rig.display
         if i % 7 == 3:
@@ -242,6 +242,10 @@ def test_deferred_view_stored_as_see_would() -> None:
             d.show(0.0, np.array([0.05, 0.01]), 0.0)
         elif i == 220:
             d.show(0.0, [0.03, 0.02], 0.0)  # a list: see() at once
+        elif i == 240:
+            d.show(0.0, np.array([0.031, 0.021], dtype=np.float32), 0.0)  # deferred too
+        elif i == 260:
+            d.show(0.0, np.array([0.032, 0.022, 9.0]), 0.0)  # three numbers: see() at once
         elif i == 300:
             r.displace(r.sim_state.q + 0.002)  # the next period unfused: step() reads the views
         elif i == 400:
