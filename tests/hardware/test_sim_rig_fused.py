@@ -228,6 +228,66 @@ def test_read_hands_out_arrays_of_its_own() -> None:
     assert r.state is DeviceState.ACTIVE
 
 
+def test_deferred_view_stored_as_see_would() -> None:
+    """SimDisplay.show leaves the view to the next fused period's kernel (SimSubject._pv);
+    every other order of calls stores it first: two shows in one period, the same instant
+    again, time going back (a new stream), a non-array target, a float32 one, three numbers, a
+    reset and the unfused period after a displace. Bit-identical with the unfused rig, which stores it at once."""
+    def event(rig: Any, i: int) -> None:
+        r, d = rig.robot, rig.display
+        if i % 7 == 3:
+            d.show(0.0, np.array([0.01 * i % 0.1, -0.02]), 0.0)  # then _run's show: two
+        elif i == 150:
+            r._t_view -= 0.5  # the view's time goes back: a new stream
+            d.show(0.0, np.array([0.05, 0.01]), 0.0)
+        elif i == 220:
+            d.show(0.0, [0.03, 0.02], 0.0)  # a list: see() at once
+        elif i == 240:
+            d.show(0.0, np.array([0.031, 0.021], dtype=np.float32), 0.0)  # deferred too
+        elif i == 260:
+            d.show(0.0, np.array([0.032, 0.022, 9.0]), 0.0)  # three numbers: see() at once
+        elif i == 300:
+            r.displace(r.sim_state.q + 0.002)  # the next period unfused: step() reads the views
+        elif i == 400:
+            d.show(0.0, np.array([0.04, 0.0]), 0.0)
+            r.reset_state(seed=5)  # the deferred view goes with the views the reset clears
+        if i % 11 == 5:
+            r.write(r.model.gravity(r.sim_state.q))  # an extra period: the same instant again
+
+    fused, _ = _both(600, event)
+    assert fused["state"] == "ACTIVE"
+
+
+def test_emg_read_hands_out_blocks_of_its_own() -> None:
+    """The steady EMG read hands out the rows of the subject's chunk the period's samples were
+    copied from (SimEmg._fresh), not the ring: a caller scribbling over its block changes no
+    later block, and a held block is never written again; the stream equals the unfused one."""
+    rigs = [_make(True), _make(False)]
+    blocks: list[list[np.ndarray]] = [[], []]
+    held: list[tuple[np.ndarray, np.ndarray]] = []
+    views = 0
+    for i in range(700):
+        for k, rig in enumerate(rigs):
+            r = rig.robot
+            c = 0.6 * i * 0.002
+            rig.display.show(0.0, np.array([0.12 * math.cos(c), 0.06 * math.sin(c)]), 0.0)
+            _, st = r.read()
+            r.write(r.model.gravity(st.q_rad) + 20.0 * (r.sim_state.q - st.q_rad))
+            _, x = rig.emg.read()
+            blocks[k].append(x.copy())
+            if k == 0:
+                assert not np.shares_memory(x, rig.emg._ring)
+                views += x.base is not None and not x.flags.owndata
+                if i % 3 == 0:
+                    x[:] = np.nan  # the caller's to scribble on
+                elif i % 3 == 1:
+                    held.append((x, x.copy()))
+    assert views >= 600  # the view path is the steady case
+    np.testing.assert_array_equal(np.concatenate(blocks[0]), np.concatenate(blocks[1]))
+    for x, x0 in held:
+        np.testing.assert_array_equal(x, x0)
+
+
 def test_muscle_update_in_one_call_equals_the_two_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
     """SimSubject._muscle_fused (_rig_kernels.muscle_period) against _arm_compiled then
     _muscle_compiled, with the constants' sources reassigned mid-run (they are rebuilt)."""
