@@ -90,23 +90,31 @@ def record(seconds: float) -> tuple[list[RobotState], np.ndarray, Rig]:
     rig = sess.rig
     states: list[RobotState] = []
     blocks: list[np.ndarray] = []
-    read_robot, read_emg = rig.robot.read, rig.emg.read
+    read_robot, read_into, read_emg = rig.robot.read, rig.robot.read_into, rig.emg.read
 
     def robot_read() -> tuple[IoStatus, RobotState]:
         status, st = read_robot()
         states.append(RobotState(np.array(st.q_rad, dtype=float), np.array(st.dq_rad_s, dtype=float), st.t_s))
         return status, st
 
+    def robot_read_into(q: np.ndarray, dq: np.ndarray) -> IoStatus:
+        # the tick reads through read_into (the simulated robot's steady case skips read())
+        status = read_into(q, dq)
+        states.append(RobotState(np.array(q, dtype=float), np.array(dq, dtype=float), 0.0))
+        return status
+
     def emg_read(max_samples: int | None = None) -> tuple[IoStatus, np.ndarray]:
         status, x = read_emg(max_samples)
         blocks.append(np.array(x, dtype=float))
         return status, x
 
-    rig.robot.read, rig.emg.read = robot_read, emg_read  # type: ignore[method-assign]
+    rig.robot.read, rig.robot.read_into, rig.emg.read = (  # type: ignore[method-assign]
+        robot_read, robot_read_into, emg_read)
     try:
         sess.run_trial({**TRIAL, "max_duration_s": seconds}, record=False)
     finally:
-        rig.robot.read, rig.emg.read = read_robot, read_emg  # type: ignore[method-assign]
+        rig.robot.read, rig.robot.read_into, rig.emg.read = (  # type: ignore[method-assign]
+            read_robot, read_into, read_emg)
         sess.close()
     return states, np.ascontiguousarray(np.concatenate(blocks)), rig
 

@@ -78,6 +78,19 @@ class Robot(ABC):
     def read(self) -> tuple[IoStatus, RobotState]:
         """Latest joint state. Non-blocking."""
 
+    def read_into(self, q: np.ndarray, dq: np.ndarray) -> IoStatus:
+        """:meth:`read` into the caller's arrays: on OK the state's angles and velocities are
+        copied into ``q`` and ``dq`` (arrays of ``n_joints``, left as they were otherwise), and
+        the status is returned. The same reads, statuses and bookkeeping as :meth:`read` (this
+        default calls it); a driver may override it to skip making the :class:`RobotState` in
+        its common case (the tick calls this once per robot period). Non-blocking."""
+        status, st = self.read()
+        if status is IoStatus.OK:
+            # [...] rather than [:]: the same copy, a cheaper index
+            q[...] = st.q_rad
+            dq[...] = st.dq_rad_s
+        return status
+
     @abstractmethod
     def write(self, tau_nm: np.ndarray) -> IoStatus:
         """Command joint torques (N·m) for the next robot period. Non-blocking."""

@@ -810,15 +810,14 @@ class Tick:
     def _robot_cycle(self) -> None:
         rig = self.rig
         safety = self.safety
-        status, st = rig.robot.read()
+        # the state straight into q and dq (Robot.read_into: read() and the copies for any robot;
+        # the simulated robot's steady case makes no RobotState)
+        status = rig.robot.read_into(self.q, self.dq)
         kin = False  # the compiled cycle computed P, the depth and the Jacobian
         p_w: np.ndarray | None = None
         if status is _IO_OK:
             if safety.robot_errors:  # (robot_read_ok zeroes the count: no call when it is zero)
                 safety.robot_read_ok()
-            # [...] rather than [:]: the same copy, a cheaper index
-            self.q[...] = st.q_rad
-            self.dq[...] = st.dq_rad_s
             if self._engage_pending and not safety.latched:
                 self._begin_engage()
             if (not safety.latched and jit.ENABLED and self.compiled_path and self.compiled_cycle

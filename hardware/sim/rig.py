@@ -628,7 +628,7 @@ class SimRobot(Robot):
             rs = self._last_read = RobotState(o[8:12], o[12:16], t)  # type: ignore[index]
             return _OK, rs
         if st is _UNCONFIGURED or st is _CLOSED:
-            return _ERROR, self._last_read
+            return _ERROR, self._last_read_now()
         self._check_injected_fault()
         w = self._wam
         self._t_view = self._t
@@ -639,10 +639,10 @@ class SimRobot(Robot):
             now = self.clock.now()
             if isinstance(rre, tuple):
                 if rre[0] <= now < rre[1]:
-                    return _ERROR, self._last_read
+                    return _ERROR, self._last_read_now()
             elif not self._read_error_fired and now >= rre:
                 self._read_error_fired = True
-                return _ERROR, self._last_read
+                return _ERROR, self._last_read_now()
         if self._spare_of is w:
             self._spare_of = None
             o = self._spare
@@ -650,6 +650,46 @@ class SimRobot(Robot):
         else:
             self._last_read = RobotState(w.q.copy(), w.dq.copy(), self._t)
         return _OK, self._last_read
+
+    # read_into's state when it stood in for read(): the fused output whose read copy it took
+    # (its time _lr_t) and the _last_read it followed (see _last_read_now)
+    _lr_c: np.ndarray | None = None
+    _lr_t = 0.0
+    _lr_over: RobotState | None = None
+
+    def read_into(self, q: np.ndarray, dq: np.ndarray) -> IoStatus:
+        """:meth:`read` into the caller's arrays (Robot.read_into). In read()'s first case (the
+        fused period's read copy not handed out yet) the copy's values are copied into ``q``
+        and ``dq`` without making the RobotState (two slices and the dataclass, ~1 us): read()'s
+        bookkeeping is the same (the copy is taken, once; the view time), and the RobotState
+        its later error returns hand out (``_last_read``) is made from that copy only when one
+        asks for it (:meth:`_last_read_now`): the same arrays and time read() would have kept.
+        Everything else is Robot.read_into, through read()."""
+        st = self.state
+        c = self._cur
+        if c is not None and self._cur_spare and self._no_robot_faults and (
+                st is _ACTIVE or st is _INACTIVE):
+            self._cur_spare = False
+            self._t_view = t = self._t
+            self._lr_c = c
+            self._lr_t = t
+            self._lr_over = self._last_read
+            q[...] = c[8:12]
+            dq[...] = c[12:16]
+            return _OK
+        return Robot.read_into(self, q, dq)
+
+    def _last_read_now(self) -> RobotState:
+        """``_last_read``, made first when read_into took the latest state: the RobotState of
+        that read copy, unless ``_last_read`` was set since (a read(), reset_state), which is
+        then the later one."""
+        c = self._lr_c
+        if c is not None:
+            self._lr_c = None
+            if self._last_read is self._lr_over:
+                self._last_read = RobotState(c[8:12], c[12:16], self._lr_t)
+            self._lr_over = None
+        return self._last_read
 
     def write(self, tau_nm: np.ndarray) -> IoStatus:
         """Command joint torques (4,) N·m for one robot period and run that period."""
