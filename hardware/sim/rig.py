@@ -656,6 +656,11 @@ class SimRobot(Robot):
     _lr_c: np.ndarray | None = None
     _lr_t = 0.0
     _lr_over: RobotState | None = None
+    # the caller's q and dq read_into last found (_into_pair), and their joint run of memory
+    # when dq follows q in one float64 vector (the tick's: views of its q/dq/τ vector), else None
+    _ri_q: np.ndarray | None = None
+    _ri_dq: np.ndarray | None = None
+    _ri_qd: np.ndarray | None = None
 
     def read_into(self, q: np.ndarray, dq: np.ndarray) -> IoStatus:
         """:meth:`read` into the caller's arrays (Robot.read_into). In read()'s first case (the
@@ -674,10 +679,35 @@ class SimRobot(Robot):
             self._lr_c = c
             self._lr_t = t
             self._lr_over = self._last_read
+            if q is self._ri_q and dq is self._ri_dq:
+                qd = self._ri_qd
+                if qd is not None:
+                    qd[...] = c[8:16]  # the copy's q and dq in one (they are one run here too)
+                    return _OK
+            else:
+                self._into_pair(q, dq)
             q[...] = c[8:12]
             dq[...] = c[12:16]
             return _OK
         return Robot.read_into(self, q, dq)
+
+    def _into_pair(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """Remember read_into's arrays and, when ``dq``'s four float64s follow ``q``'s in one
+        contiguous float64 vector, the view of that vector over both (one copy of eight values
+        costs about half of two copies of four: ~0.25 us)."""
+        self._ri_q = q
+        self._ri_dq = dq
+        self._ri_qd = None
+        b = q.base if type(q) is np.ndarray else None
+        if (type(b) is np.ndarray and type(dq) is np.ndarray and dq.base is b and b.ndim == 1
+                and b.strides == (8,) and b.dtype == np.float64 and q.dtype == np.float64
+                and dq.dtype == np.float64 and q.shape == (4,) and dq.shape == (4,)
+                and q.strides == (8,) and dq.strides == (8,)):
+            a0 = b.__array_interface__["data"][0]
+            aq = q.__array_interface__["data"][0]
+            if (aq - a0) % 8 == 0 and dq.__array_interface__["data"][0] == aq + 32:
+                i = (aq - a0) // 8
+                self._ri_qd = b[i:i + 8]
 
     def _last_read_now(self) -> RobotState:
         """``_last_read``, made first when read_into took the latest state: the RobotState of

@@ -178,3 +178,39 @@ def test_sim_read_into_leaves_read_arrays_alone() -> None:
     q[:] = 0.0  # the caller's arrays are not the simulation's
     assert not np.array_equal(r.sim_state.q, q)
     assert r.state is DeviceState.ACTIVE
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="the fused period needs the kernels")
+@pytest.mark.parametrize("layout", ["tick", "apart", "swapped", "gap", "float32", "strided"])
+def test_sim_read_into_array_layouts(layout: str) -> None:
+    """Whatever arrays the caller gives (one vector, q/dq/τ as the tick's; two arrays; dq before
+    q; a gap; float32; strided views), read_into writes the values read() gives and nothing else."""
+    vec = np.full(16, -7.0)
+    if layout == "tick":
+        q, dq = vec[0:4], vec[4:8]
+    elif layout == "apart":
+        q, dq = np.zeros(4), np.zeros(4)
+    elif layout == "swapped":
+        q, dq = vec[4:8], vec[0:4]
+    elif layout == "gap":
+        q, dq = vec[0:4], vec[5:9]
+    elif layout == "float32":
+        q, dq = np.zeros(4, np.float32), np.zeros(4, np.float32)
+    else:
+        q, dq = vec[0:8:2], vec[8:16:2]
+    ra, rb = _rig(True).robot, _rig(True).robot
+    tau = ra.model.gravity(ra.sim_state.q)
+    for i in range(12):
+        s, st = ra.read()
+        before = vec.copy()
+        assert rb.read_into(q, dq) is s
+        np.testing.assert_array_equal(q, st.q_rad.astype(q.dtype))
+        np.testing.assert_array_equal(dq, st.dq_rad_s.astype(dq.dtype))
+        mask = np.ones(16, bool)
+        for a in (q, dq):
+            if a.base is vec:
+                off = (a.__array_interface__["data"][0] - vec.__array_interface__["data"][0]) // 8
+                mask[off:off + a.strides[0] // 8 * 4:a.strides[0] // 8] = False
+        np.testing.assert_array_equal(vec[mask], before[mask])
+        ra.write(tau + 0.1 * i)
+        rb.write(tau + 0.1 * i)
