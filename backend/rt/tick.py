@@ -476,12 +476,13 @@ class Tick:
         # -- robot cycle (read, safety, control law, write) on the first sample of the block
         if self.k % self.decimation == 0:
             self._robot_cycle()
-            if rig.display is not None:
+            display = rig.display
+            if display is not None:
                 # the p_des property inline (a new array after a compiled block: show may keep it)
                 p_des = self._p_des
                 if p_des is None:
                     p_des = self._p_des = self._p_des_src.copy()
-                rig.display.show(self.t_loop, p_des, self.theta)
+                display.show(self.t_loop, p_des, self.theta)
         run = self._run  # after the robot cycle: a safety trip there may have ended the trial
 
         # -- EMG read
@@ -500,9 +501,10 @@ class Tick:
         if n_new and jit.ENABLED:
             # the kernel's array type once (the chain and the trial kernel take the same array):
             # kernel_array's tests inline for the steady case (the interned float64 dtype, as
-            # every fresh float64 array has), kernel_array itself for anything else
-            f = samples.flags if type(samples) is _NDARRAY and samples.dtype is _F64 else None
-            if f is None or not (f.c_contiguous and f.writeable):
+            # every fresh float64 array has; flags.carray, C order and writeable and aligned, in
+            # one flag: ~30 ns less than the two), kernel_array itself for anything else (it
+            # returns a misaligned array as it is, as before)
+            if type(samples) is not _NDARRAY or samples.dtype is not _F64 or not samples.flags.carray:
                 samples = kernel_array(samples)
             if (run is not None and n_new == block and self.compiled_path
                     and not (self._extra_names and self.layout.extra_slots)):
@@ -808,11 +810,11 @@ class Tick:
 
     # ------------------------------------------------------------------ pieces of the step
     def _robot_cycle(self) -> None:
-        rig = self.rig
+        robot = self.rig.robot
         safety = self.safety
         # the state straight into q and dq (Robot.read_into: read() and the copies for any robot;
         # the simulated robot's steady case makes no RobotState)
-        status = rig.robot.read_into(self.q, self.dq)
+        status = robot.read_into(self.q, self.dq)
         kin = False  # the compiled cycle computed P, the depth and the Jacobian
         p_w: np.ndarray | None = None
         if status is _IO_OK:
@@ -826,11 +828,11 @@ class Tick:
                 if code == 0:  # the whole law ran (the steady case): the write
                     if self._engage.active:
                         self._engage_step()
-                    rig.robot.write(self.tau)
+                    robot.write(self.tau)
                     return
                 kin = code >= 0  # P, the depth and the Jacobian are this cycle's
         elif not safety.latched:
-            safety.robot_read_failed(status is IoStatus.FAULT, rig.robot.fault_reason())
+            safety.robot_read_failed(status is IoStatus.FAULT, robot.fault_reason())
             if safety.latched:
                 self._on_safety_trip()
         if not kin:
@@ -878,7 +880,7 @@ class Tick:
             self._sat_this_cycle = self.controller.compute_into(self.q, self.dq, self.tau)
         if self._engage.active:
             self._engage_step()
-        rig.robot.write(self.tau)
+        robot.write(self.tau)
 
     def _law_pack(self, kn: Any, use_fade: bool) -> np.ndarray:
         """The compiled robot law's constants (rebuilt when the law or the held posture changes)
