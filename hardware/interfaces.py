@@ -38,6 +38,10 @@ class IoStatus(enum.IntEnum):
     FAULT = 2  # the device is in a fault state; the safety supervisor must go safe
 
 
+# read_into's test (an Enum member looked up on its class costs ~0.2 us on Python 3.11)
+_IO_OK = IoStatus.OK
+
+
 class DeviceState(enum.Enum):
     UNCONFIGURED = "unconfigured"
     INACTIVE = "inactive"
@@ -85,7 +89,7 @@ class Robot(ABC):
         default calls it); a driver may override it to skip making the :class:`RobotState` in
         its common case (the tick calls this once per robot period). Non-blocking."""
         status, st = self.read()
-        if status is IoStatus.OK:
+        if status is _IO_OK:
             # [...] rather than [:]: the same copy, a cheaper index
             q[...] = st.q_rad
             dq[...] = st.dq_rad_s
