@@ -52,7 +52,7 @@ from core.errors import ConfigurationError
 from core.geometry import DisplayPlane
 from core.jit import kernel_array
 from core.telemetry import FIELDS, ROW_WIDTH, SafetyFlag, TelemetryLayout, layout
-from hardware.interfaces import DeviceState, IoStatus, Rig, SubjectHooks
+from hardware.interfaces import DeviceState, IoStatus, Rig, Robot, SubjectHooks
 
 PI = math.pi
 HALF_PI = 0.5 * math.pi
@@ -814,7 +814,11 @@ class Tick:
         safety = self.safety
         # the state straight into q and dq (Robot.read_into: read() and the copies for any robot;
         # the simulated robot's steady case makes no RobotState)
-        status = robot.read_into(self.q, self.dq)
+        read_into = getattr(robot, "read_into", None)
+        if read_into is not None:
+            status = read_into(self.q, self.dq)
+        else:  # a duck-typed robot (not a hardware.interfaces.Robot): the ABC's default on it
+            status = Robot.read_into(robot, self.q, self.dq)
         kin = False  # the compiled cycle computed P, the depth and the Jacobian
         p_w: np.ndarray | None = None
         if status is _IO_OK:

@@ -214,3 +214,47 @@ def test_sim_read_into_array_layouts(layout: str) -> None:
         np.testing.assert_array_equal(vec[mask], before[mask])
         ra.write(tau + 0.1 * i)
         rb.write(tau + 0.1 * i)
+
+
+def test_a_duck_typed_robot_without_read_into_still_runs_the_tick() -> None:
+    """A robot that only has read() (not a subclass of the Robot ABC) goes through the ABC's
+    default: the tick reads its state as before."""
+    import numpy as np
+
+    from backend.rt.tick import Tick, TickSettings
+    from core.clock import VirtualClock
+    from hardware.interfaces import IoStatus, RobotState
+    from hardware.registry import make_rig
+
+    clock = VirtualClock()
+    rig = make_rig("sim", clock=clock, subject="default", seed=0)
+    real = rig.robot
+
+    class Duck:
+        """Everything of the simulated robot but read_into."""
+
+        def __getattr__(self, name: str):
+            if name == "read_into":
+                raise AttributeError(name)
+            return getattr(real, name)
+
+    reads: list[RobotState] = []
+
+    def read() -> tuple[IoStatus, RobotState]:
+        status, st = real.read()
+        reads.append(st)
+        return status, st
+
+    duck = Duck()
+    duck.read = read  # type: ignore[attr-defined]
+    rig.robot = duck  # type: ignore[assignment]
+    tick = Tick(rig, TickSettings(), block=4)
+    try:
+        for _ in range(5):
+            clock.advance(4 * tick.dt)
+            tick.step()
+        assert len(reads) == 5
+        np.testing.assert_array_equal(tick.q, reads[-1].q_rad)
+        np.testing.assert_array_equal(tick.dq, reads[-1].dq_rad_s)
+    finally:
+        tick.close()
