@@ -223,7 +223,6 @@ def test_a_duck_typed_robot_without_read_into_still_runs_the_tick() -> None:
 
     from backend.rt.tick import Tick, TickSettings
     from core.clock import VirtualClock
-    from hardware.interfaces import IoStatus, RobotState
     from hardware.registry import make_rig
 
     clock = VirtualClock()
