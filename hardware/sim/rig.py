@@ -116,6 +116,7 @@ _NO_CHUNK = np.zeros((0, 4))  # rig_period's EMG chunk when it serves none
 #: period loads it, ``_rig_kernels.rig_period_entry``): it takes only the argument types
 #: _fused_period passes, the torque array as :func:`_tau_array` makes it.
 _rig_period: Any = None
+_refs = sys.getrefcount  # _fused_period's test that nothing else holds an old output
 
 
 class SimRigError(ConfigurationError, ValueError):
@@ -482,6 +483,10 @@ class SimRobot(Robot):
         # The fused period's input state (fused layout) whose hand velocity the subject's
         # reference step takes as the previous one (SimSubject._hand_prev_v), when it next runs.
         self._hpv: np.ndarray | None = None
+        # An output of an earlier fused period that nothing holds any more (no reference to it
+        # or to a view of it outside this attribute), for the next period's output: see
+        # _fused_period.
+        self._out_free: np.ndarray | None = None
         self.reset_state(q0_rad, seed)
 
     @property
@@ -808,7 +813,11 @@ class SimRobot(Robot):
                 else:
                     s._h_start = hs + 1 if hs + 1 < hcap else 0
         # (tau_nm is a kernel array: write() checked it, _kernel_tau or _tau_array)
-        out = np.empty(_OUT_SIZE)
+        out = self._out_free  # (as with np.empty: what is read of it, the kernel wrote first)
+        if out is None:
+            out = np.empty(_OUT_SIZE)
+        else:
+            self._out_free = None
         code = _rig_period(s._trk, s._hist, buf, kc, prev, tau_nm, out, ck, em._ring, i,
                            s._h_start, s._h_n, t, row0, n, tail, base, vj, vt, vu, vv)
         if code == 1:
@@ -819,7 +828,15 @@ class SimRobot(Robot):
         s._noise_i = i + 2
         f = out[34:37]
         s._force_w = f
+        old = self._hpv
         self._hpv = prev
+        if old is not None and _refs(old) == 2:
+            # The input state of the period before (its output two periods ago): with no other
+            # reference to it (the local and getrefcount's argument: a view of it, a RobotState
+            # read() handed out, the _materialize'd objects, hold one each through their base),
+            # no one can see it change, and the next period's output is written into it
+            # instead of a new array (np.empty and the old one's free: ~0.1 us a period).
+            self._out_free = old
         T = self.period_s
         if s._ck_dt != T:
             s._ck_dt = T

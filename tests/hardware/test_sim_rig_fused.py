@@ -228,6 +228,39 @@ def test_read_hands_out_arrays_of_its_own() -> None:
     assert r.state is DeviceState.ACTIVE
 
 
+def test_recycled_outputs_not_held() -> None:
+    """The fused period writes its output into an earlier one only when nothing else holds that
+    (SimRobot._out_free): the hand force, the subject's force, a read state and the sim state a
+    caller keeps, each of them views of a period's output, keep their values while the periods
+    that follow recycle the outputs nobody holds."""
+    rig = _make(True)
+    r = rig.robot
+    tau = r.model.gravity(r.sim_state.q)
+    for _ in range(5):
+        r.read()
+        r.write(tau)
+        rig.emg.read()
+    held = []
+    for i in range(40):
+        r.write(tau + 0.01 * (i % 5))
+        st = r.read()[1]
+        rig.emg.read()
+        if i % 9 == 0:
+            held.append((r.hand_force_w, rig.subject._force_w, st.q_rad, st.dq_rad_s))
+            held.append((r.sim_state.q,))
+        assert r._out_free is None or r._out_free is not r._cur
+    assert r._out_free is not None  # outputs nobody held were recycled
+    copies = [[a.copy() for a in h] for h in held]
+    for i in range(40):
+        r.write(tau - 0.02 * (i % 3))
+        r.read()
+        rig.emg.read()
+    for h, c in zip(held, copies, strict=True):
+        for a, b in zip(h, c, strict=True):
+            np.testing.assert_array_equal(a, b)
+            assert r._out_free is None or not np.shares_memory(a, r._out_free)
+
+
 def test_deferred_view_stored_as_see_would() -> None:
     """SimDisplay.show leaves the view to the next fused period's kernel (SimSubject._pv);
     every other order of calls stores it first: two shows in one period, the same instant
