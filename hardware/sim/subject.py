@@ -208,6 +208,26 @@ _arm_update: Any = None
 #: ``hardware.sim._rig_kernels.muscle_period`` once loaded (arm_update + muscle_step in one call).
 _muscle_period: Any = None
 _muscle_emg_period: Any = None
+#: Their compiled entry points (``_rig_kernels.muscle_entries``): only for the argument types
+#: _muscle_fused checks (_entry_arrays_ok).
+_muscle_period_ep: Any = None
+_muscle_emg_period_ep: Any = None
+_F64 = np.dtype(np.float64)
+#: _muscle_fused's arrays checked for the entry points when none were yet (see _entry_arrays_ok)
+_NOT_CHECKED = (None,) * 8
+
+
+def _entry_arrays_ok(arrays: tuple[Any, ...], ndims: tuple[int, ...]) -> bool:
+    """Whether each of ``arrays`` is of the one type the muscle kernels' entry points take in
+    its place (what numba's dispatcher would type as a float64 C-order, aligned, writeable array
+    of ``ndims``' dimension): anything else goes through the dispatcher."""
+    for x, nd in zip(arrays, ndims, strict=True):
+        if type(x) is not np.ndarray or x.dtype != _F64 or x.ndim != nd:
+            return False
+        f = x.flags
+        if not (f.c_contiguous and f.aligned and f.writeable):
+            return False
+    return True
 
 
 class SubjectError(ConfigurationError, ValueError):
@@ -1233,12 +1253,16 @@ class SimSubject:
         in the same compiled call (``_rig_kernels.muscle_emg_period``), stamped
         ``base + offsets[r]``, when that chunk applies; :attr:`_emg_in_ring` says whether they
         did (the caller then does ``SimEmg.push_from``'s bookkeeping)."""
-        global _muscle_period, _muscle_emg_period
+        global _muscle_period, _muscle_emg_period, _muscle_period_ep, _muscle_emg_period_ep
         if _muscle_period is None:
             from hardware.sim._rig_kernels import muscle_emg_period, muscle_period
 
             _muscle_period = muscle_period
             _muscle_emg_period = muscle_emg_period
+        if _muscle_emg_period_ep is None:
+            from hardware.sim._rig_kernels import muscle_entries
+
+            _muscle_period_ep, _muscle_emg_period_ep = muscle_entries()
         self._emg_in_ring = False
         d = self.__dict__
         par = d.get("_arm_par")
@@ -1314,6 +1338,31 @@ class SimSubject:
         j = self._mres_i
         self._mres_i = 1 - j
         res, views = mres[j]
+        # The kernels' entry points (no typing of the 20 or 36 arguments) where every array's
+        # type is certain: this method's own (par, mc, st, res, chunk, t0s), SimRobot's (the
+        # force, a view of its period's float64 output: ring given; the ring and the stamp
+        # offsets, which its own kernel's entry point takes), and, checked by identity, the
+        # state's: each the view of the last call's results it became (_apply_muscle_step) or
+        # an array checked before (_entry_arrays_ok), kept as _ep_ok; else the dispatcher.
+        # (The scalars are unboxed as the entry point's types: float(), int(), truth.)
+        lam, a_prev, m_r, m_a, m_f, ch_prev = opt._lam, act.a, fat.m_r, fat.m_a, fat.m_f, self._ch_cur
+        buf, floor = syn._buf, syn._floor
+        mp, mep = _muscle_period, _muscle_emg_period
+        if ring is not None:
+            pv = mres[1 - j][1]
+            ok = d.get("_ep_ok", _NOT_CHECKED)
+            if (a_prev is pv[0] or a_prev is ok[0]) and (ch_prev is pv[4] or ch_prev is ok[1]) \
+                    and lam is ok[2] and buf is ok[3] and floor is ok[4] \
+                    and (m_r is pv[1] or m_r is ok[5]) and (m_a is pv[2] or m_a is ok[6]) \
+                    and (m_f is pv[3] or m_f is ok[7]):
+                mp, mep = _muscle_period_ep, _muscle_emg_period_ep
+            else:
+                chk = (a_prev, ch_prev, lam, buf, floor, m_r, m_a, m_f)
+                if _entry_arrays_ok(chk, (1, 1, 1, 2, 2, 1, 1, 1)):
+                    self._ep_ok = chk
+                    mp, mep = _muscle_period_ep, _muscle_emg_period_ep
+                else:
+                    self._ep_ok = _NOT_CHECKED
         m = 0
         if (ring is not None and n > 0 and self._ck_allowed and self._ck_calls > 1
                 and syn.amplitude_exponent == 1.0):
@@ -1330,16 +1379,16 @@ class SimSubject:
             if t0s is None or len(t0s) != calls + 1:
                 t0s = self._t0s_buf = np.empty(calls + 1)
             t_prev = self._t_ms
-            code = _muscle_emg_period(
-                par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
-                fat.m_f, self._ch_cur, hx, hy, hz, dt, alpha, k_act, k_deact, n_sub,
-                fatigue_on, syn._buf, syn._floor, syn._pos,
+            code = mep(
+                par, mc, st, force_w if ring is not None else jit.kernel_array(force_w), lam,
+                a_prev, m_r, m_a, m_f, ch_prev, hx, hy, hz, dt, alpha, k_act, k_deact, n_sub,
+                fatigue_on, buf, floor, syn._pos,
                 chunk, t0s, ring, offsets, self._emg_t, self._emg_dt, n, calls,
                 self._ms_period, t_prev, t, tail, base, res)
         else:
-            code = _muscle_period(
-                par, mc, st, jit.kernel_array(force_w), opt._lam, act.a, fat.m_r, fat.m_a,
-                fat.m_f, self._ch_cur, hx, hy, hz, dt, alpha, k_act, k_deact, n_sub,
+            code = mp(
+                par, mc, st, force_w if ring is not None else jit.kernel_array(force_w), lam,
+                a_prev, m_r, m_a, m_f, ch_prev, hx, hy, hz, dt, alpha, k_act, k_deact, n_sub,
                 fatigue_on, res)
         if not code & 1:  # _rig_kernels.MR_IK_OK
             self.ik_failures += 1

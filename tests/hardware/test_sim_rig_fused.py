@@ -358,20 +358,76 @@ def test_muscle_update_period_emg_goes_into_the_ring_in_the_muscle_kernel(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """A muscle-update period's EMG is written by _rig_kernels.muscle_emg_period (most muscle
     updates; the rest, a noise block about to end, go through emg/push_from), bit-identical to
-    the unfused path."""
+    the unfused path; called through its compiled entry point (SimSubject._muscle_fused's
+    arrays of the certain types) but for the first update after a reset."""
     import hardware.sim.subject as subjmod
-    from hardware.sim._rig_kernels import muscle_emg_period, muscle_period
+    from hardware.sim._rig_kernels import muscle_emg_period, muscle_entries, muscle_period
 
-    calls = [0]
+    calls = [0, 0]
+    mp_ep, mep_ep = muscle_entries()
 
     def counted(*a: Any) -> Any:
         calls[0] += 1
         return muscle_emg_period(*a)
 
+    def counted_ep(*a: Any) -> Any:
+        calls[1] += 1
+        return mep_ep(*a)
+
     monkeypatch.setattr(subjmod, "_muscle_period", muscle_period)
     monkeypatch.setattr(subjmod, "_muscle_emg_period", counted)
+    monkeypatch.setattr(subjmod, "_muscle_period_ep", mp_ep)
+    monkeypatch.setattr(subjmod, "_muscle_emg_period_ep", counted_ep)
     _both(800)
-    assert calls[0] > 100  # ~200 muscle updates in 800 periods, most of them this way
+    assert calls[1] > 100  # ~200 muscle updates in 800 periods, most of them this way
+    assert calls[0] <= 2
+
+
+def test_muscle_update_entry_point_only_for_checked_arrays(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """SimSubject._muscle_fused calls the muscle kernels' entry points only with state arrays
+    it checked (_entry_arrays_ok) or made: a reassigned state array is checked again before
+    the next update, one that fails the check goes through the dispatcher; bit-identical with
+    the unfused rig either way. _entry_arrays_ok refuses every other array type."""
+    import hardware.sim.subject as subjmod
+
+    ok = subjmod._entry_arrays_ok
+    v = np.zeros(4)
+    assert ok((v, np.zeros((3, 4))), (1, 2))
+    ro = v.copy()
+    ro.setflags(write=False)
+    for bad, nd in ((v.astype(np.float32), 1), (np.zeros(8)[::2], 1), (ro, 1), (v, 2),
+                    ([0.0] * 4, 1), (np.zeros((4, 8))[:, ::2], 2)):
+        assert not ok((v, bad), (1, nd))
+    checked: list[int] = []
+    refuse = [False]
+
+    def counted(arrays: Any, ndims: Any) -> bool:
+        checked.append(len(arrays))
+        return not refuse[0] and ok(arrays, ndims)
+
+    monkeypatch.setattr(subjmod, "_entry_arrays_ok", counted)
+    marks: dict[int, int] = {}
+
+    def event(rig: Any, i: int) -> None:
+        s = rig.subject
+        marks[i] = len(checked)
+        if i == 100:
+            s._act.a = s._act.a.copy()  # a new array (the same type): checked again
+        elif i == 200:
+            s._fatigue.m_f = s._fatigue.m_f.copy()
+        elif i == 300:
+            refuse[0] = True  # the dispatcher from now on (every update checks again)
+            s._ch_cur = s._ch_cur.copy()
+
+    fused = _run(True, 400, event)
+    # no check between two updates that reassign nothing, but for the noise floor (a new
+    # array per noise block, every 256 samples)
+    assert marks[100] - marks[40] <= 2
+    assert marks[200] - marks[100] >= 1 and marks[300] - marks[200] >= 1
+    assert marks[399] - marks[300] >= 20
+    plain = _run(False, 400, event)
+    _same(fused, plain)
 
 
 def test_muscle_update_takes_a_changed_activation_time_constant() -> None:
