@@ -300,27 +300,6 @@ def rig_period_entry() -> Any:
     return rig_period.overloads[sig].entry_point
 
 
-def muscle_entries() -> tuple[Any, Any]:
-    """The compiled entry points of :func:`muscle_period` and :func:`muscle_emg_period` for the
-    argument types :func:`warm` loads (``SimSubject._muscle_fused``'s: float64 C-order arrays,
-    2-D for the arm's state rows, the noise block and floor and the chunk, else 1-D; Python
-    ints, floats and a bool), loaded (or compiled) now. As with :func:`rig_period_entry`, a
-    direct call skips the dispatcher's typing of the 20 and 36 arguments (~0.7-1.5 us of the
-    ~12 us call with 36, timeit on the 2-core machine) and never compiles: the caller passes
-    exactly these types (``SimSubject._muscle_fused`` checks the arrays it does not make)."""
-    v = np.zeros(1)
-    m = np.zeros((1, 1))
-    update = (v, v, m, v, v, v, v, v, v, v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1, True)
-    out = []
-    for k, args in ((muscle_period, (*update, v)),
-                    (muscle_emg_period, (*update, m, m, 0, m, v, v, v, 0.0, 0.0, 0, 0, 0.0,
-                                         0.0, 0.0, 0, 0.0, v))):
-        sig = tuple(k.typeof_pyval(a) for a in args)
-        k.compile(sig)
-        out.append(k.overloads[sig].entry_point)
-    return out[0], out[1]
-
-
 def warm() -> None:
     """Load (or compile, the first time on a machine) every kernel of this module."""
     from hardware.sim import _subject_kernels as sk

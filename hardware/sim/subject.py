@@ -208,13 +208,37 @@ _arm_update: Any = None
 #: ``hardware.sim._rig_kernels.muscle_period`` once loaded (arm_update + muscle_step in one call).
 _muscle_period: Any = None
 _muscle_emg_period: Any = None
-#: Their compiled entry points (``_rig_kernels.muscle_entries``): only for the argument types
-#: _muscle_fused checks (_entry_arrays_ok).
+#: Their compiled entry points (_muscle_entries): only for the argument types _muscle_fused
+#: checks (_entry_arrays_ok).
 _muscle_period_ep: Any = None
 _muscle_emg_period_ep: Any = None
 _F64 = np.dtype(np.float64)
 #: _muscle_fused's arrays checked for the entry points when none were yet (see _entry_arrays_ok)
 _NOT_CHECKED = (None,) * 8
+
+
+def _muscle_entries() -> tuple[Any, Any]:
+    """The compiled entry points of ``_rig_kernels.muscle_period`` and ``muscle_emg_period`` for
+    the argument types ``_rig_kernels.warm`` loads (:meth:`SimSubject._muscle_fused`'s: float64
+    C-order arrays, 2-D for the arm's state rows, the noise block and floor and the chunk, else
+    1-D; Python ints, floats and a bool), loaded (or compiled) now. As with
+    ``_rig_kernels.rig_period_entry``, a direct call skips the dispatcher's typing of the 20 and
+    36 arguments (~0.7-1.5 us of the ~12 us call with 36, timeit on the 2-core machine) and
+    never compiles: the caller passes exactly these types. (Here, not in _rig_kernels: an edit
+    of that module makes numba compile all its kernels again.)"""
+    from hardware.sim._rig_kernels import muscle_emg_period, muscle_period
+
+    v = np.zeros(1)
+    m = np.zeros((1, 1))
+    update = (v, v, m, v, v, v, v, v, v, v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1, True)
+    out = []
+    for k, args in ((muscle_period, (*update, v)),
+                    (muscle_emg_period, (*update, m, m, 0, m, v, v, v, 0.0, 0.0, 0, 0, 0.0,
+                                         0.0, 0.0, 0, 0.0, v))):
+        sig = tuple(k.typeof_pyval(a) for a in args)
+        k.compile(sig)
+        out.append(k.overloads[sig].entry_point)
+    return out[0], out[1]
 
 
 def _entry_arrays_ok(arrays: tuple[Any, ...], ndims: tuple[int, ...]) -> bool:
@@ -1260,9 +1284,7 @@ class SimSubject:
             _muscle_period = muscle_period
             _muscle_emg_period = muscle_emg_period
         if _muscle_emg_period_ep is None:
-            from hardware.sim._rig_kernels import muscle_entries
-
-            _muscle_period_ep, _muscle_emg_period_ep = muscle_entries()
+            _muscle_period_ep, _muscle_emg_period_ep = _muscle_entries()
         self._emg_in_ring = False
         d = self.__dict__
         par = d.get("_arm_par")

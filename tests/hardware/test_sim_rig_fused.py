@@ -361,10 +361,10 @@ def test_muscle_update_period_emg_goes_into_the_ring_in_the_muscle_kernel(
     the unfused path; called through its compiled entry point (SimSubject._muscle_fused's
     arrays of the certain types) but for the first update after a reset."""
     import hardware.sim.subject as subjmod
-    from hardware.sim._rig_kernels import muscle_emg_period, muscle_entries, muscle_period
+    from hardware.sim._rig_kernels import muscle_emg_period, muscle_period
 
     calls = [0, 0]
-    mp_ep, mep_ep = muscle_entries()
+    mp_ep, mep_ep = subjmod._muscle_entries()
 
     def counted(*a: Any) -> Any:
         calls[0] += 1
