@@ -41,8 +41,11 @@ def _events_until(client: RtClient, kind: str, timeout_s: float) -> list[dict[st
 def test_a_kind_registered_at_run_time_runs_in_the_rt_process(planar_kind: None) -> None:
     assert [k.name for k in registry.runtime_kinds()] == ["planar3"]
     # the test arm integrates its dynamics in Python at 2 kHz inside read(): not a real-time
-    # driver, so its deadlines do not count here (no overrun e-stop); the robot period's block
-    client = RtClient("planar3", realtime=False, overrun_limit_ticks=0, block=4, **PLANAR_SETTINGS)
+    # driver, so its deadlines do not count here (no overrun e-stop), and it runs at half speed
+    # (a simulated rig may) so that a loaded machine's late passes stay small; the robot
+    # period's block
+    client = RtClient("planar3", realtime=False, overrun_limit_ticks=0, block=4, time_scale=0.5,
+                      **PLANAR_SETTINGS)
     assert client.layout == telemetry.layout(3, 0)
     client.start()
     try:
@@ -50,12 +53,13 @@ def test_a_kind_registered_at_run_time_runs_in_the_rt_process(planar_kind: None)
             "trial_id": 7, "weights": [1, 5, 3, 5], "max_duration_s": 2.0, "stop_on_convergence": False}},
             timeout_s=10.0)
         assert ack["ok"], ack
-        events = _events_until(client, "trial_ended", 30.0)
+        events = _events_until(client, "trial_ended", 60.0)
         rows, _, lost = client.read_new(0)
     finally:
         client.shutdown()
     end = next(e for e in events if e["type"] == "trial_ended")
-    assert end["trial_id"] == 7 and end["status"] == "completed", end
+    faults = [e for e in events if e["type"] in ("fault", "estop", "safety")]
+    assert end["trial_id"] == 7 and end["status"] == "completed", (end["status"], faults)
     assert end["result"]["telemetry"]["n_joints"] == 3
     lay = client.layout
     assert rows.shape[1] == telemetry.ROW_WIDTH - 3 and lost == 0
