@@ -3,7 +3,8 @@
     python benchmarks/rig_split.py [--duration-s 20] [--no-reference] [--json]
 
 Wraps the rig's calls with ``time.perf_counter`` (each wrapper adds ~0.2 µs) and prints µs per
-2 ms robot period: ``SimRobot.write`` (which runs the subject and the WAM), ``SimRobot.read``,
+2 ms robot period: ``SimRobot.write`` (which runs the subject and the WAM), ``SimRobot.read``
+and ``read_into`` (the tick's read, under ``robot_read``),
 ``SimEmg.read``, and inside write the subject's ``step`` (with its muscle update, also shown
 alone) and ``emg`` (on the fused path, ``hardware.sim.rig.SimRobot._fused_period``, the subject's step is
 inside write's compiled call and not counted under ``subject_step``, nor the EMG the chunk
@@ -39,16 +40,25 @@ _ACC: dict[str, float] = {}
 _WRAPPED: list[tuple[type, str, Callable[..., Any]]] = []
 
 
+_DEPTH: dict[str, int] = {}
+
+
 def _wrap(cls: type, name: str, key: str) -> None:
+    """Time ``cls.name`` under ``key``; calls of methods wrapped under one key are timed only
+    at the outermost (``SimRobot.read_into``, which the tick calls, falls back to ``read``)."""
     f = getattr(cls, name)
     pc = time.perf_counter
 
     def timed(*a: Any, **k: Any) -> Any:
+        depth = _DEPTH.get(key, 0)
+        _DEPTH[key] = depth + 1
         t0 = pc()
         try:
             return f(*a, **k)
         finally:
-            _ACC[key] = _ACC.get(key, 0.0) + pc() - t0
+            _DEPTH[key] = depth
+            if depth == 0:
+                _ACC[key] = _ACC.get(key, 0.0) + pc() - t0
 
     _WRAPPED.append((cls, name, f))
     setattr(cls, name, timed)
@@ -77,6 +87,7 @@ def split(duration_s: float) -> dict[str, float]:
     _ACC.clear()
     _wrap(rig.SimRobot, "write", "robot_write")
     _wrap(rig.SimRobot, "read", "robot_read")
+    _wrap(rig.SimRobot, "read_into", "robot_read")  # the tick's read (Robot.read_into)
     _wrap(rig.SimEmg, "read", "emg_read")
     _wrap(subject.SimSubject, "step", "subject_step")
     _wrap(subject.SimSubject, "_muscle_update", "muscle_update")
