@@ -28,3 +28,21 @@ class LifecycleRobot(Robot):
 
     def close(self) -> None:
         self.state = DeviceState.CLOSED
+
+
+def started_sim_rig(fused: bool, seed: int, **kw: object) -> object:
+    """The simulated rig (``make_sim_rig(seed=seed, **kw)``) built with its fused period on or off
+    (``hardware.sim.rig.FUSED``, restored after), its robot configured and active and its EMG
+    started: what the fused-period tests compare."""
+    from hardware.sim import rig as rigmod
+
+    old = rigmod.FUSED
+    rigmod.FUSED = fused
+    try:
+        rig = rigmod.make_sim_rig(seed=seed, **kw)
+    finally:
+        rigmod.FUSED = old
+    rig.robot.configure()
+    rig.robot.activate()
+    rig.emg.start()
+    return rig

@@ -756,6 +756,19 @@ PACK_TARGET = 1    # the fade runs on the state the last cycle left: only P_des 
 PACK_NO_FADE = 2   # the posture law alone
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _apply_pack(rs: np.ndarray, mode: int, pdes0: float, pdes1: float) -> None:
+    # what the tick's _law_pack would have set in the law state for ``mode`` (PACK_*): with
+    # PACK_TARGET the fade's flags and the target, with PACK_NO_FADE the posture law alone
+    if mode == PACK_TARGET:
+        rs[R_FADE_ACTIVE] = 1.0
+        rs[R_PDES0] = pdes0
+        rs[R_PDES1] = pdes1
+        rs[R_USE_FADE] = 1.0
+    elif mode == PACK_NO_FADE:
+        rs[R_USE_FADE] = 0.0
+
+
 @njit(cache=True, nogil=True)
 def robot_cycle_packed(cyc: np.ndarray, rp: np.ndarray, cp: np.ndarray, qdt: np.ndarray, g: np.ndarray,
                        jac: np.ndarray, mode: int, pdes0: float, pdes1: float) -> int:
@@ -770,13 +783,7 @@ def robot_cycle_packed(cyc: np.ndarray, rp: np.ndarray, cp: np.ndarray, qdt: np.
     co = cyc[R_SIZE:R_SIZE + O_SIZE]
     k_wk = R_SIZE + O_SIZE + 3 * n
     wk = cyc[k_wk:k_wk + 13 * n]
-    if mode == PACK_TARGET:
-        rs[R_FADE_ACTIVE] = 1.0
-        rs[R_PDES0] = pdes0
-        rs[R_PDES1] = pdes1
-        rs[R_USE_FADE] = 1.0
-    elif mode == PACK_NO_FADE:
-        rs[R_USE_FADE] = 0.0
+    _apply_pack(rs, mode, pdes0, pdes1)
     return robot_cycle(rs, rp, cp, qdt[0:n], qdt[n:2 * n], g, jac, wk, co, qdt[2 * n:3 * n])
 
 
@@ -808,13 +815,7 @@ def robot_cycle_own(cyc: np.ndarray, qdt: np.ndarray, mode: int, pdes0: float, p
     wk = cyc[k_wk:k_rp]
     rp = cyc[k_rp:k_cp]
     cp = cyc[k_cp:k_cp + Y_DQLIM + 17 * n + 3]
-    if mode == PACK_TARGET:
-        rs[R_FADE_ACTIVE] = 1.0
-        rs[R_PDES0] = pdes0
-        rs[R_PDES1] = pdes1
-        rs[R_USE_FADE] = 1.0
-    elif mode == PACK_NO_FADE:
-        rs[R_USE_FADE] = 0.0
+    _apply_pack(rs, mode, pdes0, pdes1)
     # an empty g (a view, nothing allocated): robot_cycle computes the chain's gravity
     return robot_cycle(rs, rp, cp, qdt[0:n], qdt[n:2 * n], wk[0:0], jac, wk, co, qdt[2 * n:3 * n])
 

@@ -15,7 +15,8 @@ import pytest
 from core import jit
 from hardware.interfaces import DeviceState, IoStatus
 from hardware.sim import rig as rigmod
-from hardware.sim.rig import SimFaults, make_sim_rig
+from hardware.sim.rig import SimFaults
+from tests.doubles import started_sim_rig
 
 pytestmark = pytest.mark.skipif(not jit.ENABLED, reason="the fused period needs the kernels")
 
@@ -23,16 +24,7 @@ Step = Callable[[Any, int], None]
 
 
 def _make(fused: bool, **kw: Any) -> Any:
-    old = rigmod.FUSED
-    rigmod.FUSED = fused
-    try:
-        rig = make_sim_rig(seed=3, **kw)
-    finally:
-        rigmod.FUSED = old
-    rig.robot.configure()
-    rig.robot.activate()
-    rig.emg.start()
-    return rig
+    return started_sim_rig(fused, 3, **kw)
 
 
 def _run(fused: bool, n: int, event: Step | None = None, **kw: Any) -> dict[str, Any]:

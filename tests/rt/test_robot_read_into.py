@@ -13,9 +13,8 @@ import pytest
 
 from core import jit
 from hardware.interfaces import DeviceState, IoStatus, RobotState
-from hardware.sim import rig as rigmod
-from hardware.sim.rig import SimFaults, make_sim_rig
-from tests.doubles import LifecycleRobot
+from hardware.sim.rig import SimFaults
+from tests.doubles import LifecycleRobot, started_sim_rig
 
 
 class _Scripted(LifecycleRobot):
@@ -49,16 +48,7 @@ def test_default_reads_and_copies_on_ok_only() -> None:
 
 
 def _rig(fused: bool, **kw: Any) -> Any:
-    old = rigmod.FUSED
-    rigmod.FUSED = fused
-    try:
-        rig = make_sim_rig(seed=5, **kw)
-    finally:
-        rigmod.FUSED = old
-    rig.robot.configure()
-    rig.robot.activate()
-    rig.emg.start()
-    return rig
+    return started_sim_rig(fused, 5, **kw)
 
 
 def _session(use_into: bool, fused: bool, n: int = 40, **kw: Any) -> dict[str, list[Any]]:
