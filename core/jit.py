@@ -55,6 +55,17 @@ def load(kernel: Any, *args: object) -> None:
     kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
 
 
+def entry_point(kernel: Any, *args: object) -> Any:
+    """:func:`load` ``kernel`` for the argument types of ``args``, then its compiled function for
+    exactly those types: called directly it skips the dispatcher's typing of every argument and
+    never compiles, and it reads its arguments as those types without checking them, so its
+    caller must pass exactly those types (``hardware.sim._rig_kernels.rig_period_entry``,
+    ``hardware.sim.subject._muscle_entries``)."""
+    sig = tuple(kernel.typeof_pyval(a) for a in args)
+    kernel.compile(sig)
+    return kernel.overloads[sig].entry_point
+
+
 def guard_cache(module_file: str, *dependencies: str) -> bool:
     """Drop the numba cache of ``module_file`` when a kernel module it compiles in has changed.
 

@@ -258,12 +258,7 @@ class TrialKernel:
                 ok = type(p0) is float and type(p1) is float and type(base_flags) is int and type(lim) is float
                 tick._fused_direct = (kn.direct_entry(self._fused, args) if ok else self._fused, chain_args)
         if n > 0:
-            # _unpack, inline (see there)
-            k, tick.t_loop, tick.theta, _, _, _, _, _, p0, p1 = self._st_tick.tolist()
-            tick.k = int(k)
-            tick._p_des_l = [p0, p1]
-            tick._p_des = None
-            tick._p_des_src = self._st_pdes
+            self._unpack()
             self.dirty = True
             if n >= _CONV_NOTE:
                 n -= _CONV_NOTE

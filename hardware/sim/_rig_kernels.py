@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from core.jit import guard_cache, load
+from core.jit import entry_point, guard_cache, load
 
 guard_cache(__file__, "_kernels.py", "_muscle_kernels.py", "_subject_kernels.py", "_static_opt.py")
 
@@ -294,10 +294,7 @@ def rig_period_entry() -> Any:
     torque array is checked (``SimRobot._kernel_tau``, ``hardware.sim.rig._tau_array``)."""
     v = np.zeros(1)
     m = np.zeros((1, 1))
-    args = (v, m, v, v, v, v, v, m, v, 0, 0, 0, 0.0, 0, 0, 0, 0.0, -1, 0.0, 0.0, 0.0)
-    sig = tuple(rig_period.typeof_pyval(a) for a in args)
-    rig_period.compile(sig)
-    return rig_period.overloads[sig].entry_point
+    return entry_point(rig_period, v, m, v, v, v, v, v, m, v, 0, 0, 0, 0.0, 0, 0, 0, 0.0, -1, 0.0, 0.0, 0.0)
 
 
 def warm() -> None:

@@ -469,10 +469,9 @@ class SimRobot(Robot):
                                  and self.faults.robot_read_error_s is None)
         self._fast_write = self._fusable and self._no_robot_faults
         # ... and may store the view SimDisplay deferred (SimSubject._pv) in that call, when
-        # the subject's see is SimSubject's own (the view history's capacity: _hcap).
+        # the subject's see is SimSubject's own.
         self._defer_view = (self._fusable
                             and type(subject).see is sys.modules["hardware.sim.subject"].SimSubject.see)
-        self._hcap = sys.modules["hardware.sim.subject"]._HISTORY_CAP if self._defer_view else 0
         self._tau_ok: np.ndarray | None = None  # the torque array write() last found fit (_kernel_tau)
         self._kc: np.ndarray | None = None  # _rig_kernels.rig_constants (substeps _kc_sub)
         self._kc_sub = 0
@@ -862,26 +861,13 @@ class SimRobot(Robot):
             vj = -1
             vt = vu = vv = 0.0
         else:
-            # the view SimDisplay.show deferred: SimSubject._store_view's bookkeeping here, its
-            # stores in the kernel (slot vj), unless that view is not a later one (the same
-            # instant again, time going back: _store_view itself)
+            # the view SimDisplay.show deferred: the ring's bookkeeping (SimSubject._view_slot)
+            # here, its stores in the kernel (slot vj), unless it is the same instant again
             s._pv = None
             vt, vu, vv = pv
-            hn = s._h_n
-            if hn and vt <= s._h_t_last:
+            vj = s._view_slot(vt)
+            if vj < 0:  # the same instant again: the newest view replaced, in Python
                 s._store_view(vt, vu, vv)
-                vj = -1
-            else:
-                hcap = self._hcap
-                hs = s._h_start
-                vj = hs + hn
-                if vj >= hcap:
-                    vj -= hcap
-                s._h_t_last = vt
-                if hn < hcap:
-                    s._h_n = hn + 1
-                else:
-                    s._h_start = hs + 1 if hs + 1 < hcap else 0
         # (tau_nm is a kernel array: write() checked it, _kernel_tau or _tau_array)
         out = self._out_free  # (as with np.empty: what is read of it, the kernel wrote first)
         if out is None:

@@ -231,14 +231,9 @@ def _muscle_entries() -> tuple[Any, Any]:
     v = np.zeros(1)
     m = np.zeros((1, 1))
     update = (v, v, m, v, v, v, v, v, v, v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1, True)
-    out = []
-    for k, args in ((muscle_period, (*update, v)),
-                    (muscle_emg_period, (*update, m, m, 0, m, v, v, v, 0.0, 0.0, 0, 0, 0.0,
-                                         0.0, 0.0, 0, 0.0, v))):
-        sig = tuple(k.typeof_pyval(a) for a in args)
-        k.compile(sig)
-        out.append(k.overloads[sig].entry_point)
-    return out[0], out[1]
+    return (jit.entry_point(muscle_period, *update, v),
+            jit.entry_point(muscle_emg_period, *update, m, m, 0, m, v, v, v, 0.0, 0.0, 0, 0, 0.0,
+                            0.0, 0.0, 0, 0.0, v))
 
 
 def _entry_arrays_ok(arrays: tuple[Any, ...], ndims: tuple[int, ...]) -> bool:
@@ -569,11 +564,13 @@ class SimSubject:
         self._pv = None
         self._store_view(*pv)
 
-    def _store_view(self, t: float, u: float, v: float) -> None:
-        """:meth:`see`'s view (floats) into the ring (``SimRobot._fused_period`` does the same
-        bookkeeping and leaves the stores of the common case, a later view, to its kernel)."""
+    def _view_slot(self, t: float) -> int:
+        """The view ring's bookkeeping for a view at ``t``: the slot a later view goes into (the
+        count or start advanced, ``_h_t_last`` set; time going backwards starts a new stream
+        first), or -1 for the same instant again (nothing changed: the newest view is replaced,
+        :meth:`_store_view`). ``SimRobot._fused_period`` uses it for the view SimDisplay
+        deferred and leaves the slot's stores to its kernel."""
         n = self._h_n
-        cap = _HISTORY_CAP
         if n and t <= self._h_t_last:
             # (the newest view's time kept as a float: comparing with the ring's numpy scalar
             # costs more than the rest of the call)
@@ -582,26 +579,32 @@ class SimSubject:
                 self._h_start = 0
                 n = self._h_n = 0
             else:
-                # The same instant again: the newest view replaces it.
-                last = self._h_start + n - 1
-                j = last if last < cap else last - cap
-                _, hu, hv = self._h_put
-                hu[j] = hu[j + cap] = u
-                hv[j] = hv[j + cap] = v
-                return
+                return -1
+        cap = _HISTORY_CAP
         start = self._h_start
         j = start + n
         if j >= cap:
             j -= cap
-        ht, hu, hv = self._h_put
-        ht[j] = ht[j + cap] = t
-        hu[j] = hu[j + cap] = u
-        hv[j] = hv[j + cap] = v
         self._h_t_last = t
         if n < cap:
             self._h_n = n + 1
         else:
             self._h_start = start + 1 if start + 1 < cap else 0
+        return j
+
+    def _store_view(self, t: float, u: float, v: float) -> None:
+        """:meth:`see`'s view (floats) into the ring."""
+        cap = _HISTORY_CAP
+        ht, hu, hv = self._h_put
+        j = self._view_slot(t)
+        if j < 0:
+            # The same instant again: the newest view replaces it.
+            last = self._h_start + self._h_n - 1
+            j = last if last < cap else last - cap
+        else:
+            ht[j] = ht[j + cap] = t
+        hu[j] = hu[j + cap] = u
+        hv[j] = hv[j + cap] = v
 
     def step(
         self, t_s: float, dt_s: float, hand_w: np.ndarray, hand_vel_w: np.ndarray
